@@ -1,0 +1,95 @@
+/* cells.cl: cell binning and the per-grain neighbour list, with tangential history carried over.
+ *
+ * Cells are cubes of side >= 2 R_max + skin, so every neighbour within R_i + R_j + skin lies in the
+ * 27 cells around a grain. The replica index is part of the cell key, so grains of different
+ * replicas never meet. Binning fills cells in arbitrary order (integer atomics), but each grain's
+ * list is sorted by neighbour index afterwards, so the lists, and every force sum over them, are
+ * deterministic. Capacities are fixed; overflow is flagged with the size needed and the host rebuilds
+ * with larger buffers (the old lists and their history are untouched until a build succeeds).
+ */
+
+inline int cell_coord(real x, real lo, real inv_cell, int n_cells) {
+    real t = (x - lo) * inv_cell;
+    if (!(t > (real)0)) return 0; /* also catches NaN: the instability check reports it */
+    if (t >= (real)(n_cells - 1)) return n_cells - 1;
+    return (int)t;
+}
+
+inline int cell_key(int rep, int cx, int cy, int cz, int nx, int ny, int nz) {
+    return ((rep * nz + cz) * ny + cy) * nx + cx;
+}
+
+__kernel void bin_grains(const int n, __global const real4 *pos, __global const int *replica,
+                         __global const int *state, const real lo_x, const real lo_y, const real lo_z,
+                         const real inv_cell, const int nx, const int ny, const int nz,
+                         __global int *cell_count, __global int *cell_grains, const int cell_cap,
+                         __global int *flags) {
+    const int i = get_global_id(0);
+    if (i >= n || state[i] != GRAIN_ACTIVE) return;
+    const real4 x = pos[i];
+    const int c = cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx),
+                           cell_coord(x.y, lo_y, inv_cell, ny), cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz);
+    const int slot = atomic_inc(&cell_count[c]);
+    if (slot < cell_cap) cell_grains[c * cell_cap + slot] = i;
+    else atomic_or(&flags[FLAG_STATUS], STATUS_CELL_OVERFLOW);
+    atomic_max(&flags[FLAG_CELL_NEEDED], slot + 1);
+}
+
+__kernel void build_neighbours(const int n, __global const real4 *pos, __global const int *replica,
+                               __global const int *state, const real lo_x, const real lo_y,
+                               const real lo_z, const real inv_cell, const int nx, const int ny,
+                               const int nz, __global const int *cell_count,
+                               __global const int *cell_grains, const int cell_cap, const real skin,
+                               __global const int *old_count, __global const int *old_index,
+                               __global const real4 *old_shear, const int old_cap,
+                               __global int *new_count, __global int *new_index,
+                               __global real4 *new_shear, const int nb_cap,
+                               __global real4 *pos_at_build, __global int *flags) {
+    const int i = get_global_id(0);
+    if (i >= n) return;
+    if (state[i] != GRAIN_ACTIVE) { new_count[i] = 0; return; }
+    const real4 xi = pos[i];
+    const int rep = replica[i];
+    const int cx = cell_coord(xi.x, lo_x, inv_cell, nx), cy = cell_coord(xi.y, lo_y, inv_cell, ny),
+              cz = cell_coord(xi.z, lo_z, inv_cell, nz);
+    __global int *list = new_index + (size_t)i * nb_cap;
+    int count = 0;
+    for (int z = max(cz - 1, 0); z <= min(cz + 1, nz - 1); ++z)
+        for (int y = max(cy - 1, 0); y <= min(cy + 1, ny - 1); ++y)
+            for (int x = max(cx - 1, 0); x <= min(cx + 1, nx - 1); ++x) {
+                const int c = cell_key(rep, x, y, z, nx, ny, nz);
+                const int m = min(cell_count[c], cell_cap);
+                for (int s = 0; s < m; ++s) {
+                    const int j = cell_grains[c * cell_cap + s];
+                    if (j == i) continue;
+                    const real4 xj = pos[j];
+                    const real4 d = xyz(xi) - xyz(xj);
+                    const real cut = xi.w + xj.w + skin;
+                    if (dot3(d, d) < cut * cut) {
+                        if (count < nb_cap) list[count] = j;
+                        ++count;
+                    }
+                }
+            }
+    atomic_max(&flags[FLAG_NB_NEEDED], count);
+    if (count > nb_cap) { atomic_or(&flags[FLAG_STATUS], STATUS_NB_OVERFLOW); count = nb_cap; }
+    /* insertion sort by neighbour index: a fixed order for the force sum */
+    for (int a = 1; a < count; ++a) {
+        const int v = list[a];
+        int b = a - 1;
+        while (b >= 0 && list[b] > v) { list[b + 1] = list[b]; --b; }
+        list[b + 1] = v;
+    }
+    /* carry each surviving pair's tangential displacement; new pairs start from zero */
+    const int n_old = old_count[i];
+    __global const int *old = old_index + (size_t)i * old_cap;
+    int p = 0;
+    for (int a = 0; a < count; ++a) {
+        const int j = list[a];
+        while (p < n_old && old[p] < j) ++p;
+        new_shear[(size_t)i * nb_cap + a] =
+            (p < n_old && old[p] == j) ? old_shear[(size_t)i * old_cap + p] : (real4)(0);
+    }
+    new_count[i] = count;
+    pos_at_build[i] = xi;
+}

@@ -1,0 +1,47 @@
+/* common.h: the `real` type and small vector helpers shared by every pyclog kernel.
+ *
+ * The host prepends the feature defines (PYCLOG_DOUBLE, PYCLOG_FRICTION, ...; each 0 or 1).
+ * Vectors are real4 with w used for a scalar (pos.w = radius) or 0, so that one load brings a
+ * whole grain and the OpenCL geometric built-ins (dot, cross, length) apply.
+ * Units are SI throughout.
+ */
+#if PYCLOG_DOUBLE
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+typedef double real;
+typedef double4 real4;
+#define REAL_MAX DBL_MAX
+#else
+typedef float real;
+typedef float4 real4;
+#define REAL_MAX FLT_MAX
+#endif
+
+/* grain states */
+#define GRAIN_ACTIVE 0
+#define GRAIN_REMOVED 1
+
+/* slots of the flags buffer, shared with pyclog/engine.py */
+#define FLAG_REBUILD 0        /* a grain moved more than half the skin since the last build */
+#define FLAG_STATUS 1         /* bit set of the STATUS_ codes below */
+#define FLAG_GRAIN 2          /* smallest grain id involved in an instability */
+#define FLAG_NB_NEEDED 3      /* largest neighbour count seen by the last build */
+#define FLAG_CELL_NEEDED 4    /* largest cell occupancy seen by the last binning */
+#define N_FLAGS 8
+
+#define STATUS_NAN 1
+#define STATUS_OVERLAP 2
+#define STATUS_SPEED 4
+#define STATUS_NB_OVERFLOW 8
+#define STATUS_CELL_OVERFLOW 16
+
+inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
+inline real4 xyz(real4 a) { a.w = (real)0; return a; }
+inline real dot3(real4 a, real4 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+inline real4 cross3(real4 a, real4 b) {
+    return vec3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+
+inline void flag_instability(__global int *flags, int status, int grain) {
+    atomic_or(&flags[FLAG_STATUS], status);
+    atomic_min(&flags[FLAG_GRAIN], grain);
+}

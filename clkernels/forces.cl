@@ -1,0 +1,84 @@
+/* forces.cl: total contact force and torque on each grain, one work-item per grain.
+ *
+ * Each grain sums over its own (full, sorted) neighbour list and then over the walls in index
+ * order, so no floating-point atomics are needed and the sum order is fixed. Both grains of a pair
+ * evaluate it and keep their own copy of u_t; hertz_mindlin() makes the two exactly opposite.
+ * dt_shear advances u_t (0 when forces are only evaluated, e.g. at start-up).
+ */
+
+__kernel void contact_forces(const int n, const real dt_shear, __global const real4 *pos,
+                             __global const real4 *vel, __global const real4 *omega,
+                             __global const real *mass, __global const int *material,
+                             __global const int *replica, __global const int *state,
+                             __global const int *nb_count, __global const int *nb_index,
+                             __global real4 *nb_shear, const int nb_cap,
+                             __global const real4 *pair_table, const int n_materials,
+                             const int n_walls, __global const real *wall_real,
+                             __global const int *wall_int, __global const int *wall_enabled,
+                             __global real4 *wall_shear, const real max_overlap_fraction,
+                             __global real4 *force, __global real4 *torque, __global int *flags) {
+    const int i = get_global_id(0);
+    if (i >= n) return;
+    if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
+    const real4 xi = pos[i], vi = vel[i];
+    const real Ri = xi.w, mi = mass[i];
+    const int mat_i = material[i];
+#if PYCLOG_FRICTION
+    const real4 wi = omega[i];
+#else
+    const real4 wi = (real4)(0);
+#endif
+    real4 f = (real4)(0), t = (real4)(0);
+    int unstable = 0;
+
+    const int count = nb_count[i];
+    for (int k = 0; k < count; ++k) {
+        const size_t slot = (size_t)i * nb_cap + k;
+        const int j = nb_index[slot];
+        const real4 xj = pos[j];
+        const real4 r = xyz(xi) - xyz(xj);
+        const real d2 = dot3(r, r), reach = Ri + xj.w;
+        if (state[j] != GRAIN_ACTIVE || d2 >= reach * reach) { nb_shear[slot] = (real4)(0); continue; }
+        const real dist = sqrt(d2);
+        const real delta = reach - dist;
+        const real Rj = xj.w, mj = mass[j];
+        if (delta > max_overlap_fraction * fmin(Ri, Rj)) unstable = 1;
+        const real4 n_ij = r / dist;
+        const real a_i = Ri - (real)0.5 * delta, a_j = Rj - (real)0.5 * delta;
+#if PYCLOG_FRICTION
+        const real4 spin = a_i * wi + a_j * omega[j];
+#else
+        const real4 spin = (real4)(0);
+#endif
+        const ContactResult c = hertz_mindlin(
+            n_ij, delta, Ri * Rj / (Ri + Rj), mi * mj / (mi + mj), xyz(vi) - xyz(vel[j]), spin, a_i,
+            (real)1 / dist, pair_table[mat_i * n_materials + material[j]], nb_shear[slot], dt_shear);
+        f += c.force;
+        t += c.torque;
+        nb_shear[slot] = c.shear;
+    }
+
+#if PYCLOG_WALLS
+    __global const int *wall_on = wall_enabled + (size_t)replica[i] * n_walls;
+    for (int k = 0; k < n_walls; ++k) {
+        const size_t slot = (size_t)i * n_walls + k;
+        real4 n_w;
+        real delta, dist;
+        if (!wall_on[k] || !wall_contact(k, wall_real, wall_int, wall_on, xi, Ri, &n_w, &delta, &dist)) {
+            wall_shear[slot] = (real4)(0);
+            continue;
+        }
+        if (delta > max_overlap_fraction * Ri) unstable = 1;
+        const real a_i = Ri - (real)0.5 * delta;
+        const ContactResult c = hertz_mindlin(
+            n_w, delta, Ri, mi, xyz(vi), a_i * wi, a_i, (real)0,
+            pair_table[mat_i * n_materials + wall_int[4 * k + 2]], wall_shear[slot], dt_shear);
+        f += c.force;
+        t += c.torque;
+        wall_shear[slot] = c.shear;
+    }
+#endif
+    if (unstable) flag_instability(flags, STATUS_OVERLAP, i);
+    force[i] = f;
+    torque[i] = t;
+}

@@ -1,0 +1,74 @@
+/* hertz_mindlin.h: the Hertz-Mindlin (no-slip) contact law with viscous damping, as in MODEL.md
+ * (Ma et al., Acta Phys. Sin. 67, 044501 (2018); the damping is that of Tsuji et al. 1992 in the
+ * sqrt(5/6) form used by LIGGGHTS and EDEM).
+ *
+ * One function for every contact, grain-grain or grain-wall (a wall is a sphere of infinite radius
+ * and mass: R* = R_i, m* = m_i, and its normal does not turn as the grain slides, so the rotation
+ * term of du_t/dt vanishes: inv_dist = 0). It is written so that swapping i and j gives exactly the
+ * opposite force and tangential displacement in floating point: every input is either symmetric
+ * (delta, R*, m*, the sums a_i w_i + a_j w_j) or exactly antisymmetric (n, v_ij, u_t).
+ */
+
+typedef struct {
+    real4 force;   /* on grain i, N */
+    real4 torque;  /* on grain i about its centre, N m */
+    real4 shear;   /* updated tangential displacement u_t, m */
+} ContactResult;
+
+/* n: unit normal pointing from the partner to grain i; delta: overlap (> 0), m;
+ * v_ij: v_i - v_j; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i to the
+ * contact point; lever_i = a_i; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu);
+ * u_old: tangential displacement carried from the previous step; dt_shear: the step that advances it.
+ */
+inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real mass_eff,
+                                   real4 v_ij, real4 spin, real lever_i, real inv_dist,
+                                   real4 pair, real4 u_old, real dt_shear) {
+    ContactResult out;
+    const real young_eff = pair.x, shear_eff = pair.y, beta = pair.z, mu = pair.w;
+    const real sqrt_Rd = sqrt(radius_eff * delta);
+
+    /* normal: F_n = k_n delta n - gamma_n v_n, k_n = 4/3 Y* sqrt(R* delta) */
+    const real k_n = (real)(4.0 / 3.0) * young_eff * sqrt_Rd;
+    const real v_n = dot3(v_ij, n);
+    real f_n = k_n * delta;
+#if PYCLOG_DAMPING
+    const real gamma_n = (real)(-2.0 * 0.912870929175276855) * beta   /* -2 sqrt(5/6) beta */
+                         * sqrt((real)2 * young_eff * mass_eff * sqrt_Rd);
+    f_n -= gamma_n * v_n;
+#endif
+#if !PYCLOG_ATTRACTIVE
+    f_n = fmax(f_n, (real)0);
+#endif
+    out.force = f_n * n;
+    out.torque = (real4)(0);
+    out.shear = (real4)(0);
+
+#if PYCLOG_FRICTION
+    /* tangential relative velocity at the contact point: v_t = v_ij - v_n n - (a_i w_i + a_j w_j) x n */
+    const real4 v_t = v_ij - v_n * n - cross3(spin, n);
+    /* du_t/dt = v_t - (u_t . v_ij) r_ij / |r_ij|^2, then kept exactly in the current contact plane */
+    real4 u = u_old + dt_shear * (v_t - (dot3(u_old, v_ij) * inv_dist) * n);
+    u -= dot3(u, n) * n;
+    /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
+    const real k_t = (real)8 * shear_eff * sqrt_Rd;
+    real4 f_t = -k_t * u;
+#if PYCLOG_DAMPING
+    const real gamma_t = (real)(-2.0 * 0.912870929175276855) * beta * sqrt(k_t * mass_eff);
+    f_t -= gamma_t * v_t;
+#else
+    const real gamma_t = (real)0;
+#endif
+    /* Coulomb: |F_t| <= mu |F_n|, u_t truncated so that the spring agrees with the sliding force */
+    const real f_t_len = sqrt(dot3(f_t, f_t));
+    const real f_t_max = mu * fabs(f_n);
+    if (f_t_len > f_t_max) {
+        f_t = (f_t_len > (real)0) ? f_t * (f_t_max / f_t_len) : f_t;
+        u = -(f_t + gamma_t * v_t) / k_t;
+    }
+    out.force += f_t;
+    /* torque about the centre of i: (-a_i n) x F_t */
+    out.torque = lever_i * cross3(f_t, n);
+    out.shear = u;
+#endif
+    return out;
+}

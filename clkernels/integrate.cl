@@ -1,0 +1,78 @@
+/* integrate.cl: velocity Verlet for translation and rotation (second order in dt for forces that
+ * depend on positions only).
+ *
+ *   kick_drift: v(t+dt/2) = v(t) + dt/2 a(t);  x(t+dt) = x(t) + dt v(t+dt/2)
+ *               and the velocities the next force evaluation uses, predicted to t+dt:
+ *               v*(t+dt) = v(t+dt/2) + dt/2 a(t)  (likewise for w)
+ *   [forces at x(t+dt) with v*, w*]
+ *   kick:       v(t+dt) = v(t+dt/2) + dt/2 a(t+dt)
+ *
+ * a = F/m + g, dw/dt = T/I with I = 2/5 m R^2 (spheres; the inertia tensor is isotropic, so no
+ * orientation needs integrating). kick also counts exits, removes grains below the sink and flags
+ * NaN/Inf and runaway speeds.
+ */
+
+__kernel void kick_drift(const int n, const real dt, const real gx, const real gy, const real gz,
+                         __global real4 *pos, __global real4 *vel, __global real4 *omega,
+                         __global real4 *vel_pred, __global real4 *omega_pred,
+                         __global const real4 *force, __global const real4 *torque,
+                         __global const real *mass, __global const int *state,
+                         __global const real4 *pos_at_build, const real half_skin,
+                         __global int *flags) {
+    const int i = get_global_id(0);
+    if (i >= n || state[i] != GRAIN_ACTIVE) return;
+    const real half_dt = (real)0.5 * dt;
+    const real4 x = pos[i];
+    const real m = mass[i];
+    const real4 a = force[i] / m + vec3(gx, gy, gz);
+    const real4 v = vel[i] + half_dt * a;
+    real4 x_new = x + dt * xyz(v);
+    x_new.w = x.w;
+    pos[i] = x_new;
+    vel[i] = v;
+    vel_pred[i] = v + half_dt * a;
+#if PYCLOG_FRICTION
+    const real4 alpha = torque[i] / ((real)0.4 * m * x.w * x.w);
+    const real4 w = omega[i] + half_dt * alpha;
+    omega[i] = w;
+    omega_pred[i] = w + half_dt * alpha;
+#endif
+    const real4 moved = xyz(x_new) - xyz(pos_at_build[i]);
+    if (dot3(moved, moved) > half_skin * half_skin) flags[FLAG_REBUILD] = 1;
+}
+
+__kernel void kick(const int n, const int step, const real dt, const real gx, const real gy,
+                   const real gz, __global const real4 *pos, __global real4 *vel,
+                   __global real4 *omega, __global const real4 *force,
+                   __global const real4 *torque, __global const real *mass,
+                   __global const int *replica, __global int *state, const real exit_z,
+                   const real sink_z, __global int *exit_step, __global int *exit_count,
+                   const real max_speed, __global int *flags) {
+    const int i = get_global_id(0);
+    if (i >= n || state[i] != GRAIN_ACTIVE) return;
+    const real half_dt = (real)0.5 * dt;
+    const real4 x = pos[i];
+    const real m = mass[i];
+    const real4 v = vel[i] + half_dt * (force[i] / m + vec3(gx, gy, gz));
+    vel[i] = v;
+#if PYCLOG_FRICTION
+    const real4 w = omega[i] + half_dt * torque[i] / ((real)0.4 * m * x.w * x.w);
+    omega[i] = w;
+    if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, i);
+#endif
+    if (!(isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && isfinite(v.x) && isfinite(v.y) &&
+          isfinite(v.z))) {
+        flag_instability(flags, STATUS_NAN, i);
+        return;
+    }
+    if (dot3(v, v) > max_speed * max_speed) flag_instability(flags, STATUS_SPEED, i);
+    if (x.z < exit_z && exit_step[i] < 0) {
+        exit_step[i] = step;
+        atomic_inc(&exit_count[replica[i]]);
+    }
+    if (x.z < sink_z) {
+        state[i] = GRAIN_REMOVED;
+        vel[i] = (real4)(0);
+        omega[i] = (real4)(0);
+    }
+}

@@ -1,0 +1,192 @@
+"""OpenCL devices: listing, choosing, and building pyclog's program (cached per device and features).
+
+A device is chosen by ``PYCLOG_DEVICE`` (an index from ``pyclog devices`` or part of a device or
+platform name), by argument, or by default: the first GPU, else the first CPU. A device whose
+compiler cannot build a trivial kernel is skipped with a note (the PyPI PoCL 3.0 ships LLVM 14,
+which does not know some recent CPUs and then fails with "unknown target CPU 'generic'").
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+from .errors import DeviceError
+
+KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "forces.cl", "integrate.cl")
+
+NO_DEVICE_HELP = (
+    "no OpenCL device found. Install an OpenCL driver: `pip install pyclog[pocl]` "
+    "(PoCL, a CPU driver from PyPI) or, on Debian/Ubuntu, `apt-get install pocl-opencl-icd`; "
+    "GPUs need their vendor's OpenCL driver."
+)
+
+
+def _cl():
+    try:
+        import pyopencl as cl
+    except ImportError as exc:  # pragma: no cover - dependency is mandatory
+        raise DeviceError(f"pyopencl is not installed ({exc}); `pip install pyopencl`") from exc
+    return cl
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    index: int
+    platform: str
+    name: str
+    kind: str  # "GPU", "CPU", "other"
+    fp64: bool
+    driver: str
+    compute_units: int
+    memory_mb: int
+
+    def describe(self) -> str:
+        return (f"[{self.index}] {self.name} ({self.kind}, {self.compute_units} CU, {self.memory_mb} MiB, "
+                f"fp64 {'yes' if self.fp64 else 'no'}) on {self.platform}, driver {self.driver}")
+
+
+def _all_devices():
+    cl = _cl()
+    out = []
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error:
+        platforms = []
+    for p in platforms:
+        try:
+            devs = p.get_devices()
+        except cl.Error:
+            continue
+        out.extend(devs)
+    return out
+
+
+def _info(index, dev) -> DeviceInfo:
+    cl = _cl()
+    t = dev.type
+    kind = "GPU" if t & cl.device_type.GPU else "CPU" if t & cl.device_type.CPU else "other"
+    return DeviceInfo(index, dev.platform.name.strip(), dev.name.strip(), kind, bool(dev.double_fp_config),
+                      dev.driver_version.strip(), dev.max_compute_units, dev.global_mem_size // 2**20)
+
+
+def list_devices() -> list[DeviceInfo]:
+    """Every OpenCL device on every platform, in a stable order."""
+    return [_info(k, d) for k, d in enumerate(_all_devices())]
+
+
+@lru_cache(maxsize=None)
+def _builds(index: int) -> bool:
+    cl = _cl()
+    dev = _all_devices()[index]
+    try:
+        ctx = cl.Context([dev])
+        cl.Program(ctx, "__kernel void probe(__global int *a) { a[0] = 1; }").build()
+        return True
+    except cl.Error as exc:
+        warnings.warn(f"skipping OpenCL device {dev.name.strip()!r} on {dev.platform.name.strip()!r}: "
+                      f"it cannot build kernels ({str(exc).strip().splitlines()[-1][:200]})", stacklevel=3)
+        return False
+
+
+def select_device(spec: str | int | None = None):
+    """The pyopencl.Device for spec (index or name fragment), $PYCLOG_DEVICE, or the default."""
+    devices = _all_devices()
+    if not devices:
+        raise DeviceError(NO_DEVICE_HELP)
+    spec = os.environ.get("PYCLOG_DEVICE") if spec is None else spec
+    infos = list_devices()
+    if spec is not None and str(spec).strip() != "":
+        s = str(spec).strip()
+        if s.isdigit():
+            k = int(s)
+            if k >= len(devices):
+                raise DeviceError(f"device index {k} does not exist; `pyclog devices` lists 0..{len(devices) - 1}")
+            return devices[k]
+        matches = [i for i in infos if s.lower() in (i.name + " " + i.platform).lower()]
+        if not matches:
+            raise DeviceError(f"no OpenCL device matches {s!r}; `pyclog devices` lists: "
+                              + "; ".join(i.describe() for i in infos))
+        for m in matches:
+            if _builds(m.index):
+                return devices[m.index]
+        raise DeviceError(f"the device(s) matching {s!r} cannot build OpenCL kernels")
+    for kind in ("GPU", "CPU", "other"):
+        for i in infos:
+            if i.kind == kind and _builds(i.index):
+                return devices[i.index]
+    raise DeviceError("no OpenCL device can build kernels. " + NO_DEVICE_HELP)
+
+
+def device_label(dev) -> str:
+    return f"{dev.name.strip()} ({dev.platform.name.strip()})"
+
+
+def default_precision(dev) -> str:
+    """float64 where the device supports it, else float32."""
+    return "float64" if dev.double_fp_config else "float32"
+
+
+def check_precision(dev, precision: str):
+    if precision == "float64" and not dev.double_fp_config:
+        raise DeviceError(f"precision float64 was asked for, but {device_label(dev)} has no fp64 support; "
+                          "use precision = 'float32' or another device (`pyclog devices`)")
+
+
+def kernel_dir() -> Path:
+    """Where the OpenCL sources are: the installed package data, else the repository's clkernels/."""
+    try:
+        p = Path(str(resources.files("pyclog.clkernels")))
+        if (p / KERNEL_FILES[0]).exists():
+            return p
+    except (ModuleNotFoundError, TypeError):
+        pass
+    return Path(__file__).resolve().parent.parent / "clkernels"
+
+
+@lru_cache(maxsize=1)
+def kernel_source() -> str:
+    d = kernel_dir()
+    parts = []
+    for name in KERNEL_FILES:
+        parts.append(f"/* ---- {name} ---- */\n" + (d / name).read_text())
+    return "\n".join(parts)
+
+
+def source_digest() -> str:
+    return hashlib.sha256(kernel_source().encode()).hexdigest()[:16]
+
+
+_contexts: dict = {}
+_programs: dict = {}
+
+
+def context_and_queue(dev):
+    cl = _cl()
+    key = dev.int_ptr
+    if key not in _contexts:
+        ctx = cl.Context([dev])
+        _contexts[key] = (ctx, cl.CommandQueue(ctx))
+    return _contexts[key]
+
+
+def build_program(dev, features):
+    """The compiled program for (device, features); built once per process, and pyopencl keeps the
+    binary in its disk cache across processes (keyed on source, options and device)."""
+    cl = _cl()
+    check_precision(dev, features.precision)
+    ctx, _ = context_and_queue(dev)
+    key = (dev.int_ptr, dev.driver_version, features, source_digest())
+    if key not in _programs:
+        prelude = "".join(f"#define {k} {v}\n" for k, v in sorted(features.defines().items()))
+        try:
+            prog = cl.Program(ctx, prelude + kernel_source()).build(options=["-cl-std=CL1.2"])
+        except cl.RuntimeError as exc:
+            raise DeviceError(f"building the pyclog kernels failed on {device_label(dev)} for {features}:\n{exc}") from exc
+        _programs[key] = prog
+    return _programs[key]
