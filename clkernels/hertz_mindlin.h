@@ -62,8 +62,13 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     const real f_t_len = sqrt(dot3(f_t, f_t));
     const real f_t_max = mu * fabs(f_n);
     if (f_t_len > f_t_max) {
-        f_t = (f_t_len > (real)0) ? f_t * (f_t_max / f_t_len) : f_t;
-        u = -(f_t + gamma_t * v_t) / k_t;
+        if (f_t_max > (real)0) {
+            f_t *= f_t_max / f_t_len;
+            u = -(f_t + gamma_t * v_t) / k_t;
+        } else { /* mu = 0 (or no normal force): no tangential spring at all */
+            f_t = (real4)(0);
+            u = (real4)(0);
+        }
     }
     out.force += f_t;
     /* torque about the centre of i: (-a_i n) x F_t */

@@ -1,0 +1,205 @@
+"""The float64 NumPy reference: the same contact law, walls and integrator as the kernels, written
+plainly, one contact at a time. Tests run a scene here and on a device and compare; the reference
+decides what the right answer is (as OpenMM's Reference platform does).
+
+Neighbours are found with a k-d tree (scipy), so the reference stays O(N log N) per step; it is meant
+for small systems and short runs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .walls import EDGE_HIGH, EDGE_LOW, EDGE_LOW_GUARDED, pack_walls
+
+SQRT_5_6 = math.sqrt(5.0 / 6.0)
+
+
+def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist, pair, u_old, dt_shear,
+                  attractive=True):
+    """Force and torque on grain i and the new u_t of one contact (MODEL.md; see hertz_mindlin.h).
+
+    n: unit normal from the partner to i; delta: overlap, m; v_ij = v_i - v_j, m/s;
+    spin = a_i w_i + a_j w_j (a: centre-to-contact-point distance), m/s; inv_dist = 1/|r_ij| (0 for walls);
+    pair = (Y*, G*, beta, mu). Returns (force N, torque N m, u_t m), each a 3-vector.
+    """
+    young_eff, shear_eff, beta, mu = pair
+    sqrt_Rd = math.sqrt(radius_eff * delta)
+    k_n = 4.0 / 3.0 * young_eff * sqrt_Rd
+    v_n = float(v_ij @ n)
+    gamma_n = -2.0 * SQRT_5_6 * beta * math.sqrt(2.0 * young_eff * mass_eff * sqrt_Rd)
+    f_n = k_n * delta - gamma_n * v_n
+    if not attractive:
+        f_n = max(f_n, 0.0)
+    force = f_n * n
+    v_t = v_ij - v_n * n - np.cross(spin, n)
+    u = u_old + dt_shear * (v_t - (u_old @ v_ij) * inv_dist * n)
+    u = u - (u @ n) * n
+    k_t = 8.0 * shear_eff * sqrt_Rd
+    gamma_t = -2.0 * SQRT_5_6 * beta * math.sqrt(k_t * mass_eff)
+    f_t = -k_t * u - gamma_t * v_t
+    f_t_len, f_t_max = float(np.linalg.norm(f_t)), mu * abs(f_n)
+    if f_t_len > f_t_max:
+        if f_t_max > 0:
+            f_t = f_t * (f_t_max / f_t_len)
+            u = -(f_t + gamma_t * v_t) / k_t
+        else:  # mu = 0 (or no normal force): no tangential spring at all
+            f_t, u = np.zeros(3), np.zeros(3)
+    return force + f_t, lever_i * np.cross(f_t, n), u
+
+
+def wall_contact(reals, ints, wall_on, x, radius):
+    """(n, delta) of a grain with one wall, or None when they do not touch."""
+    kind, edges, _material, guard = (int(v) for v in ints)
+    p = reals
+    if kind == 0:
+        normal = p[3:6]
+        d = float((x - p[0:3]) @ normal)
+        return (normal.copy(), radius - d) if radius - d > 0 else None
+    low_on = bool(edges & EDGE_LOW)
+    if edges & EDGE_LOW_GUARDED and guard >= 0 and wall_on[guard]:
+        low_on = False
+    high_on = bool(edges & EDGE_HIGH)
+
+    def clamp(t, lo, hi):
+        if t < lo:
+            return lo if low_on else None
+        if t > hi:
+            return hi if high_on else None
+        return t
+
+    dx, dy = x[0] - p[0], x[1] - p[1]
+    rho = math.hypot(dx, dy)
+    e = np.array([dx / rho, dy / rho, 0.0]) if rho > 0 else np.array([1.0, 0.0, 0.0])
+    if kind == 1:  # annulus
+        r = clamp(rho, p[3], p[4])
+        if r is None:
+            return None
+        c = np.array([p[0] + r * e[0], p[1] + r * e[1], p[2]])
+    elif kind == 2:  # cylinder
+        z = clamp(x[2], p[3], p[4])
+        if z is None:
+            return None
+        c = np.array([p[0] + p[2] * e[0], p[1] + p[2] * e[1], z])
+    else:  # cone
+        ar, az = p[4] - p[2], p[5] - p[3]
+        t = clamp(((rho - p[2]) * ar + (x[2] - p[3]) * az) / (ar * ar + az * az), 0.0, 1.0)
+        if t is None:
+            return None
+        r = p[2] + t * ar
+        c = np.array([p[0] + r * e[0], p[1] + r * e[1], p[3] + t * az])
+    d = x - c
+    length = float(np.linalg.norm(d))
+    if length >= radius or length <= 0:
+        return None
+    return d / length, radius - length
+
+
+class ReferenceSimulation:
+    """The scene integrated in float64 NumPy with the kernels' scheme (see clkernels/integrate.cl)."""
+
+    def __init__(self, scene):
+        s = self.scene = scene
+        self.n = s.n_grains
+        self.x = s.positions.astype(float).copy()
+        self.v = s.velocities.astype(float).copy()
+        self.w = s.angular_velocities.astype(float).copy()
+        self.v_pred, self.w_pred = self.v.copy(), self.w.copy()
+        self.r, self.m = s.radii.astype(float), s.masses.astype(float)
+        self.inertia = 0.4 * self.m * self.r**2
+        self.g = np.array(s.gravity, float)
+        self.table = s.pair_table()
+        self.wall_real, self.wall_int = pack_walls(list(s.walls), len(s.materials))
+        self.n_walls = len(s.walls)
+        self.wall_on = np.ones((s.n_replicas, max(self.n_walls, 1)), bool)
+        for k, wall in enumerate(s.walls):
+            self.wall_on[:, k] = wall.enabled
+        self.history: dict[tuple[int, int], np.ndarray] = {}
+        self.wall_history = np.zeros((self.n, max(self.n_walls, 1), 3))
+        self.active = np.ones(self.n, bool)
+        self.exit_step = np.full(self.n, -1)
+        self.step_count = 0
+        self.exit_z = -np.inf if s.exit_z is None else s.exit_z
+        self.sink_z = -np.inf if s.sink_z is None else s.sink_z
+        self.attractive = s.normal_force == "attractive"
+        self.f, self.t = self.contact_forces(0.0)
+
+    def pairs(self):
+        """Every touching pair (i < j) of active grains in the same replica."""
+        idx = np.flatnonzero(self.active)
+        if idx.size < 2:
+            return []
+        tree = cKDTree(self.x[idx])
+        out = []
+        for a, b in tree.query_pairs(2.0 * float(self.r.max())):
+            i, j = sorted((int(idx[a]), int(idx[b])))
+            if self.scene.replica[i] != self.scene.replica[j]:
+                continue
+            if np.linalg.norm(self.x[i] - self.x[j]) < self.r[i] + self.r[j]:
+                out.append((i, j))
+        return sorted(out)
+
+    def contact_forces(self, dt_shear):
+        """Forces and torques at the current positions with the predicted velocities; advances u_t."""
+        f, t = np.zeros((self.n, 3)), np.zeros((self.n, 3))
+        new_history = {}
+        mat = self.scene.material
+        for i, j in self.pairs():
+            for a, b in ((i, j), (j, i)):
+                r = self.x[a] - self.x[b]
+                dist = float(np.linalg.norm(r))
+                delta = self.r[a] + self.r[b] - dist
+                n = r / dist
+                la, lb = self.r[a] - 0.5 * delta, self.r[b] - 0.5 * delta
+                fa, ta, u = hertz_mindlin(
+                    n, delta, self.r[a] * self.r[b] / (self.r[a] + self.r[b]),
+                    self.m[a] * self.m[b] / (self.m[a] + self.m[b]), self.v_pred[a] - self.v_pred[b],
+                    la * self.w_pred[a] + lb * self.w_pred[b], la, 1.0 / dist, self.table[mat[a], mat[b]],
+                    self.history.get((a, b), np.zeros(3)), dt_shear, self.attractive)
+                f[a] += fa
+                t[a] += ta
+                new_history[(a, b)] = u
+        self.history = new_history
+        for i in np.flatnonzero(self.active):
+            on = self.wall_on[self.scene.replica[i]]
+            for k in range(self.n_walls):
+                hit = wall_contact(self.wall_real[k], self.wall_int[k], on, self.x[i], self.r[i]) if on[k] else None
+                if hit is None:
+                    self.wall_history[i, k] = 0.0
+                    continue
+                n, delta = hit
+                lever = self.r[i] - 0.5 * delta
+                fa, ta, u = hertz_mindlin(n, delta, self.r[i], self.m[i], self.v_pred[i], lever * self.w_pred[i],
+                                          lever, 0.0, self.table[mat[i], self.wall_int[k][2]],
+                                          self.wall_history[i, k], dt_shear, self.attractive)
+                f[i] += fa
+                t[i] += ta
+                self.wall_history[i, k] = u
+        return f, t
+
+    def step(self, n_steps=1):
+        dt = self.scene.dt
+        on = self.active[:, None]
+        for _ in range(n_steps):
+            a = self.f / self.m[:, None] + self.g
+            alpha = self.t / self.inertia[:, None]
+            self.v = np.where(on, self.v + 0.5 * dt * a, self.v)
+            self.w = np.where(on, self.w + 0.5 * dt * alpha, self.w)
+            self.x = np.where(on, self.x + dt * self.v, self.x)
+            self.v_pred = np.where(on, self.v + 0.5 * dt * a, self.v_pred)
+            self.w_pred = np.where(on, self.w + 0.5 * dt * alpha, self.w_pred)
+            self.f, self.t = self.contact_forces(dt)
+            self.step_count += 1
+            a = self.f / self.m[:, None] + self.g
+            self.v = np.where(on, self.v + 0.5 * dt * a, self.v)
+            self.w = np.where(on, self.w + 0.5 * dt * self.t / self.inertia[:, None], self.w)
+            fell = self.active & (self.x[:, 2] < self.exit_z) & (self.exit_step < 0)
+            self.exit_step[fell] = self.step_count
+            sunk = self.active & (self.x[:, 2] < self.sink_z)
+            self.active &= ~sunk
+            self.v[sunk] = 0.0
+            self.w[sunk] = 0.0
+            on = self.active[:, None]
