@@ -46,7 +46,7 @@ p.add_argument("--damp-overlaps", default="1e-5,1e-4,1e-3", help="delta/R list f
 p.add_argument("--speeds", default="0.01,0.1,1,5", help="relative normal speeds [m/s]")
 p.add_argument("--tang-overlap", type=float, default=1e-3, help="delta/R of the tangential test")
 p.add_argument("--tang-steps", type=int, default=100, help="steps per u_c of tangential displacement")
-p.add_argument("--tang-record", type=int, default=5, help="record every N steps")
+p.add_argument("--tang-record", type=int, default=10, help="record every N steps")
 p.add_argument("--dt", type=float, default=1e-9, help="step of the one-step measurements [s]")
 args = p.parse_args(sys.argv[1:])
 
@@ -65,7 +65,7 @@ def model_R_m(kind):
     return R, m
 
 
-def place(geom, delta, vrel_n=0.0, vt=0.0, fixed=False, ip2=None, dt=None):
+def place(geom, delta, vrel_n=0.0, vt=0.0, fixed=False, ip2=None, dt=None, spin=0.0):
     """Build a scene with overlap delta.  vrel_n > 0 means approaching.
     Sphere-sphere: spheres #0 at origin and #1 on +x.  Obstacles: plane z=0, sphere above.
     Returns (kind, id_sphere, id_other)."""
@@ -75,10 +75,12 @@ def place(geom, delta, vrel_n=0.0, vt=0.0, fixed=False, ip2=None, dt=None):
         b = O.bodies.append(utils.sphere((2 * R - delta, 0, 0), R, material="grain", fixed=fixed))
         O.bodies[a].state.vel = (0.5 * vrel_n, 0.0, -0.5 * vt)
         O.bodies[b].state.vel = (-0.5 * vrel_n, 0.0, 0.5 * vt)
+        O.bodies[b].state.angVel = (0.0, spin, 0.0)
         return kind, b, a
     w = yc.add_obstacle(kind, R)
     s = O.bodies.append(utils.sphere((0, 0, R - delta), R, material="grain", fixed=fixed))
     O.bodies[s].state.vel = (vt, 0.0, -vrel_n)
+    O.bodies[s].state.angVel = (0.0, spin, 0.0)
     return kind, s, w
 
 
@@ -252,7 +254,7 @@ def tangential_path(geom, dr):
                 })
     return {"delta_over_R": dr, "u_c_model": uc, "du_per_step": du, "v_t": vt, "Fn_model": Fn,
             "mu_Fn_model": args.mu * Fn, "kt_model": yc.model_kt(Gstar, Rs, delta),
-            "legs": "0 -> +3u_c -> -3u_c -> +3u_c", "rows": rows}
+            "legs": "0 -> +3u_c -> -3u_c -> +3u_c", "rows": yc.table(rows)}
 
 
 out["tangential"] = {g: tangential_path(g, args.tang_overlap) for g in ["sphere_sphere", "sphere_wall"]}
@@ -313,9 +315,17 @@ for geom in ["sphere_sphere", "sphere_sphere_ratchet", "sphere_wall", "sphere_wa
         T = math.sqrt(sum(c * c for c in r["torque_on_sphere"]))
         Fs = math.sqrt(sum(c * c for c in r["shearForce"]))
         cp = math.sqrt(sum(c * c for c in r["contactPoint_minus_sphere_center"]))
-        rows.append({"delta_over_R": dr, "arm_over_R": T / Fs / R, "contact_point_dist_over_R": cp / R,
-                     "shear_increment_per_step_over_vt_dt": math.sqrt(
-                         sum(c * c for c in r["usTotal"])) / (1e-3 * args.dt)})
+        row = {"delta_over_R": dr, "torque_arm_over_R": T / Fs / R, "contact_point_dist_over_R": cp / R,
+               "translation_shear_increment_over_vt_dt": math.sqrt(
+                   sum(c * c for c in r["usTotal"])) / (1e-3 * args.dt)}
+        # kinematic arm: the sphere spins (omega about y), nothing translates
+        omega = 10.0
+        kind, sid, oid = place(geom, delta, spin=omega, fixed=True)
+        O.step()
+        r = read(yc.the_interaction(), sid)
+        row["spin_shear_increment_over_omega_dt_R"] = math.sqrt(
+            sum(c * c for c in r["usTotal"])) / (omega * args.dt * R)
+        rows.append(row)
     lever[geom] = rows
 out["lever_arm"] = lever
 

@@ -185,11 +185,58 @@ def yade_info():
     }
 
 
-def write_json(path, payload):
+def table(rows):
+    """list of dicts with the same keys -> {"columns": [...], "data": [[...], ...]}
+    (halves the file size; reader: [dict(zip(t["columns"], r)) for r in t["data"]])."""
+    if not rows:
+        return {"columns": [], "data": []}
+    cols = list(rows[0].keys())
+    for r in rows:
+        if list(r.keys()) != cols:
+            raise ValueError("rows with different keys")
+    return {"columns": cols, "data": [[r[c] for c in cols] for r in rows]}
+
+
+def _round(x, sig=9):
+    if isinstance(x, float):
+        if x != x or x in (float("inf"), float("-inf")) or x == 0.0:
+            return x
+        return float("%.*g" % (sig, x))
+    if isinstance(x, dict):
+        return {k: _round(v, sig) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_round(v, sig) for v in x]
+    return x
+
+
+def _dump(x, f, ind):
+    """JSON with dicts/lists of containers indented, and lists of rows one row per line."""
+    pad = " " * ind
+    if isinstance(x, dict) and any(isinstance(v, (dict, list)) for v in x.values()):
+        f.write("{\n")
+        items = list(x.items())
+        for n, (k, v) in enumerate(items):
+            f.write(pad + " " + json.dumps(k) + ": ")
+            _dump(v, f, ind + 1)
+            f.write(",\n" if n < len(items) - 1 else "\n")
+        f.write(pad + "}")
+    elif isinstance(x, list) and x and all(isinstance(v, (dict, list)) for v in x):
+        f.write("[\n")
+        for n, v in enumerate(x):
+            f.write(pad + " " + json.dumps(v))
+            f.write(",\n" if n < len(x) - 1 else "\n")
+        f.write(pad + "]")
+    else:
+        f.write(json.dumps(x))
+
+
+def write_json(path, payload, sig=9):
+    """floats rounded to `sig` significant digits (YADE values are double; 9 digits is
+    far below every difference these files are meant to show)."""
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     with open(path, "w") as f:
-        json.dump(payload, f, indent=1, sort_keys=False, allow_nan=True)
+        _dump(_round(payload, sig), f, 0)
         f.write("\n")
 
 

@@ -1,0 +1,273 @@
+"""Hopper scene files (TOML): the schema, units and validation.
+
+Lengths may be written as a number in metres, or as a string with a unit: "3 d" (grain diameters),
+"1.5 mm", "0.002 m". Times are in seconds, angles in degrees. Every key is checked against the
+schema below; an unknown key, a wrong unit or a value out of range is an error that names the field,
+raised before any work is done.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .errors import ParameterError
+
+LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "cm": 1e-2}
+
+
+@dataclass(frozen=True)
+class Field:
+    kind: str  # "length", "float", "int", "str", "bool", "time", "angle", "length|auto", "float|auto"
+    default: Any
+    lo: float | None = None  # inclusive lower bound
+    hi: float | None = None  # inclusive upper bound
+    doc: str = ""
+    choices: tuple | None = None
+    lo_open: bool = False  # lower bound exclusive
+
+
+SCHEMA: dict[str, dict[str, Field]] = {
+    "grains": {
+        "diameter": Field("length", 1e-3, 0, 1.0, "grain diameter d", lo_open=True),
+        "count": Field("int", 5000, 1, 10_000_000, "number of grains N"),
+        "size_spread": Field("float", 0.0, 0.0, 0.5, "relative half-width of a uniform diameter spread (0: monodisperse)"),
+    },
+    "material": {
+        "density": Field("float", 2500.0, 0, 1e5, "kg/m^3", lo_open=True),
+        "young": Field("float", 70e9, 0, 1e13, "Young's modulus, Pa", lo_open=True),
+        "poisson": Field("float", 0.25, -0.999, 0.499, "Poisson ratio"),
+        "friction": Field("float", 0.2, 0.0, 100.0, "Coulomb friction mu (grain-grain and grain-wall)"),
+        "restitution": Field("float", 0.8, 0.0, 1.0, "restitution e (grain-grain and grain-wall)", lo_open=True),
+    },
+    "hopper": {
+        "diameter": Field("length", "15 d", 0, None, "hopper diameter D0", lo_open=True),
+        "outlet": Field("length", "3 d", 0, None, "outlet diameter D", lo_open=True),
+        "angle": Field("angle", 0.0, 0.0, 85.0, "cone angle theta from the horizontal, deg (0: flat bottom)"),
+        "height": Field("length|auto", "auto", 0, None, "height of the cylinder above the cone top", lo_open=True),
+    },
+    "protocol": {
+        "fill_fraction": Field("float", 0.25, 0.01, 0.35, "packing fraction of the random fill region"),
+        "fill_gap": Field("length", "2 d", 0, None, "gap between the cone top and the bottom of the fill region"),
+        "fill_speed": Field("float", 0.1, 0.0, 10.0, "largest initial grain speed, m/s (random direction)"),
+        "settle_energy": Field("float", 1e-3, 0, 1.0, "filling ends when the mean kinetic energy per grain is below this x m g d", lo_open=True),
+        "min_fill_time": Field("time", 0.1, 0.0, None, "s"),
+        "max_fill_time": Field("time", 1.0, 0.0, None, "s; the plate is removed then even if not settled", lo_open=True),
+        "clog_time": Field("time", 0.1, 0.0, None, "no grain exits for this long (and outlet grains at rest): a clog", lo_open=True),
+        "rest_speed": Field("float", 0.01, 0.0, None, "m/s; grains within one outlet diameter of the outlet must be slower", lo_open=True),
+        "max_discharge_time": Field("time", 5.0, 0.0, None, "s; a run still flowing then is censored", lo_open=True),
+        "exit_depth": Field("length", "0.5 d", 0.0, None, "a grain has exited when its centre is this far below the outlet"),
+        "sink_depth": Field("length", "3 d", 0.0, None, "exited grains leave the simulation this far below the outlet", lo_open=True),
+        "open_plate": Field("bool", True, doc="false keeps the plate closed (a control run: nothing may exit)"),
+        "seed": Field("int", 1, 0, 2**62, "seed of the first run"),
+    },
+    "numerics": {
+        "precision": Field("str", "float64", choices=("float64", "float32")),
+        "dt": Field("float|auto", "auto", 0, 1.0, "time step, s; 'auto' uses dt_rayleigh", lo_open=True),
+        "dt_rayleigh": Field("float", 0.2, 0, 2.0, "time step as a fraction of the Rayleigh time (when dt = 'auto')", lo_open=True),
+        "allow_large_dt": Field("bool", False, doc="insist on a dt above the Rayleigh time"),
+        "skin": Field("length", "0.1 d", 0, None, "neighbour-list skin", lo_open=True),
+        "normal_force": Field("str", "attractive", choices=("attractive", "clamped")),
+        "damping_map": Field("str", "paper", choices=("paper", "calibrated")),
+        "poll_steps": Field("int", 200, 1, 1_000_000, "steps between protocol checks on the host"),
+    },
+    "output": {
+        "snapshot_every": Field("int", 0, 0, None, "steps between VTK snapshots (0: none)"),
+        "snapshots_at_events": Field("bool", False, doc="VTK snapshots of the packing at opening and at the clog"),
+        "arch_picture": Field("bool", False, doc="a PNG of the outlet region at the clog"),
+    },
+}
+
+
+def parse_length(field: str, value, d: float) -> float:
+    if isinstance(value, bool):
+        raise ParameterError(field, value, "a length: a number in m or a string like '3 d', '1.5 mm'")
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str):
+        m = re.fullmatch(r"\s*([-+0-9.eE]+)\s*([a-zA-Z]+)\s*", value)
+        if m:
+            try:
+                x = float(m.group(1))
+            except ValueError:
+                x = None
+            unit = m.group(2)
+            if x is not None and unit == "d":
+                return x * d
+            if x is not None and unit in LENGTH_UNITS:
+                return x * LENGTH_UNITS[unit]
+            if x is not None:
+                raise ParameterError(field, value, f"unknown length unit {unit!r}: use d (grain diameters), "
+                                     + ", ".join(LENGTH_UNITS))
+    raise ParameterError(field, value, "a length: a number in m or a string like '3 d', '1.5 mm'")
+
+
+def _check_range(name, x, f: Field):
+    ok = math.isfinite(x)
+    if f.lo is not None:
+        ok = ok and (x > f.lo if f.lo_open else x >= f.lo)
+    if f.hi is not None:
+        ok = ok and x <= f.hi
+    if not ok:
+        lo = "-inf" if f.lo is None else f"{f.lo:g}"
+        hi = "inf" if f.hi is None else f"{f.hi:g}"
+        bracket = "(" if f.lo_open else "["
+        raise ParameterError(name, x, f"must lie in {bracket}{lo}, {hi}]" + (f" ({f.doc})" if f.doc else ""))
+
+
+def _convert(name: str, raw, f: Field, d: float):
+    kind = f.kind
+    if kind.endswith("|auto"):
+        if raw == "auto":
+            return "auto"
+        kind = kind.split("|")[0]
+    if kind == "length":
+        x = parse_length(name, raw, d)
+        _check_range(name, x, f)
+        return x
+    if kind in ("float", "time", "angle"):
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            unit = {"time": " in s", "angle": " in degrees"}.get(kind, "")
+            raise ParameterError(name, raw, f"must be a number{unit}")
+        _check_range(name, float(raw), f)
+        return float(raw)
+    if kind == "int":
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ParameterError(name, raw, "must be an integer")
+        _check_range(name, raw, f)
+        return int(raw)
+    if kind == "bool":
+        if not isinstance(raw, bool):
+            raise ParameterError(name, raw, "must be true or false")
+        return raw
+    if kind == "str":
+        if f.choices and raw not in f.choices:
+            raise ParameterError(name, raw, f"must be one of {list(f.choices)}")
+        return raw
+    raise AssertionError(kind)
+
+
+@dataclass(frozen=True)
+class HopperConfig:
+    """A validated hopper scene: ``values[section][key]`` in SI units (lengths in m)."""
+
+    values: dict
+    source: str = "<dict>"
+
+    def __getitem__(self, section):
+        return self.values[section]
+
+    @property
+    def d(self) -> float:
+        return self.values["grains"]["diameter"]
+
+    def to_toml(self) -> str:
+        lines = [f"# pyclog hopper scene (validated, SI units) from {self.source}"]
+        for section, fields in self.values.items():
+            lines.append(f"\n[{section}]")
+            for key, v in fields.items():
+                lines.append(f"{key} = {_toml_value(v)}")
+        return "\n".join(lines) + "\n"
+
+    def flat(self) -> dict:
+        return {f"{s}.{k}": v for s, fields in self.values.items() for k, v in fields.items()}
+
+    def with_changes(self, changes: dict) -> HopperConfig:
+        """A new config with dotted keys replaced, e.g. {"hopper.outlet": "4 d"} (validated again)."""
+        raw = {s: dict(f) for s, f in self.values.items()}
+        for dotted, v in changes.items():
+            if "." not in dotted:
+                raise ParameterError(dotted, v, "override keys are written section.key, e.g. hopper.outlet")
+            s, k = dotted.split(".", 1)
+            raw.setdefault(s, {})[k] = v
+        return load_dict(raw, self.source + " (changed)")
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def load_dict(raw: dict, source: str = "<dict>") -> HopperConfig:
+    """Validate a nested dict against SCHEMA, fill defaults, convert units; check cross-field rules."""
+    for section in raw:
+        if section not in SCHEMA:
+            raise ParameterError(section, "[section]", f"unknown section; allowed: {list(SCHEMA)}")
+        if not isinstance(raw[section], dict):
+            raise ParameterError(section, raw[section], "must be a [section] table")
+    gr = raw.get("grains", {})
+    d_field = SCHEMA["grains"]["diameter"]
+    d_raw = gr.get("diameter", d_field.default)
+    if isinstance(d_raw, str) and re.fullmatch(r"\s*[-+0-9.eE]+\s*d\s*", d_raw):
+        raise ParameterError("grains.diameter", d_raw, "the grain diameter cannot be given in units of d")
+    d = parse_length("grains.diameter", d_raw, 1.0)
+    _check_range("grains.diameter", d, d_field)
+    values: dict = {}
+    for section, fields in SCHEMA.items():
+        given = raw.get(section, {})
+        for key in given:
+            if key not in fields:
+                raise ParameterError(f"{section}.{key}", given[key], f"unknown key; allowed in [{section}]: {list(fields)}")
+        values[section] = {key: _convert(f"{section}.{key}", given.get(key, f.default), f, d)
+                           for key, f in fields.items()}
+    cfg = HopperConfig(values, source)
+    _cross_checks(cfg)
+    return cfg
+
+
+def _cross_checks(cfg: HopperConfig):
+    h, p, d = cfg["hopper"], cfg["protocol"], cfg.d
+    if h["outlet"] >= h["diameter"]:
+        raise ParameterError("hopper.outlet", h["outlet"], f"outlet D must be smaller than the hopper diameter D0 = {h['diameter']:g} m")
+    if h["outlet"] < d:
+        raise ParameterError("hopper.outlet", h["outlet"], f"outlet D must be at least one grain diameter ({d:g} m)")
+    if h["diameter"] < 2 * d:
+        raise ParameterError("hopper.diameter", h["diameter"], f"D0 must be at least 2 grain diameters ({2 * d:g} m)")
+    if p["sink_depth"] <= p["exit_depth"]:
+        raise ParameterError("protocol.sink_depth", p["sink_depth"], f"must be deeper than exit_depth = {p['exit_depth']:g} m")
+    if p["max_fill_time"] < p["min_fill_time"]:
+        raise ParameterError("protocol.max_fill_time", p["max_fill_time"], f"must be >= min_fill_time = {p['min_fill_time']:g} s")
+    from .hopper import fill_region, hopper_dt  # late import: hopper needs config
+
+    fill_region(cfg)  # raises when the grains do not fit
+    hopper_dt(cfg)  # raises when dt is beyond the stability limit
+
+
+def load(path_or_text: str | Path, *, is_text: bool = False) -> HopperConfig:
+    """Load and validate a TOML scene file (or TOML text)."""
+    if is_text:
+        text, source = str(path_or_text), "<text>"
+    else:
+        path = Path(path_or_text)
+        if not path.exists():
+            raise ParameterError("scene", str(path), "file not found")
+        text, source = path.read_text(), str(path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError("scene", source, f"is not valid TOML: {exc}") from exc
+    return load_dict(raw, source)
+
+
+def default_scene_text() -> str:
+    """The embedded default scene (data/default.toml)."""
+    try:
+        p = resources.files("pyclog.data") / "default.toml"
+        return p.read_text()
+    except (ModuleNotFoundError, FileNotFoundError, TypeError):
+        return (Path(__file__).resolve().parent.parent / "data" / "default.toml").read_text()
+
+
+def default_scene() -> HopperConfig:
+    cfg = load(default_scene_text(), is_text=True)
+    return HopperConfig(cfg.values, "embedded default scene")

@@ -1,0 +1,227 @@
+"""The experiment, per replica: fill -> settle -> open -> flow -> first clog (or censored).
+
+The host checks the protocol every numerics.poll_steps steps (the device runs freely between):
+
+- filling: the plate is closed; it ends when t >= min_fill_time and the mean kinetic energy per grain
+  is below settle_energy x m g d, or at max_fill_time (then ``settled`` is False). The plate is then
+  removed at once, for that replica only.
+- flowing: grains whose centre falls exit_depth below the outlet are counted, once, with their step
+  (on the device); sink_depth below the outlet they leave the simulation.
+- first clog: no grain has exited for clog_time and every grain within one outlet diameter of the
+  outlet centre is slower than rest_speed. The avalanche size s is the number of grains that exited.
+  s = 0 happens when an arch formed during filling holds as soon as the plate goes.
+- censored: still flowing after max_discharge_time, or the hopper emptied; s is then a lower bound.
+- with open_plate = false the plate stays, and the run ends censored after max_discharge_time.
+
+A replica that has ended stops costing work: its grains are removed from the simulation.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .config import HopperConfig
+from .device import device_label
+from .engine import Simulation
+from .hopper import PLATE, build_scene, material_of
+
+G = 9.81
+
+
+@dataclass
+class RunResult:
+    """One run's outcome. Times in s, measured from the opening of the plate unless named otherwise."""
+
+    seed: int
+    avalanche_size: int
+    clogged: bool
+    censored: bool
+    end_reason: str  # "clogged", "max_discharge_time", "emptied", "plate_closed"
+    clog_time_s: float | None  # time of the last exit before the clog (0 when s = 0); None if censored
+    open_time_s: float  # simulated time at which the plate was removed (the filling time)
+    settled: bool  # False when the fill hit max_fill_time before settling
+    end_time_s: float  # simulated time (from t = 0) at which the run ended
+    exit_times_s: list = field(default_factory=list)
+    n_grains: int = 0
+    exited: int = 0
+    remaining: int = 0
+    conservation_ok: bool = True
+    outlet_d: float = 0.0  # outlet diameter in grain diameters
+    theta_deg: float = 0.0
+    precision: str = ""
+    device: str = ""
+    steps: int = 0
+    wall_s: float = 0.0
+    version: str = __version__
+    git_commit: str = ""
+
+    def summary(self) -> dict:
+        """The JSON line of `pyclog run --json`."""
+        return {"seed": self.seed, "avalanche_size": self.avalanche_size, "clogged": self.clogged,
+                "censored": self.censored, "clog_time_s": self.clog_time_s, "n_grains": self.n_grains,
+                "outlet_d": self.outlet_d, "theta_deg": self.theta_deg, "precision": self.precision,
+                "device": self.device, "wall_s": round(self.wall_s, 3), "end_reason": self.end_reason,
+                "open_time_s": self.open_time_s, "steps": self.steps, "conservation_ok": self.conservation_ok}
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                   cwd=Path(__file__).resolve().parent, capture_output=True, text=True, timeout=5)
+            return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return "unknown"
+
+
+class Progress:
+    """One status line on stderr, rewritten in place; silent when disabled or not a terminal."""
+
+    def __init__(self, enabled: bool | None = None, stream=None):
+        self.stream = stream or sys.stderr
+        self.enabled = (self.stream.isatty() if enabled is None else enabled)
+        self._last = 0.0
+        self._t0 = time.perf_counter()
+
+    def update(self, text: str, force=False):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if force or now - self._last > 0.25:
+            self._last = now
+            self.stream.write("\r\033[K" + text)
+            self.stream.flush()
+
+    def close(self):
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+class Hooks:
+    """Optional observers: snapshots and pictures. Override what you need."""
+
+    def every(self, sim, step):  # called every output.snapshot_every steps (when > 0)
+        pass
+
+    def opened(self, sim, replica):
+        pass
+
+    def ended(self, sim, replica, result):
+        pass
+
+
+def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
+              hooks: Hooks | None = None) -> list[RunResult]:
+    """Run one replica per seed in one batch, to the first clog or censoring; results in seed order."""
+    seeds = [int(s) for s in seeds]
+    hooks = hooks or Hooks()
+    progress = progress or Progress(False)
+    wall0 = time.perf_counter()
+    scene = build_scene(cfg, seeds)
+    sim = Simulation(scene, device=device)
+    n, n_rep = cfg["grains"]["count"], len(seeds)
+    p = cfg["protocol"]
+    grain = material_of(cfg)
+    m_grain = grain.density * math.pi / 6 * cfg.d**3
+    settle_threshold = p["settle_energy"] * m_grain * G * cfg.d
+    outlet_reach = cfg["hopper"]["outlet"]
+    poll = cfg["numerics"]["poll_steps"]
+    snap_every = cfg["output"]["snapshot_every"]
+    replica_of = scene.replica
+    commit = git_commit()
+
+    phase = ["filling"] * n_rep
+    open_step = [None] * n_rep
+    settled = [False] * n_rep
+    last_count = np.zeros(n_rep, int)
+    last_change = [0.0] * n_rep
+    results: list[RunResult | None] = [None] * n_rep
+    steps_done_at_last_snap = 0
+
+    def finish(r, reason):
+        exit_steps = sim.exit_steps()[replica_of == r]
+        state_on = sim.active()[replica_of == r]
+        exited = int((exit_steps >= 0).sum())
+        remaining = int((state_on & (exit_steps < 0)).sum())
+        o = open_step[r]
+        times = np.sort((exit_steps[exit_steps >= 0] - (o or 0)) * scene.dt)
+        clogged = reason == "clogged"
+        res = RunResult(
+            seed=seeds[r], avalanche_size=exited, clogged=clogged, censored=not clogged, end_reason=reason,
+            clog_time_s=(float(times[-1]) if exited else 0.0) if clogged else None,
+            open_time_s=(o or 0) * scene.dt if o is not None else float("nan"), settled=settled[r],
+            end_time_s=sim.time, exit_times_s=times.tolist(), n_grains=n, exited=exited, remaining=remaining,
+            conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
+            theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_label(sim.device),
+            steps=sim.step_count, wall_s=time.perf_counter() - wall0, git_commit=commit)
+        results[r] = res
+        phase[r] = "done"
+        hooks.ended(sim, r, res)
+        sim.remove_grains(replica_of == r)
+
+    while any(ph != "done" for ph in phase):
+        sim.step(poll)
+        t = sim.time
+        if snap_every and sim.step_count - steps_done_at_last_snap >= snap_every:
+            steps_done_at_last_snap = sim.step_count
+            hooks.every(sim, sim.step_count)
+        counts = sim.exit_counts()
+        if "filling" in phase:
+            ke = sim.kinetic_energy(per_replica=True) / n
+        for r in range(n_rep):
+            if phase[r] == "filling":
+                calm = t >= p["min_fill_time"] and ke[r] < settle_threshold
+                if calm or t >= p["max_fill_time"]:
+                    settled[r] = bool(calm)
+                    open_step[r] = sim.step_count
+                    last_change[r] = t
+                    if p["open_plate"]:
+                        sim.set_wall(PLATE, False, replicas=[r])
+                        phase[r] = "flowing"
+                    else:
+                        phase[r] = "closed"
+                    hooks.opened(sim, r)
+            elif phase[r] == "closed":
+                if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
+                    finish(r, "plate_closed")
+            elif phase[r] == "flowing":
+                if counts[r] > last_count[r]:
+                    last_count[r] = counts[r]
+                    last_change[r] = t
+                since_open = t - open_step[r] * scene.dt
+                if counts[r] >= n:
+                    finish(r, "emptied")
+                elif t - last_change[r] >= p["clog_time"] and _outlet_at_rest(sim, r, outlet_reach, p["rest_speed"]):
+                    finish(r, "clogged")
+                elif since_open >= p["max_discharge_time"]:
+                    finish(r, "max_discharge_time")
+        states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
+        rate = sim.step_count / max(time.perf_counter() - wall0, 1e-9)
+        progress.update(f"t = {t:.3f} s | filling {states['filling']}, flowing {states['flowing']}, "
+                        f"done {states['done']}/{n_rep} | exited {int(counts.sum())} | {rate:,.0f} steps/s")
+    progress.close()
+    return results
+
+
+def _outlet_at_rest(sim, r, reach, rest_speed) -> bool:
+    on = sim.active() & (sim.scene.replica == r) & (sim.exit_steps() < 0)
+    x, v = sim.positions()[on], sim.velocities()[on]
+    near = np.linalg.norm(x, axis=1) < reach
+    if not near.any():
+        return True
+    return bool(np.max(np.linalg.norm(v[near], axis=1)) < rest_speed)
