@@ -12,7 +12,7 @@ import hashlib
 import os
 import warnings
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -80,7 +80,7 @@ def list_devices() -> list[DeviceInfo]:
     return [_info(k, d) for k, d in enumerate(_all_devices())]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _builds(index: int) -> bool:
     cl = _cl()
     dev = _all_devices()[index]

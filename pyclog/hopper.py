@@ -43,7 +43,7 @@ def fill_region(cfg: HopperConfig):
     Its height holds N grains at packing fraction protocol.fill_fraction. With hopper.height given,
     a fill that does not fit is an error naming grains.count.
     """
-    n, d = cfg["grains"]["count"], cfg.d
+    n = cfg["grains"]["count"]
     d_lo, d_hi = _diameter_range(cfg)
     mean_volume = math.pi / 6 * (d_lo**3 + d_lo**2 * d_hi + d_lo * d_hi**2 + d_hi**3) / 4  # <d^3> uniform
     radius = 0.5 * cfg["hopper"]["diameter"] - 0.5 * d_hi * 1.05

@@ -115,10 +115,10 @@ class Progress:
 class Hooks:
     """Optional observers: snapshots and pictures. Override what you need."""
 
-    def every(self, sim, step):  # called every output.snapshot_every steps (when > 0)
+    def every(self, sim, step, seeds):  # called every output.snapshot_every steps (when > 0)
         pass
 
-    def opened(self, sim, replica):
+    def opened(self, sim, replica, seed):
         pass
 
     def ended(self, sim, replica, result):
@@ -126,8 +126,11 @@ class Hooks:
 
 
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
-              hooks: Hooks | None = None) -> list[RunResult]:
-    """Run one replica per seed in one batch, to the first clog or censoring; results in seed order."""
+              hooks: Hooks | None = None, snapshot_every: int | None = None) -> list[RunResult]:
+    """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
+
+    snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
+    """
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
     progress = progress or Progress(False)
@@ -141,7 +144,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     settle_threshold = p["settle_energy"] * m_grain * G * cfg.d
     outlet_reach = cfg["hopper"]["outlet"]
     poll = cfg["numerics"]["poll_steps"]
-    snap_every = cfg["output"]["snapshot_every"]
+    snap_every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
     replica_of = scene.replica
     commit = git_commit()
 
@@ -179,7 +182,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
         t = sim.time
         if snap_every and sim.step_count - steps_done_at_last_snap >= snap_every:
             steps_done_at_last_snap = sim.step_count
-            hooks.every(sim, sim.step_count)
+            hooks.every(sim, sim.step_count, seeds)
         counts = sim.exit_counts()
         if "filling" in phase:
             ke = sim.kinetic_energy(per_replica=True) / n
@@ -195,7 +198,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                         phase[r] = "flowing"
                     else:
                         phase[r] = "closed"
-                    hooks.opened(sim, r)
+                    hooks.opened(sim, r, seeds[r])
             elif phase[r] == "closed":
                 if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
                     finish(r, "plate_closed")

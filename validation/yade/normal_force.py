@@ -102,7 +102,6 @@ def read(i, sid):
         "kso": float(ph.kso),
         "kn_tangent": float(ph.kn),
         "ks": float(ph.ks),
-        "alpha": float(getattr(ph, "alpha", float("nan"))),  # not exposed to python in 2023.02a
         "betan": float(ph.betan),
         "betas": float(ph.betas),
         "tanPhi": float(ph.tangensOfFrictionAngle),
@@ -186,7 +185,7 @@ for mode in ["en", "betan"]:
                         sum(a * b for a, b in zip(r["normalViscous"], r["normal"]))),
                     "Fn_elastic_model": Fel, "gamma_n_model": gn, "Fn_damp_model": gn * v,
                     "Fn_total_model_attractive": Fatt, "Fn_total_model_clamped": max(Fatt, 0.0),
-                    "alpha": r["alpha"], "betan": r["betan"],
+                    "betan": r["betan"], "betas": r["betas"],
                 })
         damping["%s/%s" % (mode, geom)] = rows
     # tangential viscous force on a fresh contact (shear elastic part = ks*vt*dt, tiny)
@@ -332,4 +331,4 @@ out["lever_arm"] = lever
 out["runtime_s"] = time.time() - t_start
 out["yade"] = yc.yade_info()
 yc.write_json(args.out, out)
-print("wrote", args.out, "in %.1f s" % out["runtime_s"])
+print("wrote", args.out, "in %.2f s" % out["runtime_s"])

@@ -271,4 +271,4 @@ out = {
 out["runtime_s"] = time.time() - t_start
 out["yade"] = yc.yade_info()
 yc.write_json(args.out, out, sig=8)
-print("wrote", args.out, "rows", len(rows), "in %.1f s" % out["runtime_s"])
+print("wrote", args.out, "rows", len(rows), "in %.2f s" % out["runtime_s"])

@@ -1,0 +1,59 @@
+"""`pyclog bench`: particle-steps per second of the step loop on a random packed bed.
+
+The bed: N glass grains (d = 1 mm, the paper's material) on a jittered simple-cubic lattice of
+spacing 1.0 d in a box of planes, under gravity, so every grain has about six contacts, as in a
+packing. Build and warm-up (first launches compile on PoCL) are timed apart from the steps.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .engine import Simulation
+from .materials import Material
+from .scene import Scene
+from .walls import Plane
+
+
+def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None = None,
+               dt_rayleigh: float = 0.2) -> Scene:
+    rng = np.random.default_rng(seed)
+    side = int(math.ceil(n ** (1 / 3)))
+    nx = ny = side
+    idx = np.arange(n)
+    lattice = np.column_stack([idx % nx, (idx // nx) % ny, idx // (nx * ny)]).astype(float)
+    pos = (lattice + 0.5) * d + rng.uniform(-0.01, 0.01, (n, 3)) * d
+    material = material or Material()
+    box = (
+        Plane(name="floor", point=(0, 0, 0), normal=(0, 0, 1)),
+        Plane(name="x0", point=(0, 0, 0), normal=(1, 0, 0)),
+        Plane(name="x1", point=(nx * d, 0, 0), normal=(-1, 0, 0)),
+        Plane(name="y0", point=(0, 0, 0), normal=(0, 1, 0)),
+        Plane(name="y1", point=(0, ny * d, 0), normal=(0, -1, 0)),
+    )
+    from .materials import rayleigh_time
+
+    return Scene(positions=pos, radii=0.5 * d, materials=(material,), walls=box,
+                 dt=dt_rayleigh * rayleigh_time(material, 0.5 * d))
+
+
+def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 100) -> dict:
+    scene = packed_bed(n)
+    t0 = time.perf_counter()
+    sim = Simulation(scene, device=device, precision=precision)
+    sim.step(warmup)
+    sim.finish()
+    t1 = time.perf_counter()
+    rebuilds0 = sim.rebuilds
+    sim.step(steps)
+    sim.finish()
+    t2 = time.perf_counter()
+    s_per_step = (t2 - t1) / steps
+    from .device import device_label
+
+    return {"device": device_label(sim.device), "precision": precision, "n": n, "steps": steps,
+            "particle_steps_per_s": n / s_per_step, "s_per_step": s_per_step,
+            "setup_and_warmup_s": t1 - t0, "rebuilds": sim.rebuilds - rebuilds0}

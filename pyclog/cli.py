@@ -1,0 +1,242 @@
+"""The `pyclog` command: devices, presets, run, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import tomllib
+
+from . import __version__
+from .errors import PyclogError
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _load_config(args):
+    from . import config, presets
+
+    if args.scene and args.preset:
+        raise PyclogError("give a scene file or --preset, not both")
+    if args.preset:
+        cfg = presets.get(args.preset)
+    elif args.scene:
+        cfg = config.load(args.scene)
+    else:
+        cfg = config.default_scene()
+    changes = {}
+    for item in args.set or []:
+        if "=" not in item:
+            raise PyclogError(f"--set expects section.key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        changes[k.strip()] = _parse_value(v.strip())
+    if args.precision:
+        changes["numerics.precision"] = args.precision
+    if changes:
+        cfg = cfg.with_changes(changes)
+    return cfg
+
+
+def cmd_devices(args):
+    from .device import list_devices
+
+    devs = list_devices()
+    if not devs:
+        from .device import NO_DEVICE_HELP
+
+        print(NO_DEVICE_HELP)
+        return 1
+    for d in devs:
+        print(d.describe())
+    return 0
+
+
+def cmd_presets(args):
+    from . import presets
+
+    print(f"{'name':<20} {'grains':>7} {'steps':>10} {'particle-steps':>15}  description")
+    for name in presets.names():
+        cfg = presets.get(name)
+        c = presets.cost(cfg)
+        print(f"{name:<20} {cfg['grains']['count']:>7} {c['steps']:>10.3g} {c['particle_steps']:>15.3g}  "
+              f"{presets.describe(name)}")
+    print("\nsteps and particle-steps are upper bounds (full fill + discharge time). The paper presets are "
+          "GPU-sized;\n`pyclog run --preset NAME --estimate` measures this device on the scene first.")
+    return 0
+
+
+def _estimate(cfg, device, quiet=False):
+    """Time 300 steps of the scene on the device; return the estimated seconds per run (upper bound)."""
+    from .engine import Simulation
+    from .hopper import build_scene
+    from .presets import cost
+
+    sim = Simulation(build_scene(cfg, [cfg["protocol"]["seed"]]), device=device)
+    sim.step(50)
+    sim.finish()
+    t = time.perf_counter()
+    sim.step(300)
+    sim.finish()
+    per_step = (time.perf_counter() - t) / 300
+    c = cost(cfg)
+    seconds = c["steps"] * per_step
+    return {"s_per_step": per_step, "particle_steps_per_s": cfg["grains"]["count"] / per_step,
+            "steps": c["steps"], "estimated_s_per_run": seconds}
+
+
+def cmd_run(args):
+    from .protocol import Hooks, Progress, run_batch
+    from .store import write_runs
+
+    cfg = _load_config(args)
+    if args.preset and args.preset != "default" or args.estimate:
+        est = _estimate(cfg, args.device)
+        msg = (f"estimate: {est['steps']:.3g} steps at most per run, {est['s_per_step'] * 1e3:.3g} ms/step on this "
+               f"device ({est['particle_steps_per_s']:.3g} particle-steps/s) -> up to "
+               f"{est['estimated_s_per_run'] / 3600:.3g} h per run")
+        print(msg, file=sys.stderr)
+        if args.estimate:
+            print(json.dumps(est) if args.json else msg)
+            return 0
+    seed0 = cfg["protocol"]["seed"] if args.seed is None else args.seed
+    seeds = list(range(seed0, seed0 + args.runs))
+    hooks = _hooks(cfg, args) if (args.snapshots or args.picture) else Hooks()
+    every = (cfg["output"]["snapshot_every"] or 2000) if args.snapshots else 0
+    progress = Progress(False if args.quiet else None)
+    failures = 0
+    for start in range(0, len(seeds), args.batch):
+        batch = seeds[start:start + args.batch]
+        results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every)
+        if args.out:
+            write_runs(args.out, cfg, results)
+        for r in results:
+            failures += not r.conservation_ok
+            if args.json:
+                print(json.dumps(r.summary()), flush=True)
+            else:
+                state = "clogged" if r.clogged else f"censored ({r.end_reason})"
+                ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
+                print(f"seed {r.seed}: s = {r.avalanche_size} grains, {state}{ct}; opened at "
+                      f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
+                      + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
+    if args.out and not args.quiet:
+        print(f"results: {args.out}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+def _hooks(cfg, args):
+    """Snapshot and picture writers for `pyclog run --snapshots DIR / --picture`."""
+    from pathlib import Path
+
+    from .hopper import cone_height
+    from .protocol import Hooks
+    from .snapshots import arch_picture, snapshot
+
+    out = Path(args.snapshots or ".")
+
+    class Files(Hooks):
+        def every(self, sim, step, seeds):
+            if args.snapshots:
+                for r, seed in enumerate(seeds):
+                    snapshot(sim, out / f"seed{seed}" / f"grains_{step:09d}.vtk", r)
+
+        def opened(self, sim, r, seed):
+            if args.snapshots:
+                snapshot(sim, out / f"seed{seed}" / "at_opening.vtk", r)
+
+        def ended(self, sim, r, res):
+            if args.snapshots:
+                snapshot(sim, out / f"seed{res.seed}" / f"at_end_{res.end_reason}.vtk", r)
+            arch_picture(sim, out / f"seed{res.seed}" / "outlet.png", cfg["hopper"]["outlet"],
+                         cfg["hopper"]["diameter"], cone_height(cfg), r,
+                         title=f"seed {res.seed}: s = {res.avalanche_size}, {res.end_reason}")
+
+    return Files()
+
+
+def cmd_bench(args):
+    from .bench import bench
+    from .device import default_precision, select_device
+
+    dev = select_device(args.device)
+    precisions = ["float32", "float64"] if args.precision == "both" else [args.precision]
+    if "float64" in precisions and default_precision(dev) != "float64":
+        precisions.remove("float64")
+        print("note: this device has no fp64; float64 skipped", file=sys.stderr)
+    rows = []
+    for n in args.n or [1000, 5000, 20000]:
+        for prec in precisions:
+            row = bench(n, prec, steps=args.steps, device=dev)
+            rows.append(row)
+            if args.json:
+                print(json.dumps(row), flush=True)
+            else:
+                print(f"{row['device']}  {prec:<8} N = {n:>7}  {row['particle_steps_per_s']:>12.4g} particle-steps/s  "
+                      f"{row['s_per_step'] * 1e6:>9.1f} us/step  ({row['steps']} steps, {row['rebuilds']} rebuilds; "
+                      f"build + warm-up {row['setup_and_warmup_s']:.1f} s)", flush=True)
+    return 0
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="pyclog", description="OpenCL DEM for the first clog of a 3D hopper")
+    p.add_argument("--version", action="version", version=f"pyclog {__version__}")
+    sub = p.add_subparsers(dest="command")
+
+    d = sub.add_parser("devices", help="list OpenCL platforms and devices (fp64 support shown)")
+    d.set_defaults(func=cmd_devices)
+
+    pr = sub.add_parser("presets", help="list the named scenes and their cost")
+    pr.set_defaults(func=cmd_presets)
+
+    r = sub.add_parser("run", help="run the hopper experiment (default: the embedded default scene)")
+    r.add_argument("scene", nargs="?", help="scene file (TOML); default: the embedded default scene")
+    r.add_argument("--preset", help="a named scene (see `pyclog presets`)")
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="change a scene value")
+    r.add_argument("--seed", type=int, help="seed of the first run (default: protocol.seed)")
+    r.add_argument("--runs", type=int, default=1, help="number of runs (seeds seed, seed+1, ...)")
+    r.add_argument("--batch", type=int, default=1, help="runs per device batch (replicas in one set of buffers)")
+    r.add_argument("--out", default="pyclog-runs.h5", help="HDF5 results file (runs are added; '' for none)")
+    r.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--snapshots", metavar="DIR", help="VTK snapshots (every output.snapshot_every steps, "
+                   "default 2000, at opening and at the end) and a PNG of the outlet region")
+    r.add_argument("--picture", action="store_true", help="a PNG of the outlet region at the end of each run")
+    r.add_argument("--estimate", action="store_true", help="only measure the speed and estimate the cost")
+    r.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
+    r.add_argument("--precision", choices=["float32", "float64"])
+    r.set_defaults(func=cmd_run)
+
+    b = sub.add_parser("bench", help="particle-steps per second on a random packed bed")
+    b.add_argument("--n", type=int, action="append", help="grains (repeatable; default 1000, 5000, 20000)")
+    b.add_argument("--precision", choices=["float32", "float64", "both"], default="both")
+    b.add_argument("--steps", type=int, default=2000)
+    b.add_argument("--device")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return args.func(args)
+    except PyclogError as exc:
+        print(f"pyclog: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\npyclog: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
