@@ -10,7 +10,10 @@ The host checks the protocol every numerics.poll_steps steps (the device runs fr
 - first clog: no grain has exited for clog_time and every grain within one outlet diameter of the
   outlet centre is slower than rest_speed. The avalanche size s is the number of grains that exited.
   s = 0 happens when an arch formed during filling holds as soon as the plate goes.
-- censored: still flowing after max_discharge_time, or the hopper emptied; s is then a lower bound.
+  A clog also needs a grain over the hole (its centre more than a grain radius inside the rim, at
+  any height: an arch or dome may stand well above the outlet): a hopper whose flow stopped with the outlet open has *drained* (what remains rests on
+  the bottom beside the outlet, as in any flat hopper), which is censored, not a clog.
+- censored: still flowing after max_discharge_time, drained, or emptied; s is then a lower bound.
 - with open_plate = false the plate stays, and the run ends censored after max_discharge_time.
 
 A replica that has ended stops costing work: its grains are removed from the simulation.
@@ -44,7 +47,7 @@ class RunResult:
     avalanche_size: int
     clogged: bool
     censored: bool
-    end_reason: str  # "clogged", "max_discharge_time", "emptied", "plate_closed"
+    end_reason: str  # "clogged", "max_discharge_time", "drained", "emptied", "plate_closed"
     clog_time_s: float | None  # time of the last exit before the clog (0 when s = 0); None if censored
     open_time_s: float  # simulated time at which the plate was removed (the filling time)
     settled: bool  # False when the fill hit max_fill_time before settling
@@ -210,7 +213,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                 if counts[r] >= n:
                     finish(r, "emptied")
                 elif t - last_change[r] >= p["clog_time"] and _outlet_at_rest(sim, r, outlet_reach, p["rest_speed"]):
-                    finish(r, "clogged")
+                    finish(r, "clogged" if _outlet_covered(sim, r, 0.5 * outlet_reach) else "drained")
                 elif since_open >= p["max_discharge_time"]:
                     finish(r, "max_discharge_time")
         states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
@@ -228,3 +231,12 @@ def _outlet_at_rest(sim, r, reach, rest_speed) -> bool:
     if not near.any():
         return True
     return bool(np.max(np.linalg.norm(v[near], axis=1)) < rest_speed)
+
+
+def _outlet_covered(sim, r, outlet_radius) -> bool:
+    """Whether some grain of replica r is over the hole: centre more than its radius inside the rim,
+    at any height. Grains resting on the bottom beside the hole are not."""
+    on = sim.active() & (sim.scene.replica == r) & (sim.exit_steps() < 0)
+    x, radius = sim.positions()[on], sim.scene.radii[on]
+    over = np.hypot(x[:, 0], x[:, 1]) < outlet_radius - radius
+    return bool(over.any())

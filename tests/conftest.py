@@ -1,0 +1,156 @@
+"""Shared fixtures of the engine tests.
+
+Fixtures
+--------
+device        the OpenCL device of the session (pyclog.device.select_device(); PYCLOG_DEVICE narrows it)
+precision     "float64" and "float32"; float64 is skipped on a device without fp64
+dense_cluster a generator of dense, polydisperse, overlapping grain clusters (many contacts)
+state_errors  the relative differences between a Simulation and a ReferenceSimulation
+measurements  a list of lines printed in the terminal summary (the numbers worth quoting)
+
+Tolerance conventions used throughout the tests: float64 rounding is ~1e-16 per operation, so results
+that go through a few hundred operations agree to ~1e-13; float32 rounding is ~6e-8 per operation, but
+the overlap delta = R_i + R_j - |r_ij| is a difference of two numbers of size |x| and loses the
+digits of |x| / delta (cancellation): its relative error is ~ eps32 |x| / delta. Each test states
+where its tolerance comes from.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pyclog import device as devmod
+from pyclog.reference import wall_contact
+from pyclog.walls import Plane, pack_walls
+
+MEASUREMENTS: list[str] = []
+
+
+@pytest.fixture(scope="session")
+def device():
+    """The session's OpenCL device; a missing device is an error, not a skip (the suite needs one)."""
+    return devmod.select_device()
+
+
+@pytest.fixture(params=["float64", "float32"])
+def precision(request, device):
+    if request.param == "float64" and not device.double_fp_config:
+        pytest.skip(f"{devmod.device_label(device)} has no fp64")
+    return request.param
+
+
+@pytest.fixture(scope="session")
+def measurements():
+    """Append lines here; they are printed at the end of the run (pytest's terminal summary)."""
+    return MEASUREMENTS
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if MEASUREMENTS:
+        terminalreporter.section("pyclog engine measurements")
+        for line in MEASUREMENTS:
+            terminalreporter.write_line(line)
+
+
+# ---- dense clusters -------------------------------------------------------------------------------
+def _dense_cluster(rng, n, radius=0.5e-3, spread=0.2, phi=0.64, max_overlap=0.1, walls=(), n_materials=1,
+                   wall_overlap=0.08):
+    """A dense polydisperse cluster about the origin: radii uniform in radius*(1 +- spread).
+
+    Grains start at random in a ball filled to packing fraction phi (heavily overlapping) and are
+    pushed apart until no overlap exceeds max_overlap x the smaller radius (so most neighbours stay
+    in contact, at overlaps of up to ~0.1 R, well below the engine's 0.25 R instability limit).
+    Grains that would overlap a wall by more than wall_overlap x their radius, or lie behind a plane,
+    are then dropped. Returns (positions (N, 3), radii (N,)).
+    """
+    r = radius * rng.uniform(1.0 - spread, 1.0 + spread, n)
+    ball = (3.0 * (4.0 / 3.0 * np.pi * r**3).sum() / phi / (4.0 * np.pi)) ** (1.0 / 3.0)
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    x = u * ball * rng.uniform(0.0, 1.0, n)[:, None] ** (1.0 / 3.0)
+    limit = max_overlap * np.minimum(r[:, None], r[None, :])
+    for _ in range(10_000):
+        dv = x[:, None, :] - x[None, :, :]
+        d = np.linalg.norm(dv, axis=2)
+        np.fill_diagonal(d, np.inf)
+        overlap = r[:, None] + r[None, :] - d
+        if not (overlap > limit).any():
+            break
+        excess = np.clip(overlap - 0.8 * limit, 0.0, None)
+        x += 0.5 * (excess[:, :, None] * dv / d[:, :, None]).sum(axis=1)
+    else:  # pragma: no cover - the relaxation converges in tens of iterations
+        raise RuntimeError("dense_cluster did not converge")
+    x -= x.mean(axis=0)
+    if walls:
+        reals, ints = pack_walls(list(walls), n_materials)
+        on = np.ones(len(walls), bool)
+        keep = np.ones(len(r), bool)
+        for i in range(len(r)):
+            for k, w in enumerate(walls):
+                if isinstance(w, Plane):
+                    d = float((x[i] - np.asarray(w.point)) @ (np.asarray(w.normal) / np.linalg.norm(w.normal)))
+                    bad = r[i] - d > wall_overlap * r[i]
+                else:
+                    hit = wall_contact(reals[k], ints[k], on, x[i], r[i])
+                    bad = hit is not None and hit[1] > wall_overlap * r[i]
+                if bad:
+                    keep[i] = False
+                    break
+        x, r = x[keep], r[keep]
+    return x, r
+
+
+@pytest.fixture(scope="session")
+def dense_cluster():
+    return _dense_cluster
+
+
+# ---- comparing with the reference -----------------------------------------------------------------
+def _rel(a, b, scale):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.size == 0:
+        return 0.0
+    return float(np.abs(a - b).max() / scale) if scale > 0 else float(np.abs(a - b).max())
+
+
+def _state_errors(sim, ref, length_scale):
+    """Relative differences kernel vs reference.
+
+    F, T, V, W, U, UW: max |kernel - reference| / max |reference| over all grains (or contacts) and
+    components, for forces, torques, velocities, spins, pair and wall tangential histories.
+    X: max |position difference| / length_scale (the grain radius). K: number of contacts on which
+    the two disagree about whether a tangential history exists (should be 0).
+    """
+    hk, hr = sim.contact_history(), {k: v for k, v in ref.history.items() if np.any(v)}
+    keys = sorted(set(hk) | set(hr))
+    uk = np.array([hk.get(k, np.zeros(3)) for k in keys]).reshape(-1, 3)
+    ur = np.array([hr.get(k, np.zeros(3)) for k in keys]).reshape(-1, 3)
+    wk, wr = sim.wall_history(), ref.wall_history[:, : ref.n_walls]
+    return {
+        "F": _rel(sim.forces(), ref.f, np.abs(ref.f).max()),
+        "T": _rel(sim.torques(), ref.t, np.abs(ref.t).max()),
+        "X": _rel(sim.positions(), ref.x, length_scale),
+        "V": _rel(sim.velocities(), ref.v, np.abs(ref.v).max()),
+        "W": _rel(sim.angular_velocities(), ref.w, np.abs(ref.w).max()),
+        "U": _rel(uk, ur, np.abs(ur).max() if ur.size else 0.0),
+        "UW": _rel(wk, wr, np.abs(wr).max() if wr.size else 0.0),
+        "K": len(set(hk) ^ set(hr)),
+    }
+
+
+@pytest.fixture(scope="session")
+def state_errors():
+    return _state_errors
+
+
+def hertz(young_eff, radius_eff, delta):
+    """Hertz normal force 4/3 Y* sqrt(R*) delta^(3/2), N."""
+    return 4.0 / 3.0 * young_eff * math.sqrt(radius_eff) * delta**1.5
+
+
+@pytest.fixture(scope="session")
+def hertz_force():
+    return hertz

@@ -1,0 +1,230 @@
+"""The Hertz-Mindlin contact law of the kernels: static Hertz forces, exact antisymmetry, and agreement
+with the float64 NumPy reference (pyclog.reference) on dense random configurations with every wall kind.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
+from pyclog.materials import effective_young
+from pyclog.reference import ReferenceSimulation, wall_contact
+from pyclog.walls import pack_walls
+
+R = 0.5e-3
+GLASS = Material()
+EPS = {"float64": float(np.finfo(np.float64).eps), "float32": float(np.finfo(np.float32).eps)}
+
+# Overlaps of the static tests, as fractions of R. float32 stops at 1e-6: below ~2e-7 R the overlap is
+# below one float32 ulp of the centre distance 2R and cannot be represented at all.
+OVERLAPS = {"float64": [1e-9, 1e-7, 1e-5, 1e-3, 1e-1], "float32": [1e-6, 1e-5, 1e-4, 1e-3, 1e-1]}
+
+# In the static tests the overlap the kernel sees is exact: the centres lie on a coordinate axis, so
+# |r_ij| = sqrt(d^2) = d exactly, and R_i + R_j - d (or R - z for a plane) is exact by Sterbenz's lemma.
+# The expected force is computed from the same device-precision inputs, so the only error is the
+# rounding of the ~10 operations of the force (and of Y*, R* in the pair table): 40 ulps is ample.
+STATIC_RTOL = {p: 40 * e for p, e in EPS.items()}
+
+
+def as_device(precision, value):
+    """value rounded to the device's precision, back in float64 (exactly)."""
+    return float(np.float32(value)) if precision == "float32" else float(value)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_static_hertz_sphere_sphere(device, precision, hertz_force, axis):
+    young_eff = effective_young(GLASS, GLASS)
+    for frac in OVERLAPS[precision]:
+        d = as_device(precision, 2 * R - frac * R)
+        pos = np.zeros((2, 3))
+        pos[1, axis] = d
+        sim = Simulation(Scene(positions=pos, radii=R, gravity=(0, 0, 0), dt=1e-8), device=device,
+                         precision=precision)
+        r = as_device(precision, R)
+        delta = 2 * r - d  # exact: both are device-precision numbers within a factor 2
+        expected = hertz_force(young_eff, r / 2, delta)
+        f = sim.forces()
+        assert f[0, axis] == pytest.approx(-expected, rel=STATIC_RTOL[precision]), frac
+        assert f[1, axis] == pytest.approx(expected, rel=STATIC_RTOL[precision]), frac
+        others = [k for k in range(3) if k != axis]
+        assert np.all(f[:, others] == 0.0)  # n is exactly along the axis: no other component
+        assert np.all(sim.torques() == 0.0)  # no tangential motion: no torque
+
+
+@pytest.mark.parametrize("normal", [(0, 0, 1), (0, 0, -1), (1, 0, 0), (0, -1, 0)])
+def test_static_hertz_sphere_plane(device, precision, hertz_force, normal):
+    """A wall is a sphere of infinite radius and mass: R* = R, Y* of grain and wall material."""
+    young_eff = effective_young(GLASS, GLASS)
+    nvec = np.array(normal, float)
+    for frac in OVERLAPS[precision]:
+        h = as_device(precision, R - frac * R)
+        sim = Simulation(Scene(positions=[nvec * h], radii=R, walls=(Plane(normal=normal),),
+                               gravity=(0, 0, 0), dt=1e-8), device=device, precision=precision)
+        delta = as_device(precision, R) - h  # exact (Sterbenz)
+        expected = hertz_force(young_eff, as_device(precision, R), delta) * nvec
+        f = sim.forces()[0]
+        np.testing.assert_allclose(f, expected, rtol=STATIC_RTOL[precision], atol=0)
+
+
+def test_exact_antisymmetry(device, precision):
+    """hertz_mindlin.h promises that swapping i and j gives exactly the opposite force and u_t.
+
+    Two grains of different sizes and materials, with random velocities and spins, stay in contact for
+    a few steps; at every step F_0 == -F_1 and u_01 == -u_10 bit for bit.
+    """
+    ma = Material("a", young=7e7, restitution=0.5, friction=0.3)
+    mb = Material("b", density=2000.0, young=1.2e8, poisson=0.3, restitution=0.8, friction=0.5)
+    rng = np.random.default_rng(5)
+    failures = []
+    for trial in range(10):
+        r = R * rng.uniform(0.8, 1.2, 2)
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        x = np.repeat(rng.normal(0.0, R, (1, 3)), 2, axis=0)
+        x[1] += n * (r.sum() * 0.97)
+        scene = Scene(positions=x, radii=r, materials=(ma, mb), material=[0, 1],
+                      velocities=rng.normal(0, 0.05, (2, 3)), angular_velocities=rng.normal(0, 100, (2, 3)),
+                      gravity=(0, 0, 0), dt=2e-6)
+        sim = Simulation(scene, device=device, precision=precision)
+        for _ in range(6):
+            f = sim.forces()
+            count, _, shear = sim.neighbour_lists()
+            assert count.tolist() == [1, 1]
+            assert np.any(f[0] != 0)
+            if not (np.array_equal(f[0], -f[1]) and np.array_equal(shear[0, 0], -shear[1, 0])):
+                failures.append((trial, sim.step_count, (f[0] + f[1]).tolist(), (shear[0, 0] + shear[1, 0]).tolist()))
+            sim.step(1)
+    assert not failures, f"F_0 + F_1 or u_01 + u_10 not exactly 0 (trial, step, F sum, u sum): {failures[:4]}"
+
+
+# ---- kernels vs reference on dense random configurations -----------------------------------------
+MAT_A = Material("soft_a", density=2500.0, young=7e7, poisson=0.25, restitution=0.5, friction=0.3)
+MAT_B = Material("soft_b", density=2000.0, young=1.2e8, poisson=0.3, restitution=0.8, friction=0.5)
+
+WALL_SETS = {
+    "none": (),
+    "plane": (Plane(point=(0, 0, -2 * R), normal=(0.2, 0.1, 1.0), material=1),),
+    # an outlet hole of radius 1.5 R (inner edge on) and an outer edge, so both rims make edge contacts
+    "annulus": (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),),
+    "cylinder": (Cylinder(radius=4 * R, z_low=-3 * R, z_high=2 * R, lower_edge=True, upper_edge=True),),
+    "cone": (Cone(r_low=1.5 * R, z_low=-4 * R, r_high=5 * R, z_high=2 * R, material=1),),
+}
+WALL_SETS["all"] = sum(WALL_SETS.values(), ())
+
+# float64: kernels and reference do the same operations in the same order, up to the compiler's
+# freedom (fused multiply-adds, sqrt); over 10 steps of a dense, expanding cluster the differences
+# stay at ~1e-13 of the largest value (measured <= 2e-13), so 1e-12 relative.
+# float32: the positions are rounded to eps32 |x| at every step, with |x| <= ~6 R here, so the overlaps
+# (<= 0.1 R) carry a relative error ~ eps32 |x| / delta_max = 6e-8 x 60 = 4e-6 per step, which the
+# forces, and from them velocities, spins and histories, inherit and accumulate over the 10 steps,
+# to ~4e-5 (measured: <= 3e-5 over the wall sets below); tolerance 1e-4.
+# Positions are compared in units of R: float64 1e-12 R; float32 gains ~eps32 |x| ~ 4e-7 R per step
+# (and the initial rounding), ~4e-6 R after 10 steps: tolerance 1e-5 R.
+REF_TOL = {"float64": 1e-12, "float32": 1e-4}
+REF_TOL_X = {"float64": 1e-12, "float32": 1e-5}
+
+
+def edge_contacts(scene):
+    """Number of grain-wall contacts that touch an edge (closest point clamped to a rim)."""
+    reals, ints = pack_walls(list(scene.walls), len(scene.materials))
+    on = np.ones(len(scene.walls), bool)
+    count = 0
+    for x, r in zip(scene.positions, scene.radii, strict=True):
+        for k, w in enumerate(scene.walls):
+            if isinstance(w, Plane) or wall_contact(reals[k], ints[k], on, x, r) is None:
+                continue
+            rho = math.hypot(x[0], x[1])
+            if isinstance(w, Annulus):
+                count += rho < w.r_inner or rho > w.r_outer
+            elif isinstance(w, Cylinder):
+                count += x[2] < w.z_low or x[2] > w.z_high
+            else:
+                ar, az = w.r_high - w.r_low, w.z_high - w.z_low
+                t = ((rho - w.r_low) * ar + (x[2] - w.z_low) * az) / (ar * ar + az * az)
+                count += t < 0 or t > 1
+    return count
+
+
+def dense_scene(dense_cluster, walls, seed=7, n=100):
+    rng = np.random.default_rng(seed)
+    x, r = dense_cluster(rng, n, radius=R, walls=walls, n_materials=2)
+    n = len(r)
+    scene = Scene(positions=x, radii=r, materials=(MAT_A, MAT_B), material=rng.integers(0, 2, n),
+                  velocities=rng.normal(0, 0.05, (n, 3)), angular_velocities=rng.normal(0, 100, (n, 3)),
+                  walls=walls, dt=1e-6)
+    return scene.replace(dt=0.1 * scene.rayleigh_time)
+
+
+@pytest.mark.parametrize("walls", list(WALL_SETS))
+def test_dense_cluster_matches_reference(device, precision, dense_cluster, state_errors, measurements, walls):
+    scene = dense_scene(dense_cluster, WALL_SETS[walls])
+    sim = Simulation(scene, device=device, precision=precision)
+    ref = ReferenceSimulation(scene)
+    n_contacts = sum(1 for i, j in ref.history if i < j)
+    assert n_contacts >= 0.25 * scene.n_grains  # dense: many grain-grain contacts
+    if walls != "none":
+        assert ref.wall_history.shape[1] == len(scene.walls)
+        touching = [wall_contact(*pack_walls(list(scene.walls), 2)[0][k:k + 1], *pack_walls(list(scene.walls), 2)[1][k:k + 1],
+                                 np.ones(len(scene.walls), bool), x, r)
+                    for x, r in zip(scene.positions, scene.radii, strict=True) for k in range(len(scene.walls))
+                    ] if False else None  # noqa: F841 (kept simple below)
+        assert np.count_nonzero(np.abs(ref.f).sum(1)) > 0
+    if walls in ("annulus", "cylinder", "cone", "all"):
+        assert edge_contacts(scene) >= 1, "the scene must exercise edge contacts"
+    tol, tol_x = REF_TOL[precision], REF_TOL_X[precision]
+    # at start-up (dt_shear = 0) only forces and torques are meaningful to compare
+    err0 = state_errors(sim, ref, R)
+    assert err0["F"] < tol and err0["T"] < tol, err0
+    worst = {}
+    for _ in range(2):
+        sim.step(5)
+        ref.step(5)
+        err = state_errors(sim, ref, R)
+        for k, v in err.items():
+            worst[k] = max(worst.get(k, 0), v)
+        assert err["K"] == 0, "kernel and reference disagree on which contacts carry a history"
+        assert err["X"] < tol_x, err
+        for key in ("F", "T", "V", "W", "U", "UW"):
+            assert err[key] < tol, (key, err)
+    measurements.append(f"reference vs kernel, dense cluster, walls={walls:8s} {precision}: "
+                        f"{scene.n_grains} grains, {n_contacts} contacts; worst after 10 steps: "
+                        + " ".join(f"{k}={v:.1e}" for k, v in worst.items() if k != "K"))
+
+
+def test_glass_cluster_matches_reference_float64(device, dense_cluster, state_errors):
+    """The paper's glass (70 GPa) at a tenth of its Rayleigh time, float64 only: with 1000 x stiffer
+    contacts the forces are 1000 x larger, but relative agreement must stay at rounding (1e-12)."""
+    if not device.double_fp_config:
+        pytest.skip("no fp64")
+    rng = np.random.default_rng(11)
+    x, r = dense_cluster(rng, 60, radius=R, max_overlap=0.01)
+    n = len(r)
+    scene = Scene(positions=x, radii=r, velocities=rng.normal(0, 0.05, (n, 3)),
+                  angular_velocities=rng.normal(0, 100, (n, 3)), dt=5e-8)
+    sim, ref = Simulation(scene, device=device, precision="float64"), ReferenceSimulation(scene)
+    sim.step(10)
+    ref.step(10)
+    err = state_errors(sim, ref, R)
+    assert err["K"] == 0
+    for key in ("F", "T", "V", "W", "U", "X"):
+        assert err[key] < 1e-12, (key, err)
+
+
+def test_wall_switched_off_matches_reference(device, precision, dense_cluster, state_errors):
+    """Switching a wall off mid-run (set_wall) acts like the reference with that wall off."""
+    scene = dense_scene(dense_cluster, WALL_SETS["all"], seed=3)
+    sim, ref = Simulation(scene, device=device, precision=precision), ReferenceSimulation(scene)
+    sim.step(4)
+    ref.step(4)
+    sim.set_wall(2, False)  # the cylinder
+    ref.wall_on[:, 2] = False
+    sim.step(6)
+    ref.step(6)
+    err = state_errors(sim, ref, R)
+    assert not np.any(sim.wall_history()[:, 2])  # no history on a switched-off wall
+    for key in ("F", "T", "V", "W", "U", "UW"):
+        assert err[key] < REF_TOL[precision], (key, err)
+    assert err["X"] < REF_TOL_X[precision]
