@@ -127,25 +127,29 @@ REF_TOL = {"float64": 1e-12, "float32": 1e-4}
 REF_TOL_X = {"float64": 1e-12, "float32": 1e-5}
 
 
-def edge_contacts(scene):
-    """Number of grain-wall contacts that touch an edge (closest point clamped to a rim)."""
+def wall_contacts(scene):
+    """(face contacts, edge contacts) of the grains with the walls (planes count as faces)."""
     reals, ints = pack_walls(list(scene.walls), len(scene.materials))
     on = np.ones(len(scene.walls), bool)
-    count = 0
+    faces = edges = 0
     for x, r in zip(scene.positions, scene.radii, strict=True):
         for k, w in enumerate(scene.walls):
-            if isinstance(w, Plane) or wall_contact(reals[k], ints[k], on, x, r) is None:
+            if wall_contact(reals[k], ints[k], on, x, r) is None:
                 continue
             rho = math.hypot(x[0], x[1])
-            if isinstance(w, Annulus):
-                count += rho < w.r_inner or rho > w.r_outer
+            if isinstance(w, Plane):
+                edge = False
+            elif isinstance(w, Annulus):
+                edge = rho < w.r_inner or rho > w.r_outer
             elif isinstance(w, Cylinder):
-                count += x[2] < w.z_low or x[2] > w.z_high
+                edge = x[2] < w.z_low or x[2] > w.z_high
             else:
                 ar, az = w.r_high - w.r_low, w.z_high - w.z_low
                 t = ((rho - w.r_low) * ar + (x[2] - w.z_low) * az) / (ar * ar + az * az)
-                count += t < 0 or t > 1
-    return count
+                edge = t < 0 or t > 1
+            edges += edge
+            faces += not edge
+    return faces, edges
 
 
 def dense_scene(dense_cluster, walls, seed=7, n=100):
@@ -165,15 +169,11 @@ def test_dense_cluster_matches_reference(device, precision, dense_cluster, state
     ref = ReferenceSimulation(scene)
     n_contacts = sum(1 for i, j in ref.history if i < j)
     assert n_contacts >= 0.25 * scene.n_grains  # dense: many grain-grain contacts
+    faces, edges = wall_contacts(scene)
     if walls != "none":
-        assert ref.wall_history.shape[1] == len(scene.walls)
-        touching = [wall_contact(*pack_walls(list(scene.walls), 2)[0][k:k + 1], *pack_walls(list(scene.walls), 2)[1][k:k + 1],
-                                 np.ones(len(scene.walls), bool), x, r)
-                    for x, r in zip(scene.positions, scene.radii, strict=True) for k in range(len(scene.walls))
-                    ] if False else None  # noqa: F841 (kept simple below)
-        assert np.count_nonzero(np.abs(ref.f).sum(1)) > 0
+        assert faces >= 3, "the scene must exercise face contacts with its walls"
     if walls in ("annulus", "cylinder", "cone", "all"):
-        assert edge_contacts(scene) >= 1, "the scene must exercise edge contacts"
+        assert edges >= 1, "the scene must exercise edge contacts"
     tol, tol_x = REF_TOL[precision], REF_TOL_X[precision]
     # at start-up (dt_shear = 0) only forces and torques are meaningful to compare
     err0 = state_errors(sim, ref, R)

@@ -66,7 +66,7 @@ def test_large_outlet_never_clogs(device):
     r = run_batch(cfg, [4], device=device)[0]
     assert not r.clogged and r.censored
     assert r.end_reason in ("emptied", "drained", "max_discharge_time")
-    assert r.avalanche_size > 120
+    assert r.avalanche_size > 100  # one ring of grains (~35) may stay on the 1 d ledge
     assert r.exited + r.remaining == 150
 
 
