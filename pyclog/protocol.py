@@ -11,7 +11,8 @@ The host checks the protocol every numerics.poll_steps steps (the device runs fr
   outlet centre is slower than rest_speed. The avalanche size s is the number of grains that exited.
   s = 0 happens when an arch formed during filling holds as soon as the plate goes.
   A clog also needs a grain over the hole (its centre more than a grain radius inside the rim, at
-  any height: an arch or dome may stand well above the outlet): a hopper whose flow stopped with the outlet open has *drained* (what remains rests on
+  any height: an arch or dome may stand well above the outlet): a hopper whose flow stopped with
+  the outlet open has *drained* (what remains rests on
   the bottom beside the outlet, as in any flat hopper), which is censored, not a clog.
 - censored: still flowing after max_discharge_time, drained, or emptied; s is then a lower bound.
 - with open_plate = false the plate stays, and the run ends censored after max_discharge_time.

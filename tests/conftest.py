@@ -56,15 +56,15 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
 
 
 # ---- dense clusters -------------------------------------------------------------------------------
-def _dense_cluster(rng, n, radius=0.5e-3, spread=0.2, phi=0.64, max_overlap=0.1, walls=(), n_materials=1,
-                   wall_overlap=0.08):
+def _dense_cluster(rng, n, radius=0.5e-3, spread=0.2, phi=0.64, max_overlap=0.1, walls=(), n_materials=1):
     """A dense polydisperse cluster about the origin: radii uniform in radius*(1 +- spread).
 
     Grains start at random in a ball filled to packing fraction phi (heavily overlapping) and are
-    pushed apart until no overlap exceeds max_overlap x the smaller radius (so most neighbours stay
-    in contact, at overlaps of up to ~0.1 R, well below the engine's 0.25 R instability limit).
-    Grains that would overlap a wall by more than wall_overlap x their radius, or lie behind a plane,
-    are then dropped. Returns (positions (N, 3), radii (N,)).
+    pushed apart, and off the walls, until no overlap exceeds max_overlap x the smaller radius (so
+    most neighbours, and the grains next to a wall, stay in contact at overlaps of up to ~0.1 R, well
+    below the engine's 0.25 R instability limit). A plane pushes grains to its front side; the other
+    walls are thin sheets and push a grain to whichever side its centre is on.
+    Returns (positions (N, 3), radii (N,)).
     """
     r = radius * rng.uniform(1.0 - spread, 1.0 + spread, n)
     ball = (3.0 * (4.0 / 3.0 * np.pi * r**3).sum() / phi / (4.0 * np.pi)) ** (1.0 / 3.0)
@@ -72,34 +72,30 @@ def _dense_cluster(rng, n, radius=0.5e-3, spread=0.2, phi=0.64, max_overlap=0.1,
     u /= np.linalg.norm(u, axis=1)[:, None]
     x = u * ball * rng.uniform(0.0, 1.0, n)[:, None] ** (1.0 / 3.0)
     limit = max_overlap * np.minimum(r[:, None], r[None, :])
+    reals, ints = pack_walls(list(walls), n_materials)
+    on = np.ones(max(len(walls), 1), bool)
     for _ in range(10_000):
         dv = x[:, None, :] - x[None, :, :]
         d = np.linalg.norm(dv, axis=2)
         np.fill_diagonal(d, np.inf)
         overlap = r[:, None] + r[None, :] - d
-        if not (overlap > limit).any():
-            break
         excess = np.clip(overlap - 0.8 * limit, 0.0, None)
+        done = not (overlap > limit).any()
         x += 0.5 * (excess[:, :, None] * dv / d[:, :, None]).sum(axis=1)
-    else:  # pragma: no cover - the relaxation converges in tens of iterations
-        raise RuntimeError("dense_cluster did not converge")
-    x -= x.mean(axis=0)
-    if walls:
-        reals, ints = pack_walls(list(walls), n_materials)
-        on = np.ones(len(walls), bool)
-        keep = np.ones(len(r), bool)
-        for i in range(len(r)):
+        for i in range(n):
             for k, w in enumerate(walls):
                 if isinstance(w, Plane):
-                    d = float((x[i] - np.asarray(w.point)) @ (np.asarray(w.normal) / np.linalg.norm(w.normal)))
-                    bad = r[i] - d > wall_overlap * r[i]
+                    normal = np.asarray(w.normal, float) / np.linalg.norm(w.normal)
+                    hit = (normal, r[i] - float((x[i] - np.asarray(w.point)) @ normal))
                 else:
                     hit = wall_contact(reals[k], ints[k], on, x[i], r[i])
-                    bad = hit is not None and hit[1] > wall_overlap * r[i]
-                if bad:
-                    keep[i] = False
-                    break
-        x, r = x[keep], r[keep]
+                if hit is not None and hit[1] > max_overlap * r[i]:
+                    done = False
+                    x[i] += (hit[1] - 0.8 * max_overlap * r[i]) * hit[0]
+        if done:
+            break
+    else:  # pragma: no cover - the relaxation converges in tens of iterations
+        raise RuntimeError("dense_cluster did not converge")
     return x, r
 
 
