@@ -19,13 +19,14 @@ inline int cell_key(int rep, int cx, int cy, int cz, int nx, int ny, int nz) {
     return ((rep * nz + cz) * ny + cy) * nx + cx;
 }
 
-__kernel void bin_grains(const int n, __global const real4 *pos, __global const int *replica,
+__kernel void bin_grains(const int n_work, __global const int *work, __global const real4 *pos, __global const int *replica,
                          __global const int *state, const real lo_x, const real lo_y, const real lo_z,
                          const real inv_cell, const int nx, const int ny, const int nz,
                          __global int *cell_count, __global int *cell_grains, const int cell_cap,
                          __global int *flags) {
-    const int i = get_global_id(0);
-    if (i >= n || state[i] != GRAIN_ACTIVE) return;
+    if ((int)get_global_id(0) >= n_work) return;
+    const int i = work[get_global_id(0)];
+    if (state[i] != GRAIN_ACTIVE) return;
     const real4 x = pos[i];
     const int c = cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx),
                            cell_coord(x.y, lo_y, inv_cell, ny), cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz);
@@ -35,7 +36,7 @@ __kernel void bin_grains(const int n, __global const real4 *pos, __global const 
     atomic_max(&flags[FLAG_CELL_NEEDED], slot + 1);
 }
 
-__kernel void build_neighbours(const int n, __global const real4 *pos, __global const int *replica,
+__kernel void build_neighbours(const int n_work, __global const int *work, __global const real4 *pos, __global const int *replica,
                                __global const int *state, const real lo_x, const real lo_y,
                                const real lo_z, const real inv_cell, const int nx, const int ny,
                                const int nz, __global const int *cell_count,
@@ -45,8 +46,8 @@ __kernel void build_neighbours(const int n, __global const real4 *pos, __global 
                                __global int *new_count, __global int *new_index,
                                __global real4 *new_shear, const int nb_cap,
                                __global real4 *pos_at_build, __global int *flags) {
-    const int i = get_global_id(0);
-    if (i >= n) return;
+    if ((int)get_global_id(0) >= n_work) return;
+    const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) { new_count[i] = 0; return; }
     const real4 xi = pos[i];
     const int rep = replica[i];

@@ -6,7 +6,7 @@
  * dt_shear advances u_t (0 when forces are only evaluated, e.g. at start-up).
  */
 
-__kernel void contact_forces(const int n, const real dt_shear, __global const real4 *pos,
+__kernel void contact_forces(const int n_work, __global const int *work, const real dt_shear, __global const real4 *pos,
                              __global const real4 *vel, __global const real4 *omega,
                              __global const real *mass, __global const int *material,
                              __global const int *replica, __global const int *state,
@@ -17,8 +17,8 @@ __kernel void contact_forces(const int n, const real dt_shear, __global const re
                              __global const int *wall_int, __global const int *wall_enabled,
                              __global real4 *wall_shear, const real max_overlap_fraction,
                              __global real4 *force, __global real4 *torque, __global int *flags) {
-    const int i = get_global_id(0);
-    if (i >= n) return;
+    if ((int)get_global_id(0) >= n_work) return;
+    const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
     const real4 xi = pos[i], vi = vel[i];
     const real Ri = xi.w, mi = mass[i];

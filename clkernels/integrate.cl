@@ -12,15 +12,16 @@
  * NaN/Inf and runaway speeds.
  */
 
-__kernel void kick_drift(const int n, const real dt, const real gx, const real gy, const real gz,
+__kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real gx, const real gy, const real gz,
                          __global real4 *pos, __global real4 *vel, __global real4 *omega,
                          __global real4 *vel_pred, __global real4 *omega_pred,
                          __global const real4 *force, __global const real4 *torque,
                          __global const real *mass, __global const int *state,
                          __global const real4 *pos_at_build, const real half_skin,
                          __global int *flags) {
-    const int i = get_global_id(0);
-    if (i >= n || state[i] != GRAIN_ACTIVE) return;
+    if ((int)get_global_id(0) >= n_work) return;
+    const int i = work[get_global_id(0)];
+    if (state[i] != GRAIN_ACTIVE) return;
     const real half_dt = (real)0.5 * dt;
     const real4 x = pos[i];
     const real m = mass[i];
@@ -41,15 +42,16 @@ __kernel void kick_drift(const int n, const real dt, const real gx, const real g
     if (dot3(moved, moved) > half_skin * half_skin) flags[FLAG_REBUILD] = 1;
 }
 
-__kernel void kick(const int n, const int step, const real dt, const real gx, const real gy,
+__kernel void kick(const int n_work, __global const int *work, const int step, const real dt, const real gx, const real gy,
                    const real gz, __global const real4 *pos, __global real4 *vel,
                    __global real4 *omega, __global const real4 *force,
                    __global const real4 *torque, __global const real *mass,
                    __global const int *replica, __global int *state, const real exit_z,
                    const real sink_z, __global int *exit_step, __global int *exit_count,
                    const real max_speed, __global int *flags) {
-    const int i = get_global_id(0);
-    if (i >= n || state[i] != GRAIN_ACTIVE) return;
+    if ((int)get_global_id(0) >= n_work) return;
+    const int i = work[get_global_id(0)];
+    if (state[i] != GRAIN_ACTIVE) return;
     const real half_dt = (real)0.5 * dt;
     const real4 x = pos[i];
     const real m = mass[i];

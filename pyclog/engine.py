@@ -53,7 +53,6 @@ class Simulation:
         self.dt = float(scene.dt)
         self.step_count = 0
         self.rebuilds = 0
-        self._global = (int(math.ceil(self.n / GROUP)) * GROUP,)
         self._flags = np.zeros(N_FLAGS, np.int32)
         self._upload(scene)
         self._setup_cells(scene)
@@ -91,8 +90,11 @@ class Simulation:
         self.mass = self._buf(s.masses.astype(R))
         self.material = self._buf(s.material.astype(np.int32))
         self.replica = self._buf(s.replica.astype(np.int32))
-        self._state_host = np.zeros(self.n, np.int32)
-        self.state = self._buf(self._state_host)
+        self.state = self._buf(np.zeros(self.n, np.int32))
+        # the work list: the grains the kernels visit (the active ones), refreshed at every rebuild,
+        # so that grains removed at the sink or with an ended replica stop costing work
+        self.work = self._buf(np.arange(self.n, dtype=np.int32))
+        self._set_work_size(self.n)
         self.exit_step = self._buf(np.full(self.n, -1, np.int32))
         self.exit_count = self._buf(np.zeros(self.n_replicas, np.int32))
         self.flags = self._buf(self._flags)
@@ -152,10 +154,10 @@ class Simulation:
         self.k_force = self.cl.Kernel(p, "contact_forces")
         self.k_kick_drift = self.cl.Kernel(p, "kick_drift")
         self.k_kick = self.cl.Kernel(p, "kick")
-        self.k_kick_drift.set_args(i32(self.n), R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
+        self.k_kick_drift.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
                                    self.omega_pred, self.force, self.torque, self.mass, self.state,
                                    self.pos_at_build, R(0.5 * self.scene.skin), self.flags)
-        self.k_kick.set_args(i32(self.n), i32(0), R(self.dt), *g, self.pos, self.vel, self.omega, self.force,
+        self.k_kick.set_args(i32(self.n_work), self.work, i32(0), R(self.dt), *g, self.pos, self.vel, self.omega, self.force,
                              self.torque, self.mass, self.replica, self.state, self.exit_z, self.sink_z,
                              self.exit_step, self.exit_count, R(self.scene.max_speed), self.flags)
 
@@ -165,8 +167,25 @@ class Simulation:
         lo, d = self.cell_lo, self.cell_dims
         return [R(lo[0]), R(lo[1]), R(lo[2]), R(1.0 / self.cell_size), i32(d[0]), i32(d[1]), i32(d[2])]
 
+    def _set_work_size(self, n_work):
+        self.n_work = int(n_work)
+        self._global = (max(int(math.ceil(self.n_work / GROUP)), 1) * GROUP,)
+
+    def _refresh_work(self):
+        """Visit only the active grains from now on (the work list holds their ids, ascending)."""
+        active = np.flatnonzero(self.grain_state() == GRAIN_ACTIVE).astype(np.int32)
+        if active.size == self.n_work:
+            return
+        if active.size:
+            self.cl.enqueue_copy(self.queue, self.work, active)
+        self._set_work_size(active.size)
+        self.k_kick_drift.set_arg(0, np.int32(self.n_work))
+        self.k_kick.set_arg(0, np.int32(self.n_work))
+
     def _rebuild(self):
         cl, q, i32 = self.cl, self.queue, np.int32
+        if hasattr(self, "k_kick"):
+            self._refresh_work()
         while True:
             old, new = self._nb[self._nb_cur], self._nb[1 - self._nb_cur]
             if new["cap"] < self.nb_cap:
@@ -175,9 +194,9 @@ class Simulation:
             self._flags[FLAG_GRAIN] = INT_MAX
             cl.enqueue_copy(q, self.flags, self._flags)
             cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
-            self.k_bin(q, self._global, None, i32(self.n), self.pos, self.replica, self.state,
+            self.k_bin(q, self._global, None, i32(self.n_work), self.work, self.pos, self.replica, self.state,
                        *self._cell_args(), self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags)
-            self.k_nb(q, self._global, None, i32(self.n), self.pos, self.replica, self.state, *self._cell_args(),
+            self.k_nb(q, self._global, None, i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
                       self.cell_count, self.cell_grains, i32(self.cell_cap), self.real(self.scene.skin),
                       old["count"], old["index"], old["shear"], i32(old["cap"]),
                       new["count"], new["index"], new["shear"], i32(new["cap"]), self.pos_at_build, self.flags)
@@ -201,7 +220,7 @@ class Simulation:
     def _compute_forces(self, dt_shear):
         R, i32 = self.real, np.int32
         nb = self._nb[self._nb_cur]
-        self.k_force(self.queue, self._global, None, i32(self.n), R(dt_shear), self.pos, self.vel_pred,
+        self.k_force(self.queue, self._global, None, i32(self.n_work), self.work, R(dt_shear), self.pos, self.vel_pred,
                      self.omega_pred, self.mass, self.material, self.replica, self.state, nb["count"],
                      nb["index"], nb["shear"], i32(nb["cap"]), self.pair_table, i32(self.n_materials),
                      i32(self.n_walls), self.wall_real, self.wall_int, self.wall_enabled, self.wall_shear,
@@ -219,7 +238,7 @@ class Simulation:
                 self._rebuild()
             self._compute_forces(self.dt)
             self.step_count += 1
-            self.k_kick.set_arg(1, np.int32(self.step_count))
+            self.k_kick.set_arg(2, np.int32(self.step_count))
             cl.enqueue_nd_range_kernel(q, self.k_kick, self._global, None)
         self._check_flags()
 
@@ -277,6 +296,7 @@ class Simulation:
         state = self.grain_state()
         state[np.asarray(mask, bool)] = GRAIN_REMOVED
         self.cl.enqueue_copy(self.queue, self.state, state)
+        self._refresh_work()
         self.finish()
 
     def finish(self):
