@@ -183,6 +183,47 @@ def cmd_bench(args):
     return 0
 
 
+def cmd_campaign(args):
+    from .campaign import CampaignProgress, campaign_presets, load, run_campaign
+    from .campaign_store import CampaignStore
+    from .executors import make_executor
+
+    if args.list:
+        for name, path in campaign_presets().items():
+            first = path.read_text().splitlines()[0].lstrip("# ")
+            print(f"{name:<14} {first}")
+        return 0
+    if not args.campaign:
+        raise PyclogError("give a campaign file or preset name (`pyclog campaign --list`)")
+    campaign = load(args.campaign)
+    spec = dict(campaign.executor)
+    if args.executor:
+        spec["kind"] = args.executor
+    if args.workers:
+        spec["workers"] = args.workers
+    if args.scheduler:
+        spec["kind"], spec["scheduler"] = "dask", args.scheduler
+    done = CampaignStore(args.out).open(campaign)  # checks the store before any work
+    progress = CampaignProgress(campaign.total_runs, len(done), enabled=False if args.quiet else None)
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
+    summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log)
+    print(json.dumps(summary) if args.json else
+          f"{summary['runs_in_store']}/{summary['total']} runs in {args.out} ({summary['runs_written']} new)")
+    return 0
+
+
+def cmd_analyze(args):
+    from .analysis import main as analyze_main
+
+    return analyze_main([args.results, *(["--out", args.out] if args.out else [])])
+
+
+def cmd_validate(args):
+    from .validate import main as validate_main
+
+    return validate_main(args.rest)
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="pyclog", description="OpenCL DEM for the first clog of a 3D hopper")
     p.add_argument("--version", action="version", version=f"pyclog {__version__}")
@@ -211,6 +252,27 @@ def build_parser():
     r.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
     r.add_argument("--precision", choices=["float32", "float64"])
     r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("campaign", help="a grid of scenes x seeds, resumable, in-process or on Dask")
+    c.add_argument("campaign", nargs="?", help="campaign file (TOML) or preset name (--list)")
+    c.add_argument("--out", default="campaign.h5", help="the campaign store (HDF5); rerun to resume")
+    c.add_argument("--executor", choices=["local", "dask-local", "dask", "jobqueue"], help="override [executor].kind")
+    c.add_argument("--workers", type=int, help="dask-local: worker processes (default: one per GPU, else 1)")
+    c.add_argument("--scheduler", help="an existing Dask scheduler, tcp://host:port")
+    c.add_argument("--device", help="in-process executor: OpenCL device index or name")
+    c.add_argument("--list", action="store_true", help="list the campaign presets")
+    c.add_argument("--json", action="store_true")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_campaign)
+
+    a = sub.add_parser("analyze", help="P(s), fits, critical D and angle, figures and report.md")
+    a.add_argument("results", help="a campaign store or a `pyclog run` results file")
+    a.add_argument("--out", help="output folder for figures and report.md")
+    a.set_defaults(func=cmd_analyze)
+
+    v = sub.add_parser("validate", help="compare pyclog with the stored YADE references", add_help=False)
+    v.add_argument("rest", nargs=argparse.REMAINDER)
+    v.set_defaults(func=cmd_validate)
 
     b = sub.add_parser("bench", help="particle-steps per second on a random packed bed")
     b.add_argument("--n", type=int, action="append", help="grains (repeatable; default 1000, 5000, 20000)")

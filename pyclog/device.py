@@ -123,6 +123,13 @@ def select_device(spec: str | int | None = None):
     raise DeviceError("no OpenCL device can build kernels. " + NO_DEVICE_HELP)
 
 
+def usable_devices() -> list[DeviceInfo]:
+    """The devices that build kernels, GPUs first (the order workers are given devices in)."""
+    infos = list_devices()
+    order = {"GPU": 0, "CPU": 1, "other": 2}
+    return sorted((i for i in infos if _builds(i.index)), key=lambda i: (order[i.kind], i.index))
+
+
 def device_label(dev) -> str:
     return f"{dev.name.strip()} ({dev.platform.name.strip()})"
 
@@ -187,6 +194,7 @@ def build_program(dev, features):
         try:
             prog = cl.Program(ctx, prelude + kernel_source()).build(options=["-cl-std=CL1.2"])
         except cl.RuntimeError as exc:
-            raise DeviceError(f"building the pyclog kernels failed on {device_label(dev)} for {features}:\n{exc}") from exc
+            # from None: the pyopencl error is in the message and does not pickle (Dask workers)
+            raise DeviceError(f"building the pyclog kernels failed on {device_label(dev)} for {features}:\n{exc}") from None
         _programs[key] = prog
     return _programs[key]

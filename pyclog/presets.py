@@ -18,11 +18,11 @@ PAPER_ANGLES = (15, 30, 45, 60, 75, 77, 80, 85)
 LARGE_ANGLES = (75, 77, 80, 85)
 
 
-def _paper_text() -> str:
+def _preset_text(name: str) -> str:
     try:
-        return (resources.files("pyclog.data") / "presets" / "paper.toml").read_text()
+        return (resources.files("pyclog.data") / "presets" / f"{name}.toml").read_text()
     except (ModuleNotFoundError, FileNotFoundError, TypeError):
-        return (Path(__file__).resolve().parent.parent / "data" / "presets" / "paper.toml").read_text()
+        return (Path(__file__).resolve().parent.parent / "data" / "presets" / f"{name}.toml").read_text()
 
 
 def _fmt(x: float) -> str:
@@ -45,16 +45,18 @@ def preset_changes() -> dict[str, tuple[str, dict]]:
 
 
 def names() -> list[str]:
-    return ["default", *preset_changes()]
+    return ["default", "small", *preset_changes()]
 
 
 def get(name: str) -> HopperConfig:
     if name == "default":
         return default_scene()
+    if name == "small":
+        return HopperConfig(load(_preset_text("small"), is_text=True).values, "preset small")
     table = preset_changes()
     if name not in table:
         raise ParameterError("--preset", name, f"unknown preset; `pyclog presets` lists: {', '.join(names())}")
-    base = load(_paper_text(), is_text=True)
+    base = load(_preset_text("paper"), is_text=True)
     cfg = base.with_changes(table[name][1])
     return HopperConfig(cfg.values, f"preset {name}")
 

@@ -1,0 +1,239 @@
+"""Campaigns: a grid of scene configurations times a number of seeds, run in batches, resumable.
+
+A campaign file (TOML):
+
+    [campaign]
+    name = "small-fig5"
+    scene = "default"          # "default", "preset:NAME", or a scene file (relative to this file)
+    seeds = 300                # seeds per configuration: first_seed .. first_seed + seeds - 1
+    first_seed = 1
+    batch = 16                 # replicas per task (one set of device buffers)
+    [campaign.set]             # changes to the scene for every configuration
+    "numerics.precision" = "float64"
+    [campaign.grid]            # the cartesian product of these values
+    "hopper.outlet" = ["2.5 d", "3 d", "3.5 d", "4 d"]
+    [executor]                 # how tasks are run: see pyclog/executors.py
+    kind = "local"
+
+A task is a batch of seeds of one configuration. The driver (run_campaign) is the only writer of the
+store; it writes each task's runs as the task finishes, in any order, and a restart skips every run
+the store holds, so a killed campaign resumes with no run lost and none counted twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import time
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from . import config as config_mod
+from . import presets
+from .campaign_store import CampaignStore
+from .errors import ParameterError
+from .store import config_digest
+
+CAMPAIGN_KEYS = {"name", "scene", "seeds", "first_seed", "batch", "set", "grid"}
+EXECUTOR_KINDS = ("local", "dask-local", "dask", "jobqueue")
+
+
+@dataclass(frozen=True)
+class Task:
+    config: int
+    seeds: tuple[int, ...]
+
+
+@dataclass
+class Campaign:
+    name: str
+    text: str
+    configs: list
+    grid_values: list
+    seeds: tuple[int, ...]
+    batch: int
+    executor: dict = field(default_factory=dict)
+
+    @property
+    def config_digests(self) -> list[str]:
+        return [config_digest(c) for c in self.configs]
+
+    @property
+    def digest(self) -> str:
+        """What the store must match: the configurations (their full scenes) and the seeds."""
+        key = json.dumps({"configs": self.config_digests, "seeds": [self.seeds[0], len(self.seeds)]})
+        return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+    @property
+    def total_runs(self) -> int:
+        return len(self.configs) * len(self.seeds)
+
+    def run_id(self, config: int, seed: int) -> str:
+        return f"{self.config_digests[config]}-seed{seed:08d}"
+
+    def tasks(self, done: set[str]) -> list[Task]:
+        """Batches of the seeds not yet in the store, configuration by configuration."""
+        out = []
+        for k in range(len(self.configs)):
+            todo = [s for s in self.seeds if self.run_id(k, s) not in done]
+            for i in range(0, len(todo), self.batch):
+                out.append(Task(k, tuple(todo[i:i + self.batch])))
+        return out
+
+
+def _scene_for(spec: str, base_dir: Path):
+    if spec == "default":
+        return config_mod.default_scene()
+    if spec.startswith("preset:"):
+        return presets.get(spec.split(":", 1)[1])
+    path = Path(spec)
+    if not path.is_absolute():
+        path = base_dir / path
+    return config_mod.load(path)
+
+
+def load_dict(raw: dict, text: str, base_dir: Path = Path(".")) -> Campaign:
+    if "campaign" not in raw:
+        raise ParameterError("campaign", None, "a campaign file needs a [campaign] section")
+    for key in raw:
+        if key not in ("campaign", "executor"):
+            raise ParameterError(key, "[section]", "unknown section; allowed: [campaign], [executor]")
+    c = raw["campaign"]
+    for key in c:
+        if key not in CAMPAIGN_KEYS:
+            raise ParameterError(f"campaign.{key}", c[key], f"unknown key; allowed: {sorted(CAMPAIGN_KEYS)}")
+    seeds = c.get("seeds", 100)
+    first = c.get("first_seed", 1)
+    batch = c.get("batch", 8)
+    for name, v, lo in (("seeds", seeds, 1), ("first_seed", first, 0), ("batch", batch, 1)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ParameterError(f"campaign.{name}", v, f"must be an integer >= {lo}")
+    base = _scene_for(c.get("scene", "default"), base_dir)
+    if c.get("set"):
+        base = base.with_changes(dict(c["set"]))
+    grid = c.get("grid", {})
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ParameterError(f"campaign.grid.{key}", values, "must be a non-empty list of values")
+    keys = list(grid)
+    configs, grid_values = [], []
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        changes = dict(zip(keys, combo, strict=True))
+        cfg = base.with_changes(changes) if changes else base
+        configs.append(config_mod.HopperConfig(cfg.values, f"{c.get('name', 'campaign')} {changes}"))
+        grid_values.append(changes)
+    digests = [config_digest(x) for x in configs]
+    if len(set(digests)) != len(digests):
+        raise ParameterError("campaign.grid", grid, "two grid points give the same scene")
+    executor = dict(raw.get("executor", {}))
+    kind = executor.get("kind", "local")
+    if kind not in EXECUTOR_KINDS:
+        raise ParameterError("executor.kind", kind, f"must be one of {list(EXECUTOR_KINDS)}")
+    return Campaign(name=c.get("name", "campaign"), text=text, configs=configs, grid_values=grid_values,
+                    seeds=tuple(range(first, first + seeds)), batch=batch, executor=executor)
+
+
+def load(path_or_name: str | Path) -> Campaign:
+    """A campaign file, or a named campaign preset (`pyclog campaign --list`)."""
+    p = Path(path_or_name)
+    if not p.exists() and str(path_or_name) in campaign_presets():
+        p = campaign_presets()[str(path_or_name)]
+        text = p.read_text()
+    elif not p.exists():
+        raise ParameterError("campaign", str(path_or_name),
+                             f"no such file, and not a campaign preset ({', '.join(campaign_presets())})")
+    else:
+        text = p.read_text()
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError("campaign", str(path_or_name), f"is not valid TOML: {exc}") from exc
+    return load_dict(raw, text, p.parent)
+
+
+def campaign_presets() -> dict[str, Path]:
+    try:
+        d = Path(str(resources.files("pyclog.data") / "campaigns"))
+        if not d.exists():
+            raise FileNotFoundError
+    except (ModuleNotFoundError, FileNotFoundError, TypeError):
+        d = Path(__file__).resolve().parent.parent / "data" / "campaigns"
+    return {p.stem: p for p in sorted(d.glob("*.toml"))}
+
+
+class CampaignProgress:
+    """Runs done / total, runs per hour, time to completion and runs per worker, on one line."""
+
+    def __init__(self, total: int, done: int, stream=None, enabled: bool | None = None):
+        import sys
+
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.total, self.done0, self.done = total, done, done
+        self.t0 = time.perf_counter()
+        self.per_worker: dict[str, int] = {}
+
+    def add(self, n: int, worker: str):
+        self.done += n
+        self.per_worker[worker] = self.per_worker.get(worker, 0) + n
+        if self.enabled:
+            self.stream.write("\r\033[K" + self.line())
+            self.stream.flush()
+
+    def line(self) -> str:
+        elapsed = time.perf_counter() - self.t0
+        new = self.done - self.done0
+        rate = new / elapsed * 3600 if elapsed > 0 and new else 0.0
+        eta = (self.total - self.done) / rate * 3600 if rate else float("inf")
+        workers = ", ".join(f"{w}: {n}" for w, n in sorted(self.per_worker.items()))
+        return (f"runs {self.done}/{self.total} ({100 * self.done / self.total:.0f}%) | {rate:,.0f} runs/h | "
+                f"ETA {_duration(eta)} | {workers}")
+
+    def close(self):
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _duration(s: float) -> str:
+    if s == float("inf"):
+        return "?"
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.1f} h"
+
+
+def result_row(campaign: Campaign, task: Task, result: dict, worker: str) -> dict:
+    row = {k: result[k] for k in result if k != "exit_times_s"}
+    row.update(run_id=campaign.run_id(task.config, result["seed"]), config=task.config, worker=worker,
+               exit_times_s=result["exit_times_s"])
+    return row
+
+
+def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: CampaignProgress | None = None,
+                 log=None) -> dict:
+    """Run every missing run of the campaign and write it to the store at out. Returns a summary."""
+    from .executors import make_executor
+
+    store = CampaignStore(out)
+    done = store.open(campaign)  # raises before any work if the store belongs to another campaign
+    tasks = campaign.tasks(done)
+    progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)
+    if log:
+        log(f"campaign {campaign.name}: {len(campaign.configs)} configurations x {len(campaign.seeds)} seeds = "
+            f"{campaign.total_runs} runs; {len(done)} already in {out}; {len(tasks)} tasks to run")
+    written = 0
+    if tasks:
+        executor = executor or make_executor(campaign.executor)
+        with executor:
+            for task, results, worker in executor.run(campaign, tasks):
+                rows = [result_row(campaign, task, r, worker) for r in results]
+                written += store.append(rows)
+                progress.add(len(rows), worker)
+    progress.close()
+    return {"runs_written": written, "runs_in_store": len(done) + written, "total": campaign.total_runs}

@@ -1,0 +1,176 @@
+"""Campaigns: the store, resuming after kill -9, executors in-process and on Dask (issues 5 and 7).
+
+The campaign is 2 configurations x 4 seeds of the tiny 150-grain hopper, in tasks of 2 seeds.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from tiny_hopper import TINY
+
+from pyclog.campaign import load, run_campaign
+from pyclog.campaign_store import CampaignStore, StoreMismatch, read_campaign
+from pyclog.errors import PyclogError
+from pyclog.executors import Dask, InProcess
+
+CAMPAIGN = """
+[campaign]
+name = "tiny"
+scene = "tiny.toml"
+seeds = {seeds}
+first_seed = 1
+batch = 2
+[campaign.grid]
+"hopper.outlet" = ["3 d", "2.5 d"]
+"""
+
+
+def write_campaign(folder: Path, seeds=4) -> Path:
+    (folder / "tiny.toml").write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
+    path = folder / "campaign.toml"
+    path.write_text(CAMPAIGN.format(seeds=seeds))
+    return path
+
+
+def by_id(path):
+    return {r["run_id"]: r for r in read_campaign(path)}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, device):
+    """The campaign run once, uninterrupted, in-process."""
+    folder = tmp_path_factory.mktemp("reference")
+    campaign = load(write_campaign(folder))
+    summary = run_campaign(campaign, folder / "store.h5", InProcess(device))
+    return campaign, folder / "store.h5", summary
+
+
+def test_campaign_runs_every_run_once(reference):
+    campaign, store, summary = reference
+    runs = read_campaign(store)
+    assert summary == {"runs_written": 8, "runs_in_store": 8, "total": 8}
+    assert len(runs) == 8 and len({r["run_id"] for r in runs}) == 8
+    assert sorted((r["config"], r["seed"]) for r in runs) == [(c, s) for c in (0, 1) for s in (1, 2, 3, 4)]
+    outlets = {r["config"]: r["scene.hopper.outlet"] for r in runs}
+    assert outlets[0] == pytest.approx(3e-3) and outlets[1] == pytest.approx(2.5e-3)
+    assert all(r["exited"] + r["remaining"] == r["n_grains"] for r in runs)
+
+
+def test_rerun_resumes_with_nothing_to_do(reference, device):
+    campaign, store, _ = reference
+    before = store.read_bytes()
+    assert run_campaign(campaign, store, InProcess(device))["runs_written"] == 0
+    assert store.read_bytes() == before
+
+
+def test_results_match_a_direct_run(reference, device):
+    from pyclog.protocol import run_batch
+
+    campaign, store, _ = reference
+    direct = run_batch(campaign.configs[1], [3], device=device)[0]
+    row = by_id(store)[campaign.run_id(1, 3)]
+    assert row["avalanche_size"] == direct.avalanche_size
+    assert list(row["exit_times_s"]) == direct.exit_times_s
+
+
+def test_store_of_another_campaign_is_refused_untouched(reference, tmp_path):
+    _, store, _ = reference
+    other = load(write_campaign(tmp_path, seeds=5))
+    before = store.read_bytes()
+    with pytest.raises(StoreMismatch, match="another campaign"):
+        run_campaign(other, store)
+    assert store.read_bytes() == before
+
+
+def test_kill_minus_9_and_resume(reference, tmp_path):
+    """Kill the campaign command at several moments; rerunning ends with every run exactly once and
+    the same results as the uninterrupted campaign (runs are deterministic)."""
+    _, ref_store, _ = reference
+    path = write_campaign(tmp_path)
+    store = tmp_path / "store.h5"
+    cmd = [sys.executable, "-m", "pyclog.cli", "campaign", str(path), "--out", str(store), "--quiet"]
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    kills = 0
+    for delay in (2.5, 4.0, 1.0, 5.0, 3.0):
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        time.sleep(delay)
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+            kills += 1
+        else:
+            assert proc.returncode == 0, proc.stderr.read().decode()
+            break
+    final = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert final.returncode == 0, final.stderr
+    assert kills >= 1
+    got, want = by_id(store), by_id(ref_store)
+    assert sorted(got) == sorted(want)
+    assert len(read_campaign(store)) == 8  # none counted twice
+    for rid in want:
+        assert got[rid]["avalanche_size"] == want[rid]["avalanche_size"]
+    assert not (tmp_path / "store.h5.tmp").exists()
+
+
+dask = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      host="127.0.0.1") as lc, Client(lc) as client:
+        yield lc, client
+
+
+def test_dask_gives_the_same_results(reference, cluster, tmp_path):
+    campaign, ref_store, _ = reference
+    _, client = cluster
+    store = tmp_path / "dask.h5"
+    run_campaign(campaign, store, Dask("dask", client=client))
+    got, want = by_id(store), by_id(ref_store)
+    assert sorted(got) == sorted(want)
+    for rid in want:
+        assert got[rid]["avalanche_size"] == want[rid]["avalanche_size"]
+        assert list(got[rid]["exit_times_s"]) == list(want[rid]["exit_times_s"])
+    assert {r["worker"] for r in got.values()} <= {"dask-worker-0", "dask-worker-1"}
+
+
+def test_dask_worker_killed_mid_campaign(reference, cluster, tmp_path):
+    """One of two worker processes is killed while tasks run: Dask reruns its task elsewhere and the
+    campaign still ends with every run exactly once."""
+    campaign, ref_store, _ = reference
+    _, client = cluster
+    store = tmp_path / "killed.h5"
+    ex = Dask("dask", client=client)
+    pids = client.run(os.getpid)
+    victim = sorted(pids.values())[0]
+    done = CampaignStore(store).open(campaign)
+    tasks = campaign.tasks(done)
+    killed = False
+    with ex:
+        for task, results, worker in ex.run(campaign, tasks):
+            from pyclog.campaign import result_row
+
+            CampaignStore(store).append([result_row(campaign, task, r, worker) for r in results])
+            if not killed:
+                os.kill(victim, signal.SIGKILL)
+                killed = True
+    runs = read_campaign(store)
+    assert killed and len(runs) == 8 and len({r["run_id"] for r in runs}) == 8
+    want = by_id(ref_store)
+    for r in runs:
+        assert r["avalanche_size"] == want[r["run_id"]]["avalanche_size"]
+
+
+def test_unreachable_scheduler_is_a_clear_error(reference, tmp_path):
+    campaign, _, _ = reference
+    store = tmp_path / "never.h5"
+    with pytest.raises(PyclogError, match="cannot reach the Dask scheduler"):
+        run_campaign(campaign, store, Dask("dask", scheduler="tcp://127.0.0.1:9"))
