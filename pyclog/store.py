@@ -74,7 +74,14 @@ def write_runs(path: str | Path, cfg: HopperConfig, results) -> list[str]:
 
 
 def read_runs(path: str | Path) -> list[dict]:
-    """Every complete run in the file, as dicts of its attributes plus exit_times_s."""
+    """Every complete run in a `pyclog run` file or a campaign store, as dicts (attributes, the scene
+    values as scene.<section>.<key>, and exit_times_s)."""
+    with h5py.File(path, "r") as f:
+        is_campaign = f.attrs.get("format") == "pyclog-campaign-1"
+    if is_campaign:
+        from .campaign_store import read_campaign
+
+        return read_campaign(path)
     out = []
     with h5py.File(path, "r") as f:
         for rid, g in f.get("runs", {}).items():
