@@ -92,6 +92,7 @@ def _estimate(cfg, device, quiet=False):
 
 def cmd_run(args):
     from .protocol import Hooks, Progress, run_batch
+    from .snapshots import OutputFiles
     from .store import write_runs
 
     cfg = _load_config(args)
@@ -106,8 +107,13 @@ def cmd_run(args):
             return 0
     seed0 = cfg["protocol"]["seed"] if args.seed is None else args.seed
     seeds = list(range(seed0, seed0 + args.runs))
-    hooks = _hooks(cfg, args) if (args.snapshots or args.picture) else Hooks()
-    every = (cfg["output"]["snapshot_every"] or 2000) if args.snapshots else 0
+    o = cfg["output"]
+    every = o["snapshot_every"] or (2000 if args.snapshots else 0)
+    hooks = OutputFiles(cfg, args.snapshots or o["directory"], every=every,
+                        at_events=o["snapshots_at_events"] or bool(args.snapshots),
+                        picture=o["arch_picture"] or args.picture or bool(args.snapshots))
+    if not (hooks.every_steps or hooks.at_events or hooks.picture):
+        hooks = Hooks()
     progress = Progress(False if args.quiet else None)
     failures = 0
     for start in range(0, len(seeds), args.batch):
@@ -128,36 +134,6 @@ def cmd_run(args):
     if args.out and not args.quiet:
         print(f"results: {args.out}", file=sys.stderr)
     return 1 if failures else 0
-
-
-def _hooks(cfg, args):
-    """Snapshot and picture writers for `pyclog run --snapshots DIR / --picture`."""
-    from pathlib import Path
-
-    from .hopper import cone_height
-    from .protocol import Hooks
-    from .snapshots import arch_picture, snapshot
-
-    out = Path(args.snapshots or ".")
-
-    class Files(Hooks):
-        def every(self, sim, step, seeds):
-            if args.snapshots:
-                for r, seed in enumerate(seeds):
-                    snapshot(sim, out / f"seed{seed}" / f"grains_{step:09d}.vtk", r)
-
-        def opened(self, sim, r, seed):
-            if args.snapshots:
-                snapshot(sim, out / f"seed{seed}" / "at_opening.vtk", r)
-
-        def ended(self, sim, r, res):
-            if args.snapshots:
-                snapshot(sim, out / f"seed{res.seed}" / f"at_end_{res.end_reason}.vtk", r)
-            arch_picture(sim, out / f"seed{res.seed}" / "outlet.png", cfg["hopper"]["outlet"],
-                         cfg["hopper"]["diameter"], cone_height(cfg), r,
-                         title=f"seed {res.seed}: s = {res.avalanche_size}, {res.end_reason}")
-
-    return Files()
 
 
 def cmd_bench(args):
@@ -245,7 +221,7 @@ def build_parser():
     r.add_argument("--out", default="pyclog-runs.h5", help="HDF5 results file (runs are added; '' for none)")
     r.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress line")
-    r.add_argument("--snapshots", metavar="DIR", help="VTK snapshots (every output.snapshot_every steps, "
+    r.add_argument("--snapshots", metavar="DIR", help="VTK snapshots into DIR (every output.snapshot_every steps, "
                    "default 2000, at opening and at the end) and a PNG of the outlet region")
     r.add_argument("--picture", action="store_true", help="a PNG of the outlet region at the end of each run")
     r.add_argument("--estimate", action="store_true", help="only measure the speed and estimate the cost")

@@ -64,6 +64,8 @@ def get(name: str) -> HopperConfig:
 def describe(name: str) -> str:
     if name == "default":
         return "embedded default: 2000 soft grains (70 MPa), D0 = 10 d, D = 3 d (a laptop CPU, 1-2 min)"
+    if name == "small":
+        return "600 very soft grains (7 MPa), D0 = 8 d, D = 3 d: the scene of the CPU campaigns"
     return preset_changes()[name][0]
 
 

@@ -82,3 +82,35 @@ def arch_picture(sim, path, outlet_diameter: float, hopper_diameter: float, cone
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+class OutputFiles:
+    """Protocol hooks that write snapshots and pictures into directory/seed<seed>/.
+
+    every: steps between VTK snapshots (0: none); at_events: the packing at opening and at the end;
+    picture: a PNG of the outlet region at the end.
+    """
+
+    def __init__(self, cfg, directory, every=0, at_events=False, picture=False):
+        from .hopper import cone_height
+
+        self.cfg, self.dir = cfg, Path(directory)
+        self.every_steps, self.at_events, self.picture = every, at_events, picture
+        self.cone_height = cone_height(cfg)
+
+    def every(self, sim, step, seeds):
+        if self.every_steps:
+            for r, seed in enumerate(seeds):
+                snapshot(sim, self.dir / f"seed{seed}" / f"grains_{step:09d}.vtk", r)
+
+    def opened(self, sim, r, seed):
+        if self.at_events:
+            snapshot(sim, self.dir / f"seed{seed}" / "at_opening.vtk", r)
+
+    def ended(self, sim, r, res):
+        if self.at_events:
+            snapshot(sim, self.dir / f"seed{res.seed}" / f"at_end_{res.end_reason}.vtk", r)
+        if self.picture:
+            h = self.cfg["hopper"]
+            arch_picture(sim, self.dir / f"seed{res.seed}" / "outlet.png", h["outlet"], h["diameter"],
+                         self.cone_height, r, title=f"seed {res.seed}: s = {res.avalanche_size}, {res.end_reason}")
