@@ -146,7 +146,9 @@ def check_precision(dev, precision: str):
 
 
 def kernel_dir() -> Path:
-    """Where the OpenCL sources are: the installed package data, else the repository's clkernels/."""
+    """Where the OpenCL sources are: $PYCLOG_KERNELS, the installed package data, or clkernels/."""
+    if os.environ.get("PYCLOG_KERNELS"):
+        return Path(os.environ["PYCLOG_KERNELS"])
     try:
         p = Path(str(resources.files("pyclog.clkernels")))
         if (p / KERNEL_FILES[0]).exists():
