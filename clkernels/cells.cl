@@ -8,10 +8,10 @@
  * with larger buffers (the old lists and their history are untouched until a build succeeds).
  */
 
-inline int cell_coord(real x, real lo, real inv_cell, int n_cells) {
-    real t = (x - lo) * inv_cell;
-    if (!(t > (real)0)) return 0; /* also catches NaN: the instability check reports it */
-    if (t >= (real)(n_cells - 1)) return n_cells - 1;
+inline int cell_coord(preal x, preal lo, preal inv_cell, int n_cells) {
+    preal t = (x - lo) * inv_cell;
+    if (!(t > (preal)0)) return 0; /* also catches NaN: the instability check reports it */
+    if (t >= (preal)(n_cells - 1)) return n_cells - 1;
     return (int)t;
 }
 
@@ -19,15 +19,15 @@ inline int cell_key(int rep, int cx, int cy, int cz, int nx, int ny, int nz) {
     return ((rep * nz + cz) * ny + cy) * nx + cx;
 }
 
-__kernel void bin_grains(const int n_work, __global const int *work, __global const real4 *pos, __global const int *replica,
-                         __global const int *state, const real lo_x, const real lo_y, const real lo_z,
-                         const real inv_cell, const int nx, const int ny, const int nz,
+__kernel void bin_grains(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
+                         __global const int *state, const preal lo_x, const preal lo_y, const preal lo_z,
+                         const preal inv_cell, const int nx, const int ny, const int nz,
                          __global int *cell_count, __global int *cell_grains, const int cell_cap,
                          __global int *flags) {
     if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) return;
-    const real4 x = pos[i];
+    const preal4 x = pos[i];
     const int c = cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx),
                            cell_coord(x.y, lo_y, inv_cell, ny), cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz);
     const int slot = atomic_inc(&cell_count[c]);
@@ -36,20 +36,20 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
     atomic_max(&flags[FLAG_CELL_NEEDED], slot + 1);
 }
 
-__kernel void build_neighbours(const int n_work, __global const int *work, __global const real4 *pos, __global const int *replica,
-                               __global const int *state, const real lo_x, const real lo_y,
-                               const real lo_z, const real inv_cell, const int nx, const int ny,
+__kernel void build_neighbours(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
+                               __global const int *state, const preal lo_x, const preal lo_y,
+                               const preal lo_z, const preal inv_cell, const int nx, const int ny,
                                const int nz, __global const int *cell_count,
-                               __global const int *cell_grains, const int cell_cap, const real skin,
+                               __global const int *cell_grains, const int cell_cap, const preal skin,
                                __global const int *old_count, __global const int *old_index,
                                __global const real4 *old_shear, const int old_cap,
                                __global int *new_count, __global int *new_index,
                                __global real4 *new_shear, const int nb_cap,
-                               __global real4 *pos_at_build, __global int *flags) {
+                               __global preal4 *pos_at_build, __global int *flags) {
     if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) { new_count[i] = 0; return; }
-    const real4 xi = pos[i];
+    const preal4 xi = pos[i];
     const int rep = replica[i];
     const int cx = cell_coord(xi.x, lo_x, inv_cell, nx), cy = cell_coord(xi.y, lo_y, inv_cell, ny),
               cz = cell_coord(xi.z, lo_z, inv_cell, nz);
@@ -63,10 +63,11 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
                 for (int s = 0; s < m; ++s) {
                     const int j = cell_grains[c * cell_cap + s];
                     if (j == i) continue;
-                    const real4 xj = pos[j];
-                    const real4 d = xyz(xi) - xyz(xj);
-                    const real cut = xi.w + xj.w + skin;
-                    if (dot3(d, d) < cut * cut) {
+                    const preal4 xj = pos[j];
+                    preal4 d = xi - xj;
+                    d.w = (preal)0;
+                    const preal cut = xi.w + xj.w + skin;
+                    if (NORM2_3(d) < cut * cut) {
                         if (count < nb_cap) list[count] = j;
                         ++count;
                     }

@@ -5,15 +5,32 @@
  * whole grain and the OpenCL geometric built-ins (dot, cross, length) apply.
  * Units are SI throughout.
  */
+/* real: forces, velocities and the contact law; preal: positions, walls and the overlap
+ * (float64, float32, or "mixed": float64 positions with float32 contact arithmetic, so that the
+ * overlap delta = R_i + R_j - |r_ij| keeps its digits when |x| >> delta). */
 #if PYCLOG_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 typedef double real;
 typedef double4 real4;
-#define REAL_MAX DBL_MAX
+typedef double preal;
+typedef double4 preal4;
+#define TO_REAL4(v) (v)
+#define TO_PREAL4(v) (v)
+#elif PYCLOG_MIXED
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+typedef float real;
+typedef float4 real4;
+typedef double preal;
+typedef double4 preal4;
+#define TO_REAL4(v) convert_float4(v)
+#define TO_PREAL4(v) convert_double4(v)
 #else
 typedef float real;
 typedef float4 real4;
-#define REAL_MAX FLT_MAX
+typedef float preal;
+typedef float4 preal4;
+#define TO_REAL4(v) (v)
+#define TO_PREAL4(v) (v)
 #endif
 
 /* grain states */
@@ -35,6 +52,9 @@ typedef float4 real4;
 #define STATUS_CELL_OVERFLOW 16
 
 inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
+inline preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }
+/* squared length of the xyz part, summed in the order dot3 uses */
+#define NORM2_3(a) ((a).x * (a).x + (a).y * (a).y + (a).z * (a).z)
 inline real4 xyz(real4 a) { a.w = (real)0; return a; }
 inline real dot3(real4 a, real4 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 inline real4 cross3(real4 a, real4 b) {

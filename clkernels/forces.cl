@@ -6,22 +6,23 @@
  * dt_shear advances u_t (0 when forces are only evaluated, e.g. at start-up).
  */
 
-__kernel void contact_forces(const int n_work, __global const int *work, const real dt_shear, __global const real4 *pos,
+__kernel void contact_forces(const int n_work, __global const int *work, const real dt_shear, __global const preal4 *pos,
                              __global const real4 *vel, __global const real4 *omega,
                              __global const real *mass, __global const int *material,
                              __global const int *replica, __global const int *state,
                              __global const int *nb_count, __global const int *nb_index,
                              __global real4 *nb_shear, const int nb_cap,
                              __global const real4 *pair_table, const int n_materials,
-                             const int n_walls, __global const real *wall_real,
+                             const int n_walls, __global const preal *wall_real,
                              __global const int *wall_int, __global const int *wall_enabled,
                              __global real4 *wall_shear, const real max_overlap_fraction,
                              __global real4 *force, __global real4 *torque, __global int *flags) {
     if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
-    const real4 xi = pos[i], vi = vel[i];
-    const real Ri = xi.w, mi = mass[i];
+    const preal4 xi = pos[i];
+    const real4 vi = vel[i];
+    const real Ri = (real)xi.w, mi = mass[i];
     const int mat_i = material[i];
 #if PYCLOG_FRICTION
     const real4 wi = omega[i];
@@ -35,24 +36,28 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
     for (int k = 0; k < count; ++k) {
         const size_t slot = (size_t)i * nb_cap + k;
         const int j = nb_index[slot];
-        const real4 xj = pos[j];
-        const real4 r = xyz(xi) - xyz(xj);
-        const real d2 = dot3(r, r), reach = Ri + xj.w;
+        const preal4 xj = pos[j];
+        preal4 r = xi - xj;
+        r.w = (preal)0;
+        const preal d2 = NORM2_3(r), reach = xi.w + xj.w;
         if (state[j] != GRAIN_ACTIVE || d2 >= reach * reach) { nb_shear[slot] = (real4)(0); continue; }
-        const real dist = sqrt(d2);
-        const real delta = reach - dist;
-        const real Rj = xj.w, mj = mass[j];
+        const preal dist = sqrt(d2);
+        const real delta = (real)(reach - dist);
+        const real Rj = (real)xj.w, mj = mass[j];
         if (delta > max_overlap_fraction * fmin(Ri, Rj)) unstable = 1;
-        const real4 n_ij = r / dist;
+        const real4 n_ij = TO_REAL4(r / dist);
         const real a_i = Ri - (real)0.5 * delta, a_j = Rj - (real)0.5 * delta;
 #if PYCLOG_FRICTION
-        const real4 spin = a_i * wi + a_j * omega[j];
+        /* a_i w_i + a_j w_j summed in grain-index order: with FMA contraction the two orders can
+         * differ in the last bit, and both sides of the pair must see the same spin */
+        const real4 wj = omega[j];
+        const real4 spin = (i < j) ? a_i * wi + a_j * wj : a_j * wj + a_i * wi;
 #else
         const real4 spin = (real4)(0);
 #endif
         const ContactResult c = hertz_mindlin(
             n_ij, delta, Ri * Rj / (Ri + Rj), mi * mj / (mi + mj), xyz(vi) - xyz(vel[j]), spin, a_i,
-            (real)1 / dist, pair_table[mat_i * n_materials + material[j]], nb_shear[slot], dt_shear);
+            (real)((preal)1 / dist), pair_table[mat_i * n_materials + material[j]], nb_shear[slot], dt_shear);
         f += c.force;
         t += c.torque;
         nb_shear[slot] = c.shear;
@@ -63,8 +68,8 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
     for (int k = 0; k < n_walls; ++k) {
         const size_t slot = (size_t)i * n_walls + k;
         real4 n_w;
-        real delta, dist;
-        if (!wall_on[k] || !wall_contact(k, wall_real, wall_int, wall_on, xi, Ri, &n_w, &delta, &dist)) {
+        real delta;
+        if (!wall_on[k] || !wall_contact(k, wall_real, wall_int, wall_on, xi, xi.w, &n_w, &delta)) {
             wall_shear[slot] = (real4)(0);
             continue;
         }

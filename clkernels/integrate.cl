@@ -13,52 +13,53 @@
  */
 
 __kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real gx, const real gy, const real gz,
-                         __global real4 *pos, __global real4 *vel, __global real4 *omega,
+                         __global preal4 *pos, __global real4 *vel, __global real4 *omega,
                          __global real4 *vel_pred, __global real4 *omega_pred,
                          __global const real4 *force, __global const real4 *torque,
                          __global const real *mass, __global const int *state,
-                         __global const real4 *pos_at_build, const real half_skin,
+                         __global const preal4 *pos_at_build, const preal half_skin,
                          __global int *flags) {
     if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) return;
     const real half_dt = (real)0.5 * dt;
-    const real4 x = pos[i];
-    const real m = mass[i];
+    const preal4 x = pos[i];
+    const real m = mass[i], R = (real)x.w;
     const real4 a = force[i] / m + vec3(gx, gy, gz);
     const real4 v = vel[i] + half_dt * a;
-    real4 x_new = x + dt * xyz(v);
+    preal4 x_new = x + (preal)dt * TO_PREAL4(xyz(v));
     x_new.w = x.w;
     pos[i] = x_new;
     vel[i] = v;
     vel_pred[i] = v + half_dt * a;
 #if PYCLOG_FRICTION
-    const real4 alpha = torque[i] / ((real)0.4 * m * x.w * x.w);
+    const real4 alpha = torque[i] / ((real)0.4 * m * R * R);
     const real4 w = omega[i] + half_dt * alpha;
     omega[i] = w;
     omega_pred[i] = w + half_dt * alpha;
 #endif
-    const real4 moved = xyz(x_new) - xyz(pos_at_build[i]);
-    if (dot3(moved, moved) > half_skin * half_skin) flags[FLAG_REBUILD] = 1;
+    preal4 moved = x_new - pos_at_build[i];
+    moved.w = (preal)0;
+    if (NORM2_3(moved) > half_skin * half_skin) flags[FLAG_REBUILD] = 1;
 }
 
 __kernel void kick(const int n_work, __global const int *work, const int step, const real dt, const real gx, const real gy,
-                   const real gz, __global const real4 *pos, __global real4 *vel,
+                   const real gz, __global const preal4 *pos, __global real4 *vel,
                    __global real4 *omega, __global const real4 *force,
                    __global const real4 *torque, __global const real *mass,
-                   __global const int *replica, __global int *state, const real exit_z,
-                   const real sink_z, __global int *exit_step, __global int *exit_count,
+                   __global const int *replica, __global int *state, const preal exit_z,
+                   const preal sink_z, __global int *exit_step, __global int *exit_count,
                    const real max_speed, __global int *flags) {
     if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) return;
     const real half_dt = (real)0.5 * dt;
-    const real4 x = pos[i];
-    const real m = mass[i];
+    const preal4 x = pos[i];
+    const real m = mass[i], R = (real)x.w;
     const real4 v = vel[i] + half_dt * (force[i] / m + vec3(gx, gy, gz));
     vel[i] = v;
 #if PYCLOG_FRICTION
-    const real4 w = omega[i] + half_dt * torque[i] / ((real)0.4 * m * x.w * x.w);
+    const real4 w = omega[i] + half_dt * torque[i] / ((real)0.4 * m * R * R);
     omega[i] = w;
     if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, i);
 #endif

@@ -141,10 +141,11 @@ def cmd_bench(args):
     from .device import default_precision, select_device
 
     dev = select_device(args.device)
-    precisions = ["float32", "float64"] if args.precision == "both" else [args.precision]
-    if "float64" in precisions and default_precision(dev) != "float64":
-        precisions.remove("float64")
-        print("note: this device has no fp64; float64 skipped", file=sys.stderr)
+    precisions = {"both": ["float32", "float64"], "all": ["float32", "mixed", "float64"]}.get(
+        args.precision, [args.precision])
+    if default_precision(dev) != "float64":
+        precisions = [p for p in precisions if p == "float32"]
+        print("note: this device has no fp64; float64 and mixed skipped", file=sys.stderr)
     rows = []
     for n in args.n or [1000, 5000, 20000]:
         for prec in precisions:
@@ -226,7 +227,7 @@ def build_parser():
     r.add_argument("--picture", action="store_true", help="a PNG of the outlet region at the end of each run")
     r.add_argument("--estimate", action="store_true", help="only measure the speed and estimate the cost")
     r.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
-    r.add_argument("--precision", choices=["float32", "float64"])
+    r.add_argument("--precision", choices=["float32", "float64", "mixed"])
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("campaign", help="a grid of scenes x seeds, resumable, in-process or on Dask")
@@ -252,7 +253,8 @@ def build_parser():
 
     b = sub.add_parser("bench", help="particle-steps per second on a random packed bed")
     b.add_argument("--n", type=int, action="append", help="grains (repeatable; default 1000, 5000, 20000)")
-    b.add_argument("--precision", choices=["float32", "float64", "both"], default="both")
+    b.add_argument("--precision", choices=["float32", "float64", "mixed", "both", "all"], default="both",
+                   help="both: float32 and float64; all: also mixed")
     b.add_argument("--steps", type=int, default=2000)
     b.add_argument("--device")
     b.add_argument("--json", action="store_true")

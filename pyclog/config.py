@@ -68,7 +68,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "seed": Field("int", 1, 0, 2**62, "seed of the first run"),
     },
     "numerics": {
-        "precision": Field("str", "float64", choices=("float64", "float32")),
+        "precision": Field("str", "float64", choices=("float64", "float32", "mixed")),
         "dt": Field("float|auto", "auto", 0, 1.0, "time step, s; 'auto' uses dt_rayleigh", lo_open=True),
         "dt_rayleigh": Field("float", 0.2, 0, 2.0, "time step as a fraction of the Rayleigh time (when dt = 'auto')", lo_open=True),
         "allow_large_dt": Field("bool", False, doc="insist on a dt above the Rayleigh time"),

@@ -140,8 +140,8 @@ def default_precision(dev) -> str:
 
 
 def check_precision(dev, precision: str):
-    if precision == "float64" and not dev.double_fp_config:
-        raise DeviceError(f"precision float64 was asked for, but {device_label(dev)} has no fp64 support; "
+    if precision in ("float64", "mixed") and not dev.double_fp_config:
+        raise DeviceError(f"precision {precision} was asked for, but {device_label(dev)} has no fp64 support; "
                           "use precision = 'float32' or another device (`pyclog devices`)")
 
 

@@ -44,7 +44,9 @@ class Simulation:
         devmod.check_precision(self.device, precision)
         self.features = features or Features.of(scene, precision)
         self.precision = self.features.precision
+        # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
         self.real = np.float64 if self.precision == "float64" else np.float32
+        self.preal = np.float32 if self.precision == "float32" else np.float64
         self.ctx, self.queue = devmod.context_and_queue(self.device)
         self.program = devmod.build_program(self.device, self.features)
         self.n = scene.n_grains
@@ -70,8 +72,8 @@ class Simulation:
     def _empty(self, nbytes):
         return self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE, max(int(nbytes), 4))
 
-    def _vec4(self, xyz, w=None):
-        a = np.zeros((self.n, 4), self.real)
+    def _vec4(self, xyz, w=None, dtype=None):
+        a = np.zeros((self.n, 4), dtype or self.real)
         a[:, :3] = xyz
         if w is not None:
             a[:, 3] = w
@@ -79,14 +81,15 @@ class Simulation:
 
     def _upload(self, s):
         R = self.real
-        self.pos = self._buf(self._vec4(s.positions, s.radii))
+        P = self.preal
+        self.pos = self._buf(self._vec4(s.positions, s.radii, P))
         self.vel = self._buf(self._vec4(s.velocities))
         self.omega = self._buf(self._vec4(s.angular_velocities))
         self.vel_pred = self._buf(self._vec4(s.velocities))
         self.omega_pred = self._buf(self._vec4(s.angular_velocities))
         self.force = self._buf(self._vec4(0.0))
         self.torque = self._buf(self._vec4(0.0))
-        self.pos_at_build = self._buf(self._vec4(s.positions, s.radii))
+        self.pos_at_build = self._buf(self._vec4(s.positions, s.radii, P))
         self.mass = self._buf(s.masses.astype(R))
         self.material = self._buf(s.material.astype(np.int32))
         self.replica = self._buf(s.replica.astype(np.int32))
@@ -102,15 +105,15 @@ class Simulation:
         self.n_materials = table.shape[0]
         self.pair_table = self._buf(table.reshape(-1, 4).astype(R))
         reals, ints = pack_walls(list(s.walls), self.n_materials)
-        self.wall_real = self._buf(reals.astype(R))
+        self.wall_real = self._buf(reals.astype(P))
         self.wall_int = self._buf(ints)
         self._wall_on = np.ones((self.n_replicas, max(self.n_walls, 1)), np.int32)
         for k, w in enumerate(s.walls):
             self._wall_on[:, k] = int(w.enabled)
         self.wall_enabled = self._buf(self._wall_on)
         self.wall_shear = self._buf(np.zeros((self.n * max(self.n_walls, 1), 4), R))
-        self.exit_z = R(-np.inf if s.exit_z is None else s.exit_z)
-        self.sink_z = R(-np.inf if s.sink_z is None else s.sink_z)
+        self.exit_z = P(-np.inf if s.exit_z is None else s.exit_z)
+        self.sink_z = P(-np.inf if s.sink_z is None else s.sink_z)
 
     def _setup_cells(self, s):
         lo = s.positions.min(axis=0)
@@ -156,14 +159,14 @@ class Simulation:
         self.k_kick = self.cl.Kernel(p, "kick")
         self.k_kick_drift.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
                                    self.omega_pred, self.force, self.torque, self.mass, self.state,
-                                   self.pos_at_build, R(0.5 * self.scene.skin), self.flags)
+                                   self.pos_at_build, self.preal(0.5 * self.scene.skin), self.flags)
         self.k_kick.set_args(i32(self.n_work), self.work, i32(0), R(self.dt), *g, self.pos, self.vel, self.omega, self.force,
                              self.torque, self.mass, self.replica, self.state, self.exit_z, self.sink_z,
                              self.exit_step, self.exit_count, R(self.scene.max_speed), self.flags)
 
     # ---- neighbour lists -----------------------------------------------------------------------
     def _cell_args(self):
-        R, i32 = self.real, np.int32
+        R, i32 = self.preal, np.int32
         lo, d = self.cell_lo, self.cell_dims
         return [R(lo[0]), R(lo[1]), R(lo[2]), R(1.0 / self.cell_size), i32(d[0]), i32(d[1]), i32(d[2])]
 
@@ -197,7 +200,7 @@ class Simulation:
             self.k_bin(q, self._global, None, i32(self.n_work), self.work, self.pos, self.replica, self.state,
                        *self._cell_args(), self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags)
             self.k_nb(q, self._global, None, i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
-                      self.cell_count, self.cell_grains, i32(self.cell_cap), self.real(self.scene.skin),
+                      self.cell_count, self.cell_grains, i32(self.cell_cap), self.preal(self.scene.skin),
                       old["count"], old["index"], old["shear"], i32(old["cap"]),
                       new["count"], new["index"], new["shear"], i32(new["cap"]), self.pos_at_build, self.flags)
             cl.enqueue_copy(q, self._flags, self.flags, is_blocking=True)
@@ -308,11 +311,11 @@ class Simulation:
         self.cl.enqueue_copy(self.queue, out, buf, is_blocking=True)
         return out
 
-    def _read4(self, buf):
-        return self._read(buf, (self.n, 4), self.real)[:, :3].astype(float)
+    def _read4(self, buf, dtype=None):
+        return self._read(buf, (self.n, 4), dtype or self.real)[:, :3].astype(float)
 
     def positions(self):
-        return self._read4(self.pos)
+        return self._read4(self.pos, self.preal)
 
     def velocities(self):
         """Velocities at the current full step, m/s."""

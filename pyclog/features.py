@@ -13,7 +13,7 @@ from .walls import ANNULUS, CONE, CYLINDER, PLANE
 
 @dataclass(frozen=True)
 class Features:
-    precision: str = "float64"
+    precision: str = "float64"  # "float64", "float32", or "mixed" (float64 positions, float32 contacts)
     friction: bool = True  # tangential Mindlin spring, its history, torques and rotation
     damping: bool = True  # viscous normal and tangential damping (off when every e = 1)
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
@@ -42,6 +42,7 @@ class Features:
         """Preprocessor defines, each 0 or 1."""
         d = {
             "PYCLOG_DOUBLE": self.precision == "float64",
+            "PYCLOG_MIXED": self.precision == "mixed",
             "PYCLOG_FRICTION": self.friction,
             "PYCLOG_DAMPING": self.damping,
             "PYCLOG_ATTRACTIVE": self.attractive,

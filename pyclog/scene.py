@@ -18,7 +18,7 @@ from .walls import Wall, pack_walls
 
 NORMAL_FORCE_OPTIONS = ("attractive", "clamped")
 DAMPING_MAP_OPTIONS = ("paper", "calibrated")
-PRECISIONS = ("float64", "float32")
+PRECISIONS = ("float64", "float32", "mixed")
 
 # dt above this fraction of the smallest Rayleigh time is refused unless allow_large_dt is set.
 MAX_DT_RAYLEIGH_FRACTION = 1.0
