@@ -27,6 +27,7 @@ import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -79,7 +80,9 @@ class RunResult:
         return asdict(self)
 
 
+@lru_cache(maxsize=1)
 def git_commit() -> str:
+    """The commit of the code this process loaded (read once, at the first run)."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
                              capture_output=True, text=True, timeout=5)
