@@ -195,6 +195,12 @@ def cmd_analyze(args):
     return analyze_main([args.results, *(["--out", args.out] if args.out else [])])
 
 
+def cmd_tradeoff(args):
+    from .tradeoff import main as tradeoff_main
+
+    return tradeoff_main(args.rest)
+
+
 def cmd_validate(args):
     from .validate import main as validate_main
 
@@ -246,6 +252,10 @@ def build_parser():
     a.add_argument("results", help="a campaign store or a `pyclog run` results file")
     a.add_argument("--out", help="output folder for figures and report.md")
     a.set_defaults(func=cmd_analyze)
+
+    t = sub.add_parser("tradeoff", help="cost against error over precision, time step and stiffness", add_help=False)
+    t.add_argument("rest", nargs=argparse.REMAINDER)
+    t.set_defaults(func=cmd_tradeoff)
 
     v = sub.add_parser("validate", help="compare pyclog with the stored YADE references", add_help=False)
     v.add_argument("rest", nargs=argparse.REMAINDER)
