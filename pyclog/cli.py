@@ -192,7 +192,7 @@ def cmd_campaign(args):
 def cmd_analyze(args):
     from .analysis import main as analyze_main
 
-    return analyze_main([args.results, *(["--out", args.out] if args.out else [])])
+    return analyze_main(args.rest)
 
 
 def cmd_tradeoff(args):
@@ -248,9 +248,9 @@ def build_parser():
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_campaign)
 
-    a = sub.add_parser("analyze", help="P(s), fits, critical D and angle, figures and report.md")
-    a.add_argument("results", help="a campaign store or a `pyclog run` results file")
-    a.add_argument("--out", help="output folder for figures and report.md")
+    a = sub.add_parser("analyze", help="P(s), fits, critical D and angle, figures and report.md (--help for more)",
+                       add_help=False)
+    a.add_argument("rest", nargs=argparse.REMAINDER)
     a.set_defaults(func=cmd_analyze)
 
     t = sub.add_parser("tradeoff", help="cost against error over precision, time step and stiffness", add_help=False)
