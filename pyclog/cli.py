@@ -272,7 +272,17 @@ def build_parser():
     return p
 
 
+PASS_THROUGH = {"analyze": cmd_analyze, "validate": cmd_validate, "tradeoff": cmd_tradeoff}
+
+
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in PASS_THROUGH:  # these parse their own arguments (and --help)
+        try:
+            return PASS_THROUGH[argv[0]](argparse.Namespace(rest=argv[1:]))
+        except PyclogError as exc:
+            print(f"pyclog: error: {exc}", file=sys.stderr)
+            return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
