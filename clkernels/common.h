@@ -50,6 +50,7 @@ typedef float4 preal4;
 #define STATUS_SPEED 4
 #define STATUS_NB_OVERFLOW 8
 #define STATUS_CELL_OVERFLOW 16
+#define STATUS_DAMPING 32     /* gamma_n dt / m* > 1: the explicit step cannot follow the damping */
 
 inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
 inline preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }

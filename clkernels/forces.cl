@@ -31,6 +31,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
 #endif
     real4 f = (real4)(0), t = (real4)(0);
     int unstable = 0;
+    real damping_rate = (real)0;
 
     const int count = nb_count[i];
     for (int k = 0; k < count; ++k) {
@@ -60,6 +61,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
             (real)((preal)1 / dist), pair_table[mat_i * n_materials + material[j]], nb_shear[slot], dt_shear);
         f += c.force;
         t += c.torque;
+        damping_rate = fmax(damping_rate, c.damping_rate);
         nb_shear[slot] = c.shear;
     }
 
@@ -80,10 +82,13 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
             pair_table[mat_i * n_materials + wall_int[4 * k + 2]], wall_shear[slot], dt_shear);
         f += c.force;
         t += c.torque;
+        damping_rate = fmax(damping_rate, c.damping_rate);
         wall_shear[slot] = c.shear;
     }
 #endif
     if (unstable) flag_instability(flags, STATUS_OVERLAP, i);
+    /* explicit damping is stable only while gamma dt / m* stays below ~2; stop well before */
+    if (damping_rate * dt_shear > (real)1) flag_instability(flags, STATUS_DAMPING, i);
     force[i] = f;
     torque[i] = t;
 }

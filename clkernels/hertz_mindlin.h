@@ -13,6 +13,7 @@ typedef struct {
     real4 force;   /* on grain i, N */
     real4 torque;  /* on grain i about its centre, N m */
     real4 shear;   /* updated tangential displacement u_t, m */
+    real damping_rate; /* gamma_n / m*, 1/s: the step must stay well below its inverse */
 } ContactResult;
 
 /* n: unit normal pointing from the partner to grain i; delta: overlap (> 0), m;
@@ -35,6 +36,9 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     const real gamma_n = (real)(-2.0 * 0.912870929175276855) * beta   /* -2 sqrt(5/6) beta */
                          * sqrt((real)2 * young_eff * mass_eff * sqrt_Rd);
     f_n -= gamma_n * v_n;
+    out.damping_rate = gamma_n / mass_eff;
+#else
+    out.damping_rate = (real)0;
 #endif
 #if !PYCLOG_ATTRACTIVE
     f_n = fmax(f_n, (real)0);

@@ -19,7 +19,8 @@ from .walls import pack_walls
 # flag slots and status bits, as in clkernels/common.h
 FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, N_FLAGS = 0, 1, 2, 3, 4, 8
 STATUS_NAN, STATUS_OVERLAP, STATUS_SPEED, STATUS_NB_OVERFLOW, STATUS_CELL_OVERFLOW = 1, 2, 4, 8, 16
-UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED
+STATUS_DAMPING = 32
+UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING
 GRAIN_ACTIVE, GRAIN_REMOVED = 0, 1
 INT_MAX = 2**31 - 1
 GROUP = 64
@@ -42,7 +43,10 @@ class Simulation:
         self.device = devmod.select_device(device) if device is None or isinstance(device, str | int) else device
         precision = precision or scene.precision or devmod.default_precision(self.device)
         devmod.check_precision(self.device, precision)
-        self.features = features or Features.of(scene, precision)
+        needed = Features.of(scene, precision)
+        if features is not None:
+            _check_features(features, needed)
+        self.features = features or needed
         self.precision = self.features.precision
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
         self.real = np.float64 if self.precision == "float64" else np.float32
@@ -176,9 +180,15 @@ class Simulation:
 
     def _refresh_work(self):
         """Visit only the active grains from now on (the work list holds their ids, ascending)."""
-        active = np.flatnonzero(self.grain_state() == GRAIN_ACTIVE).astype(np.int32)
+        state = self.grain_state()
+        active = np.flatnonzero(state == GRAIN_ACTIVE).astype(np.int32)
         if active.size == self.n_work:
             return
+        # grains leaving the work list keep no force or torque (nobody visits them again)
+        for buf in (self.force, self.torque):
+            values = self._read(buf, (self.n, 4), self.real)
+            values[state != GRAIN_ACTIVE] = 0
+            self.cl.enqueue_copy(self.queue, buf, values)
         if active.size:
             self.cl.enqueue_copy(self.queue, self.work, active)
         self._set_work_size(active.size)
@@ -259,6 +269,9 @@ class Simulation:
             reasons.append(f"an overlap above {self.scene.max_overlap_fraction:g} of the grain radius")
         if status & STATUS_SPEED:
             reasons.append(f"a speed above max_speed = {self.scene.max_speed:g} m/s (energy blow-up)")
+        if status & STATUS_DAMPING:
+            reasons.append("a contact damped too strongly for the step (gamma_n dt / m* > 1: the explicit "
+                           "integration of the damping turns unstable; raise the restitution or reduce dt)")
         grains = self._bad_grains(status, grain)
         tr = self.scene.rayleigh_time
         if at_start and status & STATUS_OVERLAP:
@@ -271,12 +284,25 @@ class Simulation:
         raise InstabilityError(" and ".join(reasons), self.step_count, self.time, grains, advice)
 
     def _bad_grains(self, status, first):
-        grains = [] if first == INT_MAX else [first]
+        """Every grain involved (at most 16 named): the kernels flag the smallest id; the rest are
+        found here from the state."""
+        grains = set() if first == INT_MAX else {first}
+        x, v, on = self.positions(), self.velocities(), self.active()
         if status & STATUS_NAN:
-            x, v = self.positions(), self.velocities()
-            bad = np.flatnonzero(~(np.isfinite(x).all(1) & np.isfinite(v).all(1)))
-            grains = sorted(set(grains) | set(bad[:16].tolist()))
-        return grains
+            grains |= set(np.flatnonzero(~(np.isfinite(x).all(1) & np.isfinite(v).all(1)))[:16].tolist())
+        if status & STATUS_SPEED:
+            grains |= set(np.flatnonzero(on & (np.linalg.norm(v, axis=1) > self.scene.max_speed))[:16].tolist())
+        if status & STATUS_OVERLAP and np.isfinite(x[on]).all():
+            from scipy.spatial import cKDTree
+
+            idx = np.flatnonzero(on)
+            r = self.scene.radii
+            for a, b in cKDTree(x[idx]).query_pairs(2 * float(r.max())):
+                i, j = idx[a], idx[b]
+                overlap = r[i] + r[j] - np.linalg.norm(x[i] - x[j])
+                if overlap > self.scene.max_overlap_fraction * min(r[i], r[j]):
+                    grains |= {int(i), int(j)}
+        return sorted(grains)[:16]
 
     # ---- control -------------------------------------------------------------------------------
     @property
@@ -351,8 +377,11 @@ class Simulation:
         cap = nb["cap"]
         count = self._read(nb["count"], (self.n,), np.int32)
         index = self._read(nb["index"], (self.n, cap), np.int32)
-        shear = self._read(nb["shear"], (self.n, cap, 4), self.real)[:, :, :3].astype(float)
-        return count, index, shear
+        shear = self._read(nb["shear"], (self.n, cap, 4), self.real)[:, :, :3]
+        unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
+        index[unused] = -1
+        shear[unused] = 0
+        return count, index, shear.astype(float)
 
     def contact_history(self):
         """{(i, j): u_t} for every listed pair with a non-zero tangential displacement, m."""
@@ -399,3 +428,18 @@ def _wall_extent(w):
         return (np.array([w.center[0] - w.r_high, w.center[1] - w.r_high, w.z_low]),
                 np.array([w.center[0] + w.r_high, w.center[1] + w.r_high, w.z_high]))
     return None
+
+
+def _check_features(given: Features, needed: Features):
+    """A build may have more features than the scene needs, never fewer, and the same physics."""
+    missing = [name for name in ("friction", "damping", "plane", "annulus", "cylinder", "cone")
+               if getattr(needed, name) and not getattr(given, name)]
+    if missing:
+        from .errors import ParameterError
+
+        raise ParameterError("features", given, f"the scene needs {', '.join(missing)} compiled in")
+    if given.attractive != needed.attractive or given.precision != needed.precision:
+        from .errors import ParameterError
+
+        raise ParameterError("features", given, f"must have attractive = {needed.attractive} and precision = "
+                             f"{needed.precision!r} as the scene does (they change the physics, not just the build)")

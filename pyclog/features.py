@@ -58,7 +58,7 @@ class Features:
         return [f"-D{k}={v}" for k, v in sorted(self.defines().items())]
 
     @classmethod
-    def everything(cls, precision: str = "float64") -> Features:
-        """All features on: the reference build that specialised builds are compared with."""
-        return cls(precision=precision, friction=True, damping=True, attractive=True,
+    def everything(cls, precision: str = "float64", attractive: bool = True) -> Features:
+        """Every optional feature on (attractive is physics, not an option: match the scene's)."""
+        return cls(precision=precision, friction=True, damping=True, attractive=attractive,
                    plane=True, annulus=True, cylinder=True, cone=True)

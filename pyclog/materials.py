@@ -128,7 +128,14 @@ def beta_calibrated(e: float, clamped: bool) -> float:
         return beta_paper(e)
     from scipy.optimize import brentq
 
-    return brentq(lambda b: restitution_of_beta(b, True) - e, -0.999999, -1e-9, xtol=1e-14, rtol=1e-13)
+    # e(beta) falls monotonically from 1 at beta = 0; clamped contacts need beta < -1 for e < 0.135
+    lo = -1.0
+    while restitution_of_beta(lo, True) > e:
+        lo *= 2.0
+        if lo < -1e4:
+            raise ParameterError("restitution", e, "too small for the clamped normal force with the calibrated "
+                                 "damping map (e >= 1e-6 is needed)")
+    return brentq(lambda b: restitution_of_beta(b, True) - e, lo, -1e-9, xtol=1e-14, rtol=1e-13)
 
 
 def rayleigh_time(material: Material, radius: float) -> float:

@@ -24,6 +24,16 @@ PRECISIONS = ("float64", "float32", "mixed")
 MAX_DT_RAYLEIGH_FRACTION = 1.0
 
 
+def _per_grain(name, value, n, dtype):
+    """A scalar for every grain, or one value per grain: anything else names the field."""
+    a = np.asarray(value, dtype=dtype)
+    if a.ndim == 0:
+        return np.full(n, a, dtype=dtype)
+    if a.shape != (n,):
+        raise ParameterError(name, f"array of shape {a.shape}", f"must be one number or one per grain, shape ({n},)")
+    return a
+
+
 def _array(name, value, shape, dtype=float):
     a = np.array(value, dtype=dtype, copy=True)
     if a.shape != shape:
@@ -82,7 +92,7 @@ class Scene:
             raise ParameterError("positions", f"array of shape {pos.shape}", "must have shape (N, 3), N >= 1")
         n = pos.shape[0]
         set_("positions", _array("positions", pos, (n, 3)))
-        radii = np.broadcast_to(np.asarray(self.radii, float), (n,))
+        radii = _per_grain("radii", self.radii, n, float)
         set_("radii", _array("radii", radii, (n,)))
         if not np.all(self.radii > 0):
             bad = int(np.argmin(self.radii))
@@ -94,12 +104,12 @@ class Scene:
         if not self.materials:
             raise ParameterError("materials", self.materials, "at least one material is needed")
         set_("materials", tuple(self.materials))
-        mat_idx = np.zeros(n, np.int32) if self.material is None else np.broadcast_to(self.material, (n,))
+        mat_idx = np.zeros(n, np.int32) if self.material is None else _per_grain("material", self.material, n, np.int32)
         set_("material", _array("material", mat_idx, (n,), np.int32))
         if self.material.min() < 0 or self.material.max() >= len(self.materials):
             raise ParameterError("material", f"indices {self.material.min()}..{self.material.max()}",
                                  f"must index the {len(self.materials)} materials (0..{len(self.materials) - 1})")
-        rep = np.zeros(n, np.int32) if self.replica is None else np.broadcast_to(self.replica, (n,))
+        rep = np.zeros(n, np.int32) if self.replica is None else _per_grain("replica", self.replica, n, np.int32)
         set_("replica", _array("replica", rep, (n,), np.int32))
         if self.replica.min() < 0:
             raise ParameterError("replica", int(self.replica.min()), "replica indices must be >= 0")
@@ -111,7 +121,7 @@ class Scene:
             dens = np.array([m.density for m in self.materials])[self.material]
             masses = dens * 4.0 / 3.0 * math.pi * self.radii**3
         else:
-            masses = np.broadcast_to(np.asarray(self.masses, float), (n,))
+            masses = _per_grain("masses", self.masses, n, float)
         set_("masses", _array("masses", masses, (n,)))
         if not np.all(self.masses > 0):
             raise ParameterError("masses", float(self.masses.min()), "masses must be > 0 (kg)")
@@ -181,9 +191,15 @@ class Scene:
         return Features.of(self)
 
     def replace(self, **changes) -> Scene:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again). Masses and skin that were derived (the
+        defaults) are derived again from the new radii and materials; given ones are kept."""
         from dataclasses import fields
 
         values = {f.name: getattr(self, f.name) for f in fields(self)}
+        dens = np.array([m.density for m in self.materials])[self.material]
+        if "masses" not in changes and np.array_equal(self.masses, dens * 4.0 / 3.0 * math.pi * self.radii**3):
+            values["masses"] = None
+        if "skin" not in changes and self.skin == 0.1 * 2.0 * float(self.radii.max()):
+            values["skin"] = None
         values.update(changes)
         return Scene(**values)

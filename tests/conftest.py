@@ -3,10 +3,11 @@
 Fixtures
 --------
 device        the OpenCL device of the session (pyclog.device.select_device(); PYCLOG_DEVICE narrows it)
-precision     "float64" and "float32"; float64 is skipped on a device without fp64
+precision     "float64", "float32" and "mixed" (float64 positions, walls and overlaps, float32 contact
+              arithmetic); float64 and mixed are skipped on a device without fp64
 dense_cluster a generator of dense, polydisperse, overlapping grain clusters (many contacts)
 state_errors  the relative differences between a Simulation and a ReferenceSimulation
-measurements  a list of lines printed in the terminal summary (the numbers worth quoting)
+measurements  numbers worth quoting, printed as tables in the terminal summary
 
 Tolerance conventions used throughout the tests: float64 rounding is ~1e-16 per operation, so results
 that go through a few hundred operations agree to ~1e-13; float32 rounding is ~6e-8 per operation, but
@@ -26,7 +27,19 @@ from pyclog import device as devmod
 from pyclog.reference import wall_contact
 from pyclog.walls import Plane, pack_walls
 
-MEASUREMENTS: list[str] = []
+
+class Measurements:
+    """Numbers worth quoting, grouped in sections (tables), printed in pytest's terminal summary."""
+
+    def __init__(self):
+        self.sections: dict[str, list[str]] = {}
+
+    def add(self, section: str, line: str, header: str | None = None):
+        lines = self.sections.setdefault(section, [header] if header else [])
+        lines.append(line)
+
+
+MEASUREMENTS = Measurements()
 
 
 @pytest.fixture(scope="session")
@@ -35,24 +48,26 @@ def device():
     return devmod.select_device()
 
 
-@pytest.fixture(params=["float64", "float32"])
+@pytest.fixture(params=["float64", "float32", "mixed"])
 def precision(request, device):
-    if request.param == "float64" and not device.double_fp_config:
+    if request.param in ("float64", "mixed") and not device.double_fp_config:
         pytest.skip(f"{devmod.device_label(device)} has no fp64")
     return request.param
 
 
 @pytest.fixture(scope="session")
 def measurements():
-    """Append lines here; they are printed at the end of the run (pytest's terminal summary)."""
+    """measurements.add(section, line): printed at the end of the run (pytest's terminal summary)."""
     return MEASUREMENTS
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    if MEASUREMENTS:
+    if MEASUREMENTS.sections:
         terminalreporter.section("pyclog engine measurements")
-        for line in MEASUREMENTS:
-            terminalreporter.write_line(line)
+        for title, lines in MEASUREMENTS.sections.items():
+            terminalreporter.write_line(title)
+            for line in lines:
+                terminalreporter.write_line("    " + line)
 
 
 # ---- dense clusters -------------------------------------------------------------------------------
@@ -74,7 +89,7 @@ def _dense_cluster(rng, n, radius=0.5e-3, spread=0.2, phi=0.64, max_overlap=0.1,
     limit = max_overlap * np.minimum(r[:, None], r[None, :])
     reals, ints = pack_walls(list(walls), n_materials)
     on = np.ones(max(len(walls), 1), bool)
-    for _ in range(10_000):
+    for _ in range(400):
         dv = x[:, None, :] - x[None, :, :]
         d = np.linalg.norm(dv, axis=2)
         np.fill_diagonal(d, np.inf)
@@ -84,19 +99,34 @@ def _dense_cluster(rng, n, radius=0.5e-3, spread=0.2, phi=0.64, max_overlap=0.1,
         x += 0.5 * (excess[:, :, None] * dv / d[:, :, None]).sum(axis=1)
         for i in range(n):
             for k, w in enumerate(walls):
-                if isinstance(w, Plane):
-                    normal = np.asarray(w.normal, float) / np.linalg.norm(w.normal)
-                    hit = (normal, r[i] - float((x[i] - np.asarray(w.point)) @ normal))
-                else:
-                    hit = wall_contact(reals[k], ints[k], on, x[i], r[i])
+                hit = _wall_hit(w, reals[k], ints[k], on, x[i], r[i])
                 if hit is not None and hit[1] > max_overlap * r[i]:
                     done = False
                     x[i] += (hit[1] - 0.8 * max_overlap * r[i]) * hit[0]
         if done:
             break
-    else:  # pragma: no cover - the relaxation converges in tens of iterations
-        raise RuntimeError("dense_cluster did not converge")
+    # grains jammed between walls (the relaxation cannot satisfy every constraint) are dropped
+    keep = np.ones(n, bool)
+    for i in range(n):
+        for k, w in enumerate(walls):
+            hit = _wall_hit(w, reals[k], ints[k], on, x[i], r[i])
+            if hit is not None and hit[1] > max_overlap * r[i]:
+                keep[i] = False
+    for i in range(n):
+        if keep[i]:
+            d = np.linalg.norm(x - x[i], axis=1)
+            bad = keep & (r + r[i] - d > limit[i]) & (np.arange(n) > i)
+            keep[bad] = False
+    x, r = x[keep], r[keep]
     return x, r
+
+
+def _wall_hit(wall, reals, ints, on, x, radius):
+    """(n, delta) of a grain with a wall, like the reference; a plane reports any delta (even deep)."""
+    if isinstance(wall, Plane):
+        normal = np.asarray(wall.normal, float) / np.linalg.norm(wall.normal)
+        return normal, radius - float((x - np.asarray(wall.point)) @ normal)
+    return wall_contact(reals, ints, on, x, radius)
 
 
 @pytest.fixture(scope="session")
@@ -112,25 +142,45 @@ def _rel(a, b, scale):
     return float(np.abs(a - b).max() / scale) if scale > 0 else float(np.abs(a - b).max())
 
 
-def _state_errors(sim, ref, length_scale):
+def _state_errors(sim, ref, length_scale, history_min_overlap=1e-2, active=None):
     """Relative differences kernel vs reference.
 
-    F, T, V, W, U, UW: max |kernel - reference| / max |reference| over all grains (or contacts) and
-    components, for forces, torques, velocities, spins, pair and wall tangential histories.
-    X: max |position difference| / length_scale (the grain radius). K: number of contacts on which
-    the two disagree about whether a tangential history exists (should be 0).
+    F, T, V, W: max |kernel - reference| / max |reference| over all grains and components, for forces,
+    torques, velocities and spins. X: max |position difference| / length_scale (the grain radius).
+    U, UW: the same for the tangential histories of the grain-grain and grain-wall contacts whose
+    overlap (in the reference) is at least history_min_overlap x length_scale. A contact about to open
+    has delta -> 0, and its history, when it slides, is u = -(F_t + gamma_t v_t) / k_t with every term
+    a power of delta: its relative error is that of delta, eps |x| / delta, without bound as delta -> 0
+    (float64 measured 2e-11 at delta = 1e-5 R), so those few contacts are left out of U and UW (their
+    forces are still in F). K: the number of such contacts on which the two disagree about whether a
+    tangential history exists (should be 0). active: compare only these grains (a boolean mask).
     """
-    hk, hr = sim.contact_history(), {k: v for k, v in ref.history.items() if np.any(v)}
+    cut = history_min_overlap * length_scale
+    x, r = ref.x, ref.r
+
+    def deep(i, j):
+        return r[i] + r[j] - np.linalg.norm(x[i] - x[j]) >= cut
+
+    hk = {k: v for k, v in sim.contact_history().items() if deep(*k)}
+    hr = {k: v for k, v in ref.history.items() if np.any(v) and deep(*k)}
     keys = sorted(set(hk) | set(hr))
     uk = np.array([hk.get(k, np.zeros(3)) for k in keys]).reshape(-1, 3)
     ur = np.array([hr.get(k, np.zeros(3)) for k in keys]).reshape(-1, 3)
-    wk, wr = sim.wall_history(), ref.wall_history[:, : ref.n_walls]
+    wk, wr = sim.wall_history(), ref.wall_history[:, : ref.n_walls].copy()
+    if ref.n_walls:
+        on = ref.wall_on[0]
+        for i in range(ref.n):
+            for k in range(ref.n_walls):
+                hit = wall_contact(ref.wall_real[k], ref.wall_int[k], on, x[i], r[i]) if on[k] else None
+                if hit is None or hit[1] < cut:
+                    wk[i, k] = wr[i, k] = 0.0
+    a = np.ones(ref.n, bool) if active is None else np.asarray(active, bool)
     return {
-        "F": _rel(sim.forces(), ref.f, np.abs(ref.f).max()),
-        "T": _rel(sim.torques(), ref.t, np.abs(ref.t).max()),
-        "X": _rel(sim.positions(), ref.x, length_scale),
-        "V": _rel(sim.velocities(), ref.v, np.abs(ref.v).max()),
-        "W": _rel(sim.angular_velocities(), ref.w, np.abs(ref.w).max()),
+        "F": _rel(sim.forces()[a], ref.f[a], np.abs(ref.f[a]).max()),
+        "T": _rel(sim.torques()[a], ref.t[a], np.abs(ref.t[a]).max()),
+        "X": _rel(sim.positions()[a], ref.x[a], length_scale),
+        "V": _rel(sim.velocities()[a], ref.v[a], np.abs(ref.v[a]).max()),
+        "W": _rel(sim.angular_velocities()[a], ref.w[a], np.abs(ref.w[a]).max()),
         "U": _rel(uk, ur, np.abs(ur).max() if ur.size else 0.0),
         "UW": _rel(wk, wr, np.abs(wr).max() if wr.size else 0.0),
         "K": len(set(hk) ^ set(hr)),

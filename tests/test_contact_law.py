@@ -16,21 +16,26 @@ from pyclog.walls import pack_walls
 
 R = 0.5e-3
 GLASS = Material()
-EPS = {"float64": float(np.finfo(np.float64).eps), "float32": float(np.finfo(np.float32).eps)}
+# unit roundoff of the contact arithmetic ("mixed": float32 contacts on float64 positions)
+EPS = {"float64": float(np.finfo(np.float64).eps), "float32": float(np.finfo(np.float32).eps),
+       "mixed": float(np.finfo(np.float32).eps)}
 
 # Overlaps of the static tests, as fractions of R. float32 stops at 1e-6: below ~2e-7 R the overlap is
-# below one float32 ulp of the centre distance 2R and cannot be represented at all.
-OVERLAPS = {"float64": [1e-9, 1e-7, 1e-5, 1e-3, 1e-1], "float32": [1e-6, 1e-5, 1e-4, 1e-3, 1e-1]}
+# below one float32 ulp of the centre distance 2R and cannot be represented at all. "mixed" computes
+# delta from float64 positions and only then rounds it to float32, so it reaches the float64 range.
+OVERLAPS = {"float64": [1e-9, 1e-7, 1e-5, 1e-3, 1e-1], "float32": [1e-6, 1e-5, 1e-4, 1e-3, 1e-1],
+            "mixed": [1e-9, 1e-7, 1e-5, 1e-3, 1e-1]}
 
 # In the static tests the overlap the kernel sees is exact: the centres lie on a coordinate axis, so
 # |r_ij| = sqrt(d^2) = d exactly, and R_i + R_j - d (or R - z for a plane) is exact by Sterbenz's lemma.
 # The expected force is computed from the same device-precision inputs, so the only error is the
-# rounding of the ~10 operations of the force (and of Y*, R* in the pair table): 40 ulps is ample.
+# rounding of the ~10 operations of the force (and of Y*, R* in the pair table): 40 ulps is ample
+# ("mixed": the float32 ulps of delta, R* and the force).
 STATIC_RTOL = {p: 40 * e for p, e in EPS.items()}
 
 
 def as_device(precision, value):
-    """value rounded to the device's precision, back in float64 (exactly)."""
+    """a position or radius as the device stores it, back in float64 (exactly); float64 in "mixed"."""
     return float(np.float32(value)) if precision == "float32" else float(value)
 
 
@@ -104,27 +109,36 @@ def test_exact_antisymmetry(device, precision):
 MAT_A = Material("soft_a", density=2500.0, young=7e7, poisson=0.25, restitution=0.5, friction=0.3)
 MAT_B = Material("soft_b", density=2000.0, young=1.2e8, poisson=0.3, restitution=0.8, friction=0.5)
 
+# Grains lie on both sides of the sheets, so every free end has its edge on (a grain sliding past an
+# end whose edge is off would meet the face suddenly and deeply).
 WALL_SETS = {
     "none": (),
     "plane": (Plane(point=(0, 0, -2 * R), normal=(0.2, 0.1, 1.0), material=1),),
     # an outlet hole of radius 1.5 R (inner edge on) and an outer edge, so both rims make edge contacts
     "annulus": (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),),
     "cylinder": (Cylinder(radius=4 * R, z_low=-3 * R, z_high=2 * R, lower_edge=True, upper_edge=True),),
-    "cone": (Cone(r_low=1.5 * R, z_low=-4 * R, r_high=5 * R, z_high=2 * R, material=1),),
+    "cone": (Cone(r_low=1.5 * R, z_low=-4 * R, r_high=5 * R, z_high=2 * R, upper_edge=True, material=1),),
 }
 WALL_SETS["all"] = sum(WALL_SETS.values(), ())
 
 # float64: kernels and reference do the same operations in the same order, up to the compiler's
-# freedom (fused multiply-adds, sqrt); over 10 steps of a dense, expanding cluster the differences
-# stay at ~1e-13 of the largest value (measured <= 2e-13), so 1e-12 relative.
-# float32: the positions are rounded to eps32 |x| at every step, with |x| <= ~6 R here, so the overlaps
-# (<= 0.1 R) carry a relative error ~ eps32 |x| / delta_max = 6e-8 x 60 = 4e-6 per step, which the
-# forces, and from them velocities, spins and histories, inherit and accumulate over the 10 steps,
-# to ~4e-5 (measured: <= 3e-5 over the wall sets below); tolerance 1e-4.
+# freedom (fused multiply-adds, sqrt); over 10 steps of a dense, expanding cluster the differences stay
+# at rounding, ~1e-14..1e-13 of the largest value (measured <= 4.5e-13 over 5 seeds x 6 wall sets, the
+# worst from contacts that open during the run, where delta -> 0 amplifies rounding by |x| / delta),
+# so 1e-12 relative.
+# float32: every position is rounded to eps32 |x| (|x| <= ~7 R here) at every step, i.e. the overlaps carry
+# a relative error eps32 |x| / delta: ~4e-6 at the largest overlaps (0.1 R), but ~4e-4 for the contacts
+# that open or form during the run (delta ~ 1e-3 R), whose damping forces (gamma ~ delta^(1/4)) are
+# still a sizeable part of the largest force. Measured worst over 5 seeds x 6 wall sets after 10 steps:
+# forces 7.6e-5, velocities 4.4e-5, torques 1.0e-4, spins 2.7e-4, histories 2.3e-4: tolerance 5e-4.
+# mixed: positions, walls and overlaps in float64, so no cancellation; the contact arithmetic and the
+# velocities carry float32 rounding, a few eps32 per step: measured <= 2.7e-6 (same 30 configurations),
+# tolerance 1e-5.
 # Positions are compared in units of R: float64 1e-12 R; float32 gains ~eps32 |x| ~ 4e-7 R per step
-# (and the initial rounding), ~4e-6 R after 10 steps: tolerance 1e-5 R.
-REF_TOL = {"float64": 1e-12, "float32": 1e-2}
-REF_TOL_X = {"float64": 1e-12, "float32": 1e-5}
+# plus the initial rounding, measured <= 2.3e-6 R after 10 steps: tolerance 1e-5 R; mixed: only the
+# float32 velocities (dt v to eps32), measured <= 6.3e-9 R: tolerance 5e-8 R.
+REF_TOL = {"float64": 1e-12, "float32": 5e-4, "mixed": 1e-5}
+REF_TOL_X = {"float64": 1e-12, "float32": 1e-5, "mixed": 5e-8}
 
 
 def wall_contacts(scene):
@@ -189,9 +203,9 @@ def test_dense_cluster_matches_reference(device, precision, dense_cluster, state
         assert err["X"] < tol_x, err
         for key in ("F", "T", "V", "W", "U", "UW"):
             assert err[key] < tol, (key, err)
-    measurements.append(f"reference vs kernel, dense cluster, walls={walls:8s} {precision}: "
-                        f"{scene.n_grains} grains, {n_contacts} contacts; worst after 10 steps: "
-                        + " ".join(f"{k}={v:.1e}" for k, v in worst.items() if k != "K"))
+    measurements.add("kernel vs reference on dense clusters, worst relative difference over 10 steps",
+                     f"walls={walls:8s} {precision}: {scene.n_grains} grains, {n_contacts} contacts: "
+                     + " ".join(f"{k}={v:.1e}" for k, v in worst.items() if k != "K"))
 
 
 def test_glass_cluster_matches_reference_float64(device, dense_cluster, state_errors):
