@@ -57,3 +57,35 @@ def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 
     return {"device": device_label(sim.device), "precision": precision, "n": n, "steps": steps,
             "particle_steps_per_s": n / s_per_step, "s_per_step": s_per_step,
             "setup_and_warmup_s": t1 - t0, "rebuilds": sim.rebuilds - rebuilds0}
+
+
+# Typical steps of one run, for "runs per hour": the paper's protocol is a fixed 6 s (1.2e7 steps);
+# a default-scene run to its first clog took 118,200 steps (seed 1, measured here).
+TYPICAL_STEPS = {"default": 1.2e5, "paper-flat-D3": 1.2e7}
+
+
+def bench_replicas(preset: str, replicas: int, steps: int = 200, device=None, precision=None,
+                   warmup: int = 50) -> dict:
+    """Particle-steps per second and runs per hour of a batch of R replicas of a hopper preset,
+    timed during the fill (every grain moving, the costly phase)."""
+    from . import presets
+    from .device import device_label
+    from .hopper import build_scene
+
+    cfg = presets.get(preset)
+    if precision:
+        cfg = cfg.with_changes({"numerics.precision": precision})
+    t0 = time.perf_counter()
+    sim = Simulation(build_scene(cfg, list(range(1, replicas + 1))), device=device)
+    sim.step(warmup)
+    sim.finish()
+    t1 = time.perf_counter()
+    sim.step(steps)
+    sim.finish()
+    s_per_step = (time.perf_counter() - t1) / steps
+    n = sim.n
+    run_steps = TYPICAL_STEPS.get(preset, presets.cost(cfg)["steps"])
+    return {"device": device_label(sim.device), "precision": sim.precision, "scene": preset, "replicas": replicas,
+            "n": n, "steps": steps, "particle_steps_per_s": n / s_per_step, "s_per_step": s_per_step,
+            "steps_per_run": run_steps, "runs_per_hour": 3600.0 * replicas / (run_steps * s_per_step),
+            "setup_and_warmup_s": t1 - t0}

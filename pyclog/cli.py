@@ -146,6 +146,19 @@ def cmd_bench(args):
     if default_precision(dev) != "float64":
         precisions = [p for p in precisions if p == "float32"]
         print("note: this device has no fp64; float64 and mixed skipped", file=sys.stderr)
+    if args.replicas:
+        from .bench import bench_replicas
+
+        for scene in args.scene or ["default", "paper-flat-D3"]:
+            for r in args.replicas:
+                row = bench_replicas(scene, r, steps=min(args.steps, 200), device=dev)
+                if args.json:
+                    print(json.dumps(row), flush=True)
+                else:
+                    print(f"{row['device']}  {row['precision']:<8} {scene:<14} R = {r:>4}  N = {row['n']:>8}  "
+                          f"{row['particle_steps_per_s']:>11.4g} particle-steps/s  {row['s_per_step'] * 1e3:>8.2f} ms/step  "
+                          f"{row['runs_per_hour']:>10.4g} runs/h (at {row['steps_per_run']:.3g} steps a run)", flush=True)
+        return 0
     rows = []
     for n in args.n or [1000, 5000, 20000]:
         for prec in precisions:
@@ -266,6 +279,9 @@ def build_parser():
     b.add_argument("--precision", choices=["float32", "float64", "mixed", "both", "all"], default="both",
                    help="both: float32 and float64; all: also mixed")
     b.add_argument("--steps", type=int, default=2000)
+    b.add_argument("--replicas", type=int, action="append",
+                   help="batches of R hopper replicas instead of the packed bed (repeatable: 1, 4, 16, 64)")
+    b.add_argument("--scene", action="append", help="with --replicas: preset(s) (default: default, paper-flat-D3)")
     b.add_argument("--device")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
