@@ -50,5 +50,4 @@ if __name__ == "__main__":
     for e in [0.1, 0.3, 0.5, 0.8, 0.95]:
         le = math.log(e)
         b = math.sqrt(5.0 / 6.0) * abs(le / math.sqrt(le * le + math.pi ** 2))
-        print("%.2f      %.7f    %.8f     %.8f  %.7f" % (
-            e, b, restitution(b, False, 80000), restitution(b, True, 80000), calibrate(e, True)))
+        print(f"{e:.2f}      {b:.7f}    {restitution(b, False, 80000):.8f}     {restitution(b, True, 80000):.8f}  {calibrate(e, True):.7f}")

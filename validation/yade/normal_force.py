@@ -48,6 +48,8 @@ p.add_argument("--tang-overlap", type=float, default=1e-3, help="delta/R of the 
 p.add_argument("--tang-steps", type=int, default=100, help="steps per u_c of tangential displacement")
 p.add_argument("--tang-record", type=int, default=10, help="record every N steps")
 p.add_argument("--dt", type=float, default=1e-9, help="step of the one-step measurements [s]")
+p.add_argument("--digits", type=int, default=17,
+               help="significant digits of the floats written (17: every double round-trips exactly)")
 args = p.parse_args(sys.argv[1:])
 
 t_start = time.time()
@@ -182,12 +184,12 @@ for mode in ["en", "betan"]:
                     "delta_over_R": dr, "v_approach": v,
                     "Fn_total_yade": r["normalForce_dot_n"],
                     "normalViscous_dot_n_yade": float(
-                        sum(a * b for a, b in zip(r["normalViscous"], r["normal"]))),
+                        sum(a * b for a, b in zip(r["normalViscous"], r["normal"], strict=True))),
                     "Fn_elastic_model": Fel, "gamma_n_model": gn, "Fn_damp_model": gn * v,
                     "Fn_total_model_attractive": Fatt, "Fn_total_model_clamped": max(Fatt, 0.0),
                     "betan": r["betan"], "betas": r["betas"],
                 })
-        damping["%s/%s" % (mode, geom)] = rows
+        damping[f"{mode}/{geom}"] = rows
     # tangential viscous force on a fresh contact (shear elastic part = ks*vt*dt, tiny)
     for geom in ["sphere_sphere", "sphere_wall"]:
         rows = []
@@ -209,7 +211,7 @@ for mode in ["en", "betan"]:
                 "gamma_n_model": yc.model_gamma_n(beta, Ystar, ms, Rs, delta),
                 "Ft_damp_model": yc.model_gamma_t(beta, Gstar, ms, Rs, delta) * vt,
             })
-        damping["tangential_%s/%s" % (mode, geom)] = rows
+        damping[f"tangential_{mode}/{geom}"] = rows
 out["damping"] = damping
 
 
@@ -229,7 +231,6 @@ def tangential_path(geom, dr):
     rows = []
     legs = [(+1, 3), (-1, 6), (+1, 6)]
     u_model = 0.0
-    ut_max = 0.0
     for sign, n_uc in legs:
         if kind == "sphere":
             O.bodies[oid].state.angVel = (0.0, sign * vt / arm, 0.0)  # contact point of #0 moves -z*sign
@@ -282,7 +283,7 @@ def overlap_change(dr1=1e-3, dr2=2e-3, dr3=0.7e-3, u_frac=0.5, nsteps=200):
                      "isSliding": r["isSliding"]})
 
     O.bodies[sid].state.vel = (u0 / (nsteps * args.dt), 0, 0)
-    for k in range(nsteps):
+    for _ in range(nsteps):
         O.step()
     O.bodies[sid].state.vel = (0, 0, 0)
     O.step()
@@ -290,7 +291,7 @@ def overlap_change(dr1=1e-3, dr2=2e-3, dr3=0.7e-3, u_frac=0.5, nsteps=200):
     for phase, dr in [("overlap increased", dr2), ("overlap decreased", dr3)]:
         cur = yc.the_interaction().geom.penetrationDepth
         O.bodies[sid].state.vel = (0, 0, -(dr * R - cur) / (nsteps * args.dt))
-        for k in range(nsteps):
+        for _ in range(nsteps):
             O.step()
         O.bodies[sid].state.vel = (0, 0, 0)
         O.step()
@@ -330,5 +331,5 @@ out["lever_arm"] = lever
 
 out["runtime_s"] = time.time() - t_start
 out["yade"] = yc.yade_info()
-yc.write_json(args.out, out)
-print("wrote", args.out, "in %.2f s" % out["runtime_s"])
+yc.write_json(args.out, out, sig=args.digits)
+print("wrote", args.out, "in {:.2f} s".format(out["runtime_s"]))

@@ -115,7 +115,7 @@ def impact(geom, ip2, v, dt, phase, max_factor=50):
     betan_used = float("nan")
     first_overlap = None
     nmax = int(max_factor * (tH / dt) + 20)
-    for k in range(nmax):
+    for _ in range(nmax):
         O.step()
         i = yc.the_interaction()
         if i is not None:
@@ -135,7 +135,7 @@ def impact(geom, ip2, v, dt, phase, max_factor=50):
             ended = True
             break
     # a few more free-flight steps, so that the gap is clearly positive
-    for k in range(2):
+    for _ in range(2):
         O.step()
     K = O.iter
     vout = vsep()
@@ -177,7 +177,7 @@ def calibrate(e):
     while e_of(hi) > e:
         lo, hi = hi, 2 * hi
         if hi > 100:
-            raise RuntimeError("calibration failed for e=%g" % e)
+            raise RuntimeError(f"calibration failed for e={e:g}")
     n = 0
     while hi - lo > 1e-12 and n < 80:
         mid = 0.5 * (lo + hi)
@@ -219,11 +219,11 @@ for mode in modes:
     for geom in geoms:
         for e in elist:
             if mode == "paper":
-                ip2f = lambda: yc.make_ip2("betan", e)  # noqa: E731
+                ip2f = lambda e=e: yc.make_ip2("betan", e)  # noqa: E731
             elif mode == "en":
-                ip2f = lambda: yc.make_ip2("en", e)  # noqa: E731
+                ip2f = lambda e=e: yc.make_ip2("en", e)  # noqa: E731
             else:
-                ip2f = lambda: yc.make_ip2("betan", betan=calib[e], betas=calib[e])  # noqa: E731
+                ip2f = lambda e=e: yc.make_ip2("betan", betan=calib[e], betas=calib[e])  # noqa: E731
             for v in speeds:
                 runs = [("fine", fine_dt(geom, v, args.steps_per_contact), args.fine_phase)]
                 runs += [("coarse", args.coarse_dt, ph) for ph in phases]
@@ -238,13 +238,13 @@ conv = []
 for e in [float(x) for x in args.conv_e.split(",")]:
     for mode in modes:
         if mode == "paper":
-            ip2f = lambda: yc.make_ip2("betan", e)  # noqa: E731
+            ip2f = lambda e=e: yc.make_ip2("betan", e)  # noqa: E731
         elif mode == "en":
-            ip2f = lambda: yc.make_ip2("en", e)  # noqa: E731
+            ip2f = lambda e=e: yc.make_ip2("en", e)  # noqa: E731
         else:
             if e not in calib:
                 continue
-            ip2f = lambda: yc.make_ip2("betan", betan=calib[e], betas=calib[e])  # noqa: E731
+            ip2f = lambda e=e: yc.make_ip2("betan", betan=calib[e], betas=calib[e])  # noqa: E731
         for spc in [float(x) for x in args.conv_spc.split(",")]:
             dt = fine_dt("sphere_sphere", args.calib_speed, spc)
             r = impact("sphere_sphere", ip2f(), args.calib_speed, dt, args.fine_phase)
@@ -271,4 +271,4 @@ out = {
 out["runtime_s"] = time.time() - t_start
 out["yade"] = yc.yade_info()
 yc.write_json(args.out, out, sig=8)
-print("wrote", args.out, "rows", len(rows), "in %.2f s" % out["runtime_s"])
+print("wrote", args.out, "rows", len(rows), "in {:.2f} s".format(out["runtime_s"]))

@@ -11,7 +11,6 @@ import os
 import platform
 import sys
 
-import yade
 from yade import O, utils
 from yade.wrapper import (
     Bo1_Box_Aabb,
@@ -201,7 +200,7 @@ def _round(x, sig=9):
     if isinstance(x, float):
         if x != x or x in (float("inf"), float("-inf")) or x == 0.0:
             return x
-        return float("%.*g" % (sig, x))
+        return float(f"{x:.{sig}g}")
     if isinstance(x, dict):
         return {k: _round(v, sig) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

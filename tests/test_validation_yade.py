@@ -1,0 +1,120 @@
+"""pyclog against the stored YADE 2023.02a references (data/yade/; no YADE needed): the quick checks of
+`pyclog validate` (contact forces, restitution), each with the tolerance stated in pyclog/validate.py.
+
+Every check is run once (module fixture, ~10 s of CPU on PoCL); each test asserts one group.
+validation/README.md explains every difference between the two laws that a tolerance cites.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pyclog import materials as mat
+from pyclog import validate as V
+
+KNOWN_BUG = "pyclog clamped+calibrated can represent every e of the reference"
+
+
+@pytest.fixture(scope="module")
+def quick(device):
+    if not device.double_fp_config:
+        pytest.skip("the YADE comparison is made in float64; this device has no fp64")
+    ctx = V.Context(device=device)
+    forces = V.check_contact_forces(ctx)
+    restitution = V.check_restitution(ctx)
+    return ctx, forces, restitution
+
+
+def _failures(ctx, group, skip=()):
+    return [f"{c.name}: {c.value:.3g} > {c.tol:.3g} ({c.why})" for c in ctx.checks
+            if c.group == group and not c.passed and not any(s in c.name for s in skip)]
+
+
+def test_contact_forces_match_yade(quick):
+    """Normal force over four decades, damping at +-0.01..5 m/s, tangential path past Coulomb, lever arms."""
+    ctx, _, _ = quick
+    assert not _failures(ctx, "1 forces")
+    names = [c.name for c in ctx.checks if c.group == "1 forces"]
+    assert len(names) >= 14
+
+
+def test_float64_forces_agree_to_rounding_where_the_laws_coincide(quick):
+    ctx, forces, _ = quick
+    el = forces["elastic"]
+    rel = np.abs(np.array(el["ss_pyclog"]) / np.array(el["ss_yade"]) - 1)
+    assert rel.max() < 1e-12  # the same positions, the same arithmetic up to ordering
+    hz = math.sqrt(V.YADE_HERTZ_FAC / (1 + V.YADE_HERTZ_FAC))
+    assert np.abs(np.array(el["sw_pyclog"]) * hz / np.array(el["sw_yade"]) - 1).max() < 1e-12
+
+
+def test_known_law_differences_show_up_as_documented(quick):
+    """YADE's incremental spring keeps F_t when only the overlap changes; pyclog's total spring scales it
+    with sqrt(delta) (README item 5); YADE's wall arm is R - delta, pyclog's R - delta/2 (item 8)."""
+    _, forces, _ = quick
+    ratios = forces["overlap_change"]["ratios"]
+    assert ratios[0] == pytest.approx(math.sqrt(2.0), rel=1e-6)  # delta 1e-3 R -> 2e-3 R
+    assert ratios[1] == pytest.approx(math.sqrt(0.7), rel=1e-6)  # -> 0.7e-3 R
+    la = forces["lever_arm"]
+    for k, d in enumerate(la["delta_over_R"]):
+        assert la["pyclog"]["wall"][k] == pytest.approx(1 - d / 2, rel=1e-12)
+        assert la["yade"]["sphere_wall"][k] == pytest.approx(1 - d, rel=1e-8)
+
+
+def test_restitution_matches_yade(quick):
+    """e, contact duration and peak overlap at t_H/200 and at 5e-7 s, clamped (like YADE) and attractive."""
+    ctx, _, _ = quick
+    assert not _failures(ctx, "2 restitution")
+
+
+def test_clamped_calibration_covers_every_reference_e(quick):
+    """e = 0.1 needs beta = -1.243 with the clamped force (pyclog up to 7c0e5cf stopped its root bracket at -1)."""
+    ctx, _, _ = quick
+    check = next(c for c in ctx.checks if KNOWN_BUG in c.name)
+    assert check.passed, check.why
+
+
+def test_paper_map_is_exact_only_with_the_attractive_force(quick):
+    _, _, res = quick
+    for y, p in res["py"]["attractive+paper|fine"]:
+        assert p["e_measured"] == pytest.approx(y["e_target"], rel=2e-3)
+    clamped = {y["e_target"]: p["e_measured"] for y, p in res["py"]["clamped+paper|fine"]}
+    assert clamped[0.1] > 0.25 and clamped[0.8] > 0.805  # the clamp keeps energy that the pull would take
+
+
+def test_continuous_impact_matches_pyclog_restitution_of_beta():
+    for e in (0.3, 0.8):
+        for clamped in (False, True):
+            beta = mat.beta_calibrated(e, clamped)
+            assert V.continuous_impact(beta, clamped)[0] == pytest.approx(mat.restitution_of_beta(beta, clamped), abs=1e-9)
+
+
+def test_stored_hopper_reference_is_the_validation_scene():
+    """data/yade/hopper_small.json was made from validation/hopper_small.toml, every run from pyclog's fill."""
+    from pyclog import config
+    from pyclog.hopper import random_fill
+
+    path = V.DATA / V.HOPPER_JSON
+    if not path.exists():
+        pytest.skip("no stored YADE hopper runs")
+    data = json.loads(path.read_text())
+    cfg = config.load(V.HOPPER_TOML)
+    assert V.scene_key(data["scene_toml"]) == V.scene_key(cfg.to_toml())
+    assert len(data["runs"]) >= 200
+    for run in data["runs"][:3]:
+        pos, diam, vel = random_fill(cfg, run["seed"])
+        assert [pos.sum(), vel.sum(), diam.sum()] == pytest.approx(run["fill_checksum"], rel=1e-9)
+
+
+def test_hopper_statistics_on_identical_and_shifted_samples():
+    rng = np.random.default_rng(3)
+    runs = [{"avalanche_size": int(s), "clogged": True, "end_reason": "clogged", "open_time_s": 0.1, "clog_time_s": 0.1}
+            for s in rng.geometric(0.08, 300)]
+    same = V.hopper_statistics(runs, runs)
+    assert same["ks"]["p"] > 0.99 and same["chi2"]["p"] > 0.99
+    shifted = [dict(r, avalanche_size=2 * r["avalanche_size"]) for r in runs]
+    diff = V.hopper_statistics(runs, shifted)
+    assert diff["ks"]["p"] < 1e-3 and diff["chi2"]["p"] < 1e-3
