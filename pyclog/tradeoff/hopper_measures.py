@@ -114,6 +114,13 @@ def compare_distributions(s: np.ndarray, ref: np.ndarray, censored: int = 0, ref
     """
     from scipy import stats
 
+    s, ref = np.asarray(s, float), np.asarray(ref, float)
+    big = 1e12
+    ks_c = stats.ks_2samp(np.concatenate([s, np.full(censored, big)]), np.concatenate([ref, np.full(ref_censored, big)]))
+    censored_part = {"censored": int(censored), "ref_censored": int(ref_censored),
+                     "ks_censored_statistic": float(ks_c.statistic), "ks_censored_p": float(ks_c.pvalue)}
+    if len(s) == 0 or len(ref) == 0:
+        return {"n": int(len(s)), "n_ref": int(len(ref)), **censored_part}
     ks = stats.ks_2samp(s, ref)
     try:
         import warnings
@@ -126,13 +133,9 @@ def compare_distributions(s: np.ndarray, ref: np.ndarray, censored: int = 0, ref
         ad_p = float("nan")
     mean, ref_mean = float(s.mean()), float(ref.mean())
     se = math.sqrt(s.var(ddof=1) / len(s) + ref.var(ddof=1) / len(ref)) if len(s) > 1 and len(ref) > 1 else float("nan")
-    big = 1e12
-    ks_c = stats.ks_2samp(np.concatenate([s, np.full(censored, big)]), np.concatenate([ref, np.full(ref_censored, big)]))
     return {"n": int(len(s)), "n_ref": int(len(ref)), "mean_s": mean, "ref_mean_s": ref_mean,
             "err_mean_s": abs(mean - ref_mean) / ref_mean, "mean_diff_over_se": (mean - ref_mean) / se,
-            "ks_statistic": float(ks.statistic), "ks_p": float(ks.pvalue), "ad_p": ad_p,
-            "censored": int(censored), "ref_censored": int(ref_censored),
-            "ks_censored_statistic": float(ks_c.statistic), "ks_censored_p": float(ks_c.pvalue)}
+            "ks_statistic": float(ks.statistic), "ks_p": float(ks.pvalue), "ad_p": ad_p, **censored_part}
 
 
 # ---- Beverloo ------------------------------------------------------------------------------------

@@ -172,8 +172,8 @@ def pareto(points):
     return front
 
 
-def _plot(path: Path, title: str, xlabel: str, ylabel: str, pts):
-    """pts: list of (cost, error, precision, young, label)."""
+def _plot(path: Path, title: str, xlabel: str, ylabel: str, pts, hline=None):
+    """pts: list of (cost, error, precision, young, label); hline: (value, label) of a noise level."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -194,6 +194,10 @@ def _plot(path: Path, title: str, xlabel: str, ylabel: str, pts):
     ax.step(fx, fy, where="post", color="k", lw=1, label="Pareto front")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    if hline is not None:
+        ax.axhline(hline[0], color="gray", ls="--", lw=1)
+        ax.annotate(hline[1], xy=(0.01, hline[0]), xycoords=("axes fraction", "data"), fontsize=7, color="gray",
+                    xytext=(0, 3), textcoords="offset points")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
@@ -266,8 +270,11 @@ def plots(results, out: Path) -> list[str]:
         ref_pts = {p["outlet_d"]: p["rate_kg_s"] for p in bev[0]["points"]}
         pts = [(e["wall_s"], max(abs(p["rate_kg_s"] / ref_pts[p["outlet_d"]] - 1) for p in e["points"]), e["precision"],
                 e["young"], f"{e['dt_rayleigh']:g}") for e in bev[1:]]
-        if _plot(out / "pareto_beverloo.png", "discharge rate W(D): largest |W/W_ref - 1| over D = 6-8 d",
-                 "measured CPU seconds for the three outlets (one run each)", "error", pts):
+        noise = float(np.median([p["rate_err"] / p["rate_kg_s"] for e in bev for p in e["points"]]))
+        if _plot(out / "pareto_beverloo.png", "discharge rate W(D): largest |W/W_ref - 1| over D = 6-8 d "
+                 f"(W_ref: {bev[0]['precision']}, {bev[0]['dt_rayleigh']:g} T_R)",
+                 "measured CPU seconds for the three outlets (one run each)", "error", pts,
+                 hline=(noise, f"statistical error of one rate (median, 1 sigma): {noise:.1%}")):
             made.append("pareto_beverloo.png")
     return made
 
@@ -276,6 +283,8 @@ def write(results_or_path, out: Path) -> list[str]:
     results = json.loads(Path(results_or_path).read_text()) if isinstance(results_or_path, str | Path) else results_or_path
     out.mkdir(parents=True, exist_ok=True)
     meta = results["meta"]
+    if meta.get("command", "").split(" ")[0].endswith("__main__.py"):
+        meta["command"] = "python -m pyclog.tradeoff " + meta["command"].split(" ", 1)[1]
     files = []
     gh, gr = grid_rows(results)
     _write_csv(out / "tradeoff.csv", gh, gr)

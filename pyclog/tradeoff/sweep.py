@@ -136,6 +136,15 @@ class Log:
         self.stream.flush()
 
 
+def _command() -> str:
+    argv = list(sys.argv)
+    if argv and argv[0].endswith("__main__.py"):
+        argv[0] = "python -m pyclog.tradeoff"
+    elif argv and argv[0].endswith("pyclog"):
+        argv[0] = "pyclog"
+    return " ".join(argv)
+
+
 def _save(out: Path, results: dict):
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / "results.json.tmp"
@@ -226,7 +235,7 @@ def compare_psd(results: dict, store: str):
     hop["best"] = {"precision": entries[0]["precision"], "dt_rayleigh": entries[0]["dt_rayleigh"], "n": len(best)}
     for e in entries:
         s = np.array(e["sizes"])
-        if len(s) < 1:
+        if len(s) + e["censored"] < 1:
             continue
         if len(ref_sizes) >= 30:
             e["vs_reference"] = hm.compare_distributions(s, ref_sizes, e["censored"], ref["n_censored"])
@@ -311,7 +320,7 @@ def run(plan: Plan, out: Path, device=None, log: Log | None = None, sections=("c
     dev = select_device(device) if device is None or isinstance(device, str | int) else device
     model = scene_model(plan.scene)
     results = {"meta": {"scene": plan.scene, "quick": plan.quick, "device": device_label(dev), "version": __version__,
-                        "python": platform.python_version(), "host": platform.node(), "command": " ".join(sys.argv),
+                        "python": platform.python_version(), "host": platform.node(), "command": _command(),
                         "started": time.strftime("%Y-%m-%d %H:%M:%S"), "n_grains": model["n"], "t_run": model["t_run"],
                         "t_run_why": model["t_run_why"], "impact_offset": model["impact_offset"],
                         "column_n": model["column_n"], "plan": {k: v for k, v in plan.__dict__.items()}},
