@@ -43,6 +43,7 @@ typedef float4 preal4;
 #define FLAG_GRAIN 2          /* smallest grain id involved in an instability */
 #define FLAG_NB_NEEDED 3      /* largest neighbour count seen by the last build */
 #define FLAG_CELL_NEEDED 4    /* largest cell occupancy seen by the last binning */
+#define FLAG_OMEGA_DT 5       /* largest omega dt above the limit, in units of 1e-4 */
 #define N_FLAGS 8
 
 #define STATUS_NAN 1
@@ -51,6 +52,7 @@ typedef float4 preal4;
 #define STATUS_NB_OVERFLOW 8
 #define STATUS_CELL_OVERFLOW 16
 #define STATUS_DAMPING 32     /* gamma_n dt / m* > 1: the explicit step cannot follow the damping */
+#define STATUS_UNRESOLVED 64  /* omega dt above the limit: the step cannot follow the contact's oscillation */
 
 inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
 inline preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }

@@ -15,7 +15,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
                              __global const real4 *pair_table, const int n_materials,
                              const int n_walls, __global const preal *wall_real,
                              __global const int *wall_int, __global const int *wall_enabled,
-                             __global real4 *wall_shear, const real max_overlap_fraction,
+                             __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt,
                              __global real4 *force, __global real4 *torque, __global int *flags) {
     if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
@@ -31,7 +31,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
 #endif
     real4 f = (real4)(0), t = (real4)(0);
     int unstable = 0;
-    real damping_rate = (real)0;
+    real damping_rate = (real)0, omega2 = (real)0;
 
     const int count = nb_count[i];
     for (int k = 0; k < count; ++k) {
@@ -62,6 +62,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
         f += c.force;
         t += c.torque;
         damping_rate = fmax(damping_rate, c.damping_rate);
+        omega2 = fmax(omega2, c.omega2);
         nb_shear[slot] = c.shear;
     }
 
@@ -83,12 +84,20 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
         f += c.force;
         t += c.torque;
         damping_rate = fmax(damping_rate, c.damping_rate);
+        omega2 = fmax(omega2, c.omega2);
         wall_shear[slot] = c.shear;
     }
 #endif
     if (unstable) flag_instability(flags, STATUS_OVERLAP, i);
     /* explicit damping is stable only while gamma dt / m* stays below ~2; stop well before */
     if (damping_rate * dt_shear > (real)1) flag_instability(flags, STATUS_DAMPING, i);
+    /* velocity Verlet follows an oscillation of angular frequency omega only while omega dt is well
+     * below 2: a contact resolved by fewer steps returns any restitution, above 1 too (measured:
+     * the tangential spring of a sticking contact already drifts above omega dt ~ 1.25) */
+    if (omega2 * dt_shear * dt_shear > max_omega_dt * max_omega_dt) {
+        flag_instability(flags, STATUS_UNRESOLVED, i);
+        atomic_max(&flags[FLAG_OMEGA_DT], (int)fmin(sqrt(omega2) * dt_shear * (real)1e4, (real)2e9));
+    }
     force[i] = f;
     torque[i] = t;
 }

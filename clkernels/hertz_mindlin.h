@@ -14,6 +14,7 @@ typedef struct {
     real4 torque;  /* on grain i about its centre, N m */
     real4 shear;   /* updated tangential displacement u_t, m */
     real damping_rate; /* gamma_n / m*, 1/s: the step must stay well below its inverse */
+    real omega2;       /* squared angular frequency of the contact's fastest mode, k / m_eff, 1/s^2 */
 } ContactResult;
 
 /* n: unit normal pointing from the partner to grain i; delta: overlap (> 0), m;
@@ -44,6 +45,8 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     f_n = fmax(f_n, (real)0);
 #endif
     out.force = f_n * n;
+    /* normal mode: dF_n/d delta = 2 Y* sqrt(R* delta) = 3/2 k_n on m* */
+    out.omega2 = (real)1.5 * k_n / mass_eff;
     out.torque = (real4)(0);
     out.shear = (real4)(0);
 
@@ -55,6 +58,9 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     u -= dot3(u, n) * n;
     /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
     const real k_t = (real)8 * shear_eff * sqrt_Rd;
+    /* tangential mode: the contact point of two spheres (I = 2/5 m R^2) answers a tangential force
+     * with 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*: its spring acts on 2/7 m* */
+    out.omega2 = fmax(out.omega2, (real)3.5 * k_t / mass_eff);
     real4 f_t = -k_t * u;
 #if PYCLOG_DAMPING
     const real gamma_t = (real)(-2.0 * 0.912870929175276855) * beta * sqrt(k_t * mass_eff);

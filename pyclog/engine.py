@@ -8,19 +8,21 @@ status); everything else stays on the device until asked for.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
 from . import device as devmod
-from .errors import InstabilityError
+from .errors import InstabilityError, PrecisionWarning
 from .features import Features
+from .precision import float32_problems
 from .walls import pack_walls
 
 # flag slots and status bits, as in clkernels/common.h
-FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, N_FLAGS = 0, 1, 2, 3, 4, 8
+FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, FLAG_OMEGA_DT, N_FLAGS = 0, 1, 2, 3, 4, 5, 8
 STATUS_NAN, STATUS_OVERLAP, STATUS_SPEED, STATUS_NB_OVERFLOW, STATUS_CELL_OVERFLOW = 1, 2, 4, 8, 16
-STATUS_DAMPING = 32
-UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING
+STATUS_DAMPING, STATUS_UNRESOLVED = 32, 64
+UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
 GRAIN_ACTIVE, GRAIN_REMOVED = 0, 1
 INT_MAX = 2**31 - 1
 GROUP = 64
@@ -51,6 +53,10 @@ class Simulation:
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
         self.real = np.float64 if self.precision == "float64" else np.float32
         self.preal = np.float32 if self.precision == "float32" else np.float64
+        if self.precision == "float32":
+            for problem in float32_problems(scene):
+                warnings.warn(f"float32 precision: {problem}. Use precision 'mixed' (float64 positions, float32 "
+                              "contacts) or 'float64'.", PrecisionWarning, stacklevel=2)
         self.ctx, self.queue = devmod.context_and_queue(self.device)
         self.program = devmod.build_program(self.device, self.features)
         self.n = scene.n_grains
@@ -237,7 +243,7 @@ class Simulation:
                      self.omega_pred, self.mass, self.material, self.replica, self.state, nb["count"],
                      nb["index"], nb["shear"], i32(nb["cap"]), self.pair_table, i32(self.n_materials),
                      i32(self.n_walls), self.wall_real, self.wall_int, self.wall_enabled, self.wall_shear,
-                     R(self.scene.max_overlap_fraction), self.force, self.torque, self.flags)
+                     R(self.scene.max_overlap_fraction), R(self.scene.max_omega_dt), self.force, self.torque, self.flags)
 
     def step(self, n_steps: int = 1):
         """Advance every replica by n_steps time steps."""
@@ -262,6 +268,7 @@ class Simulation:
 
     def _raise_instability(self, at_start=False):
         status, grain = int(self._flags[FLAG_STATUS]), int(self._flags[FLAG_GRAIN])
+        omega_dt = 1e-4 * int(self._flags[FLAG_OMEGA_DT])
         reasons = []
         if status & STATUS_NAN:
             reasons.append("NaN or Inf in a position or velocity")
@@ -272,16 +279,58 @@ class Simulation:
         if status & STATUS_DAMPING:
             reasons.append("a contact damped too strongly for the step (gamma_n dt / m* > 1: the explicit "
                            "integration of the damping turns unstable; raise the restitution or reduce dt)")
+        if status & STATUS_UNRESOLVED:
+            reasons.append(f"a contact too stiff for the step (omega dt = {omega_dt:.3g} > max_omega_dt = "
+                           f"{self.scene.max_omega_dt:g}: a normal impact then lasts only ~{4.0 / omega_dt:.1f} steps "
+                           "and its restitution is wrong, above 1 too)")
         grains = self._bad_grains(status, grain)
+        raise InstabilityError(" and ".join(reasons), self.step_count, self.time, grains,
+                               self._advice(status, at_start, omega_dt, grains))
+
+    def _advice(self, status, at_start, omega_dt, grains):
+        """What to change, by cause: a step too long for the contacts, or grains too soft for the impacts."""
         tr = self.scene.rayleigh_time
+        step = (f"The time step dt = {self.dt:.3g} s is {self.dt / tr:.3g} x the Rayleigh time ({tr:.3g} s)")
         if at_start and status & STATUS_OVERLAP:
-            advice = "The grains were inserted overlapping: place them further apart."
+            return "The grains were inserted overlapping: place them further apart."
+        if status & STATUS_UNRESOLVED:
+            dt_ok = self.dt * 0.5 / omega_dt  # omega dt = 0.5: ~8 steps per impact, e within ~2% (issue 6 sweep)
+            return (f"{step}: reduce dt to {dt_ok:.3g} s ({dt_ok / tr:.3g} x the Rayleigh time, about 8 steps per "
+                    "impact) or less, or soften the "
+                    "grains (a smaller Young's modulus: omega grows as E^(2/5) v^(1/5) in an impact), or make the impacts slower.")
+        if status & STATUS_OVERLAP and not status & (STATUS_NAN | STATUS_SPEED | STATUS_DAMPING):
+            # the step resolves the contact (omega dt below the limit): the overlap is the model's own
+            return ("The grains are too soft for the impacts: " + self._soft_impact_speed(grains)
+                    + " Use stiffer grains (a larger Young's modulus: the peak overlap scales as E^(-2/5) v^(4/5)) or "
+                    f"slower impacts, or raise max_overlap_fraction ({self.scene.max_overlap_fraction:g}) if such "
+                    "overlaps are acceptable; a smaller step does not reduce them.")
+        return (f"{step}: reduce dt (0.1-0.3 x the Rayleigh time is safe) or soften the grains "
+                "(smaller Young's modulus, which lengthens the contacts); also check that no grains "
+                "start overlapping and that impact speeds are below max_speed.")
+
+    def _soft_impact_speed(self, grains):
+        """The head-on impact speed at which the first named pair reaches the overlap limit (Hertz)."""
+        from . import materials as mat
+
+        if not grains:
+            return ""
+        sc, x = self.scene, self.positions()
+        i, j = grains[0], None
+        gaps = [(np.linalg.norm(x[i] - x[k]) - sc.radii[i] - sc.radii[k], k) for k in grains[1:]
+                if sc.replica[k] == sc.replica[i]]
+        if gaps and min(gaps)[0] < 0:
+            j = min(gaps)[1]
+        mi, ri = sc.materials[sc.material[i]], sc.radii[i]
+        if j is None:  # a wall: R* = R_i, m* = m_i
+            y, r_eff, m_eff, what = mat.effective_young(mi, mi), ri, sc.masses[i], f"grain {i} and a wall"
         else:
-            advice = (f"The time step dt = {self.dt:.3g} s is {self.dt / tr:.3g} x the Rayleigh time "
-                      f"({tr:.3g} s): reduce dt (0.1-0.3 x the Rayleigh time is safe) or soften the grains "
-                      "(smaller Young's modulus, which lengthens the contacts); also check that no grains "
-                      "start overlapping and that impact speeds are below max_speed.")
-        raise InstabilityError(" and ".join(reasons), self.step_count, self.time, grains, advice)
+            mj, rj = sc.materials[sc.material[j]], sc.radii[j]
+            y, r_eff = mat.effective_young(mi, mj), ri * rj / (ri + rj)
+            m_eff, what = sc.masses[i] * sc.masses[j] / (sc.masses[i] + sc.masses[j]), f"grains {i} and {j}"
+            ri = min(ri, rj)
+        delta = sc.max_overlap_fraction * ri
+        v = math.sqrt(16.0 / 15.0 * y * math.sqrt(r_eff) * delta**2.5 / m_eff)
+        return f"{what} reach an overlap of {sc.max_overlap_fraction:g} R in a head-on impact at {v:.3g} m/s."
 
     def _bad_grains(self, status, first):
         """Every grain involved (at most 16 named): the kernels flag the smallest id; the rest are
@@ -296,12 +345,20 @@ class Simulation:
             from scipy.spatial import cKDTree
 
             idx = np.flatnonzero(on)
-            r = self.scene.radii
+            r, rep = self.scene.radii, self.scene.replica
             for a, b in cKDTree(x[idx]).query_pairs(2 * float(r.max())):
                 i, j = idx[a], idx[b]
+                if rep[i] != rep[j]:  # replicas share the space, not their contacts
+                    continue
                 overlap = r[i] + r[j] - np.linalg.norm(x[i] - x[j])
                 if overlap > self.scene.max_overlap_fraction * min(r[i], r[j]):
                     grains |= {int(i), int(j)}
+        if status & STATUS_UNRESOLVED and first != INT_MAX and np.isfinite(x[on]).all():
+            r, rep = self.scene.radii, self.scene.replica
+            # the flags are read after the next drift: the partners are within the neighbour reach
+            reach = r + r[first] + self.scene.skin
+            touching = on & (rep == rep[first]) & (np.linalg.norm(x - x[first], axis=1) < reach)
+            grains |= set(np.flatnonzero(touching)[:16].tolist())
         return sorted(grains)[:16]
 
     # ---- control -------------------------------------------------------------------------------

@@ -33,3 +33,7 @@ class InstabilityError(PyclogError):
 
 class DeviceError(PyclogError):
     """No usable OpenCL device, or a device that lacks what the scene asks for."""
+
+
+class PrecisionWarning(UserWarning):
+    """The chosen floating-point precision cannot resolve part of the scene's physics (see pyclog.precision)."""

@@ -59,6 +59,9 @@ class Scene:
     below exit_z is counted as exited (once, with its step), below sink_z it leaves the simulation.
     max_overlap_fraction: an overlap above this fraction of the smaller radius stops the run.
     max_speed: a grain faster than this (m/s) stops the run (energy blow-up).
+    max_omega_dt: a contact whose fastest mode has omega dt above this stops the run, with omega^2 =
+    (dF_n/d delta) / m* for the normal spring and 7/2 k_t / m* for the tangential one (velocity
+    Verlet turns unstable at omega dt = 2; a normal impact lasts about 4 / (omega_peak dt) steps).
     """
 
     positions: np.ndarray
@@ -81,6 +84,7 @@ class Scene:
     domain: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     max_overlap_fraction: float = 0.25
     max_speed: float = 50.0
+    max_omega_dt: float = 1.25
     allow_large_dt: bool = False
     n_replicas: int | None = None
     extra: dict = field(default_factory=dict)
@@ -145,6 +149,8 @@ class Scene:
             raise ParameterError("max_overlap_fraction", self.max_overlap_fraction, "must lie in (0, 1)")
         if not (self.max_speed > 0):
             raise ParameterError("max_speed", self.max_speed, "must be > 0 (m/s)")
+        if not (0 < self.max_omega_dt <= 2):
+            raise ParameterError("max_omega_dt", self.max_omega_dt, "must lie in (0, 2] (velocity Verlet is unstable above 2)")
         if not (isinstance(self.dt, int | float) and math.isfinite(self.dt) and self.dt > 0):
             raise ParameterError("dt", self.dt, "time step must be a finite number > 0 (s)")
         limit = MAX_DT_RAYLEIGH_FRACTION * self.rayleigh_time

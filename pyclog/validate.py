@@ -794,8 +794,9 @@ def check_restitution(ctx: Context):
                for y, p in py[(v, "coarse")] if p.get("refused")]
     ctx.add("2 restitution", "impacts at dt = 5e-7 s that pyclog refuses (InstabilityError), of the YADE reference's",
             float(len(refused)), None,
-            "expected: pyclog stops a run when gamma_n dt / m* > 1 (its explicit damping would turn unstable); YADE "
-            "runs them and returns e up to 1.27 (energy gain). Refused: " + (", ".join(sorted(
+            "expected: pyclog stops a run when gamma_n dt / m* > 1 (its explicit damping would turn unstable) or when "
+            "a contact's omega dt > max_omega_dt = 1.25 (the step cannot follow the Hertz oscillation: fewer than ~3 "
+            "steps per contact); YADE runs them and returns e up to 1.27 (energy gain). Refused: " + (", ".join(sorted(
                 {f"{v} e = {y['e_target']} at {y['v']} m/s ({y['geom'].replace('sphere_', 's-')})" for v, y, _ in refused}))
                 or "none"), sum(len(py[(v, "coarse")]) for v in ("clamped+paper", "clamped+calibrated", "attractive+paper")),
             "count")
@@ -807,6 +808,8 @@ def check_restitution(ctx: Context):
                 "at 10-31 steps per contact both schemes carry their first-order error (YADE alone spans 0.80-0.81 "
                 "over the contact phase at 0.01 m/s); 0.05 absolute", len(big), "abs")
         short = [(y, p) for y, p in pairs if y["contact_steps"] < 10]
+        if not short:
+            continue  # every contact of fewer than 10 steps was refused (see the count above)
         de_s = max(abs(p["e_measured"] - y["e_measured"]) for y, p in short)
         ctx.add("2 restitution", f"e at dt = 5e-7 s, {variant} vs YADE, contacts of < 10 steps", de_s, None,
                 "expected: with 1-9 steps per contact e is set by where the contact starts on the step grid and by each "

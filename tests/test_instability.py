@@ -25,8 +25,8 @@ def check_message(err, sim, grains_involved):
 def test_far_too_large_time_step(device, precision, dt_factor):
     """Glass grains colliding at 1 m/s with dt = 20 or 100 Rayleigh times (allow_large_dt): the
     overlap jumps to percents of R in one step and the repulsion throws the grains out faster than
-    max_speed. The run stops at the step it happens (contact starts at step 5). (At 5 Rayleigh times a
-    binary collision does not trip any check: it just comes out with the wrong restitution.)"""
+    max_speed; the contact is far too stiff for the step (omega dt >> max_omega_dt). The run stops at the
+    step it happens (contact starts at step 5)."""
     tr = Scene(positions=[[0, 0, 0]], radii=R).rayleigh_time
     dt = dt_factor * tr
     gap = 4.5 * 1.0 * dt  # approach speed 1 m/s: first overlap after 5 steps
@@ -38,7 +38,7 @@ def test_far_too_large_time_step(device, precision, dt_factor):
     err = info.value
     message = check_message(err, sim, {0, 1})
     assert 5 <= err.step <= 7, "detected within two steps of the first contact"
-    assert any(word in err.reason for word in ("max_speed", "overlap", "NaN", "damped too strongly"))
+    assert any(word in err.reason for word in ("max_speed", "overlap", "NaN", "damped too strongly", "too stiff"))
     # the fix: the time step and the stiffness
     assert "reduce dt" in message and "Rayleigh time" in message and "Young's modulus" in message
     assert f"{dt / tr:.3g} x the Rayleigh time" in message
@@ -82,3 +82,38 @@ def test_grain_inserted_deep_in_a_wall(device, precision):
         Simulation(scene, device=device, precision=precision)
     assert info.value.grains == [2] and info.value.step == 0
     assert "grain(s) 2." in str(info.value)
+
+
+def test_a_contact_too_stiff_for_the_step_names_its_grains_and_a_step_that_works(device):
+    """70 MPa grains meeting at 5 m/s with dt = 1 Rayleigh time (allowed): the contact lasts ~2 steps
+    (omega dt = 1.7 at its peak, above max_omega_dt = 1.25; measured e = 2.1 for e = 0.8 before the
+    check). Two replicas share the same space, only replica 1 has the impact: the error names its two
+    grains only, and the dt it suggests (omega dt = 0.5) runs the same impact without error and with e
+    within 3% (the first-order step error of the damping at 8 steps per contact: measured 2%)."""
+    from pyclog import materials as mat
+
+    m = Material(young=70e6, friction=0.0)
+    tr = mat.rayleigh_time(m, R)
+    still = [[0, 0, -R - 1e-4], [0, 0, R + 1e-4]]  # replica 0: two grains apart, at rest
+    moving = [[0, 0, -R - 1e-5], [0, 0, R + 1e-5]]
+    scene = Scene(positions=still + moving, radii=R, materials=(m,), replica=[0, 0, 1, 1], gravity=(0, 0, 0),
+                  velocities=[[0, 0, 0], [0, 0, 0], [0, 0, 2.5], [0, 0, -2.5]], dt=1.0 * tr)
+    sim = Simulation(scene, device=device)
+    with pytest.raises(InstabilityError, match="too stiff for the step") as info:
+        sim.step(100)
+    message = check_message(info.value, sim, {2, 3})
+    assert set(info.value.grains) == {2, 3}
+    suggested = float(message.split("reduce dt to ")[1].split(" s")[0])
+    assert suggested < scene.dt
+    sim = Simulation(scene.replace(dt=suggested), device=device)
+    sim.step(int(20 * tr / suggested) + 50)
+    v = sim.velocities()
+    assert (v[3, 2] - v[2, 2]) / 5.0 == pytest.approx(0.8, rel=0.03)
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, 2.5])
+def test_max_omega_dt_out_of_range_is_refused(value):
+    from pyclog import ParameterError
+
+    with pytest.raises(ParameterError, match="max_omega_dt"):
+        Scene(positions=[[0, 0, 0]], radii=R, max_omega_dt=value)

@@ -19,16 +19,17 @@ Tolerances used for "accurate" (each test says why):
   1.02^2 of the impact energy given back (energy created). A contact resolved by two or three
   steps returns any e, above 1 too: that must be stopped, not returned.
 
-Known failures when this file was written (engine issues, reported with issue 6; the tests stay):
+What the engine does at the edges (each found by this file, then built):
 - the step limit (1 Rayleigh time) does not bound the steps per contact: a contact lasts
-  t_c / T_R ~ (E / rho)^(1/10) v^(-1/5) Rayleigh times, 2.5 for 70 MPa grains at 5 m/s, so dt = T_R
-  (allowed) returns e = 0.47 or 2.1 for e = 0.8 depending on the phase of the steps, and with
-  allow_large_dt elastic grains leave with up to 7 x their energy (test_restitution_over_the_step_range);
-- float32 cannot resolve the resting overlaps of stiff grains at hopper coordinates and does not
-  say so (test_float32_static_contacts_are_resolved_or_reported, the 1 TPa float32 impact);
-- the advice of an overlap instability at a small step tells the user to soften the grains
-  (test_fast_impact_of_soft_grains_stops_with_useful_advice);
-- mu = 10 at 2 Rayleigh times (allow_large_dt) rolls at 0.77 v0 instead of 5/7 v0.
+  t_c / T_R ~ (E / rho)^(1/10) v^(-1/5) Rayleigh times, 2.5 for 70 MPa grains at 5 m/s, and dt = T_R
+  returned e = 0.47 or 2.1 for e = 0.8 depending on the phase of the steps. The engine now stops a
+  contact whose fastest mode has omega dt > Scene.max_omega_dt (1.25): the normal spring, and the
+  tangential spring acting on 2/7 m* (mu = 10 at 2 Rayleigh times rolled at 0.77 v0 instead of 5/7);
+- float32 positions that cannot resolve resting overlaps (or slow motion) at the scene's coordinates
+  give a PrecisionWarning naming float32 and the fix (pyclog.precision);
+- an overlap beyond the limit at a step that resolves the contact is the model's own (grains too
+  soft for the impact): the advice says stiffer grains or slower impacts, with the speed at which
+  the overlap limit is reached.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import warnings
 import numpy as np
 import pytest
 
-from pyclog import InstabilityError, Material, ParameterError, Plane, Scene, Simulation
+from pyclog import InstabilityError, Material, ParameterError, Plane, PrecisionWarning, Scene, Simulation
 from pyclog import materials as mat
 from pyclog.tradeoff.hertz import column_overlaps, hertz_energy, impact_reference
 from pyclog.tradeoff.measures import impacts, slide_to_roll, static_column
@@ -212,17 +213,22 @@ def test_sticking_glass_rolls(device, mu):
 @pytest.mark.parametrize("young", (1e6, 7e7, 7e10, 1e12), ids=("1MPa", "70MPa", "70GPa", "1TPa"))
 def test_impacts_over_the_stiffness_range(device, measurements, young, precision):
     """Impacts at 0.1 and 1 m/s at 0.2 Rayleigh times at hopper coordinates: accurate to the
-    comfortable tolerance, or stopped (1 MPa grains at 1 m/s overlap by more than 0.25 R)."""
-    try:
-        results = impacts(Material(young=young, friction=0.0), (0.1, 1.0), 0.2, precision, offset=HOPPER, device=device,
-                          sample_every=None, peak_force=False)
-    except InstabilityError as exc:
-        _assert_clear_instability(exc)
-        return
+    comfortable tolerance, or stopped (1 MPa grains at 1 m/s overlap by more than 0.25 R), or, in
+    float32, a PrecisionWarning before the run (1 TPa: a 0.1 m/s grain moves 3 ulp a step)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            results = impacts(Material(young=young, friction=0.0), (0.1, 1.0), 0.2, precision, offset=HOPPER,
+                              device=device, sample_every=None, peak_force=False)
+        except InstabilityError as exc:
+            _assert_clear_instability(exc)
+            return
+    warned = [w for w in caught if issubclass(w.category, PrecisionWarning)]
     measurements.add("impacts over the stiffness range at 0.2 T_R: e at 0.1 / 1 m/s", f"E = {young:.0e} Pa {precision}: "
-                     + " / ".join(f"{r['restitution']:.4f}" for r in results))
+                     + " / ".join(f"{r['restitution']:.4f}" for r in results) + (" (precision warning)" if warned else ""))
+    assert not warned or precision == "float32", [str(w.message) for w in warned]
     bad = _check_restitution(results, 0.8, 0.2)
-    assert not bad, "; ".join(bad)
+    assert warned or not bad, "; ".join(bad)
 
 
 @pytest.mark.parametrize("precision", ("float64", "mixed"))
@@ -251,7 +257,7 @@ def test_float32_static_contacts_are_resolved_or_reported(device, measurements, 
         except (InstabilityError, ParameterError) as exc:
             assert "float32" in str(exc) or "precision" in str(exc)
             return
-    said = [w for w in caught if "float32" in str(w.message) or "precision" in str(w.message)]
+    said = [w for w in caught if issubclass(w.category, PrecisionWarning) and "float32" in str(w.message)]
     measurements.add("float32 resting column of 22 grains at hopper coordinates: overlap error mean / max",
                      f"E = {young:.0e} Pa: {r['err_mean_overlap']:.3g} / {r['err_max_overlap']:.3g}"
                      + (" (warned)" if said else " (no warning)"))
