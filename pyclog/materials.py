@@ -79,38 +79,63 @@ def beta_paper(e: float) -> float:
     return math.log(e) / math.sqrt(math.log(e) ** 2 + math.pi**2)
 
 
-def restitution_of_beta(beta: float, clamped: bool) -> float:
-    """Restitution that the Hertz law with this damping gives in a binary collision.
+@dataclass(frozen=True)
+class ScaledImpact:
+    """A head-on Hertz impact in the units delta_0 = (m* v0^2 / K)^(2/5), t_0 = delta_0 / v0 and
+    F_0 = K delta_0^(3/2), K = 4/3 Y* sqrt(R*): the same numbers for every speed, size and stiffness."""
 
-    The head-on collision, scaled by delta_0 = (m* v0^2 / K)^(2/5) and t_0 = delta_0 / v0 with
-    K = 4/3 Y* sqrt(R*), is x'' = -(x^(3/2) + sqrt(5) |beta| x^(1/4) x'), x(0) = 0, x'(0) = 1,
-    independent of speed, size and stiffness. e = -x' when the grains separate: when x returns to 0
-    if the normal force may turn attractive, when the total force first reaches zero if it is clamped.
-    """
+    restitution: float  # -x' at separation
+    separation_time: float  # t at separation (the overlap returns to 0, or the clamped force to 0)
+    separation_overlap: float  # x at separation (> 0 only for the clamped force)
+    peak_overlap: float
+    peak_force: float  # the largest total normal force, elastic + damping
+
+
+@lru_cache(maxsize=256)
+def scaled_hertz_impact(beta: float, clamped: bool) -> ScaledImpact:
+    """The head-on collision of MODEL.md's law in the continuous limit (float64, DOP853, rtol 1e-11):
+    x'' = -F, F = x^(3/2) + sqrt(5) |beta| x^(1/4) x', x(0) = 0, x'(0) = 1. The grains separate when x
+    returns to 0 if the normal force may turn attractive, when F first reaches 0 if it is clamped.
+    Peak overlap and peak force are found as events (x' = 0, dF/dt = 0), not by sampling."""
     from scipy.integrate import solve_ivp
 
     c = math.sqrt(5.0) * abs(beta)
 
-    def rhs(_t, y):
-        x, v = y
+    def force(x, v):
         x = max(x, 0.0)
-        force = x**1.5 + c * x**0.25 * v
-        if clamped:
-            force = max(force, 0.0)
-        return [v, -force]
+        f = x**1.5 + c * x**0.25 * v
+        return max(f, 0.0) if clamped else f
+
+    def rhs(_t, y):
+        return [y[1], -force(y[0], y[1])]
 
     def separated(_t, y):
-        if clamped:
-            x, v = y
-            return max(x, 0.0) ** 1.5 + c * max(x, 0.0) ** 0.25 * v if x > 1e-12 else y[0]
-        return y[0]
+        return force(y[0], y[1]) if clamped and y[0] > 1e-12 else y[0]
 
-    separated.terminal, separated.direction = True, -1
-    sol = solve_ivp(rhs, (1e-9, 60.0), [1e-9, 1.0], events=separated, method="DOP853",
+    def deepest(_t, y):
+        return y[1]
+
+    def strongest(_t, y):  # dF/dt
+        x, v = max(y[0], 1e-300), y[1]
+        return 1.5 * x**0.5 * v + c * (0.25 * x**-0.75 * v * v - x**0.25 * force(x, v))
+
+    separated.terminal = True
+    separated.direction = deepest.direction = strongest.direction = -1
+    sol = solve_ivp(rhs, (1e-9, 60.0), [1e-9, 1.0], events=[separated, deepest, strongest], method="DOP853",
                     rtol=1e-11, atol=1e-14, max_step=0.01)
     if not sol.t_events[0].size:
-        raise RuntimeError(f"restitution_of_beta: no separation found for beta = {beta}")
-    return -float(sol.y_events[0][0][1])
+        raise RuntimeError(f"scaled_hertz_impact: no separation found for beta = {beta}")
+    x_end, v_end = sol.y_events[0][0]
+    x_peak, v_peak = sol.y_events[2][0] if sol.t_events[2].size else sol.y_events[1][0]
+    return ScaledImpact(restitution=-float(v_end), separation_time=float(sol.t_events[0][0]),
+                        separation_overlap=max(float(x_end), 0.0), peak_overlap=float(sol.y_events[1][0][0]),
+                        peak_force=float(force(x_peak, v_peak)))
+
+
+def restitution_of_beta(beta: float, clamped: bool) -> float:
+    """Restitution that the Hertz law with this damping gives in a binary collision (scaled_hertz_impact):
+    independent of speed, size and stiffness."""
+    return scaled_hertz_impact(float(beta), bool(clamped)).restitution
 
 
 @lru_cache(maxsize=256)

@@ -827,33 +827,9 @@ def continuous_impact(beta: float, clamped: bool):
     pyclog.materials.restitution_of_beta. Returns (e, duration, peak overlap), the duration measured as
     the YADE script does (from first touch to the zero of the post-impact free-flight gap, so a clamped
     contact's force-free tail counts), in units of t_0 and delta_0."""
-    from scipy.integrate import solve_ivp
-
-    c = math.sqrt(5.0) * abs(beta)
-
-    def force(x, v):
-        x = max(x, 0.0)
-        f = x**1.5 + c * x**0.25 * v
-        return max(f, 0.0) if clamped else f
-
-    def rhs(_t, y):
-        return [y[1], -force(y[0], y[1])]
-
-    def end(_t, y):
-        return force(y[0], y[1]) if clamped and y[0] > 1e-12 else y[0]
-
-    end.terminal, end.direction = True, -1
-
-    def top(_t, y):
-        return y[1]
-
-    top.direction = -1
-    sol = solve_ivp(rhs, (1e-9, 60.0), [1e-9, 1.0], events=[end, top], method="DOP853", rtol=1e-11, atol=1e-14,
-                    max_step=0.01)
-    t_end, (x_end, v_end) = float(sol.t_events[0][0]), sol.y_events[0][0]
-    peak = float(sol.y_events[1][0][0])
-    e = -float(v_end)
-    return e, t_end + max(float(x_end), 0.0) / e, peak
+    sol = mat.scaled_hertz_impact(float(beta), bool(clamped))
+    e = sol.restitution
+    return e, sol.separation_time + sol.separation_overlap / e, sol.peak_overlap
 
 
 def hertz_scales(im: Impact):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 from .. import materials as mat
 
@@ -23,41 +22,6 @@ class ImpactReference:
     peak_overlap: float  # m
 
 
-@lru_cache(maxsize=64)
-def _scaled_impact(beta: float, clamped: bool) -> tuple[float, float, float, float]:
-    """(e, peak force, duration, peak overlap) of x'' = -(x^1.5 + sqrt(5)|beta| x^0.25 x'), x(0) = 0,
-    x'(0) = 1 (units delta_0 = (m* v^2 / K)^(2/5), t_0 = delta_0 / v, F_0 = K delta_0^1.5)."""
-    import numpy as np
-    from scipy.integrate import solve_ivp
-
-    c = math.sqrt(5.0) * abs(beta)
-
-    def force(x, v):
-        x = max(x, 0.0)
-        f = x**1.5 + c * x**0.25 * v
-        return max(f, 0.0) if clamped else f
-
-    def rhs(_t, y):
-        return [y[1], -force(y[0], y[1])]
-
-    def ended(_t, y):
-        if clamped and y[0] > 1e-12:
-            return force(y[0], y[1])
-        return y[0]
-
-    ended.terminal, ended.direction = True, -1
-    sol = solve_ivp(rhs, (0.0, 60.0), [0.0, 1.0], events=ended, method="DOP853", rtol=1e-11, atol=1e-14,
-                    max_step=0.002, dense_output=True)
-    if not sol.t_events[0].size:
-        raise RuntimeError(f"no separation found for beta = {beta}")
-    t_end = float(sol.t_events[0][0])
-    e = -float(sol.y_events[0][0][1])
-    t = np.linspace(0.0, t_end, 20001)
-    x, v = sol.sol(t)
-    f = np.array([force(a, b) for a, b in zip(x, v, strict=True)])
-    return e, float(f.max()), t_end, float(x.max())
-
-
 def impact_reference(material: mat.Material, radius_eff: float, mass_eff: float, speed: float,
                      normal_force: str = "attractive", damping_map: str = "paper") -> ImpactReference:
     """The model's exact head-on impact at relative normal speed ``speed`` (m/s)."""
@@ -68,8 +32,10 @@ def impact_reference(material: mat.Material, radius_eff: float, mass_eff: float,
     k = 4.0 / 3.0 * young * math.sqrt(radius_eff)
     delta0 = (mass_eff * speed**2 / k) ** 0.4
     t0 = delta0 / speed
-    e_ref, f_hat, t_hat, x_hat = _scaled_impact(round(beta, 15), clamped)
-    return ImpactReference(e_ref, f_hat * k * delta0**1.5, t_hat * t0, x_hat * delta0)
+    sol = mat.scaled_hertz_impact(round(beta, 15), clamped)
+    # duration: until the overlap is zero again (the clamped force's force-free tail included)
+    duration = sol.separation_time + sol.separation_overlap / sol.restitution
+    return ImpactReference(sol.restitution, sol.peak_force * k * delta0**1.5, duration * t0, sol.peak_overlap * delta0)
 
 
 def column_overlaps(material: mat.Material, radius: float, n: int, g: float = 9.81):
