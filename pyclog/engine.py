@@ -385,6 +385,29 @@ class Simulation:
         self._refresh_work()
         self.finish()
 
+    def set_velocities(self, velocities=None, angular_velocities=None):
+        """Impose the velocities (N, 3; m/s) and/or the spins (N, 3; rad/s) of every grain between steps.
+
+        The next step starts from them (its first half kick still uses the forces of the last step).
+        Both the current and the predicted values the next force evaluation sees are replaced.
+        """
+        from .errors import ParameterError
+
+        for name, values, bufs in (("velocities", velocities, (self.vel, self.vel_pred)),
+                                   ("angular_velocities", angular_velocities, (self.omega, self.omega_pred))):
+            if values is None:
+                continue
+            a = np.asarray(values, float)
+            if a.shape != (self.n, 3):
+                raise ParameterError(name, f"array of shape {a.shape}", f"must have shape ({self.n}, 3)")
+            if not np.isfinite(a).all():
+                raise ParameterError(name, "non-finite values", "must be finite")
+            if name == "angular_velocities" and not self.features.friction and np.any(a):
+                raise ParameterError(name, "non-zero spins", "rotation is compiled out of this build (mu = 0): spins must be 0")
+            for buf in bufs:
+                self.cl.enqueue_copy(self.queue, buf, self._vec4(a))
+        self.finish()
+
     def finish(self):
         self.queue.finish()
 

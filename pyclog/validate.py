@@ -130,20 +130,6 @@ def _simulation(scene, ctx, precision=None):
     return Simulation(scene, device=ctx.device, precision=precision)
 
 
-def _set_motion(sim, v=None, w=None):
-    """Impose velocities (N, 3) and spins (N, 3) between steps (both the current and the predicted
-    values the next force evaluation uses). Meant for HEAVY grains, whose motion forces cannot change."""
-    cl = sim.cl
-    for arr, bufs in ((v, (sim.vel, sim.vel_pred)), (w, (sim.omega, sim.omega_pred))):
-        if arr is None:
-            continue
-        a = np.zeros((sim.n, 4), sim.real)
-        a[:, :3] = arr
-        for b in bufs:
-            cl.enqueue_copy(sim.queue, b, a)
-    sim.finish()
-
-
 def glass(e=0.8, mu=0.2) -> Material:
     """The paper's material (MODEL.md Table 1), the one of data/yade/normal_force.json and restitution.json."""
     return Material("glass", density=2500.0, young=70e9, poisson=0.25, restitution=e, friction=mu)
@@ -405,7 +391,7 @@ def _tangential_path(ctx, tg, R, mu, dt, steps_per_uc):
         w = np.zeros((3, 3))
         w[0, 1] = sign * g_ss["v_t"] / arm
         v[2, 0] = sign * g_sw["v_t"]
-        _set_motion(sim, v, w)
+        sim.set_velocities(v, w)
         for k in range(n_uc * steps_per_uc):
             sim.step(1)
             if k % 10 == 9:
@@ -439,16 +425,16 @@ def _overlap_change(ctx, oc, R, mu, dt, nsteps=200):
         rec.append({"delta_over_R": delta / R, "Ft": float(f[0]), "Fn": float(f[2]), "u": float(u),
                     "Ft_model": -kt * float(u), "Ft_model_u0": -kt * u0})
 
-    _set_motion(sim, [[u0 / (nsteps * dt), 0, 0]], [[0, 0, 0]])
+    sim.set_velocities([[u0 / (nsteps * dt), 0, 0]], [[0, 0, 0]])
     sim.step(nsteps)
-    _set_motion(sim, [[0, 0, 0]])
+    sim.set_velocities([[0, 0, 0]])
     sim.step(1)
     record()
     for target in (d2, d3):
         cur = R - sim.positions()[0, 2]
-        _set_motion(sim, [[0, 0, -(target - cur) / (nsteps * dt)]])
+        sim.set_velocities([[0, 0, -(target - cur) / (nsteps * dt)]])
         sim.step(nsteps)
-        _set_motion(sim, [[0, 0, 0]])
+        sim.set_velocities([[0, 0, 0]])
         sim.step(1)
         record()
     del young

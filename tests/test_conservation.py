@@ -10,6 +10,7 @@ So both are conserved to rounding.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pyclog import Material, Scene, Simulation
 
@@ -76,3 +77,29 @@ def test_linear_and_angular_momentum_conserved(device, precision, measurements):
                      f"KE {sim.kinetic_energy() / e0:.2f} of initial")
     assert worst_p < TOL[precision]
     assert worst_l < TOL[precision]
+
+
+def test_imposed_velocities_and_spins_are_what_the_next_steps_integrate(device, precision):
+    """Simulation.set_velocities between steps: a free grain (no gravity, no contact) then moves by
+    exactly v t and keeps its spin (float64: to rounding of the sum of 100 steps, 1e-12 relative;
+    float32/mixed: 1e-5, the float32 velocity). Bad shapes and non-finite values are refused."""
+    from pyclog import ParameterError
+
+    m = Material(friction=0.3)
+    scene = Scene(positions=[[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]], radii=0.5e-3, materials=(m,), gravity=(0, 0, 0),
+                  dt=1e-7)
+    sim = Simulation(scene, device=device, precision=precision)
+    sim.step(3)
+    v = np.array([[0.1, -0.2, 0.3], [0.0, 0.0, 0.0]])
+    w = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, -2.0]])
+    x0 = sim.positions()
+    sim.set_velocities(v, w)
+    sim.step(100)
+    tol = 1e-12 if precision == "float64" else 1e-5
+    np.testing.assert_allclose(sim.positions() - x0, v * 100 * scene.dt, rtol=tol, atol=1e-16)
+    np.testing.assert_allclose(sim.velocities(), v, rtol=tol)
+    np.testing.assert_allclose(sim.angular_velocities(), w, rtol=tol)
+    with pytest.raises(ParameterError, match="velocities"):
+        sim.set_velocities([[0, 0, 0]])
+    with pytest.raises(ParameterError, match="angular_velocities"):
+        sim.set_velocities(angular_velocities=[[np.nan, 0, 0], [0, 0, 0]])
