@@ -185,8 +185,11 @@ def context_and_queue(dev):
 
 
 def build_program(dev, features):
-    """The compiled program for (device, features); built once per process, and pyopencl keeps the
-    binary in its disk cache across processes (keyed on source, options and device)."""
+    """The compiled program for (device, features), built once per process (this cache: 0.003 s).
+
+    Across processes the driver's cache is what counts: PoCL keeps compiled kernels in its own cache
+    (0.02 s instead of 0.6 s; POCL_KERNEL_CACHE=0 turns it off), and pyopencl leaves caching to it
+    there (PYOPENCL_NO_CACHE changes nothing on PoCL; measured in docs/tradeoff/builds.csv)."""
     cl = _cl()
     check_precision(dev, features.precision)
     ctx, _ = context_and_queue(dev)

@@ -47,7 +47,7 @@ YADE_SCRIPTS = REPO / "validation" / "yade"
 DEFAULT_REPORT = REPO / "validation" / "report"
 HOPPER_TOML = REPO / "validation" / "hopper_small.toml"
 HOPPER_JSON = "hopper_small.json"
-HOPPER_SEEDS = (1, 251)  # python range: seeds 1..250
+HOPPER_SEEDS = (1, 501)  # python range: seeds 1..500 (two YADE jobs of 250, ~1 h each on one core)
 EPS64 = float(np.finfo(np.float64).eps)
 EPS32 = float(np.finfo(np.float32).eps)
 ZPAIR = 2e-3  # m: sphere-sphere pairs sit this high, clear of the plane at z = 0 (R = 0.5 mm)
@@ -1110,7 +1110,8 @@ def hopper_statistics(yade_runs, py_runs, poll_interval=None):
     ps, pc = split(py_runs)
     a, b = ys[yc_], ps[pc]
     rng = np.random.default_rng(12345)
-    out = {"n_runs": {"yade": len(ys), "pyclog": len(ps)},
+    seeds = [r["seed"] for r in yade_runs]
+    out = {"n_runs": {"yade": len(ys), "pyclog": len(ps)}, "seeds": [min(seeds), max(seeds)],
            "end_reasons": {"yade": _count([r["end_reason"] for r in yade_runs]), "pyclog": _count([r["end_reason"] for r in py_runs])},
            "clogged_mean": {"yade": _mean_ci(a, rng), "pyclog": _mean_ci(b, rng)},
            "all_mean_lower_bound": {"yade": _mean_ci(ys, rng), "pyclog": _mean_ci(ps, rng)}}
@@ -1775,7 +1776,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
               "`validation/yade/hopper.py` builds the floor (an annulus with the outlet hole), the plate and the cylinder "
               f"from {yp['segments']}-sided polygons of facets (areas equal to the circles'), loads the same TOML and starts "
               "every seed from pyclog's fill, then applies the same protocol rules. pyclog: `run_batch`, 50 replicas per "
-              f"batch. Seeds {HOPPER_SEEDS[0]}-{HOPPER_SEEDS[1] - 1} in both codes (a seed's fill is the same in both; the "
+              f"batch. Seeds {st['seeds'][0]}-{st['seeds'][1]} in both codes (a seed's fill is the same in both; the "
               "runs then diverge, so the samples are compared as distributions, not pairwise). The avalanche size s is "
               "compared over the clogged runs; censored runs (\"drained\": a stable rathole on the 1.5 d ledge, nothing "
               "over the hole) are compared as a fraction.", ""]
@@ -1938,13 +1939,18 @@ def hopper_discussion(st) -> str:
         text += (f"All {pl['n']} pyclog runs pooled give <s> = {pm['mean']:.1f} [{pm['boot95'][0]:.1f}, "
                  f"{pm['boot95'][1]:.1f}] with {pl['tail']} of {pl['clogged']} clogged runs at s >= 40 "
                  f"({100 * pl['tail'] / pl['clogged']:.1f}%; YADE {tail.get('yade', 0)} of {cy['n']}, "
-                 f"{100 * tail.get('yade', 0) / cy['n']:.1f}%). Against YADE the distribution tests see no difference "
-                 f"(KS p = {pl['vs_yade']['ks']:.2f}, Anderson-Darling p >= {pl['vs_yade']['anderson_darling']:.2f}, "
+                 f"{100 * tail.get('yade', 0) / cy['n']:.1f}%). Against YADE the distribution tests "
+                 + ("see no difference" if min(pl["vs_yade"][k] for k in ("ks", "anderson_darling", "chi2", "mann_whitney"))
+                    >= 0.05 else "see a difference at the 5% level")
+                 + f" (KS p = {pl['vs_yade']['ks']:.2f}, Anderson-Darling p >= {pl['vs_yade']['anderson_darling']:.2f}, "
                  f"chi-square p = {pl['vs_yade']['chi2']:.2f}, Mann-Whitney p = {pl['vs_yade']['mann_whitney']:.2f}); the "
                  f"means differ by {pm['mean'] - cy['mean']:+.1f} grains ({100 * (pm['mean'] - cy['mean']) / cy['mean']:+.0f}%, "
-                 f"Welch p = {pl['vs_yade']['welch_t']:.2f}), carried by the few large avalanches, at the edge of what "
-                 f"these samples resolve (smallest detectable difference {mdd_pool:.1f} grains), and pyclog's own samples "
-                 "differ from one another by as much. ")
+                 f"Welch p = {pl['vs_yade']['welch_t']:.2f}; smallest difference these pooled samples detect: "
+                 f"{mdd_pool:.1f} grains). ")
+        spread = [o["vs_this_run"]["welch_t"] for o in st.get("other_samples", [])]
+        if spread and min(spread) < 0.2:
+            text += (f"pyclog's own samples differ from one another in the mean by up to Welch p = {min(spread):.2f}: "
+                     "the mean is carried by the few large avalanches and moves with them from sample to sample. ")
     text += ("What differs between the two models, and could shift P(s): YADE's walls are flat facets (a 32-gon "
              "cylinder and outlet; a sphere near one of the 96 edges shared by two coplanar facets, 64 in the floor "
              "and 32 in the cylinder, touches both, so the walls are locally stiffer there), its tangential spring is "

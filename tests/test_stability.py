@@ -423,3 +423,17 @@ def test_reference_solutions():
     ov = column_overlaps(m, R, 3)
     assert 4 / 3 * y * math.sqrt(R / 2) * ov[2] ** 1.5 == pytest.approx(mass * 9.81, rel=1e-12)
     assert 4 / 3 * y * math.sqrt(R) * ov[0] ** 1.5 == pytest.approx(3 * mass * 9.81, rel=1e-12)
+
+
+def test_float32_resolution_check_of_the_hopper_scenes():
+    """pyclog.precision on the shipped scenes, before any device work: the default scene (70 MPa,
+    0.2 T_R) is resolved in float32 (resting overlap / ulp ~ 30 at its coordinates); the paper's glass
+    at 5e-7 s is not (a resting overlap is ~0.2 of a float32 ulp at the top of its hopper)."""
+    from pyclog import config
+    from pyclog.hopper import build_scene
+    from pyclog.precision import float32_problems
+
+    assert float32_problems(build_scene(config.default_scene(), [1])) == []
+    paper = config.default_scene().with_changes({"material.young": 70e9, "numerics.dt": 5e-7, "numerics.precision": "float32"})
+    problems = float32_problems(build_scene(paper, [1]))
+    assert problems and "resting under its own weight" in problems[0]
