@@ -152,25 +152,21 @@ def cmd_bench(args):
         for scene in args.scene or ["default", "paper-flat-D3"]:
             for r in args.replicas:
                 row = bench_replicas(scene, r, steps=min(args.steps, 200), device=dev)
-                if args.json:
-                    print(json.dumps(row), flush=True)
-                else:
-                    print(f"{row['device']}  {row['precision']:<8} {scene:<14} R = {r:>4}  N = {row['n']:>8}  "
-                          f"{row['particle_steps_per_s']:>11.4g} particle-steps/s  {row['s_per_step'] * 1e3:>8.2f} ms/step  "
-                          f"{row['runs_per_hour']:>10.4g} runs/h (at {row['steps_per_run']:.3g} steps a run)", flush=True)
+                _print_row(row, args.json, f"{row['device']}  {row['precision']:<8} {scene:<14} R = {r:>4}  N = {row['n']:>8}  "
+                           f"{row['particle_steps_per_s']:>11.4g} particle-steps/s  {row['s_per_step'] * 1e3:>8.2f} ms/step  "
+                           f"{row['runs_per_hour']:>10.4g} runs/h (at {row['steps_per_run']:.3g} steps a run)")
         return 0
-    rows = []
     for n in args.n or [1000, 5000, 20000]:
         for prec in precisions:
             row = bench(n, prec, steps=args.steps, device=dev)
-            rows.append(row)
-            if args.json:
-                print(json.dumps(row), flush=True)
-            else:
-                print(f"{row['device']}  {prec:<8} N = {n:>7}  {row['particle_steps_per_s']:>12.4g} particle-steps/s  "
-                      f"{row['s_per_step'] * 1e6:>9.1f} us/step  ({row['steps']} steps, {row['rebuilds']} rebuilds; "
-                      f"build + warm-up {row['setup_and_warmup_s']:.1f} s)", flush=True)
+            _print_row(row, args.json, f"{row['device']}  {prec:<8} N = {n:>7}  {row['particle_steps_per_s']:>12.4g} "
+                       f"particle-steps/s  {row['s_per_step'] * 1e6:>9.1f} us/step  ({row['steps']} steps, "
+                       f"{row['rebuilds']} rebuilds; build + warm-up {row['setup_and_warmup_s']:.1f} s)")
     return 0
+
+
+def _print_row(row: dict, as_json: bool, text: str):
+    print(json.dumps(row) if as_json else text, flush=True)
 
 
 def cmd_campaign(args):

@@ -280,7 +280,7 @@ class Simulation:
             reasons.append("a contact damped too strongly for the step (gamma_n dt / m* > 1: the explicit "
                            "integration of the damping turns unstable; raise the restitution or reduce dt)")
         if status & STATUS_UNRESOLVED:
-            reasons.append(f"a contact too stiff for the step (omega dt = {omega_dt:.3g} > max_omega_dt = "
+            reasons.append(f"a contact too stiff for the step (omega dt = {omega_dt:.4g} > max_omega_dt = "
                            f"{self.scene.max_omega_dt:g}: a normal impact then lasts only ~{4.0 / omega_dt:.1f} steps "
                            "and its restitution is wrong, above 1 too)")
         grains = self._bad_grains(status, grain)

@@ -270,7 +270,8 @@ def plots(results, out: Path) -> list[str]:
         ref_pts = {p["outlet_d"]: p["rate_kg_s"] for p in bev[0]["points"]}
         pts = [(e["wall_s"], max(abs(p["rate_kg_s"] / ref_pts[p["outlet_d"]] - 1) for p in e["points"]), e["precision"],
                 e["young"], f"{e['dt_rayleigh']:g}") for e in bev[1:]]
-        noise = float(np.median([p["rate_err"] / p["rate_kg_s"] for e in bev for p in e["points"]]))
+        pts = [p for p in pts if math.isfinite(p[1])]  # settings the engine stopped have no rate
+        noise = float(np.nanmedian([p["rate_err"] / p["rate_kg_s"] for e in bev for p in e["points"]]))
         if _plot(out / "pareto_beverloo.png", "discharge rate W(D): largest |W/W_ref - 1| over D = 6-8 d "
                  f"(W_ref: {bev[0]['precision']}, {bev[0]['dt_rayleigh']:g} T_R)",
                  "measured CPU seconds for the three outlets (one run each)", "error", pts,

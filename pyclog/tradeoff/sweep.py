@@ -25,6 +25,7 @@ from .. import materials as mat
 from ..bench import packed_bed
 from ..device import device_label, select_device
 from ..engine import Simulation
+from ..errors import InstabilityError
 from ..hopper import material_of
 from ..presets import get as get_preset
 from . import hopper_measures as hm
@@ -63,7 +64,7 @@ class Plan:
 def plan_for(scene: str, quick: bool) -> Plan:
     if quick:
         return Plan(scene=scene, quick=True, youngs=(70e9, 7e7), dt_fractions=(0.1, 0.3, 0.98), duration_rayleigh=150.0,
-                    psd=[("float64", 0.3, 16)], settled=[], beverloo=[("float64", 0.5)], beverloo_outlets=(6.0, 8.0),
+                    psd=[("float64", 0.3, 16)], settled=[], beverloo=[("float64", 0.3)], beverloo_outlets=(6.0, 8.0),
                     batch=16, bench_steps=100, spec_steps=100, spec_repeats=2)
     # the first P(s) and Beverloo settings are the most accurate ones (the references)
     return Plan(scene=scene, psd=[("float64", 0.1, 24), ("float64", 0.3, 32), ("float32", 0.3, 48), ("mixed", 0.3, 32),
@@ -249,7 +250,15 @@ def run_hopper(plan: Plan, log: Log, results: dict, out: Path, device=None):
     for precision, f, n_runs in plan.psd:
         cfg = hm.with_setting(small, precision, f)
         seeds = range(100001, 100001 + n_runs)
-        runs = hm.hopper_runs(cfg, seeds, batch=plan.batch, device=device)
+        try:
+            runs = hm.hopper_runs(cfg, seeds, batch=plan.batch, device=device)
+        except InstabilityError as exc:  # the engine refused the setting: a result, not a crash
+            hop["psd"].append({"precision": precision, "dt_rayleigh": f, "young": small["material"]["young"], "runs": n_runs,
+                               "clogged": 0, "censored": 0, "end_reasons": {"unstable": n_runs}, "sizes": [],
+                               "wall_s": float("nan"), "particle_steps": 0, "settled": {}, "unstable": exc.reason})
+            log(f"P(s) {precision} dt = {f} T_R: stopped by the engine ({exc.reason})")
+            _save(out, results)
+            continue
         s, censored = hm.avalanche_sizes(runs)
         reasons: dict = {}
         for r in runs["results"]:
@@ -265,7 +274,11 @@ def run_hopper(plan: Plan, log: Log, results: dict, out: Path, device=None):
         _save(out, results)
     for precision, f, young, n in plan.settled:
         cfg = hm.with_setting(small, precision, f, young)
-        runs = hm.settled_only(cfg, range(100001, 100001 + n), device=device)
+        try:
+            runs = hm.settled_only(cfg, range(100001, 100001 + n), device=device)
+        except InstabilityError as exc:
+            log(f"settled packing {precision} dt = {f} T_R E = {young:.0e}: stopped by the engine ({exc.reason})")
+            continue
         hop["settled"].append({"precision": precision, "dt_rayleigh": f, "young": young, "replicas": n,
                                "wall_s": runs["wall_s"], "particle_steps": runs["particle_steps"],
                                "settled": _settled_summary(runs["settled"])})
@@ -281,14 +294,22 @@ def run_hopper(plan: Plan, log: Log, results: dict, out: Path, device=None):
             m = small["material"]["density"] * math.pi / 6 * small.d**3
             t_dis = 0.45 * plan.beverloo_grains * m / (0.75 * est)
             cfg = hm.beverloo_scene(base, D, plan.beverloo_grains, plan.beverloo_diameter, t_dis)
-            runs = hm.hopper_runs(cfg, [200001], batch=1, device=device)
+            try:
+                runs = hm.hopper_runs(cfg, [200001], batch=1, device=device)
+            except InstabilityError as exc:
+                points.append({"outlet_d": D, "rate_kg_s": float("nan"), "rate_err": float("nan"), "end_reason": "unstable",
+                               "exited": None, "packing_fraction": None, "wall_s": float("nan"), "particle_steps": 0,
+                               "unstable": exc.reason})
+                log(f"Beverloo {precision} dt = {f} T_R, D = {D} d: stopped by the engine ({exc.reason})")
+                continue
             res = runs["results"][0]
             rate = hm.discharge_rate(res, cfg, 0.1, 0.4)
             st = runs["settled"].get(200001, {})
             points.append({"outlet_d": D, **rate, "end_reason": res.end_reason, "exited": res.avalanche_size,
                            "packing_fraction": st.get("packing_fraction"), "wall_s": runs["wall_s"],
                            "particle_steps": runs["particle_steps"]})
-        phi = np.nanmean([p["packing_fraction"] for p in points if p["packing_fraction"] is not None])
+        phis = [p["packing_fraction"] for p in points if p["packing_fraction"] is not None]
+        phi = float(np.mean(phis)) if phis else float("nan")
         rho_b = phi * small["material"]["density"]
         rates = [p["rate_kg_s"] for p in points]
         fit = hm.fit_beverloo([p["outlet_d"] for p in points], rates, rho_b, small.d) if np.all(np.isfinite(rates)) else {}
