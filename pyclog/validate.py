@@ -14,7 +14,7 @@ YADE reference files in data/yade/ and compares, check by check, each with a sta
    "attractive" one;
 3. (full run only) the Chung & Ooi (2011) impact benchmarks: elastic normal impacts (analytic
    Hertz), normal wall impacts at several e, oblique wall impacts (YADE and analytic limits);
-4. (full run only) avalanche-size histograms of a small flat hopper, both codes, 250 seeds each.
+4. (full run only) avalanche-size histograms of a small flat hopper, both codes, 500 seeds each.
 
 --quick runs checks 1 and 2 only. The report (report.md and PNG plots) goes to --report
 (default validation/report/). The exit status is 1 when any check fails. validation/README.md
@@ -1857,8 +1857,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="contact-force and restitution checks only (well under a minute)")
     ap.add_argument("--report", type=Path, default=DEFAULT_REPORT, help="report folder (default validation/report/)")
     ap.add_argument("--regenerate", action="store_true",
-                    help="first rerun the YADE scripts and refresh data/yade/ (needs yade on PATH; the hopper alone "
-                         "takes 30-40 min on one core)")
+                    help="first rerun the YADE scripts and refresh data/yade/ (needs yade on PATH; the hopper alone, "
+                         "500 seeds, takes 1-2 h on one core)")
     ap.add_argument("--device", default=None, help="OpenCL device (index or name); default $PYCLOG_DEVICE, else the default")
     ap.add_argument("--no-float32", action="store_true", help="skip the float32 checks")
     ap.add_argument("--hopper-from", type=Path, default=None,

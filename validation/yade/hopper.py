@@ -2,7 +2,10 @@
 
 Run (headless, one core, under YADE's python), from the repository root:
     yade -n -j1 -x validation/yade/hopper.py validation/hopper_small.toml data/yade/hopper_small.json \
-        --seeds 1:251
+        --seeds 1:501
+
+(the stored file was made as two jobs, --seeds 1:251 and then 251:501 into another file, merged;
+--seeds 1:501 --resume on the first file gives the same runs.)
 
 The scene is read from the same TOML file that pyclog runs (pyclog.config.load; YADE's python 3.11
 can import pyclog's pure-python modules, config/hopper/materials, without OpenCL), and every run
