@@ -58,9 +58,6 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     u -= dot3(u, n) * n;
     /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
     const real k_t = (real)8 * shear_eff * sqrt_Rd;
-    /* tangential mode: the contact point of two spheres (I = 2/5 m R^2) answers a tangential force
-     * with 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*: its spring acts on 2/7 m* */
-    out.omega2 = fmax(out.omega2, (real)3.5 * k_t / mass_eff);
     real4 f_t = -k_t * u;
 #if PYCLOG_DAMPING
     const real gamma_t = (real)(-2.0 * 0.912870929175276855) * beta * sqrt(k_t * mass_eff);
@@ -71,6 +68,10 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     /* Coulomb: |F_t| <= mu |F_n|, u_t truncated so that the spring agrees with the sliding force */
     const real f_t_len = sqrt(dot3(f_t, f_t));
     const real f_t_max = mu * fabs(f_n);
+    /* tangential mode, while the spring is loaded and sticks (a sliding contact's force is capped by
+     * Coulomb, an unloaded spring is not integrated): the contact point of two spheres (I = 2/5 m R^2)
+     * answers a tangential force with 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*, so its spring acts on 2/7 m* */
+    if (f_t_len <= f_t_max && dot3(u, u) > (real)0) out.omega2 = fmax(out.omega2, (real)3.5 * k_t / mass_eff);
     if (f_t_len > f_t_max) {
         if (f_t_max > (real)0) {
             f_t *= f_t_max / f_t_len;

@@ -104,7 +104,9 @@ def test_stored_hopper_reference_is_the_validation_scene():
     cfg = config.load(V.HOPPER_TOML)
     assert V.scene_key(data["scene_toml"]) == V.scene_key(cfg.to_toml())
     assert len(data["runs"]) >= 200
-    for run in data["runs"][:3]:
+    seeds = [r["seed"] for r in data["runs"]]
+    assert seeds == list(range(V.HOPPER_SEEDS[0], V.HOPPER_SEEDS[1]))  # each seed once (the file joins two jobs)
+    for run in data["runs"][:3] + data["runs"][-3:]:
         pos, diam, vel = random_fill(cfg, run["seed"])
         assert [pos.sum(), vel.sum(), diam.sum()] == pytest.approx(run["fill_checksum"], rel=1e-9)
 
