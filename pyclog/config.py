@@ -30,6 +30,9 @@ class Field:
     doc: str = ""
     choices: tuple | None = None
     lo_open: bool = False  # lower bound exclusive
+    # keys added after scenes were first stored: left out of to_toml() while at their default, so the
+    # digests (run ids) of earlier scenes, and the scenes stored with their runs, stay the same
+    omit_at_default: bool = False
 
 
 SCHEMA: dict[str, dict[str, Field]] = {
@@ -72,6 +75,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "dt": Field("float|auto", "auto", 0, 1.0, "time step, s; 'auto' uses dt_rayleigh", lo_open=True),
         "dt_rayleigh": Field("float", 0.2, 0, 2.0, "time step as a fraction of the Rayleigh time (when dt = 'auto')", lo_open=True),
         "allow_large_dt": Field("bool", False, doc="insist on a dt above the Rayleigh time"),
+        "max_omega_dt": Field("float", 1.25, 0, 2.0, "a contact whose fastest mode has omega dt above this stops the run "
+                              "(velocity Verlet is unstable at 2; Scene.max_omega_dt)", lo_open=True, omit_at_default=True),
         "skin": Field("length", "0.1 d", 0, None, "neighbour-list skin", lo_open=True),
         "normal_force": Field("str", "attractive", choices=("attractive", "clamped")),
         "damping_map": Field("str", "paper", choices=("paper", "calibrated")),
@@ -173,6 +178,9 @@ class HopperConfig:
         for section, fields in self.values.items():
             lines.append(f"\n[{section}]")
             for key, v in fields.items():
+                f = SCHEMA.get(section, {}).get(key)
+                if f is not None and f.omit_at_default and v == f.default:
+                    continue
                 lines.append(f"{key} = {_toml_value(v)}")
         return "\n".join(lines) + "\n"
 

@@ -172,5 +172,6 @@ def build_scene(cfg: HopperConfig, seeds) -> Scene:
         sink_z=-p["sink_depth"],
         domain=((-r0, -r0, -p["sink_depth"] - d), (r0, r0, top + d)),
         allow_large_dt=nm["allow_large_dt"],
+        max_omega_dt=nm["max_omega_dt"],
         n_replicas=len(seeds),
     )

@@ -174,3 +174,19 @@ def test_unreachable_scheduler_is_a_clear_error(reference, tmp_path):
     store = tmp_path / "never.h5"
     with pytest.raises(PyclogError, match="cannot reach the Dask scheduler"):
         run_campaign(campaign, store, Dask("dask", scheduler="tcp://127.0.0.1:9"))
+
+
+def test_the_committed_campaign_store_is_still_complete_for_the_current_code(tmp_path):
+    """Scene keys added to the schema after a campaign was stored (numerics.max_omega_dt) are left out
+    of the scene text while at their default, so the committed small-fig5 store still matches its
+    campaign (same digest) and holds every run: rerunning it would run nothing."""
+    import shutil
+
+    store = Path(__file__).resolve().parents[1] / "data" / "campaigns" / "results" / "small-fig5.h5"
+    if not store.exists():
+        pytest.skip("no committed campaign store")
+    copy = tmp_path / store.name
+    shutil.copy(store, copy)
+    campaign = load("small-fig5")
+    done = CampaignStore(copy).open(campaign)
+    assert len(done) == campaign.total_runs and campaign.tasks(done) == []

@@ -92,6 +92,11 @@ def test_step_beyond_the_rayleigh_time_is_refused_with_the_field_named():
         config.default_scene().with_changes({"numerics.dt_rayleigh": 1.5})
     with pytest.raises(ParameterError, match="numerics.dt_rayleigh"):
         config.default_scene().with_changes({"numerics.dt_rayleigh": 2.5})  # beyond the schema's range
+    with pytest.raises(ParameterError, match="numerics.max_omega_dt"):
+        config.default_scene().with_changes({"numerics.max_omega_dt": 2.5})
+    from pyclog.hopper import build_scene
+
+    assert build_scene(config.default_scene().with_changes({"numerics.max_omega_dt": 0.8}), [1]).max_omega_dt == 0.8
 
 
 @pytest.mark.parametrize("field, value", [("restitution", 0.0), ("restitution", 1.01), ("friction", -0.1),
