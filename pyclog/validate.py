@@ -1110,8 +1110,8 @@ def hopper_statistics(yade_runs, py_runs, poll_interval=None):
     ps, pc = split(py_runs)
     a, b = ys[yc_], ps[pc]
     rng = np.random.default_rng(12345)
-    seeds = [r["seed"] for r in yade_runs]
-    out = {"n_runs": {"yade": len(ys), "pyclog": len(ps)}, "seeds": [min(seeds), max(seeds)],
+    seeds = [r["seed"] for r in yade_runs if "seed" in r]
+    out = {"n_runs": {"yade": len(ys), "pyclog": len(ps)}, "seeds": [min(seeds), max(seeds)] if seeds else None,
            "end_reasons": {"yade": _count([r["end_reason"] for r in yade_runs]), "pyclog": _count([r["end_reason"] for r in py_runs])},
            "clogged_mean": {"yade": _mean_ci(a, rng), "pyclog": _mean_ci(b, rng)},
            "all_mean_lower_bound": {"yade": _mean_ci(ys, rng), "pyclog": _mean_ci(ps, rng)}}
