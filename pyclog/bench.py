@@ -60,7 +60,9 @@ def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 
 
 
 # Typical steps of one run, for "runs per hour": the paper's protocol is a fixed 6 s (1.2e7 steps);
-# a default-scene run to its first clog took 118,200 steps (seed 1, measured here).
+# a default-scene run to its first clog took 118,200 steps (seed 1, an earlier build; the current
+# build's seed 1 takes 105,800: granular runs diverge with any change of rounding, so this is a typical
+# length, kept fixed so that runs-per-hour figures stay comparable).
 TYPICAL_STEPS = {"default": 1.2e5, "paper-flat-D3": 1.2e7}
 
 
