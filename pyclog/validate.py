@@ -1252,6 +1252,14 @@ def _floor(x, f=1e-17):
     return np.maximum(np.abs(np.asarray(x, float)), f)
 
 
+def _save(plt, fig, d: Path, name: str, rect=None) -> str:
+    """Lay out, write d/name (110 dpi) and close the figure; returns the file name."""
+    fig.tight_layout(rect=rect or (0, 0, 1, 1))
+    fig.savefig(d / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def plot_forces(res, d: Path):
     plt = _plt()
     files = []
@@ -1283,10 +1291,7 @@ def plot_forces(res, d: Path):
     ax[1].set_ylabel("|F_pyclog / F_YADE - 1| (1e-17 = equal)")
     ax[1].set_title("relative difference")
     ax[1].legend()
-    fig.tight_layout()
-    fig.savefig(d / "forces_normal.png", dpi=110)
-    plt.close(fig)
-    files.append("forces_normal.png")
+    files.append(_save(plt, fig, d, "forces_normal.png"))
 
     dm = res["damping"]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -1315,10 +1320,7 @@ def plot_forces(res, d: Path):
     ax[1].set_ylabel("tangential force (N)")
     ax[1].set_title("tangential viscous force, delta/R = 1e-3 (dotted: mu Fn)")
     ax[1].legend()
-    fig.tight_layout()
-    fig.savefig(d / "forces_damping.png", dpi=110)
-    plt.close(fig)
-    files.append("forces_damping.png")
+    files.append(_save(plt, fig, d, "forces_damping.png"))
 
     tg = res["tangential"]
     oc = res["overlap_change"]
@@ -1345,10 +1347,7 @@ def plot_forces(res, d: Path):
     ax[1].set_ylabel("|F_t| (N) at fixed u_t = u_0")
     ax[1].set_title("overlap change at fixed u_t (sphere-wall)")
     ax[1].legend()
-    fig.tight_layout()
-    fig.savefig(d / "forces_tangential.png", dpi=110)
-    plt.close(fig)
-    files.append("forces_tangential.png")
+    files.append(_save(plt, fig, d, "forces_tangential.png"))
     return files
 
 
@@ -1388,10 +1387,7 @@ def plot_restitution(res, d: Path):
     ax[2].set_title("peak overlap")
     for a in ax:
         a.legend()
-    fig.tight_layout()
-    fig.savefig(d / "restitution_fine.png", dpi=110)
-    plt.close(fig)
-    files.append("restitution_fine.png")
+    files.append(_save(plt, fig, d, "restitution_fine.png"))
 
     fig, ax = plt.subplots(2, 3, figsize=(13, 7))
     for row, geom in enumerate(("sphere_sphere", "sphere_wall")):
@@ -1416,11 +1412,8 @@ def plot_restitution(res, d: Path):
             a.set_xlabel("impact speed (m/s)")
             a.set_ylabel(lab)
             a.set_title(f"{geom}, dt = 5e-7 s, 4 start phases")
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.legend(*ax[0, 0].get_legend_handles_labels(), loc="lower center", ncol=6, fontsize=7)
-    fig.savefig(d / "restitution_coarse.png", dpi=110)
-    plt.close(fig)
-    files.append("restitution_coarse.png")
+    fig.legend(*ax[0, 0].get_legend_handles_labels(), loc="lower center", ncol=4, fontsize=7)
+    files.append(_save(plt, fig, d, "restitution_coarse.png", rect=(0, 0.1, 1, 1)))
     return files
 
 
@@ -1451,10 +1444,7 @@ def plot_chung_ooi(res, d: Path):
     ax[1].set_ylabel("|pyclog / analytic Hertz - 1|")
     ax[1].set_title("tests 1-2: elastic impacts at t_H/1000")
     ax[1].legend()
-    fig.tight_layout()
-    fig.savefig(d / "chung_ooi_normal.png", dpi=110)
-    plt.close(fig)
-    files.append("chung_ooi_normal.png")
+    files.append(_save(plt, fig, d, "chung_ooi_normal.png"))
 
     t4 = res["test4"]
     fig, ax = plt.subplots(len(t4), 3, figsize=(13, 3.6 * len(t4)), squeeze=False)
@@ -1492,10 +1482,7 @@ def plot_chung_ooi(res, d: Path):
         ax[row, 1].set_title(f"{name}: spin after impact")
         ax[row, 2].set_title(f"{name}: rebound angle atan(v_cp'/v_n')")
         ax[row, 0].legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(d / "chung_ooi_oblique.png", dpi=110)
-    plt.close(fig)
-    files.append("chung_ooi_oblique.png")
+    files.append(_save(plt, fig, d, "chung_ooi_oblique.png"))
     return files
 
 
@@ -1526,10 +1513,7 @@ def plot_hopper(st, yruns, pruns, d: Path):
         a.legend()
     ax[0].set_ylabel("P(s)")
     ax[2].set_ylabel("fraction of clogged runs with size <= s")
-    fig.tight_layout()
-    fig.savefig(d / "hopper_histograms.png", dpi=110)
-    plt.close(fig)
-    return ["hopper_histograms.png"]
+    return [_save(plt, fig, d, "hopper_histograms.png")]
 
 
 # ---- regenerating the YADE references ----------------------------------------------------------------------
