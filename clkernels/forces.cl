@@ -32,6 +32,8 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
     real4 f = (real4)(0), t = (real4)(0);
     int unstable = 0;
     real damping_rate = (real)0, omega2 = (real)0;
+    /* (max_omega_dt / dt)^2; no limit when forces are only evaluated (dt_shear = 0) */
+    const real omega2_limit = dt_shear > (real)0 ? (max_omega_dt * max_omega_dt) / (dt_shear * dt_shear) : (real)INFINITY;
 
     const int count = nb_count[i];
     for (int k = 0; k < count; ++k) {
@@ -58,7 +60,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
 #endif
         const ContactResult c = hertz_mindlin(
             n_ij, delta, Ri * Rj / (Ri + Rj), mi * mj / (mi + mj), xyz(vi) - xyz(vel[j]), spin, a_i,
-            (real)((preal)1 / dist), pair_table[mat_i * n_materials + material[j]], nb_shear[slot], dt_shear);
+            (real)((preal)1 / dist), pair_table[mat_i * n_materials + material[j]], nb_shear[slot], dt_shear, omega2_limit);
         f += c.force;
         t += c.torque;
         damping_rate = fmax(damping_rate, c.damping_rate);
@@ -80,7 +82,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
         const real a_i = Ri - (real)0.5 * delta;
         const ContactResult c = hertz_mindlin(
             n_w, delta, Ri, mi, xyz(vi), a_i * wi, a_i, (real)0,
-            pair_table[mat_i * n_materials + wall_int[4 * k + 2]], wall_shear[slot], dt_shear);
+            pair_table[mat_i * n_materials + wall_int[4 * k + 2]], wall_shear[slot], dt_shear, omega2_limit);
         f += c.force;
         t += c.torque;
         damping_rate = fmax(damping_rate, c.damping_rate);

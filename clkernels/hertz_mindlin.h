@@ -14,17 +14,24 @@ typedef struct {
     real4 torque;  /* on grain i about its centre, N m */
     real4 shear;   /* updated tangential displacement u_t, m */
     real damping_rate; /* gamma_n / m*, 1/s: the step must stay well below its inverse */
-    real omega2;       /* squared angular frequency of the contact's fastest mode, k / m_eff, 1/s^2 */
+    real omega2;       /* squared angular frequency of the contact's fastest mode, k / m_eff, 1/s^2:
+                        * the normal spring always, the tangential one once it has been loaded above
+                        * the limit for STUCK_STEPS steps in a row (counted in shear.w) */
 } ContactResult;
+
+/* a tangential spring above the omega dt limit drifts only when it stays there: an impact's few steps
+ * do not count (glass at the paper's step reaches omega_t dt ~ 1.3 in 2 m/s impacts) */
+#define STUCK_STEPS 20
 
 /* n: unit normal pointing from the partner to grain i; delta: overlap (> 0), m;
  * v_ij: v_i - v_j; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i to the
  * contact point; lever_i = a_i; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu);
- * u_old: tangential displacement carried from the previous step; dt_shear: the step that advances it.
+ * u_old: tangential displacement carried from the previous step (its w: the steps it has been above
+ * the limit); dt_shear: the step that advances it; omega2_limit: (max_omega_dt / dt)^2.
  */
 inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real mass_eff,
                                    real4 v_ij, real4 spin, real lever_i, real inv_dist,
-                                   real4 pair, real4 u_old, real dt_shear) {
+                                   real4 pair, real4 u_old, real dt_shear, real omega2_limit) {
     ContactResult out;
     const real young_eff = pair.x, shear_eff = pair.y, beta = pair.z, mu = pair.w;
     const real sqrt_Rd = sqrt(radius_eff * delta);
@@ -55,6 +62,7 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     const real4 v_t = v_ij - v_n * n - cross3(spin, n);
     /* du_t/dt = v_t - (u_t . v_ij) r_ij / |r_ij|^2, then kept exactly in the current contact plane */
     real4 u = u_old + dt_shear * (v_t - (dot3(u_old, v_ij) * inv_dist) * n);
+    u.w = (real)0;
     u -= dot3(u, n) * n;
     /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
     const real k_t = (real)8 * shear_eff * sqrt_Rd;
@@ -68,10 +76,13 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     /* Coulomb: |F_t| <= mu |F_n|, u_t truncated so that the spring agrees with the sliding force */
     const real f_t_len = sqrt(dot3(f_t, f_t));
     const real f_t_max = mu * fabs(f_n);
-    /* tangential mode, while the spring is loaded and sticks (a sliding contact's force is capped by
-     * Coulomb, an unloaded spring is not integrated): the contact point of two spheres (I = 2/5 m R^2)
-     * answers a tangential force with 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*, so its spring acts on 2/7 m* */
-    if (f_t_len <= f_t_max && dot3(u, u) > (real)0) out.omega2 = fmax(out.omega2, (real)3.5 * k_t / mass_eff);
+    /* tangential mode, counted while the spring is loaded (an unloaded one is not integrated: head-on
+     * impacts): the contact point of two spheres (I = 2/5 m R^2) answers a tangential force with
+     * 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*, so its spring acts on 2/7 m*. Sliding does not reset the
+     * count: an unstable sticking spring grows until Coulomb caps it, then sticks again */
+    const real omega2_t = (real)3.5 * k_t / mass_eff;
+    const real stuck = (dot3(u, u) > (real)0 && omega2_t > omega2_limit) ? u_old.w + (real)1 : (real)0;
+    if (stuck > (real)STUCK_STEPS) out.omega2 = fmax(out.omega2, omega2_t);
     if (f_t_len > f_t_max) {
         if (f_t_max > (real)0) {
             f_t *= f_t_max / f_t_len;
@@ -85,6 +96,7 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     /* torque about the centre of i: (-a_i n) x F_t */
     out.torque = lever_i * cross3(f_t, n);
     out.shear = u;
+    out.shear.w = stuck;
 #endif
     return out;
 }

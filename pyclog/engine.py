@@ -282,7 +282,8 @@ class Simulation:
         if status & STATUS_UNRESOLVED:
             reasons.append(f"a contact too stiff for the step (omega dt = {omega_dt:.4g} > max_omega_dt = "
                            f"{self.scene.max_omega_dt:g}: a normal impact then lasts only ~{4.0 / omega_dt:.1f} steps "
-                           "and its restitution is wrong, above 1 too)")
+                           "and its restitution is wrong, above 1 too; or a sticking tangential spring has stayed "
+                           "that stiff for 20 steps, and its motion drifts)")
         grains = self._bad_grains(status, grain)
         raise InstabilityError(" and ".join(reasons), self.step_count, self.time, grains,
                                self._advice(status, at_start, omega_dt, grains))

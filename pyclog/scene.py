@@ -60,8 +60,9 @@ class Scene:
     max_overlap_fraction: an overlap above this fraction of the smaller radius stops the run.
     max_speed: a grain faster than this (m/s) stops the run (energy blow-up).
     max_omega_dt: a contact whose fastest mode has omega dt above this stops the run, with omega^2 =
-    (dF_n/d delta) / m* for the normal spring and 7/2 k_t / m* for a loaded, sticking tangential one (velocity
-    Verlet turns unstable at omega dt = 2; a normal impact lasts about 4 / (omega_peak dt) steps).
+    (dF_n/d delta) / m* for the normal spring and 7/2 k_t / m* for a loaded tangential one that has
+    stuck above the limit for 20 steps in a row (velocity Verlet turns unstable at omega dt = 2; a
+    normal impact lasts about 4 / (omega_peak dt) steps).
     """
 
     positions: np.ndarray
