@@ -24,7 +24,8 @@ What the engine does at the edges (each found by this file, then built):
   t_c / T_R ~ (E / rho)^(1/10) v^(-1/5) Rayleigh times, 2.5 for 70 MPa grains at 5 m/s, and dt = T_R
   returned e = 0.47 or 2.1 for e = 0.8 depending on the phase of the steps. The engine now stops a
   contact whose fastest mode has omega dt > Scene.max_omega_dt (1.25): the normal spring, and the
-  tangential spring, while it is loaded and sticks, acting on 2/7 m* (mu = 10 at 2 Rayleigh times rolled at 0.77 v0 instead of 5/7);
+  tangential spring acting on 2/7 m* once it has been loaded above the limit for 20 steps in a row (mu = 10
+  at 2 Rayleigh times rolled at 0.77 v0 instead of 5/7);
 - float32 positions that cannot resolve resting overlaps (or slow motion) at the scene's coordinates
   give a PrecisionWarning naming float32 and the fix (pyclog.precision);
 - an overlap beyond the limit at a step that resolves the contact is the model's own (grains too
