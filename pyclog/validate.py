@@ -668,43 +668,32 @@ def check_restitution(ctx: Context):
                                                       "v": r["v"], "phase": r["phase"]}))
         return ims
 
+    def run_by_step(sel, nforce, dmap, precision=None):
+        """(YADE row, pyclog result) pairs: one batch of replicas per (geometry, speed, step)."""
+        groups = {}
+        for r in sel:
+            groups.setdefault((r["geom"], r["v"], r["dt"]), []).append(r)
+        out = []
+        for (_g, _v, dt), group in groups.items():
+            out += list(zip(group, run_impacts(ctx, impacts_for(group), dt, nforce, dmap, precision=precision), strict=True))
+        return out
+
     py = {}  # (pyclog variant, dt_kind) -> list of results, aligned with the YADE rows of that mode
     for variant, nforce, dmap, ymode in (("clamped+paper", "clamped", "paper", "paper"),
                                          ("clamped+calibrated", "clamped", "calibrated", "calibrated"),
                                          ("attractive+paper", "attractive", "paper", "paper")):
         skip = bad_e if dmap == "calibrated" and nforce == "clamped" else set()
         fine = [r for r in rows if r["mode"] == ymode and r["dt_kind"] == "fine" and r["e_target"] not in skip]
-        res = []
-        groups = {}
-        for r in fine:
-            groups.setdefault((r["geom"], r["v"], r["dt"]), []).append(r)
-        for (_g, _v, dt), sel in groups.items():
-            res += list(zip(sel, run_impacts(ctx, impacts_for(sel), dt, nforce, dmap), strict=True))
-        py[(variant, "fine")] = res
+        py[(variant, "fine")] = run_by_step(fine, nforce, dmap)
         coarse = [r for r in rows if r["mode"] == ymode and r["dt_kind"] == "coarse" and r["e_target"] not in skip]
         py[(variant, "coarse")] = list(zip(coarse, run_impacts(ctx, impacts_for(coarse), P["coarse_dt"], nforce, dmap),
                                            strict=True))
     # float32, where cheap: the fine step, clamped + calibrated, v >= 0.1 m/s
     if ctx.float32:
-        sel32 = [r for r in rows if r["mode"] == "calibrated" and r["dt_kind"] == "fine" and r["v"] >= 0.1
-                 and r["e_target"] not in bad_e]
-        res = []
-        groups = {}
-        for r in sel32:
-            groups.setdefault((r["geom"], r["v"], r["dt"]), []).append(r)
-        for (_g, _v, dt), sel in groups.items():
-            res += list(zip(sel, run_impacts(ctx, impacts_for(sel), dt, "clamped", "calibrated", precision="float32"),
-                            strict=True))
-        py[("clamped+calibrated/float32", "fine")] = res
         selmx = [r for r in rows if r["mode"] == "calibrated" and r["dt_kind"] == "fine" and r["e_target"] not in bad_e]
-        res = []
-        groups = {}
-        for r in selmx:
-            groups.setdefault((r["geom"], r["v"], r["dt"]), []).append(r)
-        for (_g, _v, dt), sel in groups.items():
-            res += list(zip(sel, run_impacts(ctx, impacts_for(sel), dt, "clamped", "calibrated", precision="mixed"),
-                            strict=True))
-        py[("clamped+calibrated/mixed", "fine")] = res
+        sel32 = [r for r in selmx if r["v"] >= 0.1]
+        py[("clamped+calibrated/float32", "fine")] = run_by_step(sel32, "clamped", "calibrated", "float32")
+        py[("clamped+calibrated/mixed", "fine")] = run_by_step(selmx, "clamped", "calibrated", "mixed")
 
     # fine step: every variant against the continuous solution of its own law (pyclog alone)
     cont = {}
