@@ -22,9 +22,10 @@ import math
 import numpy as np
 
 from . import materials as mat
+from .config import SCHEMA
 
 MAX_OVERLAP_ULPS = 0.1  # ulp / delta above which a resting overlap is wrong by more than a few %
-REST_SPEED = 0.01  # m/s: slower motion must still be integrated (pyclog.config's protocol.rest_speed default)
+REST_SPEED = SCHEMA["protocol"]["rest_speed"].default  # m/s: slower motion must still be integrated
 
 
 def float32_problems(scene) -> list[str]:
