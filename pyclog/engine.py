@@ -329,8 +329,8 @@ class Simulation:
             y, r_eff = mat.effective_young(mi, mj), ri * rj / (ri + rj)
             m_eff, what = sc.masses[i] * sc.masses[j] / (sc.masses[i] + sc.masses[j]), f"grains {i} and {j}"
             ri = min(ri, rj)
-        delta = sc.max_overlap_fraction * ri
-        v = math.sqrt(16.0 / 15.0 * y * math.sqrt(r_eff) * delta**2.5 / m_eff)
+        # the peak overlap grows as v^(4/5): invert the Hertz peak overlap of a 1 m/s impact
+        v = (sc.max_overlap_fraction * ri / mat.hertz_peak_overlap(y, r_eff, m_eff, 1.0)) ** 1.25
         return f"{what} reach an overlap of {sc.max_overlap_fraction:g} R in a head-on impact at {v:.3g} m/s."
 
     def _bad_grains(self, status, first):
