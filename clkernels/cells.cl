@@ -6,6 +6,11 @@
  * list is sorted by neighbour index afterwards, so the lists, and every force sum over them, are
  * deterministic. Capacities are fixed; overflow is flagged with the size needed and the host rebuilds
  * with larger buffers (the old lists and their history are untouched until a build succeeds).
+ *
+ * Both kernels run every step and do nothing unless step_control latched a rebuild (FLAG_BUILD). The
+ * two neighbour-list sets (0 and 1) alternate: a build reads the set that was current and writes
+ * the other, which FLAG_NB_CUR then names. The cells are emptied again by forces_and_kick (each grain
+ * zeroes its own cell after the build), so an empty cell array is ready for the next build.
  */
 
 inline int cell_coord(preal x, preal lo, preal inv_cell, int n_cells) {
@@ -24,7 +29,7 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
                          const preal inv_cell, const int nx, const int ny, const int nz,
                          __global int *cell_count, __global int *cell_grains, const int cell_cap,
                          __global int *flags) {
-    if ((int)get_global_id(0) >= n_work) return;
+    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[FLAG_BUILD]) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) return;
     const preal4 x = pos[i];
@@ -32,7 +37,7 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
                            cell_coord(x.y, lo_y, inv_cell, ny), cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz);
     const int slot = atomic_inc(&cell_count[c]);
     if (slot < cell_cap) cell_grains[c * cell_cap + slot] = i;
-    else atomic_or(&flags[FLAG_STATUS], STATUS_CELL_OVERFLOW);
+    else flag_overflow(flags, STATUS_CELL_OVERFLOW);
     atomic_max(&flags[FLAG_CELL_NEEDED], slot + 1);
 }
 
@@ -41,12 +46,22 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
                                const preal lo_z, const preal inv_cell, const int nx, const int ny,
                                const int nz, __global const int *cell_count,
                                __global const int *cell_grains, const int cell_cap, const preal skin,
-                               __global const int *old_count, __global const int *old_index,
-                               __global const real4 *old_shear, const int old_cap,
-                               __global int *new_count, __global int *new_index,
-                               __global real4 *new_shear, const int nb_cap,
+                               __global int *count_0, __global int *index_0,
+                               __global real4 *shear_0, const int cap_0,
+                               __global int *count_1, __global int *index_1,
+                               __global real4 *shear_1, const int cap_1,
                                __global preal4 *pos_at_build, __global int *flags) {
-    if ((int)get_global_id(0) >= n_work) return;
+    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[FLAG_BUILD]) return;
+    /* step_control already named the set being built current */
+    const int to_1 = flags[FLAG_NB_CUR];
+    __global const int *old_count = to_1 ? count_0 : count_1;
+    __global const int *old_index = to_1 ? index_0 : index_1;
+    __global const real4 *old_shear = to_1 ? shear_0 : shear_1;
+    const int old_cap = to_1 ? cap_0 : cap_1;
+    __global int *new_count = to_1 ? count_1 : count_0;
+    __global int *new_index = to_1 ? index_1 : index_0;
+    __global real4 *new_shear = to_1 ? shear_1 : shear_0;
+    const int nb_cap = to_1 ? cap_1 : cap_0;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) { new_count[i] = 0; return; }
     const preal4 xi = pos[i];
@@ -74,7 +89,7 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
                 }
             }
     atomic_max(&flags[FLAG_NB_NEEDED], count);
-    if (count > nb_cap) { atomic_or(&flags[FLAG_STATUS], STATUS_NB_OVERFLOW); count = nb_cap; }
+    if (count > nb_cap) { flag_overflow(flags, STATUS_NB_OVERFLOW); count = nb_cap; }
     /* insertion sort by neighbour index: a fixed order for the force sum */
     for (int a = 1; a < count; ++a) {
         const int v = list[a];

@@ -36,6 +36,8 @@ typedef float4 preal4;
 /* grain states */
 #define GRAIN_ACTIVE 0
 #define GRAIN_REMOVED 1
+#define GRAIN_LEAVING 2  /* fell below the sink in this step's kick: removed at the next drift, so that
+                          * the force sums of the same launch still see it as active */
 
 /* slots of the flags buffer, shared with pyclog/engine.py */
 #define FLAG_REBUILD 0        /* a grain moved more than half the skin since the last build */
@@ -44,7 +46,14 @@ typedef float4 preal4;
 #define FLAG_NB_NEEDED 3      /* largest neighbour count seen by the last build */
 #define FLAG_CELL_NEEDED 4    /* largest cell occupancy seen by the last binning */
 #define FLAG_OMEGA_DT 5       /* largest omega dt above the limit, in units of 1e-4 */
-#define N_FLAGS 8
+#define FLAG_STEP 6           /* the step counter: steps completed (the current one once step_control ran) */
+#define FLAG_HALT 7           /* set by step_control when a status bit stops the block: later kernels do nothing */
+#define FLAG_BUILD 8          /* this step rebuilds the neighbour lists (latched from FLAG_REBUILD) */
+#define FLAG_NB_CUR 9         /* which of the two neighbour-list sets is current (0 or 1) */
+#define FLAG_REBUILDS 10      /* neighbour-list builds decided on the device */
+#define FLAG_SUNK 11          /* grains removed below the sink (the host then shortens the work list) */
+#define FLAG_OVERFLOW 12      /* the STATUS_OVERFLOW bits again, in a slot that only the builds write */
+#define N_FLAGS 16
 
 #define STATUS_NAN 1
 #define STATUS_OVERLAP 2
@@ -53,6 +62,22 @@ typedef float4 preal4;
 #define STATUS_CELL_OVERFLOW 16
 #define STATUS_DAMPING 32     /* gamma_n dt / m* > 1: the explicit step cannot follow the damping */
 #define STATUS_UNRESOLVED 64  /* omega dt above the limit: the step cannot follow the contact's oscillation */
+#define STATUS_UNSTABLE (STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED)
+#define STATUS_OVERFLOW (STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW)
+
+/* The step loop stays on the device: the host enqueues a block of steps and reads the flags once at
+ * its end. Each kernel decides from the flags whether it has anything to do, reading only slots that
+ * no work-item of the same launch writes (so every work-item takes the same decision, and no read
+ * races a write):
+ *   kick_drift    nothing once halted or after a capacity overflow (the host then resumes the step)
+ *   step_control  one work-item: halts on any status bit, else counts the step and latches the
+ *                 rebuild request into FLAG_BUILD (switching the current neighbour-list set)
+ *   bin_grains, build_neighbours  nothing unless FLAG_BUILD
+ *   forces_and_kick  nothing once halted or after an overflow in this step's build */
+inline void flag_overflow(__global int *flags, int status) {
+    atomic_or(&flags[FLAG_STATUS], status);
+    atomic_or(&flags[FLAG_OVERFLOW], status);
+}
 
 inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
 inline preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }

@@ -4,22 +4,28 @@
  * order, so no floating-point atomics are needed and the sum order is fixed. Both grains of a pair
  * evaluate it and keep their own copy of u_t; hertz_mindlin() makes the two exactly opposite.
  * dt_shear advances u_t (0 when forces are only evaluated, e.g. at start-up).
+ *
+ * contact_forces only evaluates (start-up); forces_and_kick is the second half of every step: the
+ * forces at x(t+dt), then the closing half kick of velocity Verlet (integrate.cl) with them, in one
+ * launch. The kick changes only the grain's own v, w and state, which no other work-item of the
+ * launch reads (they read the predicted v*, w*; a grain that falls below the sink becomes
+ * GRAIN_LEAVING, still active for the neighbours' sums, and kick_drift removes it next step).
  */
 
-__kernel void contact_forces(const int n_work, __global const int *work, const real dt_shear, __global const preal4 *pos,
-                             __global const real4 *vel, __global const real4 *omega,
-                             __global const real *mass, __global const int *material,
-                             __global const int *replica, __global const int *state,
-                             __global const int *nb_count, __global const int *nb_index,
-                             __global real4 *nb_shear, const int nb_cap,
-                             __global const real4 *pair_table, const int n_materials,
-                             const int n_walls, __global const preal *wall_real,
-                             __global const int *wall_int, __global const int *wall_enabled,
-                             __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt,
-                             __global real4 *force, __global real4 *torque, __global int *flags) {
-    if ((int)get_global_id(0) >= n_work) return;
-    const int i = work[get_global_id(0)];
-    if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
+/* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned),
+ * flagging the instabilities it sees. Neighbours leaving at the sink in this launch still count. */
+inline void grain_contacts(const int i, const real dt_shear, __global const preal4 *pos,
+                           __global const real4 *vel, __global const real4 *omega,
+                           __global const real *mass, __global const int *material,
+                           __global const int *replica, __global const int *state,
+                           __global const int *nb_count, __global const int *nb_index,
+                           __global real4 *nb_shear, const int nb_cap,
+                           __global const real4 *pair_table, const int n_materials,
+                           const int n_walls, __global const preal *wall_real,
+                           __global const int *wall_int, __global const int *wall_enabled,
+                           __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt,
+                           __global real4 *force, __global real4 *torque, __global int *flags,
+                           real4 *f_out, real4 *t_out) {
     const preal4 xi = pos[i];
     const real4 vi = vel[i];
     const real Ri = (real)xi.w, mi = mass[i];
@@ -43,7 +49,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
         preal4 r = xi - xj;
         r.w = (preal)0;
         const preal d2 = NORM2_3(r), reach = xi.w + xj.w;
-        if (state[j] != GRAIN_ACTIVE || d2 >= reach * reach) { nb_shear[slot] = (real4)(0); continue; }
+        if (state[j] == GRAIN_REMOVED || d2 >= reach * reach) { nb_shear[slot] = (real4)(0); continue; }
         const preal dist = sqrt(d2);
         const real delta = (real)(reach - dist);
         const real Rj = (real)xj.w, mj = mass[j];
@@ -102,4 +108,63 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
     }
     force[i] = f;
     torque[i] = t;
+    *f_out = f;
+    *t_out = t;
+}
+
+__kernel void contact_forces(const int n_work, __global const int *work, const real dt_shear, __global const preal4 *pos,
+                             __global const real4 *vel, __global const real4 *omega,
+                             __global const real *mass, __global const int *material,
+                             __global const int *replica, __global const int *state,
+                             __global const int *nb_count, __global const int *nb_index,
+                             __global real4 *nb_shear, const int nb_cap,
+                             __global const real4 *pair_table, const int n_materials,
+                             const int n_walls, __global const preal *wall_real,
+                             __global const int *wall_int, __global const int *wall_enabled,
+                             __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt,
+                             __global real4 *force, __global real4 *torque, __global int *flags) {
+    if ((int)get_global_id(0) >= n_work) return;
+    const int i = work[get_global_id(0)];
+    if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
+    real4 f, t;
+    grain_contacts(i, dt_shear, pos, vel, omega, mass, material, replica, state, nb_count, nb_index, nb_shear,
+                   nb_cap, pair_table, n_materials, n_walls, wall_real, wall_int, wall_enabled, wall_shear,
+                   max_overlap_fraction, max_omega_dt, force, torque, flags, &f, &t);
+}
+
+__kernel void forces_and_kick(const int n_work, __global const int *work, const real dt, const real gx,
+                              const real gy, const real gz, __global const preal4 *pos,
+                              __global real4 *vel, __global real4 *omega,
+                              __global const real4 *vel_pred, __global const real4 *omega_pred,
+                              __global const real *mass, __global const int *material,
+                              __global const int *replica, __global int *state,
+                              __global const int *count_0, __global const int *index_0,
+                              __global real4 *shear_0, const int cap_0,
+                              __global const int *count_1, __global const int *index_1,
+                              __global real4 *shear_1, const int cap_1,
+                              __global const real4 *pair_table, const int n_materials,
+                              const int n_walls, __global const preal *wall_real,
+                              __global const int *wall_int, __global const int *wall_enabled,
+                              __global real4 *wall_shear, const real max_overlap_fraction,
+                              const real max_omega_dt, const preal lo_x, const preal lo_y,
+                              const preal lo_z, const preal inv_cell, const int nx, const int ny,
+                              const int nz, __global int *cell_count, const preal exit_z,
+                              const preal sink_z, __global int *exit_step, __global int *exit_count,
+                              const real max_speed, __global real4 *force, __global real4 *torque,
+                              __global int *flags) {
+    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
+    const int i = work[get_global_id(0)];
+    if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
+    const preal4 x = pos[i];
+    if (flags[FLAG_BUILD])  /* empty the grain's cell for the next build (this one is done) */
+        cell_count[cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx), cell_coord(x.y, lo_y, inv_cell, ny),
+                            cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz)] = 0;
+    const int set_1 = flags[FLAG_NB_CUR];
+    real4 f, t;
+    grain_contacts(i, dt, pos, vel_pred, omega_pred, mass, material, replica, state, set_1 ? count_1 : count_0,
+                   set_1 ? index_1 : index_0, set_1 ? shear_1 : shear_0, set_1 ? cap_1 : cap_0, pair_table,
+                   n_materials, n_walls, wall_real, wall_int, wall_enabled, wall_shear, max_overlap_fraction,
+                   max_omega_dt, force, torque, flags, &f, &t);
+    closing_kick(i, flags[FLAG_STEP], dt, gx, gy, gz, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
+                 exit_step, exit_count, max_speed, flags);
 }

@@ -9,19 +9,39 @@
  *
  * a = F/m + g, dw/dt = T/I with I = 2/5 m R^2 (spheres; the inertia tensor is isotropic, so no
  * orientation needs integrating). kick also counts exits, removes grains below the sink and flags
- * NaN/Inf and runaway speeds.
+ * NaN/Inf and runaway speeds. The kick runs in the force launch (forces_and_kick in forces.cl),
+ * right after the grain's force sum; one step is kick_drift, step_control, the two (usually idle)
+ * build kernels of cells.cl, and forces_and_kick.
  */
+
+/* One work-item: the step's bookkeeping, between the drift and the builds (see common.h). A status
+ * bit (an instability flagged by the last forces_and_kick, an overflow) halts the block before the
+ * step is counted; otherwise the step is counted and a rebuild requested by the drift is latched. */
+__kernel void step_control(__global int *flags) {
+    if (flags[FLAG_HALT]) return;
+    if (flags[FLAG_STATUS]) { flags[FLAG_HALT] = 1; return; }
+    flags[FLAG_STEP] += 1;
+    const int build = flags[FLAG_REBUILD];
+    flags[FLAG_REBUILD] = 0;
+    flags[FLAG_BUILD] = build;
+    if (build) {
+        flags[FLAG_NB_CUR] ^= 1;
+        flags[FLAG_REBUILDS] += 1;
+    }
+}
 
 __kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real gx, const real gy, const real gz,
                          __global preal4 *pos, __global real4 *vel, __global real4 *omega,
                          __global real4 *vel_pred, __global real4 *omega_pred,
                          __global const real4 *force, __global const real4 *torque,
-                         __global const real *mass, __global const int *state,
+                         __global const real *mass, __global int *state,
                          __global const preal4 *pos_at_build, const preal half_skin,
                          __global int *flags) {
-    if ((int)get_global_id(0) >= n_work) return;
+    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int i = work[get_global_id(0)];
-    if (state[i] != GRAIN_ACTIVE) return;
+    const int s = state[i];
+    if (s == GRAIN_LEAVING) state[i] = GRAIN_REMOVED;
+    if (s != GRAIN_ACTIVE) return;
     const real half_dt = (real)0.5 * dt;
     const preal4 x = pos[i];
     const real m = mass[i], R = (real)x.w;
@@ -43,23 +63,19 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
     if (NORM2_3(moved) > half_skin * half_skin) flags[FLAG_REBUILD] = 1;
 }
 
-__kernel void kick(const int n_work, __global const int *work, const int step, const real dt, const real gx, const real gy,
-                   const real gz, __global const preal4 *pos, __global real4 *vel,
-                   __global real4 *omega, __global const real4 *force,
-                   __global const real4 *torque, __global const real *mass,
-                   __global const int *replica, __global int *state, const preal exit_z,
-                   const preal sink_z, __global int *exit_step, __global int *exit_count,
-                   const real max_speed, __global int *flags) {
-    if ((int)get_global_id(0) >= n_work) return;
-    const int i = work[get_global_id(0)];
-    if (state[i] != GRAIN_ACTIVE) return;
+/* The closing half kick of grain i with its new force f and torque t, the exit count and the checks. */
+inline void closing_kick(const int i, const int step, const real dt, const real gx, const real gy, const real gz,
+                         const preal4 x, const real4 f, const real4 t, __global real4 *vel,
+                         __global real4 *omega, __global const real *mass, __global const int *replica,
+                         __global int *state, const preal exit_z, const preal sink_z,
+                         __global int *exit_step, __global int *exit_count, const real max_speed,
+                         __global int *flags) {
     const real half_dt = (real)0.5 * dt;
-    const preal4 x = pos[i];
     const real m = mass[i], R = (real)x.w;
-    const real4 v = vel[i] + half_dt * (force[i] / m + vec3(gx, gy, gz));
+    const real4 v = vel[i] + half_dt * (f / m + vec3(gx, gy, gz));
     vel[i] = v;
 #if PYCLOG_FRICTION
-    const real4 w = omega[i] + half_dt * torque[i] / ((real)0.4 * m * R * R);
+    const real4 w = omega[i] + half_dt * t / ((real)0.4 * m * R * R);
     omega[i] = w;
     if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, i);
 #endif
@@ -74,8 +90,9 @@ __kernel void kick(const int n_work, __global const int *work, const int step, c
         atomic_inc(&exit_count[replica[i]]);
     }
     if (x.z < sink_z) {
-        state[i] = GRAIN_REMOVED;
+        state[i] = GRAIN_LEAVING;
         vel[i] = (real4)(0);
         omega[i] = (real4)(0);
+        atomic_inc(&flags[FLAG_SUNK]);
     }
 }

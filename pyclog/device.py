@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .errors import DeviceError
 
-KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "forces.cl", "integrate.cl")
+KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "integrate.cl", "forces.cl", "observe.cl")
 
 NO_DEVICE_HELP = (
     "no OpenCL device found. Install an OpenCL driver: `pip install pyclog[pocl]` "

@@ -1,14 +1,19 @@
 """The OpenCL engine: device buffers for a batch of replicas and the velocity-Verlet step loop.
 
-One step: kick_drift -> [rebuild the neighbour lists if a grain moved more than half the skin] ->
-contact_forces -> kick. The host reads one small flags buffer per step (rebuild request, instability
-status); everything else stays on the device until asked for.
+One step: kick_drift -> step_control -> [bin_grains, build_neighbours: a rebuild of the neighbour
+lists, when a grain moved more than half the skin] -> forces_and_kick (the forces and the closing half
+kick). The rebuild is decided on the device, so the host enqueues a block of ``block_steps`` steps and
+reads the small flags buffer once per block: the step counter, the rebuild count, and the status that
+stops a block early (an instability, reported with its step and grains; or a neighbour-list or cell
+capacity overflow, after which the host grows the buffers and resumes the same step, with the same
+result as if the capacity had been large enough). Everything else stays on the device until asked for.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,14 +24,36 @@ from .precision import float32_problems
 from .walls import pack_walls
 
 # flag slots and status bits, as in clkernels/common.h
-FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, FLAG_OMEGA_DT, N_FLAGS = 0, 1, 2, 3, 4, 5, 8
+FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, FLAG_OMEGA_DT = 0, 1, 2, 3, 4, 5
+FLAG_STEP, FLAG_HALT, FLAG_BUILD, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_OVERFLOW, N_FLAGS = 6, 7, 8, 9, 10, 11, 12, 16
 STATUS_NAN, STATUS_OVERLAP, STATUS_SPEED, STATUS_NB_OVERFLOW, STATUS_CELL_OVERFLOW = 1, 2, 4, 8, 16
 STATUS_DAMPING, STATUS_UNRESOLVED = 32, 64
 UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
-GRAIN_ACTIVE, GRAIN_REMOVED = 0, 1
+OVERFLOW = STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW
+GRAIN_ACTIVE, GRAIN_REMOVED, GRAIN_LEAVING = 0, 1, 2
+# the slots the device keeps from block to block; the host rewrites the others when it resets the flags
+KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK)
 INT_MAX = 2**31 - 1
 GROUP = 64
 MAX_CELLS = 50_000_000
+# steps enqueued per read of the flags. Measured on PoCL 3.1 (2-core Xeon, float64, one 600-grain
+# replica of the small preset filling): the host's enqueueing keeps ahead of the device from
+# about 20 steps a block on; see Simulation.block_steps.
+BLOCK_STEPS = 100
+
+
+@dataclass(frozen=True)
+class ReplicaSummary:
+    """What the protocol polls, per replica (arrays of length n_replicas), reduced on the device.
+
+    The sums run in grain-id order with the host's expressions: in float64 and mixed builds they
+    equal the NumPy values bitwise (float32 builds sum in float32)."""
+
+    exits: np.ndarray  # grains that crossed exit_z so far
+    kinetic_energy: np.ndarray  # J, translational + rotational, of the active grains
+    outlet_max_speed: np.ndarray  # m/s, the fastest active, not exited grain within reach of the centre (0 if none)
+    outlet_grains: np.ndarray  # how many active, not exited grains are within reach of the centre
+    over_hole: np.ndarray  # how many active, not exited grains have their axis distance < hole_radius - R
 
 
 class Simulation:
@@ -37,8 +64,19 @@ class Simulation:
     >>> sim.positions()                   # (N, 3) m
     """
 
-    def __init__(self, scene, device=None, precision: str | None = None, features: Features | None = None):
+    def __init__(self, scene, device=None, precision: str | None = None, features: Features | None = None,
+                 block_steps: int | None = None):
+        """block_steps: steps enqueued between two reads of the flags (default BLOCK_STEPS). Any value
+        gives the same trajectory, bitwise; larger ones cost fewer host round trips, and an
+        instability stops the block where it happens, so they cost nothing when a run fails."""
         import pyopencl as cl
+
+        from .errors import ParameterError
+
+        block_steps = BLOCK_STEPS if block_steps is None else block_steps
+        if isinstance(block_steps, bool) or not isinstance(block_steps, int | np.integer) or not 1 <= block_steps <= 1_000_000:
+            raise ParameterError("block_steps", block_steps, "an integer from 1 to 1,000,000 (steps per read of the flags)")
+        self.block_steps = int(block_steps)
 
         self.cl = cl
         self.scene = scene
@@ -64,8 +102,10 @@ class Simulation:
         self.n_walls = len(scene.walls)
         self.dt = float(scene.dt)
         self.step_count = 0
-        self.rebuilds = 0
+        self._host_rebuilds = 0
+        self._sunk_at_refresh = 0
         self._flags = np.zeros(N_FLAGS, np.int32)
+        self._flags[FLAG_GRAIN] = INT_MAX
         self._upload(scene)
         self._setup_cells(scene)
         self._kernels()
@@ -124,6 +164,16 @@ class Simulation:
         self.wall_shear = self._buf(np.zeros((self.n * max(self.n_walls, 1), 4), R))
         self.exit_z = P(-np.inf if s.exit_z is None else s.exit_z)
         self.sink_z = P(-np.inf if s.sink_z is None else s.sink_z)
+        # the replica summary: each replica's grains in id order, and float64 masses and radii
+        # (float32 in float32 builds) as the host's sums use them
+        self.sreal = np.float32 if self.precision == "float32" else np.float64
+        replica = np.asarray(s.replica)
+        order = np.argsort(replica, kind="stable").astype(np.int32)
+        self.rep_grains = self._buf(order)
+        self.rep_start = self._buf(np.searchsorted(replica[order], np.arange(self.n_replicas + 1)).astype(np.int32))
+        self.mass_s = self._buf(np.asarray(s.masses, float).astype(self.sreal))
+        self.radius_s = self._buf(np.asarray(s.radii, float).astype(self.sreal))
+        self.summary = self._empty(4 * self.sreal().itemsize * self.n_replicas)
 
     def _setup_cells(self, s):
         lo = s.positions.min(axis=0)
@@ -153,26 +203,49 @@ class Simulation:
         self._nb = [self._nb_buffers(self.nb_cap), self._nb_buffers(self.nb_cap)]
         self._nb_cur = 0
         zero = np.zeros(self.n, np.int32)
-        self.cl.enqueue_copy(self.queue, self._nb[0]["count"], zero)
+        for nb in self._nb:
+            self.cl.enqueue_copy(self.queue, nb["count"], zero)
 
     def _nb_buffers(self, cap):
         return {"cap": cap, "count": self._empty(4 * self.n), "index": self._empty(4 * self.n * cap),
                 "shear": self._empty(4 * self.real().itemsize * self.n * cap)}
 
     def _kernels(self):
+        """The step's kernels, with their arguments set once (set_arg costs more than a launch)."""
         p, R, i32 = self.program, self.real, np.int32
         g = [R(x) for x in self.scene.gravity]
         self.k_bin = self.cl.Kernel(p, "bin_grains")
         self.k_nb = self.cl.Kernel(p, "build_neighbours")
         self.k_force = self.cl.Kernel(p, "contact_forces")
         self.k_kick_drift = self.cl.Kernel(p, "kick_drift")
-        self.k_kick = self.cl.Kernel(p, "kick")
+        self.k_control = self.cl.Kernel(p, "step_control")
+        self.k_step = self.cl.Kernel(p, "forces_and_kick")
+        self.k_control.set_args(self.flags)
         self.k_kick_drift.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
                                    self.omega_pred, self.force, self.torque, self.mass, self.state,
                                    self.pos_at_build, self.preal(0.5 * self.scene.skin), self.flags)
-        self.k_kick.set_args(i32(self.n_work), self.work, i32(0), R(self.dt), *g, self.pos, self.vel, self.omega, self.force,
-                             self.torque, self.mass, self.replica, self.state, self.exit_z, self.sink_z,
-                             self.exit_step, self.exit_count, R(self.scene.max_speed), self.flags)
+        self.k_bin.set_args(i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
+                            self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags)
+        self.k_step.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
+                             self.omega_pred, self.mass, self.material, self.replica, self.state, *self._nb_args(),
+                             self.pair_table, i32(self.n_materials), i32(self.n_walls), self.wall_real, self.wall_int,
+                             self.wall_enabled, self.wall_shear, R(self.scene.max_overlap_fraction),
+                             R(self.scene.max_omega_dt), *self._cell_args(), self.cell_count, self.exit_z, self.sink_z,
+                             self.exit_step, self.exit_count, R(self.scene.max_speed), self.force, self.torque,
+                             self.flags)
+        self._set_nb_args()
+
+    def _nb_args(self):
+        """Both neighbour-list sets (count, index, shear, capacity): the device picks the current one."""
+        return [x for nb in self._nb for x in (nb["count"], nb["index"], nb["shear"], np.int32(nb["cap"]))]
+
+    def _set_nb_args(self):
+        args = self._nb_args()
+        for k, a in enumerate(args):
+            self.k_step.set_arg(15 + k, a)
+        self.k_nb.set_args(np.int32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
+                           self.cell_count, self.cell_grains, np.int32(self.cell_cap), self.preal(self.scene.skin),
+                           *args, self.pos_at_build, self.flags)
 
     # ---- neighbour lists -----------------------------------------------------------------------
     def _cell_args(self):
@@ -186,7 +259,11 @@ class Simulation:
 
     def _refresh_work(self):
         """Visit only the active grains from now on (the work list holds their ids, ascending)."""
-        state = self.grain_state()
+        self._sunk_at_refresh = int(self._flags[FLAG_SUNK])
+        state = self._read(self.state, (self.n,), np.int32)
+        if (state == GRAIN_LEAVING).any():  # nobody visits them again to finish their removal
+            state[state == GRAIN_LEAVING] = GRAIN_REMOVED
+            self.cl.enqueue_copy(self.queue, self.state, state)
         active = np.flatnonzero(state == GRAIN_ACTIVE).astype(np.int32)
         if active.size == self.n_work:
             return
@@ -198,42 +275,69 @@ class Simulation:
         if active.size:
             self.cl.enqueue_copy(self.queue, self.work, active)
         self._set_work_size(active.size)
-        self.k_kick_drift.set_arg(0, np.int32(self.n_work))
-        self.k_kick.set_arg(0, np.int32(self.n_work))
+        for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_step):
+            k.set_arg(0, np.int32(self.n_work))
+
+    def _write_flags(self, build=0):
+        """Reset the status slots on the device (keeping the step counter, the current list set, the
+        counts), with FLAG_BUILD = build."""
+        kept = self._flags[list(KEPT_FLAGS)].copy()
+        self._flags[:] = 0
+        self._flags[list(KEPT_FLAGS)] = kept
+        self._flags[FLAG_GRAIN] = INT_MAX
+        self._flags[FLAG_NB_CUR] = self._nb_cur
+        self._flags[FLAG_BUILD] = build
+        self.cl.enqueue_copy(self.queue, self.flags, self._flags)
+
+    def _read_flags(self):
+        self.cl.enqueue_copy(self.queue, self._flags, self.flags, is_blocking=True)
+        self.step_count = int(self._flags[FLAG_STEP])
+        self._nb_cur = int(self._flags[FLAG_NB_CUR])
+        return self._flags
 
     def _rebuild(self):
-        cl, q, i32 = self.cl, self.queue, np.int32
-        if hasattr(self, "k_kick"):
+        """Rebuild the neighbour lists now, from the host, growing the capacities until they suffice."""
+        cl, q = self.cl, self.queue
+        if hasattr(self, "k_step"):
             self._refresh_work()
+        old = self._nb_cur
+        new = 1 - old
         while True:
-            old, new = self._nb[self._nb_cur], self._nb[1 - self._nb_cur]
-            if new["cap"] < self.nb_cap:
-                new = self._nb[1 - self._nb_cur] = self._nb_buffers(self.nb_cap)
-            self._flags[:] = 0
-            self._flags[FLAG_GRAIN] = INT_MAX
-            cl.enqueue_copy(q, self.flags, self._flags)
+            if self._nb[new]["cap"] < self.nb_cap:
+                self._nb[new] = self._nb_buffers(self.nb_cap)
+                self._set_nb_args()
+            self._nb_cur = new  # the device builds the set named current
+            self._write_flags(build=1)
             cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
-            self.k_bin(q, self._global, None, i32(self.n_work), self.work, self.pos, self.replica, self.state,
-                       *self._cell_args(), self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags)
-            self.k_nb(q, self._global, None, i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
-                      self.cell_count, self.cell_grains, i32(self.cell_cap), self.preal(self.scene.skin),
-                      old["count"], old["index"], old["shear"], i32(old["cap"]),
-                      new["count"], new["index"], new["shear"], i32(new["cap"]), self.pos_at_build, self.flags)
+            cl.enqueue_nd_range_kernel(q, self.k_bin, self._global, None)
+            cl.enqueue_nd_range_kernel(q, self.k_nb, self._global, None)
             cl.enqueue_copy(q, self._flags, self.flags, is_blocking=True)
             status = int(self._flags[FLAG_STATUS])
+            self._nb_cur = old
             if status & STATUS_CELL_OVERFLOW:
                 self.cell_cap = int(self._flags[FLAG_CELL_NEEDED] * 1.25) + 1
                 self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
+                for k in (self.k_bin, self.k_nb):
+                    k.set_arg(13, self.cell_grains)
+                    k.set_arg(14, np.int32(self.cell_cap))
                 continue
             if status & STATUS_NB_OVERFLOW:
                 self.nb_cap = int(self._flags[FLAG_NB_NEEDED] * 1.25) + 1
                 continue
             break
-        self._nb_cur = 1 - self._nb_cur
-        self.rebuilds += 1
-        self._flags[:] = 0
-        self._flags[FLAG_GRAIN] = INT_MAX
-        cl.enqueue_copy(q, self.flags, self._flags)
+        self._nb_cur = new
+        if self._nb[old]["cap"] < self.nb_cap:  # the next build writes the old set: as large as the new
+            self._nb[old] = self._nb_buffers(self.nb_cap)
+            self._set_nb_args()
+        self._host_rebuilds += 1
+        # device builds start from empty cells
+        cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
+        self._write_flags(build=0)
+
+    @property
+    def rebuilds(self) -> int:
+        """Neighbour-list builds so far (those the device decided and those the host asked for)."""
+        return self._host_rebuilds + int(self._flags[FLAG_REBUILDS])
 
     # ---- the step ------------------------------------------------------------------------------
     def _compute_forces(self, dt_shear):
@@ -246,23 +350,36 @@ class Simulation:
                      R(self.scene.max_overlap_fraction), R(self.scene.max_omega_dt), self.force, self.torque, self.flags)
 
     def step(self, n_steps: int = 1):
-        """Advance every replica by n_steps time steps."""
+        """Advance every replica by n_steps time steps (in blocks of block_steps, one read of the
+        flags per block)."""
         cl, q = self.cl, self.queue
-        for _ in range(int(n_steps)):
-            cl.enqueue_nd_range_kernel(q, self.k_kick_drift, self._global, None)
-            cl.enqueue_copy(q, self._flags, self.flags, is_blocking=True)
-            if self._flags[FLAG_STATUS] & UNSTABLE:
-                self._raise_instability()
-            if self._flags[FLAG_REBUILD]:
-                self._rebuild()
-            self._compute_forces(self.dt)
-            self.step_count += 1
-            self.k_kick.set_arg(2, np.int32(self.step_count))
-            cl.enqueue_nd_range_kernel(q, self.k_kick, self._global, None)
-        self._check_flags()
+        target = self.step_count + int(n_steps)
+        kernels = ((self.k_kick_drift, self._global), (self.k_control, (1,)), (self.k_bin, self._global),
+                   (self.k_nb, self._global), (self.k_step, self._global))
+        while self.step_count < target:
+            for _ in range(min(self.block_steps, target - self.step_count)):
+                for kernel, size in kernels:
+                    cl.enqueue_nd_range_kernel(q, kernel, size, None)
+            flags = self._read_flags()
+            if flags[FLAG_HALT] or flags[FLAG_OVERFLOW]:
+                if flags[FLAG_STATUS] & UNSTABLE:
+                    self._raise_instability()
+                self._resume_after_overflow()
+            if flags[FLAG_SUNK] > self._sunk_at_refresh:
+                self._refresh_work()
+
+    def _resume_after_overflow(self):
+        """The build of step step_count overflowed a capacity (the drift of that step is done, its
+        forces are not): build again with larger buffers, from the same positions and the same old
+        lists, then finish the step, as if the capacity had sufficed."""
+        self._nb_cur = 1 - self._nb_cur  # step_control had named the failed set current
+        self._flags[FLAG_NB_CUR] = self._nb_cur
+        self._flags[FLAG_REBUILDS] -= 1  # it counted the failed build; _rebuild counts this one
+        self._rebuild()
+        self.cl.enqueue_nd_range_kernel(self.queue, self.k_step, self._global, None)
 
     def _check_flags(self, at_start=False):
-        self.cl.enqueue_copy(self.queue, self._flags, self.flags, is_blocking=True)
+        self._read_flags()
         if self._flags[FLAG_STATUS] & UNSTABLE:
             self._raise_instability(at_start)
 
@@ -439,7 +556,10 @@ class Simulation:
         return self._read4(self.torque)
 
     def grain_state(self):
-        return self._read(self.state, (self.n,), np.int32)
+        """GRAIN_ACTIVE or GRAIN_REMOVED, per grain."""
+        state = self._read(self.state, (self.n,), np.int32)
+        state[state == GRAIN_LEAVING] = GRAIN_REMOVED
+        return state
 
     def active(self):
         return self.grain_state() == GRAIN_ACTIVE
@@ -488,6 +608,20 @@ class Simulation:
         if per_replica:
             return np.bincount(self.scene.replica, weights=e, minlength=self.n_replicas)
         return float(e.sum())
+
+    def replica_summary(self, reach: float, hole_radius: float, centre=(0.0, 0.0, 0.0)) -> ReplicaSummary:
+        """Per-replica exits, kinetic energy and outlet state (see ReplicaSummary), reading O(replicas)
+        bytes: reach (m) bounds the 3D distance from centre of the grains whose speed counts;
+        hole_radius (m) is the outlet's, whose axis passes through centre."""
+        S = self.sreal
+        k = self.cl.Kernel(self.program, "replica_summary")
+        k.set_args(np.int32(self.n_replicas), self.rep_start, self.rep_grains, self.pos, self.vel, self.omega,
+                   self.mass_s, self.radius_s, self.state, self.exit_step, *(S(c) for c in centre), S(reach),
+                   S(hole_radius), self.summary)
+        size = max(int(math.ceil(self.n_replicas / GROUP)), 1) * GROUP
+        self.cl.enqueue_nd_range_kernel(self.queue, k, (size,), None)
+        out = self._read(self.summary, (self.n_replicas, 4), S).astype(float)
+        return ReplicaSummary(self.exit_counts(), out[:, 0], out[:, 1], out[:, 2].astype(int), out[:, 3].astype(int))
 
     def force_rebuild(self):
         """Rebuild the neighbour lists now (tests use this to check that history survives)."""
