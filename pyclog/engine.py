@@ -577,6 +577,7 @@ class Simulation:
         nb = self._nb[self._nb_cur]
         cap = nb["cap"]
         count = self._read(nb["count"], (self.n,), np.int32)
+        count[~self.active()] = 0  # a removed grain's last list is stale (kept until the work list shrinks)
         index = self._read(nb["index"], (self.n, cap), np.int32)
         shear = self._read(nb["shear"], (self.n, cap, 4), self.real)[:, :, :3]
         unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
@@ -622,6 +623,19 @@ class Simulation:
         self.cl.enqueue_nd_range_kernel(self.queue, k, (size,), None)
         out = self._read(self.summary, (self.n_replicas, 4), S).astype(float)
         return ReplicaSummary(self.exit_counts(), out[:, 0], out[:, 1], out[:, 2].astype(int), out[:, 3].astype(int))
+
+    def reserve(self, neighbours: int = 0, per_cell: int = 0):
+        """Grow the neighbour-list capacity (per grain) and the cell capacity (grains per cell) to at
+        least these now, and rebuild: later builds then need no overflow round trip. Results do not
+        depend on the capacities."""
+        if per_cell > self.cell_cap:
+            self.cell_cap = int(per_cell)
+            self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
+            self.k_bin.set_arg(13, self.cell_grains)
+            self.k_bin.set_arg(14, np.int32(self.cell_cap))
+        self.nb_cap = max(self.nb_cap, int(neighbours))
+        self._set_nb_args()
+        self._rebuild()
 
     def force_rebuild(self):
         """Rebuild the neighbour lists now (tests use this to check that history survives)."""

@@ -190,9 +190,10 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
         if snap_every and sim.step_count - steps_done_at_last_snap >= snap_every:
             steps_done_at_last_snap = sim.step_count
             hooks.every(sim, sim.step_count, seeds)
-        counts = sim.exit_counts()
-        if "filling" in phase:
-            ke = sim.kinetic_energy(per_replica=True) / n
+        # one small read per poll: exits, kinetic energy and the outlet state of every replica
+        summary = sim.replica_summary(outlet_reach, 0.5 * outlet_reach)
+        counts = summary.exits
+        ke = summary.kinetic_energy / n
         for r in range(n_rep):
             if phase[r] == "filling":
                 calm = t >= p["min_fill_time"] and ke[r] < settle_threshold
@@ -216,8 +217,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                 since_open = t - open_step[r] * scene.dt
                 if counts[r] >= n:
                     finish(r, "emptied")
-                elif t - last_change[r] >= p["clog_time"] and _outlet_at_rest(sim, r, outlet_reach, p["rest_speed"]):
-                    finish(r, "clogged" if _outlet_covered(sim, r, 0.5 * outlet_reach) else "drained")
+                elif t - last_change[r] >= p["clog_time"] and _outlet_at_rest(summary, r, p["rest_speed"]):
+                    finish(r, "clogged" if _outlet_covered(summary, r) else "drained")
                 elif since_open >= p["max_discharge_time"]:
                     finish(r, "max_discharge_time")
         states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
@@ -228,19 +229,13 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     return results
 
 
-def _outlet_at_rest(sim, r, reach, rest_speed) -> bool:
-    on = sim.active() & (sim.scene.replica == r) & (sim.exit_steps() < 0)
-    x, v = sim.positions()[on], sim.velocities()[on]
-    near = np.linalg.norm(x, axis=1) < reach
-    if not near.any():
-        return True
-    return bool(np.max(np.linalg.norm(v[near], axis=1)) < rest_speed)
+def _outlet_at_rest(summary, r, rest_speed) -> bool:
+    """Whether every active, not exited grain of replica r within one outlet diameter of the outlet
+    centre is slower than rest_speed (true when there is none)."""
+    return bool(summary.outlet_max_speed[r] < rest_speed)
 
 
-def _outlet_covered(sim, r, outlet_radius) -> bool:
+def _outlet_covered(summary, r) -> bool:
     """Whether some grain of replica r is over the hole: centre more than its radius inside the rim,
     at any height. Grains resting on the bottom beside the hole are not."""
-    on = sim.active() & (sim.scene.replica == r) & (sim.exit_steps() < 0)
-    x, radius = sim.positions()[on], sim.scene.radii[on]
-    over = np.hypot(x[:, 0], x[:, 1]) < outlet_radius - radius
-    return bool(over.any())
+    return bool(summary.over_hole[r] > 0)
