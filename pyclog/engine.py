@@ -365,7 +365,8 @@ class Simulation:
                 if flags[FLAG_STATUS] & UNSTABLE:
                     self._raise_instability()
                 self._resume_after_overflow()
-            if flags[FLAG_SUNK] > self._sunk_at_refresh:
+            # shorten the work list once a sixteenth of it has sunk (reading the states costs O(N))
+            if flags[FLAG_SUNK] - self._sunk_at_refresh > self.n_work // 16:
                 self._refresh_work()
 
     def _resume_after_overflow(self):
