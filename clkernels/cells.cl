@@ -7,10 +7,10 @@
  * deterministic. Capacities are fixed; overflow is flagged with the size needed and the host rebuilds
  * with larger buffers (the old lists and their history are untouched until a build succeeds).
  *
- * Both kernels run every step and do nothing unless step_control latched a rebuild (FLAG_BUILD). The
- * two neighbour-list sets (0 and 1) alternate: a build reads the set that was current and writes
- * the other, which FLAG_NB_CUR then names. The cells are emptied again by forces_and_kick (each grain
- * zeroes its own cell after the build), so an empty cell array is ready for the next build.
+ * Both kernels run every step and do nothing unless the step's drift asked for a rebuild (see
+ * common.h). The two neighbour-list sets (0 and 1) alternate: a build reads the set FLAG_NB_CUR names
+ * and writes the other, which the next step's drift then names current. The cells are emptied again
+ * by forces_and_kick (each grain zeroes its own cell after the build), ready for the next build.
  */
 
 inline int cell_coord(preal x, preal lo, preal inv_cell, int n_cells) {
@@ -28,8 +28,9 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
                          __global const int *state, const preal lo_x, const preal lo_y, const preal lo_z,
                          const preal inv_cell, const int nx, const int ny, const int nz,
                          __global int *cell_count, __global int *cell_grains, const int cell_cap,
-                         __global int *flags) {
-    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[FLAG_BUILD]) return;
+                         __global int *flags, const int parity) {
+    if (get_global_id(0) == 0) flags[FLAG_HALT_DRIFT] = flags[FLAG_HALT];
+    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[rebuild_slot(parity)]) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) return;
     const preal4 x = pos[i];
@@ -50,10 +51,9 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
                                __global real4 *shear_0, const int cap_0,
                                __global int *count_1, __global int *index_1,
                                __global real4 *shear_1, const int cap_1,
-                               __global preal4 *pos_at_build, __global int *flags) {
-    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[FLAG_BUILD]) return;
-    /* step_control already named the set being built current */
-    const int to_1 = flags[FLAG_NB_CUR];
+                               __global preal4 *pos_at_build, __global int *flags, const int parity) {
+    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[rebuild_slot(parity)]) return;
+    const int to_1 = !flags[FLAG_NB_CUR];
     __global const int *old_count = to_1 ? count_0 : count_1;
     __global const int *old_index = to_1 ? index_0 : index_1;
     __global const real4 *old_shear = to_1 ? shear_0 : shear_1;

@@ -40,19 +40,20 @@ typedef float4 preal4;
                           * the force sums of the same launch still see it as active */
 
 /* slots of the flags buffer, shared with pyclog/engine.py */
-#define FLAG_REBUILD 0        /* a grain moved more than half the skin since the last build */
+#define FLAG_REBUILD 0        /* a grain moved more than half the skin since the last build (even steps) */
 #define FLAG_STATUS 1         /* bit set of the STATUS_ codes below */
 #define FLAG_GRAIN 2          /* smallest grain id involved in an instability */
 #define FLAG_NB_NEEDED 3      /* largest neighbour count seen by the last build */
 #define FLAG_CELL_NEEDED 4    /* largest cell occupancy seen by the last binning */
 #define FLAG_OMEGA_DT 5       /* largest omega dt above the limit, in units of 1e-4 */
-#define FLAG_STEP 6           /* the step counter: steps completed (the current one once step_control ran) */
-#define FLAG_HALT 7           /* set by step_control when a status bit stops the block: later kernels do nothing */
-#define FLAG_BUILD 8          /* this step rebuilds the neighbour lists (latched from FLAG_REBUILD) */
-#define FLAG_NB_CUR 9         /* which of the two neighbour-list sets is current (0 or 1) */
+#define FLAG_STEP 6           /* the step counter: steps completed, the current one once its drift ran */
+#define FLAG_HALT 7           /* an instability stopped the block: the builds and forces do nothing */
+#define FLAG_HALT_DRIFT 8     /* FLAG_HALT as the drift reads it (copied by bin_grains, one launch later) */
+#define FLAG_NB_CUR 9         /* the current neighbour-list set (0 or 1) before this step's build, if any */
 #define FLAG_REBUILDS 10      /* neighbour-list builds decided on the device */
 #define FLAG_SUNK 11          /* grains removed below the sink (the host then shortens the work list) */
 #define FLAG_OVERFLOW 12      /* the STATUS_OVERFLOW bits again, in a slot that only the builds write */
+#define FLAG_REBUILD_ODD 13   /* FLAG_REBUILD of the odd steps */
 #define N_FLAGS 16
 
 #define STATUS_NAN 1
@@ -65,15 +66,20 @@ typedef float4 preal4;
 #define STATUS_UNSTABLE (STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED)
 #define STATUS_OVERFLOW (STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW)
 
-/* The step loop stays on the device: the host enqueues a block of steps and reads the flags once at
- * its end. Each kernel decides from the flags whether it has anything to do, reading only slots that
- * no work-item of the same launch writes (so every work-item takes the same decision, and no read
- * races a write):
- *   kick_drift    nothing once halted or after a capacity overflow (the host then resumes the step)
- *   step_control  one work-item: halts on any status bit, else counts the step and latches the
- *                 rebuild request into FLAG_BUILD (switching the current neighbour-list set)
- *   bin_grains, build_neighbours  nothing unless FLAG_BUILD
+/* The step loop stays on the device: the host enqueues a block of steps (kick_drift, bin_grains,
+ * build_neighbours, forces_and_kick each) and reads the flags once at its end. Each kernel decides
+ * from the flags whether it has anything to do, reading only slots that no work-item of the same
+ * launch writes (so every work-item takes the same decision, and no read races a write). The
+ * kernels of step s get parity = s % 2 as an argument: the drift of step s requests a rebuild in
+ * slot rebuild_slot(parity), and work-item 0 of the same drift settles step s - 1's request (the
+ * other slot: switch the current set if it rebuilt, clear the slot), so no extra launch is needed.
+ *   kick_drift     nothing once halted (FLAG_HALT_DRIFT) or after a capacity overflow (the host then
+ *                  resumes the step); work-item 0 also halts the block on an instability flagged by
+ *                  the last step (the drift itself still runs, as the host always had it), else
+ *                  counts the step
+ *   bin_grains, build_neighbours  nothing once halted or unless this step's drift asked for a build
  *   forces_and_kick  nothing once halted or after an overflow in this step's build */
+inline int rebuild_slot(int parity) { return parity ? FLAG_REBUILD_ODD : FLAG_REBUILD; }
 inline void flag_overflow(__global int *flags, int status) {
     atomic_or(&flags[FLAG_STATUS], status);
     atomic_or(&flags[FLAG_OVERFLOW], status);

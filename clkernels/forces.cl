@@ -151,15 +151,16 @@ __kernel void forces_and_kick(const int n_work, __global const int *work, const 
                               const int nz, __global int *cell_count, const preal exit_z,
                               const preal sink_z, __global int *exit_step, __global int *exit_count,
                               const real max_speed, __global real4 *force, __global real4 *torque,
-                              __global int *flags) {
+                              __global int *flags, const int parity) {
     if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
+    const int built = flags[rebuild_slot(parity)];
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
     const preal4 x = pos[i];
-    if (flags[FLAG_BUILD])  /* empty the grain's cell for the next build (this one is done) */
+    if (built)  /* empty the grain's cell for the next build (this one is done) */
         cell_count[cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx), cell_coord(x.y, lo_y, inv_cell, ny),
                             cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz)] = 0;
-    const int set_1 = flags[FLAG_NB_CUR];
+    const int set_1 = flags[FLAG_NB_CUR] ^ built;
     real4 f, t;
     grain_contacts(i, dt, pos, vel_pred, omega_pred, mass, material, replica, state, set_1 ? count_1 : count_0,
                    set_1 ? index_1 : index_0, set_1 ? shear_1 : shear_0, set_1 ? cap_1 : cap_0, pair_table,

@@ -10,25 +10,11 @@
  * a = F/m + g, dw/dt = T/I with I = 2/5 m R^2 (spheres; the inertia tensor is isotropic, so no
  * orientation needs integrating). kick also counts exits, removes grains below the sink and flags
  * NaN/Inf and runaway speeds. The kick runs in the force launch (forces_and_kick in forces.cl),
- * right after the grain's force sum; one step is kick_drift, step_control, the two (usually idle)
- * build kernels of cells.cl, and forces_and_kick.
+ * right after the grain's force sum; one step is kick_drift, the two (usually idle) build kernels of
+ * cells.cl, and forces_and_kick.
  */
 
-/* One work-item: the step's bookkeeping, between the drift and the builds (see common.h). A status
- * bit (an instability flagged by the last forces_and_kick, an overflow) halts the block before the
- * step is counted; otherwise the step is counted and a rebuild requested by the drift is latched. */
-__kernel void step_control(__global int *flags) {
-    if (flags[FLAG_HALT]) return;
-    if (flags[FLAG_STATUS]) { flags[FLAG_HALT] = 1; return; }
-    flags[FLAG_STEP] += 1;
-    const int build = flags[FLAG_REBUILD];
-    flags[FLAG_REBUILD] = 0;
-    flags[FLAG_BUILD] = build;
-    if (build) {
-        flags[FLAG_NB_CUR] ^= 1;
-        flags[FLAG_REBUILDS] += 1;
-    }
-}
+
 
 __kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real gx, const real gy, const real gz,
                          __global preal4 *pos, __global real4 *vel, __global real4 *omega,
@@ -36,8 +22,22 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
                          __global const real4 *force, __global const real4 *torque,
                          __global const real *mass, __global int *state,
                          __global const preal4 *pos_at_build, const preal half_skin,
-                         __global int *flags) {
-    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
+                         __global int *flags, const int parity) {
+    if (flags[FLAG_HALT_DRIFT] || flags[FLAG_OVERFLOW]) return;
+    if (get_global_id(0) == 0) {  /* the step's bookkeeping (see common.h) */
+        if (flags[FLAG_STATUS]) {
+            flags[FLAG_HALT] = 1;
+        } else {
+            flags[FLAG_STEP] += 1;
+            const int last = rebuild_slot(1 - parity);
+            if (flags[last]) {
+                flags[FLAG_NB_CUR] ^= 1;
+                flags[FLAG_REBUILDS] += 1;
+            }
+            flags[last] = 0;
+        }
+    }
+    if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
     const int s = state[i];
     if (s == GRAIN_LEAVING) state[i] = GRAIN_REMOVED;
@@ -60,7 +60,7 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
 #endif
     preal4 moved = x_new - pos_at_build[i];
     moved.w = (preal)0;
-    if (NORM2_3(moved) > half_skin * half_skin) flags[FLAG_REBUILD] = 1;
+    if (NORM2_3(moved) > half_skin * half_skin) flags[rebuild_slot(parity)] = 1;
 }
 
 /* The closing half kick of grain i with its new force f and torque t, the exit count and the checks. */

@@ -1,8 +1,8 @@
 """The OpenCL engine: device buffers for a batch of replicas and the velocity-Verlet step loop.
 
-One step: kick_drift -> step_control -> [bin_grains, build_neighbours: a rebuild of the neighbour
-lists, when a grain moved more than half the skin] -> forces_and_kick (the forces and the closing half
-kick). The rebuild is decided on the device, so the host enqueues a block of ``block_steps`` steps and
+One step: kick_drift -> [bin_grains, build_neighbours: a rebuild of the neighbour lists, when a grain
+moved more than half the skin; otherwise they return at once] -> forces_and_kick (the forces and the
+closing half kick). The rebuild is decided on the device, so the host enqueues a block of ``block_steps`` steps and
 reads the small flags buffer once per block: the step counter, the rebuild count, and the status that
 stops a block early (an instability, reported with its step and grains; or a neighbour-list or cell
 capacity overflow, after which the host grows the buffers and resumes the same step, with the same
@@ -25,14 +25,16 @@ from .walls import pack_walls
 
 # flag slots and status bits, as in clkernels/common.h
 FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, FLAG_OMEGA_DT = 0, 1, 2, 3, 4, 5
-FLAG_STEP, FLAG_HALT, FLAG_BUILD, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_OVERFLOW, N_FLAGS = 6, 7, 8, 9, 10, 11, 12, 16
+FLAG_STEP, FLAG_HALT, FLAG_HALT_DRIFT, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_OVERFLOW = 6, 7, 8, 9, 10, 11, 12
+FLAG_REBUILD_ODD, N_FLAGS = 13, 16
+REBUILD_SLOT = (FLAG_REBUILD, FLAG_REBUILD_ODD)  # the rebuild request of even and odd steps
 STATUS_NAN, STATUS_OVERLAP, STATUS_SPEED, STATUS_NB_OVERFLOW, STATUS_CELL_OVERFLOW = 1, 2, 4, 8, 16
 STATUS_DAMPING, STATUS_UNRESOLVED = 32, 64
 UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
 OVERFLOW = STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW
 GRAIN_ACTIVE, GRAIN_REMOVED, GRAIN_LEAVING = 0, 1, 2
 # the slots the device keeps from block to block; the host rewrites the others when it resets the flags
-KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK)
+KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FLAG_REBUILD_ODD)
 INT_MAX = 2**31 - 1
 GROUP = 64
 MAX_CELLS = 50_000_000
@@ -211,29 +213,35 @@ class Simulation:
                 "shear": self._empty(4 * self.real().itemsize * self.n * cap)}
 
     def _kernels(self):
-        """The step's kernels, with their arguments set once (set_arg costs more than a launch)."""
+        """The step's kernels, with their arguments set once (set_arg costs more than a launch): one
+        instance of each per parity of the step number (their last argument)."""
         p, R, i32 = self.program, self.real, np.int32
         g = [R(x) for x in self.scene.gravity]
-        self.k_bin = self.cl.Kernel(p, "bin_grains")
-        self.k_nb = self.cl.Kernel(p, "build_neighbours")
         self.k_force = self.cl.Kernel(p, "contact_forces")
-        self.k_kick_drift = self.cl.Kernel(p, "kick_drift")
-        self.k_control = self.cl.Kernel(p, "step_control")
-        self.k_step = self.cl.Kernel(p, "forces_and_kick")
-        self.k_control.set_args(self.flags)
-        self.k_kick_drift.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
-                                   self.omega_pred, self.force, self.torque, self.mass, self.state,
-                                   self.pos_at_build, self.preal(0.5 * self.scene.skin), self.flags)
-        self.k_bin.set_args(i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
-                            self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags)
-        self.k_step.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
-                             self.omega_pred, self.mass, self.material, self.replica, self.state, *self._nb_args(),
-                             self.pair_table, i32(self.n_materials), i32(self.n_walls), self.wall_real, self.wall_int,
-                             self.wall_enabled, self.wall_shear, R(self.scene.max_overlap_fraction),
-                             R(self.scene.max_omega_dt), *self._cell_args(), self.cell_count, self.exit_z, self.sink_z,
-                             self.exit_step, self.exit_count, R(self.scene.max_speed), self.force, self.torque,
-                             self.flags)
+        self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = [], [], [], []
+        for parity in (0, 1):
+            drift, bin_, nb, step = (self.cl.Kernel(p, name) for name in
+                                     ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
+            drift.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
+                           self.omega_pred, self.force, self.torque, self.mass, self.state,
+                           self.pos_at_build, self.preal(0.5 * self.scene.skin), self.flags, i32(parity))
+            bin_.set_args(i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
+                          self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags, i32(parity))
+            step.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
+                          self.omega_pred, self.mass, self.material, self.replica, self.state, *self._nb_args(),
+                          self.pair_table, i32(self.n_materials), i32(self.n_walls), self.wall_real, self.wall_int,
+                          self.wall_enabled, self.wall_shear, R(self.scene.max_overlap_fraction),
+                          R(self.scene.max_omega_dt), *self._cell_args(), self.cell_count, self.exit_z, self.sink_z,
+                          self.exit_step, self.exit_count, R(self.scene.max_speed), self.force, self.torque,
+                          self.flags, i32(parity))
+            self.k_kick_drift.append(drift)
+            self.k_bin.append(bin_)
+            self.k_nb.append(nb)
+            self.k_step.append(step)
         self._set_nb_args()
+
+    def _per_grain_kernels(self):
+        return self.k_kick_drift + self.k_bin + self.k_nb + self.k_step
 
     def _nb_args(self):
         """Both neighbour-list sets (count, index, shear, capacity): the device picks the current one."""
@@ -241,11 +249,13 @@ class Simulation:
 
     def _set_nb_args(self):
         args = self._nb_args()
-        for k, a in enumerate(args):
-            self.k_step.set_arg(15 + k, a)
-        self.k_nb.set_args(np.int32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
-                           self.cell_count, self.cell_grains, np.int32(self.cell_cap), self.preal(self.scene.skin),
-                           *args, self.pos_at_build, self.flags)
+        for parity in (0, 1):
+            for k, a in enumerate(args):
+                self.k_step[parity].set_arg(15 + k, a)
+            self.k_nb[parity].set_args(np.int32(self.n_work), self.work, self.pos, self.replica, self.state,
+                                       *self._cell_args(), self.cell_count, self.cell_grains, np.int32(self.cell_cap),
+                                       self.preal(self.scene.skin), *args, self.pos_at_build, self.flags,
+                                       np.int32(parity))
 
     # ---- neighbour lists -----------------------------------------------------------------------
     def _cell_args(self):
@@ -275,49 +285,55 @@ class Simulation:
         if active.size:
             self.cl.enqueue_copy(self.queue, self.work, active)
         self._set_work_size(active.size)
-        for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_step):
+        for k in self._per_grain_kernels():
             k.set_arg(0, np.int32(self.n_work))
 
-    def _write_flags(self, build=0):
-        """Reset the status slots on the device (keeping the step counter, the current list set, the
-        counts), with FLAG_BUILD = build."""
+    def _write_flags(self, build_parity=None):
+        """Reset the status slots on the device, keeping the step counter, the current list set, the
+        counts and the rebuild requests; build_parity: also request a build in that parity's slot."""
         kept = self._flags[list(KEPT_FLAGS)].copy()
         self._flags[:] = 0
         self._flags[list(KEPT_FLAGS)] = kept
         self._flags[FLAG_GRAIN] = INT_MAX
-        self._flags[FLAG_NB_CUR] = self._nb_cur
-        self._flags[FLAG_BUILD] = build
+        if build_parity is not None:
+            self._flags[REBUILD_SLOT[build_parity]] = 1
         self.cl.enqueue_copy(self.queue, self.flags, self._flags)
 
     def _read_flags(self):
         self.cl.enqueue_copy(self.queue, self._flags, self.flags, is_blocking=True)
         self.step_count = int(self._flags[FLAG_STEP])
-        self._nb_cur = int(self._flags[FLAG_NB_CUR])
+        # a build in the last step is settled by the next drift: its set is already the current one
+        self._nb_cur = int(self._flags[FLAG_NB_CUR] ^ self._flags[REBUILD_SLOT[self.step_count % 2]])
         return self._flags
 
-    def _rebuild(self):
-        """Rebuild the neighbour lists now, from the host, growing the capacities until they suffice."""
+    def _settle(self):
+        """Settle a build of the last step on the host, as the next drift would."""
+        last = REBUILD_SLOT[self.step_count % 2]
+        if self._flags[last]:
+            self._flags[FLAG_NB_CUR] ^= 1
+            self._flags[FLAG_REBUILDS] += 1
+            self._flags[last] = 0
+        self._flags[REBUILD_SLOT[1 - self.step_count % 2]] = 0
+
+    def _build(self, parity):
+        """Build the set after FLAG_NB_CUR from it with the kernels of that parity, growing the
+        capacities until they suffice."""
         cl, q = self.cl, self.queue
-        if hasattr(self, "k_step"):
-            self._refresh_work()
-        old = self._nb_cur
-        new = 1 - old
+        new = 1 - int(self._flags[FLAG_NB_CUR])
         while True:
             if self._nb[new]["cap"] < self.nb_cap:
                 self._nb[new] = self._nb_buffers(self.nb_cap)
                 self._set_nb_args()
-            self._nb_cur = new  # the device builds the set named current
-            self._write_flags(build=1)
+            self._write_flags(build_parity=parity)
             cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
-            cl.enqueue_nd_range_kernel(q, self.k_bin, self._global, None)
-            cl.enqueue_nd_range_kernel(q, self.k_nb, self._global, None)
+            cl.enqueue_nd_range_kernel(q, self.k_bin[parity], self._global, None)
+            cl.enqueue_nd_range_kernel(q, self.k_nb[parity], self._global, None)
             cl.enqueue_copy(q, self._flags, self.flags, is_blocking=True)
             status = int(self._flags[FLAG_STATUS])
-            self._nb_cur = old
             if status & STATUS_CELL_OVERFLOW:
                 self.cell_cap = int(self._flags[FLAG_CELL_NEEDED] * 1.25) + 1
                 self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
-                for k in (self.k_bin, self.k_nb):
+                for k in self.k_bin + self.k_nb:
                     k.set_arg(13, self.cell_grains)
                     k.set_arg(14, np.int32(self.cell_cap))
                 continue
@@ -325,19 +341,30 @@ class Simulation:
                 self.nb_cap = int(self._flags[FLAG_NB_NEEDED] * 1.25) + 1
                 continue
             break
-        self._nb_cur = new
+        old = 1 - new
         if self._nb[old]["cap"] < self.nb_cap:  # the next build writes the old set: as large as the new
             self._nb[old] = self._nb_buffers(self.nb_cap)
             self._set_nb_args()
-        self._host_rebuilds += 1
         # device builds start from empty cells
         cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
-        self._write_flags(build=0)
+
+    def _rebuild(self):
+        """Rebuild the neighbour lists now, from the host."""
+        if self.k_step:
+            self._refresh_work()
+        self._settle()
+        parity = (self.step_count + 1) % 2  # a slot that no step has a request in
+        self._build(parity)
+        self._flags[FLAG_NB_CUR] ^= 1
+        self._flags[REBUILD_SLOT[parity]] = 0
+        self._nb_cur = int(self._flags[FLAG_NB_CUR])
+        self._host_rebuilds += 1
+        self._write_flags()
 
     @property
     def rebuilds(self) -> int:
         """Neighbour-list builds so far (those the device decided and those the host asked for)."""
-        return self._host_rebuilds + int(self._flags[FLAG_REBUILDS])
+        return self._host_rebuilds + int(self._flags[FLAG_REBUILDS] + self._flags[REBUILD_SLOT[self.step_count % 2]])
 
     # ---- the step ------------------------------------------------------------------------------
     def _compute_forces(self, dt_shear):
@@ -354,30 +381,33 @@ class Simulation:
         flags per block)."""
         cl, q = self.cl, self.queue
         target = self.step_count + int(n_steps)
-        kernels = ((self.k_kick_drift, self._global), (self.k_control, (1,)), (self.k_bin, self._global),
-                   (self.k_nb, self._global), (self.k_step, self._global))
+        kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_step)] for parity in (0, 1)]
         while self.step_count < target:
-            for _ in range(min(self.block_steps, target - self.step_count)):
-                for kernel, size in kernels:
-                    cl.enqueue_nd_range_kernel(q, kernel, size, None)
+            for s in range(self.step_count + 1, min(self.step_count + self.block_steps, target) + 1):
+                for kernel in kernels[s % 2]:
+                    cl.enqueue_nd_range_kernel(q, kernel, self._global, None)
             flags = self._read_flags()
-            if flags[FLAG_HALT] or flags[FLAG_OVERFLOW]:
-                if flags[FLAG_STATUS] & UNSTABLE:
-                    self._raise_instability()
+            # an instability flagged by a step's forces halts the block at the next drift (the host
+            # always reported it there, after that drift); at the end of the call, at once
+            if flags[FLAG_HALT]:
+                self._raise_instability()
+            if flags[FLAG_OVERFLOW]:
                 self._resume_after_overflow()
             # shorten the work list once a sixteenth of it has sunk (reading the states costs O(N))
             if flags[FLAG_SUNK] - self._sunk_at_refresh > self.n_work // 16:
                 self._refresh_work()
+        if self._flags[FLAG_STATUS] & UNSTABLE:
+            self._raise_instability()
 
     def _resume_after_overflow(self):
         """The build of step step_count overflowed a capacity (the drift of that step is done, its
         forces are not): build again with larger buffers, from the same positions and the same old
         lists, then finish the step, as if the capacity had sufficed."""
-        self._nb_cur = 1 - self._nb_cur  # step_control had named the failed set current
-        self._flags[FLAG_NB_CUR] = self._nb_cur
-        self._flags[FLAG_REBUILDS] -= 1  # it counted the failed build; _rebuild counts this one
-        self._rebuild()
-        self.cl.enqueue_nd_range_kernel(self.queue, self.k_step, self._global, None)
+        parity = self.step_count % 2
+        self._build(parity)  # the request stays: forces_and_kick uses the new set, the next drift settles it
+        self._write_flags()
+        self._nb_cur = int(self._flags[FLAG_NB_CUR] ^ 1)
+        self.cl.enqueue_nd_range_kernel(self.queue, self.k_step[parity], self._global, None)
 
     def _check_flags(self, at_start=False):
         self._read_flags()
@@ -632,8 +662,9 @@ class Simulation:
         if per_cell > self.cell_cap:
             self.cell_cap = int(per_cell)
             self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
-            self.k_bin.set_arg(13, self.cell_grains)
-            self.k_bin.set_arg(14, np.int32(self.cell_cap))
+            for k in self.k_bin:
+                k.set_arg(13, self.cell_grains)
+                k.set_arg(14, np.int32(self.cell_cap))
         self.nb_cap = max(self.nb_cap, int(neighbours))
         self._set_nb_args()
         self._rebuild()
