@@ -14,8 +14,6 @@
  * cells.cl, and forces_and_kick.
  */
 
-
-
 __kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real gx, const real gy, const real gz,
                          __global preal4 *pos, __global real4 *vel, __global real4 *omega,
                          __global real4 *vel_pred, __global real4 *omega_pred,
