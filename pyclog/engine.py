@@ -38,9 +38,11 @@ KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FL
 INT_MAX = 2**31 - 1
 GROUP = 64
 MAX_CELLS = 50_000_000
-# steps enqueued per read of the flags. Measured on PoCL 3.1 (2-core Xeon, float64, one 600-grain
-# replica of the small preset filling): the host's enqueueing keeps ahead of the device from
-# about 20 steps a block on; see Simulation.block_steps.
+# steps enqueued per read of the flags. Measured on PoCL (2-core Xeon, float64, one 600-grain
+# replica of the small preset filling, machine shared, load 9-11; best of 4 x 500 steps, process CPU
+# time per step): 1 step a block 1.4e-4 s, 10 to 200 steps 7.3-7.6e-5 s (flat), wall time still
+# falling slowly up to 200 (1.4-1.6e-4 s under that load). 100 also hides a GPU's round trip of
+# tens of microseconds, and an instability then costs at most 99 idle steps of launches.
 BLOCK_STEPS = 100
 
 
