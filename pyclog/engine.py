@@ -31,7 +31,6 @@ REBUILD_SLOT = (FLAG_REBUILD, FLAG_REBUILD_ODD)  # the rebuild request of even a
 STATUS_NAN, STATUS_OVERLAP, STATUS_SPEED, STATUS_NB_OVERFLOW, STATUS_CELL_OVERFLOW = 1, 2, 4, 8, 16
 STATUS_DAMPING, STATUS_UNRESOLVED = 32, 64
 UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
-OVERFLOW = STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW
 GRAIN_ACTIVE, GRAIN_REMOVED, GRAIN_LEAVING = 0, 1, 2
 # the slots the device keeps from block to block; the host rewrites the others when it resets the flags
 KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FLAG_REBUILD_ODD)
@@ -220,6 +219,7 @@ class Simulation:
         p, R, i32 = self.program, self.real, np.int32
         g = [R(x) for x in self.scene.gravity]
         self.k_force = self.cl.Kernel(p, "contact_forces")
+        self.k_summary = self.cl.Kernel(p, "replica_summary")
         self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = [], [], [], []
         for parity in (0, 1):
             drift, bin_, nb, step = (self.cl.Kernel(p, name) for name in
@@ -648,7 +648,7 @@ class Simulation:
         bytes: reach (m) bounds the 3D distance from centre of the grains whose speed counts;
         hole_radius (m) is the outlet's, whose axis passes through centre."""
         S = self.sreal
-        k = self.cl.Kernel(self.program, "replica_summary")
+        k = self.k_summary
         k.set_args(np.int32(self.n_replicas), self.rep_start, self.rep_grains, self.pos, self.vel, self.omega,
                    self.mass_s, self.radius_s, self.state, self.exit_step, *(S(c) for c in centre), S(reach),
                    S(hole_radius), self.summary)
