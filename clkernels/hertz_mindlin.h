@@ -23,11 +23,16 @@ typedef struct {
  * do not count (glass at the paper's step reaches omega_t dt ~ 1.3 in 2 m/s impacts) */
 #define STUCK_STEPS 20
 
+/* what the tangential force did this step, kept with u_t (shear.w = 4 x stuck steps + mode) so that the
+ * host can rebuild each contact's force (Simulation.contacts) */
+#define SHEAR_STICKS 0  /* spring and viscous shear */
+#define SHEAR_SLIDES 1  /* the spring alone, capped at mu |F_n| */
+
 /* n: unit normal pointing from the partner to grain i; delta: overlap (> 0), m;
  * v_ij: v_i - v_j; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i to the
  * contact point; lever_i = a_i; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu);
- * u_old: tangential displacement carried from the previous step (its w: the steps it has been above
- * the limit); dt_shear: the step that advances it; omega2_limit: (max_omega_dt / dt)^2.
+ * u_old: tangential displacement carried from the previous step (its w: 4 x the steps it has been
+ * above the limit + the last SHEAR_* mode); dt_shear: the step that advances it; omega2_limit: (max_omega_dt / dt)^2.
  */
 inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real mass_eff,
                                    real4 v_ij, real4 spin, real lever_i, real inv_dist,
@@ -66,37 +71,46 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     u -= dot3(u, n) * n;
     /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
     const real k_t = (real)8 * shear_eff * sqrt_Rd;
-    real4 f_t = -k_t * u;
+    const real4 f_e = -k_t * u; /* the elastic spring alone */
 #if PYCLOG_DAMPING
     const real gamma_t = (real)(-2.0 * 0.912870929175276855) * beta * sqrt(k_t * mass_eff);
-    f_t -= gamma_t * v_t;
+    real4 f_t = f_e - gamma_t * v_t;
 #else
-    const real gamma_t = (real)0;
+    real4 f_t = f_e;
 #endif
-    /* Coulomb: |F_t| <= mu |F_n|, u_t truncated so that the spring agrees with the sliding force */
-    const real f_t_len = sqrt(dot3(f_t, f_t));
     const real f_t_max = mu * fabs(f_n);
     /* tangential mode, counted while the spring is loaded (an unloaded one is not integrated: head-on
      * impacts): the contact point of two spheres (I = 2/5 m R^2) answers a tangential force with
      * 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*, so its spring acts on 2/7 m*. Sliding does not reset the
      * count: an unstable sticking spring grows until Coulomb caps it, then sticks again */
     const real omega2_t = (real)3.5 * k_t / mass_eff;
-    const real stuck = (dot3(u, u) > (real)0 && omega2_t > omega2_limit) ? u_old.w + (real)1 : (real)0;
+    const real stuck = (dot3(u, u) > (real)0 && omega2_t > omega2_limit) ? floor(u_old.w * (real)0.25) + (real)1 : (real)0;
+    real mode = (real)SHEAR_STICKS;
     if (stuck > (real)STUCK_STEPS) out.omega2 = fmax(out.omega2, omega2_t);
-    if (f_t_len > f_t_max) {
-        if (f_t_max > (real)0) {
-            f_t *= f_t_max / f_t_len;
-            u = -(f_t + gamma_t * v_t) / k_t;
-        } else { /* mu = 0 (or no normal force): no tangential spring at all */
-            f_t = (real4)(0);
-            u = (real4)(0);
-        }
+    /* Coulomb (docs/model-sliding.md): the contact slides when its elastic spring alone exceeds
+     * mu |F_n|. A sliding contact carries no viscous shear: its force is the spring capped at mu |F_n|
+     * along the spring's own direction, and the spring is set to agree with it, u_t = -F_t / k_t, so
+     * that it never winds against the slip. The slip (the displacement the spring does not take,
+     * u_trial - u_t) runs along u_trial, against F_t: friction never does positive work on it. */
+    const real f_e_len = sqrt(dot3(f_e, f_e));
+    if (f_e_len > f_t_max || f_t_max <= (real)0) {
+        f_t = f_e_len > (real)0 ? f_e * (f_t_max / f_e_len) : (real4)(0);
+        u = -f_t / k_t;
+        mode = (real)SHEAR_SLIDES;
     }
+#if !PYCLOG_SLIDING_YADE
+    else {
+        /* a sticking contact: spring and viscous shear together stay within mu |F_n| (YADE lets the
+         * viscous part exceed it); the spring keeps its displacement */
+        const real f_t_len = sqrt(dot3(f_t, f_t));
+        if (f_t_len > f_t_max) f_t *= f_t_max / f_t_len;
+    }
+#endif
     out.force += f_t;
     /* torque about the centre of i: (-a_i n) x F_t */
     out.torque = lever_i * cross3(f_t, n);
     out.shear = u;
-    out.shear.w = stuck;
+    out.shear.w = (real)4 * stuck + mode;
 #endif
     return out;
 }

@@ -80,6 +80,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "skin": Field("length", "0.1 d", 0, None, "neighbour-list skin", lo_open=True),
         "normal_force": Field("str", "attractive", choices=("attractive", "clamped")),
         "damping_map": Field("str", "paper", choices=("paper", "calibrated")),
+        "sliding": Field("str", "elastic_cap", doc="Coulomb rule of a sliding contact: elastic_cap (friction never "
+                         "does positive work on the slip) or yade (YADE's Mindlin law)",
+                         choices=("elastic_cap", "yade"), omit_at_default=True),
         "poll_steps": Field("int", 200, 1, 1_000_000, "steps between protocol checks on the host"),
     },
     "output": {

@@ -479,6 +479,13 @@ class Simulation:
         w = max(self.n_walls, 1)
         return self._read(self.wall_shear, (self.n, w, 4), self.real)[:, : self.n_walls, :3].astype(float)
 
+    def contacts(self, replica: int | None = None):
+        """Every contact of one replica (or all), between steps: pair (grain, grain or wall), overlap,
+        normal and tangential force vectors, contact point, and whether it slides (pyclog.contacts)."""
+        from .contacts import simulation_contacts
+
+        return simulation_contacts(self, replica)
+
     def kinetic_energy(self, per_replica=False):
         """Translational + rotational kinetic energy of the active grains, J."""
         m, r = self.scene.masses, self.scene.radii
@@ -519,8 +526,10 @@ def _check_features(given: Features, needed: Features):
         from .errors import ParameterError
 
         raise ParameterError("features", given, f"the scene needs {', '.join(missing)} compiled in")
-    if given.attractive != needed.attractive or given.precision != needed.precision:
+    if (given.attractive != needed.attractive or given.precision != needed.precision
+            or given.sliding != needed.sliding):
         from .errors import ParameterError
 
-        raise ParameterError("features", given, f"must have attractive = {needed.attractive} and precision = "
-                             f"{needed.precision!r} as the scene does (they change the physics, not just the build)")
+        raise ParameterError("features", given, f"must have attractive = {needed.attractive}, sliding = "
+                             f"{needed.sliding!r} and precision = {needed.precision!r} as the scene does (they "
+                             "change the physics, not just the build)")

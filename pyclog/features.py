@@ -17,6 +17,7 @@ class Features:
     friction: bool = True  # tangential Mindlin spring, its history, torques and rotation
     damping: bool = True  # viscous normal and tangential damping (off when every e = 1)
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
+    sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
     plane: bool = False
     annulus: bool = False
     cylinder: bool = False
@@ -31,6 +32,7 @@ class Features:
             friction=bool((table[:, :, 3] > 0).any()),
             damping=bool((table[:, :, 2] != 0).any()),
             attractive=scene.normal_force == "attractive",
+            sliding=scene.sliding,
             plane=PLANE in kinds, annulus=ANNULUS in kinds, cylinder=CYLINDER in kinds, cone=CONE in kinds,
         )
 
@@ -46,6 +48,7 @@ class Features:
             "PYCLOG_FRICTION": self.friction,
             "PYCLOG_DAMPING": self.damping,
             "PYCLOG_ATTRACTIVE": self.attractive,
+            "PYCLOG_SLIDING_YADE": self.sliding == "yade",
             "PYCLOG_WALLS": self.has_walls,
             "PYCLOG_WALL_PLANE": self.plane,
             "PYCLOG_WALL_ANNULUS": self.annulus,
@@ -58,7 +61,7 @@ class Features:
         return [f"-D{k}={v}" for k, v in sorted(self.defines().items())]
 
     @classmethod
-    def everything(cls, precision: str = "float64", attractive: bool = True) -> Features:
-        """Every optional feature on (attractive is physics, not an option: match the scene's)."""
-        return cls(precision=precision, friction=True, damping=True, attractive=attractive,
+    def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap") -> Features:
+        """Every optional feature on (attractive and sliding are physics, not options: match the scene's)."""
+        return cls(precision=precision, friction=True, damping=True, attractive=attractive, sliding=sliding,
                    plane=True, annulus=True, cylinder=True, cone=True)

@@ -168,6 +168,7 @@ def build_scene(cfg: HopperConfig, seeds) -> Scene:
         skin=nm["skin"],
         normal_force=nm["normal_force"],
         damping_map=nm["damping_map"],
+        sliding=nm["sliding"],
         exit_z=-p["exit_depth"],
         sink_z=-p["sink_depth"],
         domain=((-r0, -r0, -p["sink_depth"] - d), (r0, r0, top + d)),

@@ -16,16 +16,28 @@ from scipy.spatial import cKDTree
 from .walls import EDGE_HIGH, EDGE_LOW, EDGE_LOW_GUARDED, pack_walls
 
 SQRT_5_6 = math.sqrt(5.0 / 6.0)
+STICKS, SLIDES = 0, 1  # what Coulomb did to a contact (SHEAR_* in hertz_mindlin.h)
 
 
 def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist, pair, u_old, dt_shear,
-                  attractive=True):
+                  attractive=True, sliding="elastic_cap"):
     """Force and torque on grain i and the new u_t of one contact (MODEL.md; see hertz_mindlin.h).
 
     n: unit normal from the partner to i; delta: overlap, m; v_ij = v_i - v_j, m/s;
     spin = a_i w_i + a_j w_j (a: centre-to-contact-point distance), m/s; inv_dist = 1/|r_ij| (0 for walls);
-    pair = (Y*, G*, beta, mu). Returns (force N, torque N m, u_t m), each a 3-vector.
+    pair = (Y*, G*, beta, mu); sliding: "elastic_cap" or "yade" (docs/model-sliding.md).
+    Returns (force N, torque N m, u_t m), each a 3-vector.
     """
+    f_n, f_t, u = contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_old, dt_shear,
+                              attractive, sliding)[:3]
+    return f_n * n + f_t, lever_i * np.cross(f_t, n), u
+
+
+def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_old, dt_shear,
+                attractive=True, sliding="elastic_cap"):
+    """(F_n, F_t, u_t, mode) of one contact: the signed normal force along n (N), the tangential force
+    on grain i (3-vector, N), the new tangential displacement (m), and what Coulomb did: STICKS (below
+    mu |F_n|, spring + viscous shear) or SLIDES (the spring alone, capped at mu |F_n|; hertz_mindlin.h)."""
     young_eff, shear_eff, beta, mu = pair
     sqrt_Rd = math.sqrt(radius_eff * delta)
     k_n = 4.0 / 3.0 * young_eff * sqrt_Rd
@@ -34,21 +46,24 @@ def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist,
     f_n = k_n * delta - gamma_n * v_n
     if not attractive:
         f_n = max(f_n, 0.0)
-    force = f_n * n
+    if mu == 0:  # no friction compiled in: no spring, no torque
+        return f_n, np.zeros(3), np.zeros(3), STICKS
     v_t = v_ij - v_n * n - np.cross(spin, n)
     u = u_old + dt_shear * (v_t - (u_old @ v_ij) * inv_dist * n)
     u = u - (u @ n) * n
     k_t = 8.0 * shear_eff * sqrt_Rd
     gamma_t = -2.0 * SQRT_5_6 * beta * math.sqrt(k_t * mass_eff)
-    f_t = -k_t * u - gamma_t * v_t
-    f_t_len, f_t_max = float(np.linalg.norm(f_t)), mu * abs(f_n)
-    if f_t_len > f_t_max:
-        if f_t_max > 0:
-            f_t = f_t * (f_t_max / f_t_len)
-            u = -(f_t + gamma_t * v_t) / k_t
-        else:  # mu = 0 (or no normal force): no tangential spring at all
-            f_t, u = np.zeros(3), np.zeros(3)
-    return force + f_t, lever_i * np.cross(f_t, n), u
+    f_e = -k_t * u
+    f_t = f_e - gamma_t * v_t
+    f_t_max = mu * abs(f_n)
+    f_e_len, f_t_len = float(np.linalg.norm(f_e)), float(np.linalg.norm(f_t))
+    mode = STICKS
+    if f_e_len > f_t_max or f_t_max <= 0:  # slides: the spring alone, capped along its own direction
+        f_t = f_e * (f_t_max / f_e_len) if f_e_len > 0 else np.zeros(3)
+        u, mode = -f_t / k_t, SLIDES
+    elif sliding != "yade" and f_t_len > f_t_max:  # sticks: spring + viscous shear kept within mu |F_n|
+        f_t = f_t * (f_t_max / f_t_len)
+    return f_n, f_t, u, mode
 
 
 def wall_contact(reals, ints, wall_on, x, radius):
@@ -125,6 +140,7 @@ class ReferenceSimulation:
         self.exit_z = -np.inf if s.exit_z is None else s.exit_z
         self.sink_z = -np.inf if s.sink_z is None else s.sink_z
         self.attractive = s.normal_force == "attractive"
+        self.sliding = s.sliding
         self.f, self.t = self.contact_forces(0.0)
 
     def pairs(self):
@@ -158,7 +174,7 @@ class ReferenceSimulation:
                     n, delta, self.r[a] * self.r[b] / (self.r[a] + self.r[b]),
                     self.m[a] * self.m[b] / (self.m[a] + self.m[b]), self.v_pred[a] - self.v_pred[b],
                     la * self.w_pred[a] + lb * self.w_pred[b], la, 1.0 / dist, self.table[mat[a], mat[b]],
-                    self.history.get((a, b), np.zeros(3)), dt_shear, self.attractive)
+                    self.history.get((a, b), np.zeros(3)), dt_shear, self.attractive, self.sliding)
                 f[a] += fa
                 t[a] += ta
                 new_history[(a, b)] = u
@@ -174,7 +190,7 @@ class ReferenceSimulation:
                 lever = self.r[i] - 0.5 * delta
                 fa, ta, u = hertz_mindlin(n, delta, self.r[i], self.m[i], self.v_pred[i], lever * self.w_pred[i],
                                           lever, 0.0, self.table[mat[i], self.wall_int[k][2]],
-                                          self.wall_history[i, k], dt_shear, self.attractive)
+                                          self.wall_history[i, k], dt_shear, self.attractive, self.sliding)
                 f[i] += fa
                 t[i] += ta
                 self.wall_history[i, k] = u

@@ -17,6 +17,7 @@ from .errors import ParameterError
 from .walls import Wall, pack_walls
 
 NORMAL_FORCE_OPTIONS = ("attractive", "clamped")
+SLIDING_OPTIONS = ("elastic_cap", "yade")
 DAMPING_MAP_OPTIONS = ("paper", "calibrated")
 PRECISIONS = ("float64", "float32", "mixed")
 
@@ -55,7 +56,9 @@ class Scene:
     normal_force: "attractive" (paper: the total normal force may pull at the end of a contact) or
     "clamped" (YADE: never attractive). damping_map: "paper" (beta(e) = ln e / sqrt(ln^2 e + pi^2))
     or "calibrated" (beta solved so that a binary collision gives exactly e under the chosen
-    normal_force; identical to "paper" when attractive). exit_z / sink_z: a grain whose centre falls
+    normal_force; identical to "paper" when attractive). sliding: the Coulomb rule of a sliding contact,
+    "elastic_cap" (friction never does positive work on the slip) or "yade" (YADE's Mindlin law; see
+    docs/model-sliding.md). exit_z / sink_z: a grain whose centre falls
     below exit_z is counted as exited (once, with its step), below sink_z it leaves the simulation.
     max_overlap_fraction: an overlap above this fraction of the smaller radius stops the run.
     max_speed: a grain faster than this (m/s) stops the run (energy blow-up).
@@ -80,6 +83,7 @@ class Scene:
     skin: float | None = None
     normal_force: str = "attractive"
     damping_map: str = "paper"
+    sliding: str = "elastic_cap"
     exit_z: float | None = None
     sink_z: float | None = None
     domain: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
@@ -140,6 +144,8 @@ class Scene:
             raise ParameterError("precision", self.precision, f"must be one of {PRECISIONS} (or None for the default)")
         if self.normal_force not in NORMAL_FORCE_OPTIONS:
             raise ParameterError("normal_force", self.normal_force, f"must be one of {NORMAL_FORCE_OPTIONS}")
+        if self.sliding not in SLIDING_OPTIONS:
+            raise ParameterError("sliding", self.sliding, f"must be one of {SLIDING_OPTIONS}")
         if self.damping_map not in DAMPING_MAP_OPTIONS:
             raise ParameterError("damping_map", self.damping_map, f"must be one of {DAMPING_MAP_OPTIONS}")
         skin = 0.1 * 2.0 * float(self.radii.max()) if self.skin is None else float(self.skin)

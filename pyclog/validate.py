@@ -476,7 +476,8 @@ class Impact:
         return t, d, 4 / 3 * y * math.sqrt(r) * d**1.5
 
 
-def run_impacts(ctx, impacts, dt, normal_force, damping_map, precision=None, max_factor=50, record=False):
+def run_impacts(ctx, impacts, dt, normal_force, damping_map, precision=None, max_factor=50, record=False,
+                sliding="elastic_cap"):
     """Integrate every impact with pyclog (one replica each) until all have separated; returns one dict
     per impact with e_measured (ratio of free-flight normal relative velocities), contact_steps (steps
     whose force evaluation saw overlap > 0), force_steps (normal force > 0), duration_free_flight
@@ -493,7 +494,7 @@ def run_impacts(ctx, impacts, dt, normal_force, damping_map, precision=None, max
     while True:
         try:
             res = _run_impacts_once(ctx, [impacts[k] for k in todo], dt, normal_force, damping_map, precision,
-                                    max_factor, record)
+                                    max_factor, record, sliding)
             break
         except InstabilityError as exc:
             bad = {int(r) for r in exc.replica} if getattr(exc, "replica", None) else set()
@@ -517,7 +518,7 @@ def run_impacts(ctx, impacts, dt, normal_force, damping_map, precision=None, max
     return out
 
 
-def _run_impacts_once(ctx, impacts, dt, normal_force, damping_map, precision, max_factor, record):
+def _run_impacts_once(ctx, impacts, dt, normal_force, damping_map, precision, max_factor, record, sliding="elastic_cap"):
     from .errors import InstabilityError
     mats = []
     for im in impacts:
@@ -550,7 +551,7 @@ def _run_impacts_once(ctx, impacts, dt, normal_force, damping_map, precision, ma
             rep.append(k)
     scene = Scene(positions=pos, radii=rad, velocities=vel, materials=tuple(mats), material=midx, replica=rep,
                   walls=tuple(walls), gravity=(0, 0, 0), dt=dt, precision=precision, normal_force=normal_force,
-                  damping_map=damping_map, n_replicas=len(impacts), max_speed=1e3)
+                  damping_map=damping_map, sliding=sliding, n_replicas=len(impacts), max_speed=1e3)
     sim = _simulation(scene, ctx, precision)
     for k, m in enumerate(wall_mats):
         sim.set_wall(k, True, replicas=[i for i, im in enumerate(impacts) if im.geom == "sw" and im.wall == m])
@@ -847,7 +848,9 @@ def hertz_exact(im: Impact):
 def oblique_reference(grain: Material, wall: Material, R, v_n, v_t, dt, law="total", arm="mid"):
     """A sphere hitting a plane obliquely under the continuous contact law, integrated in float64 NumPy
     at a step dt far below the contact time (vectorised over the impacts). law: "total" (MODEL.md,
-    pyclog: F_t = -k_t u_t - gamma_t v_t, total capped at mu F_n, u_t truncated) or "incremental"
+    pyclog: the contact slides when the spring -k_t u_t alone exceeds mu F_n, and then F_t is that spring
+    capped at mu F_n, u_t = -F_t / k_t; a sticking contact's -k_t u_t - gamma_t v_t is kept within mu F_n)
+    or "incremental"
     (YADE: dF_el = -k_t v_t dt, F_el capped at mu F_n with no viscous part while sliding, else
     F_el - gamma_t v_t). arm: "mid" (R - delta/2 for the spin and the torque: pyclog, YADE facets) or
     "wall" (spin arm R, torque arm R - delta: YADE's utils.wall). Returns (e_n, e_t, omega, v_cp)."""
@@ -882,11 +885,11 @@ def oblique_reference(grain: Material, wall: Material, R, v_n, v_t, dt, law="tot
         vcp = vxp - spin_arm * wp
         if law == "total":
             u = u + dt * vcp
-            ft = -k_t * u - g_t * vcp
+            fe = -k_t * u
             lim = mu * fn
-            over = np.abs(ft) > lim
-            ft = np.where(over, np.sign(ft) * lim, ft)
-            u = np.where(over, np.where(k_t > 0, -(ft + g_t * vcp) / np.where(k_t > 0, k_t, 1.0), 0.0), u)
+            slides = np.abs(fe) > lim
+            ft = np.where(slides, np.sign(fe) * lim, np.clip(fe - g_t * vcp, -lim, lim))
+            u = np.where(slides, np.where(k_t > 0, -ft / np.where(k_t > 0, k_t, 1.0), 0.0), u)
         else:
             u = u - k_t * vcp * dt  # u holds the elastic shear force here
             lim = mu * fn
