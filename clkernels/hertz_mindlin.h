@@ -99,11 +99,16 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
         mode = (real)SHEAR_SLIDES;
     }
 #if !PYCLOG_SLIDING_YADE
-    else {
-        /* a sticking contact: spring and viscous shear together stay within mu |F_n| (YADE lets the
-         * viscous part exceed it); the spring keeps its displacement */
-        const real f_t_len = sqrt(dot3(f_t, f_t));
-        if (f_t_len > f_t_max) f_t *= f_t_max / f_t_len;
+    else if (dot3(f_t, f_t) > f_t_max * f_t_max) {
+        /* a sticking contact whose viscous shear would carry it past mu |F_n| (YADE lets it): the
+         * viscous part saturates, F_t = F_e + s F_d with |F_t| = mu |F_n| and 0 <= s < 1. The spring's
+         * own force is passed on whole, so the contact never gives back more than its spring stored */
+        const real4 f_d = f_t - f_e;
+        const real a = dot3(f_d, f_d), b = (real)2 * dot3(f_e, f_d), c = dot3(f_e, f_e) - f_t_max * f_t_max;
+        const real root = sqrt(fmax(b * b - (real)4 * a * c, (real)0));
+        /* the root in [0, 1) of a s^2 + b s + c = 0 (c <= 0), in the form that does not cancel */
+        const real s = b < (real)0 ? (root - b) / ((real)2 * a) : (b + root > (real)0 ? -(real)2 * c / (b + root) : (real)0);
+        f_t = f_e + s * f_d;
     }
 #endif
     out.force += f_t;

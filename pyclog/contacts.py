@@ -8,7 +8,7 @@ the contact law saw), and the tangential displacement u_t it stored with its Cou
 law is then a closed formula (docs/model-sliding.md):
 
     sliding:  F_t = -k_t u_t                       (the spring already sits at mu |F_n|)
-    sticking: F_t = -k_t u_t - gamma_t v_t,        kept within mu |F_n| (sliding = "elastic_cap")
+    sticking: F_t = -k_t u_t - s gamma_t v_t,      s = 1, or below 1 so that |F_t| = mu |F_n| ("elastic_cap")
 
 so the rows reproduce the device's forces to its rounding, and sum to Simulation.forces().
 """
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reference import SQRT_5_6, wall_contact
+from .reference import SQRT_5_6, saturated_shear, wall_contact
 from .walls import pack_walls
 
 SHEAR_SLIDES = 1  # as in hertz_mindlin.h
@@ -81,10 +81,12 @@ def contact_force(n, delta, radius_eff, mass_eff, v_ij, spin, pair, u, sliding_n
     k_t = 8.0 * shear_eff * sqrt_rd
     f_t = -k_t * u
     if not sliding_now:
-        f_t = f_t + 2.0 * SQRT_5_6 * beta * math.sqrt(k_t * mass_eff) * v_t  # - gamma_t v_t
-        cap, size = mu * abs(f_n), float(np.linalg.norm(f_t))
-        if sliding_rule != "yade" and size > cap:
-            f_t = f_t * (cap / size)
+        f_d = 2.0 * SQRT_5_6 * beta * math.sqrt(k_t * mass_eff) * v_t  # -gamma_t v_t
+        cap = mu * abs(f_n)
+        if sliding_rule != "yade" and float(np.linalg.norm(f_t + f_d)) > cap:
+            f_t = saturated_shear(f_t, f_d, cap)
+        else:
+            f_t = f_t + f_d
     return f_n * n, f_t, v_t
 
 
