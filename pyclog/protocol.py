@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .arch import outlet_arch
 from .config import HopperConfig
 from .device import device_label
 from .engine import Simulation
@@ -65,6 +66,10 @@ class RunResult:
     device: str = ""
     steps: int = 0
     wall_s: float = 0.0
+    # at a clog (None otherwise): the grains that carry the arch's load onto the outlet rim (pyclog.arch),
+    # and the arch record itself (the outlet region's grains and contacts, arrays; stored beside the run)
+    arch_load_grains: int | None = None
+    arch: dict | None = None
     version: str = __version__
     git_commit: str = ""
 
@@ -74,7 +79,8 @@ class RunResult:
                 "censored": self.censored, "clog_time_s": self.clog_time_s, "n_grains": self.n_grains,
                 "outlet_d": self.outlet_d, "theta_deg": self.theta_deg, "precision": self.precision,
                 "device": self.device, "wall_s": round(self.wall_s, 3), "end_reason": self.end_reason,
-                "open_time_s": self.open_time_s, "steps": self.steps, "conservation_ok": self.conservation_ok}
+                "open_time_s": self.open_time_s, "steps": self.steps, "conservation_ok": self.conservation_ok,
+                "arch_load_grains": self.arch_load_grains}
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -171,6 +177,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
         o = open_step[r]
         times = np.sort((exit_steps[exit_steps >= 0] - (o or 0)) * scene.dt)
         clogged = reason == "clogged"
+        arch = outlet_arch(sim, r, cfg["hopper"]["outlet"], cfg.d) if clogged else None
         res = RunResult(
             seed=seeds[r], avalanche_size=exited, clogged=clogged, censored=not clogged, end_reason=reason,
             clog_time_s=(float(times[-1]) if exited else 0.0) if clogged else None,
@@ -178,7 +185,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             end_time_s=sim.time, exit_times_s=times.tolist(), n_grains=n, exited=exited, remaining=remaining,
             conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
             theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_label(sim.device),
-            steps=sim.step_count, wall_s=time.perf_counter() - wall0, git_commit=commit)
+            steps=sim.step_count, wall_s=time.perf_counter() - wall0, git_commit=commit,
+            arch_load_grains=None if arch is None else len(arch["load_grains"]), arch=arch)
         results[r] = res
         phase[r] = "done"
         hooks.ended(sim, r, res)

@@ -6,7 +6,7 @@ the new one, never a half-written run that looks complete.
 
 Layout: /runs/<run id>/ with attributes (seed, avalanche_size, clogged, censored, clog_time_s, ...,
 version, git_commit, device, precision, scene_toml and every scene field as "section.key") and the
-dataset exit_times_s (s after the opening).
+dataset exit_times_s (s after the opening); a clogged run also has the group arch/ (pyclog.arch.outlet_arch).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def write_runs(path: str | Path, cfg: HopperConfig, results) -> list[str]:
                 del runs[rid]
             g = runs.create_group(rid)
             for k, v in res.as_dict().items():
-                if k == "exit_times_s":
+                if k in ("exit_times_s", "arch"):
                     continue
                 g.attrs[k] = _attr(v)
             g.attrs["scene_toml"] = cfg.to_toml()
@@ -64,6 +64,8 @@ def write_runs(path: str | Path, cfg: HopperConfig, results) -> list[str]:
             for k, v in cfg.flat().items():
                 g.attrs["scene." + k] = _attr(v)
             g.create_dataset("exit_times_s", data=np.asarray(res.exit_times_s, float))
+            for k, v in (getattr(res, "arch", None) or {}).items():  # the arch at the clog (pyclog.arch)
+                g.create_dataset(f"arch/{k}", data=np.asarray(v))
             g.attrs["complete"] = True  # written last
             ids.append(rid)
         f.flush()

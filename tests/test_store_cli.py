@@ -84,7 +84,8 @@ def test_cli_snapshots_and_picture(tmp_path, device):
     assert cli.main(["run", str(scene), "--quiet", "--out", "", "--snapshots", str(snaps),
                      "--set", "output.snapshot_every=5000"]) == 0
     files = sorted(os.listdir(snaps / "seed1"))
-    assert "at_opening.vtk" in files and "outlet.png" in files
-    assert any(f.startswith("grains_") for f in files)
-    head = (snaps / "seed1" / "at_opening.vtk").read_bytes()[:200]
-    assert head.startswith(b"# vtk DataFile Version 3.0") and b"POLYDATA" in head
+    # VTK XML PolyData (.vtp) with .pvd time series (tests/test_snapshots.py reads them back)
+    assert "grains_at_opening.vtp" in files and "outlet.png" in files and "grains.pvd" in files
+    assert any(f.startswith("grains_0") for f in files)
+    head = (snaps / "seed1" / "grains_at_opening.vtp").read_bytes()[:200]
+    assert head.startswith(b'<?xml version="1.0"?>') and b'type="PolyData"' in head

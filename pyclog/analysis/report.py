@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import figures
+from .arches import arch_distributions, arch_section
 from .distributions import LEVEL, size_histogram
 from .records import Configuration, group_runs, load_records
 from .summary import RARE_ABOVE, angle_series, collapse_consistency, mean_size_series, summarize_sample
@@ -143,6 +144,7 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
     res["angle_primary"] = None if primary is None else {"outlet_d": primary[0].outlet_d,
                                                          "n_grains": primary[0].n_grains}
 
+    res["arches"] = arch_distributions(records)
     if draw:
         _draw(res, summaries, ref, primary, out)
     res["report"] = str(out / "report.md")
@@ -247,6 +249,7 @@ def render_report(res: dict) -> str:
     L += _mean_size_section(res, lv)
     L += _collapse_section(res)
     L += _angle_section(res, lv)
+    L += arch_section(res.get("arches") or [])
     L += ["## Figures", ""]
     for name, path in res["figures"].items():
         if path:
