@@ -191,11 +191,12 @@ def test_sliding_down_an_incline(device, precision, young):
     """A sphere released at its static overlap on a 45 deg incline (mu = 0.2) slides: its centre
     accelerates at g (sin theta - mu cos theta) and the contact point keeps slipping forward.
 
-    Tolerance 1e-6 in float64 and mixed: F_t = mu F_n exactly at every step (rounding 1e-7 in mixed's
-    float32 contacts) and F_n = m g cos theta once the normal motion has died out (e = 0.1: after
-    ~1000 contact periods the remaining oscillation is below 1e-9 of F_n). float32: the overlap is
-    resolved only to one ulp of R (1e-3 of it at 70 MPa), so the normal force carries a phantom
-    oscillation of that size: 1e-3 of mu g cos theta / (g (sin - mu cos)) = 2.5e-4, tolerance 1e-3."""
+    float64: 1e-6 (measured 2e-11 per step; F_t = mu F_n exactly, F_n = m g cos theta to 1e-10 once the
+    normal motion has died out). mixed and float32 keep velocities in float32: each step's increment
+    dv = a dt is rounded to half an ulp of v, which over the 2000-step window reaches up to 4e-4 of the
+    velocity gained (glass, measured 1.5e-4 in mixed): 1e-3. In every precision the force itself is at
+    the limit, |F_t| = mu F_n to 1e-6 (float32 rounding of the cap), pointing uphill. float32 glass is
+    skipped: its 5e-10 m static overlap is ~10 float32 ulps of R."""
     if precision == "float32" and young > 1e9:
         pytest.skip("glass's 5e-10 m static overlap is ~10 float32 ulps of R (see test_rest_incline)")
     n = np.array([math.sin(INCLINE), 0.0, math.cos(INCLINE)])
@@ -211,7 +212,12 @@ def test_sliding_down_an_incline(device, precision, young):
     v1, t1 = sim.velocities()[0] @ downhill, sim.time
     sim.step(2000)
     v2, t2 = sim.velocities()[0] @ downhill, sim.time
-    tol = 1e-3 if precision == "float32" else 1e-6
+    tol = 1e-6 if precision == "float64" else 1e-3
     assert (v2 - v1) / (t2 - t1) == pytest.approx(G * (math.sin(INCLINE) - MU * math.cos(INCLINE)), rel=tol)
+    f = sim.forces()[0]
+    f_n = f @ n
+    f_t = f - f_n * n
+    assert np.linalg.norm(f_t) == pytest.approx(MU * f_n, rel=1e-6)
+    np.testing.assert_allclose(f_t / np.linalg.norm(f_t), -downhill, rtol=0, atol=1e-6)
     c = sim.contacts()
     assert len(c) == 1 and c.slides[0] and c.slip[0] @ downhill > 0
