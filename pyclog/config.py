@@ -87,7 +87,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "output": {
         "snapshot_every": Field("int", 0, 0, None, "steps between VTK snapshots (0: none)"),
-        "snapshots_at_events": Field("bool", False, doc="VTK snapshots of the packing at opening and at the clog"),
+        "snapshots_at_events": Field("bool", False, doc="VTK snapshots of the packing at opening and at the end, and the arch at a clog"),
         "arch_picture": Field("bool", False, doc="a PNG of the outlet region at the clog"),
         "directory": Field("str", "pyclog-output", doc="where snapshots and pictures go (seed<seed>/ in it)"),
     },
