@@ -22,6 +22,8 @@ from collections import deque
 
 import numpy as np
 
+from .contacts import simulation_contacts
+
 ROLE_OTHER, ROLE_OVER_HOLE, ROLE_LOAD_CARRIER = 0, 1, 2
 
 
@@ -37,9 +39,7 @@ def outlet_arch(sim, replica: int, outlet_diameter: float, grain_diameter: float
     x = sim.positions()
     region = on & (np.linalg.norm(x, axis=1) < outlet_diameter)
     ids = np.flatnonzero(region)
-    c = sim.contacts(replica)
-    keep = region[c.grain] & ((c.other < 0) | region[np.maximum(c.other, 0)])
-    c = c.select(keep)
+    c = simulation_contacts(sim, replica, grains=region)  # the contacts among region grains and with walls
     f_n = np.einsum("ij,ij->i", c.normal_force, c.normal) if len(c) else np.zeros(0)
     rho = np.hypot(x[:, 0], x[:, 1])
     over_hole = region & (rho < 0.5 * outlet_diameter)

@@ -90,8 +90,9 @@ def contact_force(n, delta, radius_eff, mass_eff, v_ij, spin, pair, u, sliding_n
     return f_n * n, f_t, v_t
 
 
-def simulation_contacts(sim, replica=None) -> Contacts:
-    """The contacts of one replica (or of all, replica=None) of a Simulation, between steps."""
+def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
+    """The contacts of one replica (or of all, replica=None) of a Simulation, between steps; grains: an
+    optional (N,) mask, keeping only the contacts whose both grains (or whose grain, for a wall) are in it."""
     sc = sim.scene
     x = sim.positions()
     v = sim._read4(sim.vel_pred)
@@ -103,6 +104,8 @@ def simulation_contacts(sim, replica=None) -> Contacts:
 
             raise ParameterError("replica", replica, f"must lie in 0..{sim.n_replicas - 1}")
         on &= sc.replica == int(replica)
+    if grains is not None:
+        on &= np.asarray(grains, bool)
     r, m, mat = sc.radii, sc.masses, sc.material
     table = sc.pair_table()
     attractive, rule = sc.normal_force == "attractive", sc.sliding

@@ -221,3 +221,16 @@ def test_sliding_down_an_incline(device, precision, young):
     np.testing.assert_allclose(f_t / np.linalg.norm(f_t), -downhill, rtol=0, atol=1e-6)
     c = sim.contacts()
     assert len(c) == 1 and c.slides[0] and c.slip[0] @ downhill > 0
+
+
+def test_bad_sliding_setting_is_refused_naming_the_field():
+    from pyclog import config
+    from pyclog.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="sliding"):
+        Scene(positions=[[0, 0, 0]], radii=R, sliding="coulomb")
+    with pytest.raises(ParameterError, match="sliding"):
+        config.load("[numerics]\nsliding = \"coulomb\"\n", is_text=True)
+    # the default stays out of a stored scene, so that earlier scenes keep their digests
+    assert "sliding" not in config.load("", is_text=True).to_toml()
+    assert 'sliding = "yade"' in config.load("[numerics]\nsliding = \"yade\"\n", is_text=True).to_toml()
