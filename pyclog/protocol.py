@@ -69,7 +69,7 @@ class RunResult:
     # at a clog (None otherwise): the grains that carry the arch's load onto the outlet rim (pyclog.arch),
     # and the arch record itself (the outlet region's grains and contacts, arrays; stored beside the run)
     arch_load_grains: int | None = None
-    arch: dict | None = None
+    arch: dict | None = field(default=None, compare=False, repr=False)
     version: str = __version__
     git_commit: str = ""
 
