@@ -149,8 +149,8 @@ def _state_errors(sim, ref, length_scale, history_min_overlap=1e-2, active=None)
     torques, velocities and spins. X: max |position difference| / length_scale (the grain radius).
     U, UW: the same for the tangential histories of the grain-grain and grain-wall contacts whose
     overlap (in the reference) is at least history_min_overlap x length_scale. A contact about to open
-    has delta -> 0, and its history, when it slides, is u = -(F_t + gamma_t v_t) / k_t with every term
-    a power of delta: its relative error is that of delta, eps |x| / delta, without bound as delta -> 0
+    has delta -> 0, and its history, when it slides, is u = -F_t / k_t = mu |F_n| / k_t along the spring
+    with every term a power of delta: its relative error is that of delta, eps |x| / delta, without bound as delta -> 0
     (float64 measured 2e-11 at delta = 1e-5 R), so those few contacts are left out of U and UW (their
     forces are still in F). K: the number of such contacts on which the two disagree about whether a
     tangential history exists (should be 0). active: compare only these grains (a boolean mask).

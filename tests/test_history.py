@@ -216,6 +216,9 @@ def test_rebuilding_every_step_changes_nothing(device, precision, dense_cluster)
     for get in ("positions", "velocities", "angular_velocities", "forces", "torques", "wall_history"):
         assert np.array_equal(getattr(a, get)(), getattr(b, get)()), get
     ha, hb = a.contact_history(), b.contact_history()
-    assert len(ha) > n / 2
+    # every grain-grain contact still touching carries a history on both sides (the overlapped cluster
+    # springs apart: 110 contacts at the start, 15 grain pairs left after the 40 steps)
+    pairs = int((a.contacts().other >= 0).sum())
+    assert pairs >= 10 and len(ha) == 2 * pairs
     assert ha.keys() == hb.keys()
     assert all(np.array_equal(ha[k], hb[k]) for k in ha)
