@@ -11,9 +11,9 @@ diameter):
 - a rim contact: a contact of a region grain with a wall whose contact point lies within one grain
   diameter d of the outlet rim (the circle rho = D/2, z = 0), pushing the grain away from the wall;
 - the load carriers (arch_load_grains, stored per run): the region grains with a rim contact that
-  are joined to a grain over the hole by a chain of compressive grain-grain contacts (F_n > 0) inside
-  the region. These are the grains through which the weight held over the hole reaches the rim: the
-  feet of the arch.
+  are joined to a grain over the hole by a chain of compressive grain-grain contacts (F_n > 0) through
+  grains of the arch band, rho < D/2 + d (over the hole or beside its rim). These are the grains
+  through which the weight held over the hole reaches the rim: the feet of the arch.
 """
 
 from __future__ import annotations
@@ -48,9 +48,12 @@ def outlet_arch(sim, replica: int, outlet_diameter: float, grain_diameter: float
     rim = (c.wall >= 0) & (f_n > 0) & (np.hypot(rho_c - 0.5 * outlet_diameter, z_c) <= grain_diameter)
     on_rim = np.zeros(sim.n, bool)
     on_rim[c.grain[rim]] = True
-    # grains joined to a grain over the hole through compressive contacts inside the region
+    # grains joined to a grain over the hole through compressive contacts within the arch band
+    band = region & (rho < 0.5 * outlet_diameter + grain_diameter)
     links: dict[int, list[int]] = {int(i): [] for i in ids}
-    for i, j in zip(c.grain[(c.other >= 0) & (f_n > 0)], c.other[(c.other >= 0) & (f_n > 0)], strict=True):
+    chain = (c.other >= 0) & (f_n > 0)
+    chain &= band[c.grain] & band[np.maximum(c.other, 0)]
+    for i, j in zip(c.grain[chain], c.other[chain], strict=True):
         links[int(i)].append(int(j))
         links[int(j)].append(int(i))
     reached = set(int(i) for i in np.flatnonzero(over_hole))

@@ -44,7 +44,8 @@ def arch_section(rows: list[dict]) -> list[str]:
     L = ["## Arches at the clog", "",
          "Grains carrying the arch's load onto the outlet rim: region grains (centre within one outlet diameter of "
          "the outlet centre) that touch a wall within one grain diameter of the rim and are joined to a grain over "
-         "the hole by compressive contacts. Distribution over the clogged runs of each configuration.", "",
+         "the hole by compressive contacts among grains within D/2 + d of the axis. Distribution over the clogged "
+         "runs of each configuration.", "",
          "| configuration | clogged | with an arch record | mean | median | runs with k load carriers |",
          "|---|---|---|---|---|---|"]
     for r in rows:
