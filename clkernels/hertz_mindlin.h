@@ -95,7 +95,8 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     const real f_e_len = sqrt(dot3(f_e, f_e));
     if (f_e_len > f_t_max || f_t_max <= (real)0) {
         f_t = f_e_len > (real)0 ? f_e * (f_t_max / f_e_len) : (real4)(0);
-        u = -f_t / k_t;
+        /* k_t = 0 when the overlap rounds to 0 (float32 positions of a pair barely touching) */
+        u = k_t > (real)0 ? -f_t / k_t : (real4)(0);
         mode = (real)SHEAR_SLIDES;
     }
 #if !PYCLOG_SLIDING_YADE
@@ -104,10 +105,17 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
          * viscous part saturates, F_t = F_e + s F_d with |F_t| = mu |F_n| and 0 <= s < 1. The spring's
          * own force is passed on whole, so the contact never gives back more than its spring stored */
         const real4 f_d = f_t - f_e;
-        const real a = dot3(f_d, f_d), b = (real)2 * dot3(f_e, f_d), c = dot3(f_e, f_e) - f_t_max * f_t_max;
+        /* in units of mu |F_n| (> 0 here): a, b, c of order 1, so float32 neither underflows nor
+         * overflows for the tiny forces of a barely touching pair */
+        const real inv_max = (real)1 / f_t_max;
+        const real4 e = f_e * inv_max, d = f_d * inv_max;
+        const real a = dot3(d, d), b = (real)2 * dot3(e, d), c = dot3(e, e) - (real)1;
         const real root = sqrt(fmax(b * b - (real)4 * a * c, (real)0));
-        /* the root in [0, 1) of a s^2 + b s + c = 0 (c <= 0), in the form that does not cancel */
-        const real s = b < (real)0 ? (root - b) / ((real)2 * a) : (b + root > (real)0 ? -(real)2 * c / (b + root) : (real)0);
+        /* the root in [0, 1) of a s^2 + b s + c = 0 (c <= 0), in the form that does not cancel;
+         * clamped (fmax also maps a NaN to 0): rounding can put c slightly above 0 or a at 0 */
+        const real s = fmin(fmax(b < (real)0 ? (root - b) / ((real)2 * a)
+                                             : (b + root > (real)0 ? -(real)2 * c / (b + root) : (real)0),
+                                 (real)0), (real)1);
         f_t = f_e + s * f_d;
     }
 #endif

@@ -60,7 +60,7 @@ def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_ol
     mode = STICKS
     if f_e_len > f_t_max or f_t_max <= 0:  # slides: the spring alone, capped along its own direction
         f_t = f_e * (f_t_max / f_e_len) if f_e_len > 0 else np.zeros(3)
-        u, mode = -f_t / k_t, SLIDES
+        u, mode = (-f_t / k_t if k_t > 0 else np.zeros(3)), SLIDES
     elif sliding != "yade" and f_t_len > f_t_max:  # sticks: the viscous shear saturates at mu |F_n|
         f_t = saturated_shear(f_e, f_t - f_e, f_t_max)
     return f_n, f_t, u, mode
@@ -69,9 +69,11 @@ def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_ol
 def saturated_shear(f_e, f_d, f_t_max):
     """F_e + s F_d with |F_e + s F_d| = f_t_max, 0 <= s < 1: a sticking contact's viscous shear F_d
     saturating so that spring (|F_e| <= f_t_max) and shear stay within the Coulomb limit."""
-    a, b, c = float(f_d @ f_d), 2.0 * float(f_e @ f_d), float(f_e @ f_e) - f_t_max * f_t_max
+    e, d = f_e / f_t_max, f_d / f_t_max  # in units of mu |F_n|, as the kernel does
+    a, b, c = float(d @ d), 2.0 * float(e @ d), float(e @ e) - 1.0
     root = math.sqrt(max(b * b - 4.0 * a * c, 0.0))
-    s = (root - b) / (2.0 * a) if b < 0 else (-2.0 * c / (b + root) if b + root > 0 else 0.0)
+    s = (root - b) / (2.0 * a) if b < 0 and a > 0 else (-2.0 * c / (b + root) if b + root > 0 else 0.0)
+    s = min(max(s, 0.0), 1.0)  # rounding can put c slightly above 0
     return f_e + s * f_d
 
 
