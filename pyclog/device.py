@@ -167,6 +167,18 @@ def kernel_source() -> str:
     return "\n".join(parts)
 
 
+def program_source(features) -> str:
+    """The OpenCL program text built for features: one `#define` line per switch, then the kernels.
+
+    The one place the build text is assembled: the cross-compile test (NVIDIA and AMD targets) compiles
+    exactly this string."""
+    prelude = "".join(f"#define {k} {v}\n" for k, v in sorted(features.defines().items()))
+    return prelude + kernel_source()
+
+
+BUILD_OPTIONS = ("-cl-std=CL1.2",)
+
+
 def source_digest() -> str:
     return hashlib.sha256(kernel_source().encode()).hexdigest()[:16]
 
@@ -195,9 +207,8 @@ def build_program(dev, features):
     ctx, _ = context_and_queue(dev)
     key = (dev.int_ptr, dev.driver_version, features, source_digest())
     if key not in _programs:
-        prelude = "".join(f"#define {k} {v}\n" for k, v in sorted(features.defines().items()))
         try:
-            prog = cl.Program(ctx, prelude + kernel_source()).build(options=["-cl-std=CL1.2"])
+            prog = cl.Program(ctx, program_source(features)).build(options=list(BUILD_OPTIONS))
         except cl.RuntimeError as exc:
             # from None: the pyopencl error is in the message and does not pickle (Dask workers)
             raise DeviceError(f"building the pyclog kernels failed on {device_label(dev)} for {features}:\n{exc}") from None

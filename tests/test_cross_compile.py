@@ -1,0 +1,88 @@
+"""The kernels compile for NVIDIA and AMD GPUs, without a GPU: every precision x feature combination.
+
+pyclog has been run on PoCL (a CPU) only; a GPU driver's compiler is stricter and different (address
+spaces, implicit conversions, double support). clang-15 compiles OpenCL C for the targets the GPU
+drivers use, so each combination of build switches is compiled here with the very text the engine
+builds (`device.program_source`) for
+
+* NVIDIA, `-target nvptx64-nvidia-nvcl` (PTX, what NVIDIA's OpenCL driver consumes), and
+* AMD, `-target amdgcn-amd-amdhsa -mcpu=gfx90a` (MI200's ISA; `-nogpulib`: no device library needed),
+
+at -O2 (the optimiser runs, so code it cannot lower fails here), failing on any warning (-Werror,
+and stderr must be empty). The combinations come from the `Features` dataclass itself, so a new switch
+is covered the day it is added. clang-15 is installed by `.ci/setup`; without it the test skips, naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from pyclog import device as devmod
+from pyclog.features import Features
+from pyclog.scene import PRECISIONS
+
+CLANG = "clang-15"
+COMMON = ["-cl-std=CL1.2", "-Xclang", "-finclude-default-header", "-O2", "-S", "-Werror"]
+TARGETS = {
+    "nvidia": ["-target", "nvptx64-nvidia-nvcl"],
+    "amd": ["-target", "amdgcn-amd-amdhsa", "-mcpu=gfx90a", "-nogpulib"],
+}
+
+
+def every_combination() -> list[Features]:
+    """Every precision x every value of each boolean switch of Features (2^k x 3 builds)."""
+    switches = [f.name for f in dataclasses.fields(Features) if f.type in (bool, "bool")]
+    assert len(switches) + 1 == len(dataclasses.fields(Features)), "a non-boolean switch needs its values listed here"
+    return [Features(precision=p, **dict(zip(switches, values, strict=True)))
+            for p in PRECISIONS for values in itertools.product((False, True), repeat=len(switches))]
+
+
+def _compile(job):
+    target, index, path = job
+    out = path.with_suffix(f".{target}.s")
+    cmd = [CLANG, *COMMON, *TARGETS[target], str(path), "-o", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    ok = proc.returncode == 0 and not proc.stderr.strip() and out.stat().st_size > 0
+    return target, index, ok, proc.stderr.strip()
+
+
+@pytest.mark.skipif(shutil.which(CLANG) is None,
+                    reason=f"{CLANG} is not installed (apt-get install clang-15): the GPU cross-compile check cannot run")
+def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
+    combos = every_combination()
+    assert len(combos) == len(PRECISIONS) * 2 ** (len(dataclasses.fields(Features)) - 1)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = []
+        for k, features in enumerate(combos):
+            p = Path(tmp) / f"prog{k}.cl"
+            p.write_text(devmod.program_source(features))
+            paths.append(p)
+        jobs = [(t, k, paths[k]) for k in range(len(combos)) for t in TARGETS]
+        with ThreadPoolExecutor(max_workers=max(os.cpu_count() or 1, 1)) as pool:
+            results = list(pool.map(_compile, jobs))
+    elapsed = time.perf_counter() - t0
+    failures = [f"{target} {combos[k]}:\n{err[:2000]}" for target, k, ok, err in results if not ok]
+    measurements.add("cross-compile", f"{len(jobs)} clang-15 -O2 builds ({len(combos)} feature sets x "
+                     f"{len(TARGETS)} targets) in {elapsed:.1f} s on {os.cpu_count()} cores")
+    assert not failures, f"{len(failures)} of {len(jobs)} GPU builds failed or warned:\n" + "\n\n".join(failures[:5])
+
+
+def test_the_source_compiled_is_the_source_built():
+    """The cross-compiled text is the engine's build text: the defines of the features, then the kernels."""
+    f = Features(precision="mixed", friction=False, cone=True)
+    src = devmod.program_source(f)
+    assert src.endswith(devmod.kernel_source())
+    prelude = src[: len(src) - len(devmod.kernel_source())].splitlines()
+    assert prelude == [f"#define {k} {v}" for k, v in sorted(f.defines().items())]
+    assert "#define PYCLOG_MIXED 1" in prelude and "#define PYCLOG_FRICTION 0" in prelude
