@@ -91,3 +91,23 @@ def bench_replicas(preset: str, replicas: int, steps: int = 200, device=None, pr
             "n": n, "steps": steps, "particle_steps_per_s": n / s_per_step, "s_per_step": s_per_step,
             "steps_per_run": run_steps, "runs_per_hour": 3600.0 * replicas / (run_steps * s_per_step),
             "setup_and_warmup_s": t1 - t0}
+
+
+def machine() -> dict:
+    """Where a figure was measured: CPU model, cores, load average (1 min), date (UTC), Python platform."""
+    import datetime
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    return {"cpu": cpu, "cores": os.cpu_count(), "load_average": [round(x, 2) for x in load],
+            "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M"),
+            "platform": platform.platform()}
