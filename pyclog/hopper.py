@@ -341,17 +341,29 @@ def build_scene(cfg: HopperConfig, seeds) -> Scene:
     seeds = list(seeds)
     if not seeds:
         raise ParameterError("seeds", seeds, "at least one seed is needed")
-    parts = [random_fill(cfg, s) for s in seeds]
+    return scene_of_grains(cfg, [random_fill(cfg, s) for s in seeds])
+
+
+def scene_of_grains(cfg: HopperConfig, fills) -> Scene:
+    """The hopper of cfg holding one replica per fill: (positions (N, 3) m, diameters (N,) m,
+    velocities (N, 3) m/s[, angular velocities (N, 3) rad/s]), N = grains.count for each.
+
+    How a bed made elsewhere (another code's settled packing, a snapshot) enters the hopper."""
     n = cfg["grains"]["count"]
+    for k, f in enumerate(fills):
+        if len(f[0]) != n:
+            raise ParameterError("grains.count", n, f"fill {k} holds {len(f[0])} grains", "give one position per grain")
     p, nm, d = cfg["protocol"], cfg["numerics"], cfg.d
     r0 = 0.5 * cfg["hopper"]["diameter"]
     top = hopper_top(cfg)
+    spins = [f[3] if len(f) > 3 else np.zeros((n, 3)) for f in fills]
     return Scene(
-        positions=np.concatenate([q[0] for q in parts]),
-        radii=0.5 * np.concatenate([q[1] for q in parts]),
-        velocities=np.concatenate([q[2] for q in parts]),
+        positions=np.concatenate([q[0] for q in fills]),
+        radii=0.5 * np.concatenate([q[1] for q in fills]),
+        velocities=np.concatenate([q[2] for q in fills]),
+        angular_velocities=np.concatenate(spins),
         materials=(material_of(cfg),),
-        replica=np.repeat(np.arange(len(seeds), dtype=np.int32), n),
+        replica=np.repeat(np.arange(len(fills), dtype=np.int32), n),
         walls=walls(cfg),
         dt=hopper_dt(cfg),
         precision=nm["precision"],
@@ -363,5 +375,5 @@ def build_scene(cfg: HopperConfig, seeds) -> Scene:
         domain=((-r0, -r0, -p["sink_depth"] - d), (r0, r0, top + d)),
         allow_large_dt=nm["allow_large_dt"],
         max_omega_dt=nm["max_omega_dt"],
-        n_replicas=len(seeds),
+        n_replicas=len(fills),
     )

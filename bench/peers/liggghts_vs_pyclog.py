@@ -1,0 +1,292 @@
+"""pyclog and LIGGGHTS side by side on the same settled hopper bed: seconds per step, particle-steps/s.
+
+    python bench/peers/liggghts_vs_pyclog.py [--quick] [--sizes 1000 5000 20000] [--steps 5000]
+        [--settle 20000] [--ranks 1 2] [--precisions float64 mixed float32] [--replicas 4]
+        [--json results.json] [--workdir DIR]
+
+The bed: the paper's flat hopper (data/presets/paper.toml: glass grains of d = 1 mm, E = 70 GPa,
+nu = 0.25, e = 0.8, mu = 0.2, density 2500 kg/m^3; cylinder D0 = 15 d, outlet D = 3 d, dt = 5e-7 s)
+holding N grains. N grains start on a simple-cubic lattice of spacing 1.002 d (jitter 0.001 d, no
+overlap) filling the cylinder from the floor up; LIGGGHTS lets them settle under gravity on a closed
+floor for --settle steps (Hertz with tangential history, one MPI rank) and writes the bed. Both codes
+then start from that bed (positions, velocities, angular velocities) in the same walls: the cylinder
+(LIGGGHTS: an analytic `zcylinder` wall) and the flat bottom with the outlet open (LIGGGHTS: one mesh
+wall, an annulus of 96 segments; pyclog: its analytic annulus, the plate disabled), and each is timed
+for --steps steps after a warm-up (LIGGGHTS: its own "Loop time"; pyclog: wall-clock of Simulation.step
+after the first launches compiled). The same neighbour skin (pyclog's 0.1 d) is given to both.
+
+Nothing is installed: without `liggghts` or `mpirun` the script says how to get them and stops
+(pyclog alone still runs with --pyclog-only). Timings are only comparable within one run on an
+otherwise idle machine: LIGGGHTS on 2 ranks of a 2-core machine slows down many times when anything
+else runs. The script records the CPU, the load average and the date with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from pyclog import presets
+from pyclog.bench import machine
+from pyclog.engine import Simulation
+from pyclog.hopper import PLATE, scene_of_grains
+
+GET_PEERS = ("LIGGGHTS and MPI are not installed. On Debian/Ubuntu: `sudo apt-get install liggghts openmpi-bin` "
+             "(LIGGGHTS 3.8, MPI-enabled); elsewhere build LIGGGHTS-PUBLIC from https://github.com/CFDEMproject/LIGGGHTS-PUBLIC. "
+             "Or run pyclog alone with --pyclog-only.")
+
+
+def hopper_config(n: int):
+    """The paper's flat D = 3 d hopper (paper-flat-D3) with n grains."""
+    return presets.get("paper-flat-D3").with_changes({"grains.count": int(n)})
+
+
+def lattice_bed(cfg, seed: int = 0):
+    """N grain centres on a simple-cubic lattice in the cylinder, from the floor up, m (no overlap)."""
+    n, d = cfg["grains"]["count"], cfg.d
+    r0 = 0.5 * cfg["hopper"]["diameter"]
+    a = 1.002 * d
+    k = np.arange(-int(r0 / a) - 1, int(r0 / a) + 2)
+    gx, gy = np.meshgrid(k * a, k * a, indexing="ij")
+    inside = np.hypot(gx, gy) <= r0 - 0.51 * d
+    layer = np.column_stack([gx[inside], gy[inside]])
+    layers = math.ceil(n / len(layer))
+    z = 0.5 * a + a * np.arange(layers)
+    pos = np.column_stack([np.tile(layer, (layers, 1)), np.repeat(z, len(layer))])[:n]
+    rng = np.random.default_rng(seed)
+    return pos + rng.uniform(-1e-3, 1e-3, pos.shape) * d
+
+
+# ---- LIGGGHTS -------------------------------------------------------------------------------
+
+def _material_lines(cfg, skin):
+    m = cfg["material"]
+    return f"""atom_style granular
+atom_modify map array
+boundary f f f
+newton off
+communicate single vel yes
+units si
+hard_particles yes
+read_data bed.data
+neighbor {skin:.9g} bin
+neigh_modify delay 0
+fix m1 all property/global youngsModulus peratomtype {m['young']:.9g}
+fix m2 all property/global poissonsRatio peratomtype {m['poisson']:.9g}
+fix m3 all property/global coefficientRestitution peratomtypepair 1 {m['restitution']:.9g}
+fix m4 all property/global coefficientFriction peratomtypepair 1 {m['friction']:.9g}
+pair_style gran model hertz tangential history
+pair_coeff * *
+timestep {cfg['numerics']['dt']:.9g}
+fix gravi all gravity 9.81 vector 0.0 0.0 -1.0
+fix cyl all wall/gran model hertz tangential history primitive type 1 zcylinder {0.5 * cfg['hopper']['diameter']:.9g} 0.0 0.0
+fix integr all nve/sphere
+thermo 1000
+thermo_style custom step atoms ke
+thermo_modify lost ignore norm no
+"""
+
+
+def write_data(path: Path, cfg, pos, vel, omega):
+    """A LAMMPS/LIGGGHTS data file (atom_style granular: id type diameter density x y z)."""
+    n, d, rho = len(pos), cfg.d, cfg["material"]["density"]
+    r0 = 0.5 * cfg["hopper"]["diameter"]
+    zmax = max(float(pos[:, 2].max()) + 2 * d, 0.05)
+    lines = ["pyclog peer benchmark bed", "", f"{n} atoms", "1 atom types", "",
+             f"{-r0 - d:.9g} {r0 + d:.9g} xlo xhi", f"{-r0 - d:.9g} {r0 + d:.9g} ylo yhi",
+             f"{-4 * d:.9g} {zmax:.9g} zlo zhi", "", "Atoms", ""]
+    lines += [f"{i + 1} 1 {d:.9g} {rho:.9g} {x:.17g} {y:.17g} {z:.17g}" for i, (x, y, z) in enumerate(pos)]
+    lines += ["", "Velocities", ""]
+    lines += [f"{i + 1} {v[0]:.17g} {v[1]:.17g} {v[2]:.17g} {w[0]:.17g} {w[1]:.17g} {w[2]:.17g}"
+              for i, (v, w) in enumerate(zip(vel, omega, strict=True))]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_annulus_stl(path: Path, r_in: float, r_out: float, segments: int = 96):
+    """The flat hopper bottom with its outlet, z = 0, as an ASCII STL of 2 x segments triangles."""
+    t = np.linspace(0, 2 * np.pi, segments + 1)
+    out = ["solid bottom"]
+    for k in range(segments):
+        a_in, b_in = (r_in * np.cos(t[k]), r_in * np.sin(t[k])), (r_in * np.cos(t[k + 1]), r_in * np.sin(t[k + 1]))
+        a_out, b_out = (r_out * np.cos(t[k]), r_out * np.sin(t[k])), (r_out * np.cos(t[k + 1]), r_out * np.sin(t[k + 1]))
+        for tri in ((a_in, a_out, b_out), (a_in, b_out, b_in)):
+            out += ["facet normal 0 0 1", "outer loop"]
+            out += [f"vertex {p[0]:.9g} {p[1]:.9g} 0" for p in tri]
+            out += ["endloop", "endfacet"]
+    out.append("endsolid bottom")
+    path.write_text("\n".join(out) + "\n")
+
+
+def read_dump(path: Path):
+    """(positions, velocities, angular velocities) sorted by id from a LIGGGHTS custom dump."""
+    text = path.read_text().splitlines()
+    head = next(i for i, line in enumerate(text) if line.startswith("ITEM: ATOMS"))
+    cols = text[head].split()[2:]
+    data = np.loadtxt(text[head + 1:], ndmin=2)
+    data = data[np.argsort(data[:, cols.index("id")])]
+    get = lambda *names: data[:, [cols.index(c) for c in names]]  # noqa: E731
+    return get("x", "y", "z"), get("vx", "vy", "vz"), get("omegax", "omegay", "omegaz")
+
+
+def _mpirun(ranks: int) -> list[str]:
+    cmd = ["mpirun", "-np", str(ranks)]
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        cmd.append("--allow-run-as-root")
+    return cmd + ["--oversubscribe", "--bind-to", "none"] if ranks > 1 else cmd
+
+
+def run_liggghts(workdir: Path, script: str, ranks: int, log: str) -> str:
+    (workdir / f"{log}.in").write_text(script)
+    cmd = _mpirun(ranks) + ["liggghts", "-in", f"{log}.in", "-log", f"{log}.log", "-echo", "none", "-screen", f"{log}.screen"]  # -screen none crashes the mesh reader
+    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True)
+    out = (workdir / f"{log}.log").read_text() if (workdir / f"{log}.log").exists() else ""
+    if proc.returncode != 0 or "ERROR" in out:
+        err = [line for line in (out + proc.stderr).splitlines() if "ERROR" in line or "error" in line.lower()]
+        sys.exit(f"LIGGGHTS failed ({' '.join(cmd)}, in {workdir}):\n" + "\n".join(err[-10:] or (out + proc.stderr).splitlines()[-20:]))
+    return out
+
+
+def settle_with_liggghts(workdir: Path, cfg, steps: int, skin: float):
+    """LIGGGHTS settles the lattice on a closed floor and writes the bed; returns (pos, vel, omega, s)."""
+    pos = lattice_bed(cfg)
+    write_data(workdir / "bed.data", cfg, pos, np.zeros_like(pos), np.zeros_like(pos))
+    script = _material_lines(cfg, skin) + f"""fix floor all wall/gran model hertz tangential history primitive type 1 zplane 0.0
+run {steps}
+write_dump all custom bed.dump id x y z vx vy vz omegax omegay omegaz radius modify sort id
+"""
+    t0 = time.perf_counter()
+    run_liggghts(workdir, script, 1, "settle")
+    bed = read_dump(workdir / "bed.dump")
+    write_data(workdir / "bed.data", cfg, *bed)
+    return (*bed, time.perf_counter() - t0)
+
+
+def time_liggghts(workdir: Path, cfg, steps: int, warmup: int, ranks: int, skin: float) -> float:
+    """Seconds per step of LIGGGHTS on the bed in bed.data, outlet open (its own Loop time)."""
+    h = cfg["hopper"]
+    write_annulus_stl(workdir / "bottom.stl", 0.5 * h["outlet"], 0.5 * h["diameter"])
+    script = _material_lines(cfg, skin) + f"""fix bottom all mesh/surface file bottom.stl type 1
+fix walls all wall/gran model hertz tangential history mesh n_meshes 1 meshes bottom
+run {warmup}
+run {steps}
+"""
+    out = run_liggghts(workdir, script, ranks, f"time_np{ranks}")
+    loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", out)
+    seconds, _, n_steps = loops[-1]
+    return float(seconds) / int(n_steps)
+
+
+# ---- pyclog ---------------------------------------------------------------------------------
+
+def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None) -> dict:
+    """Seconds per step of pyclog on R copies of the bed, plate disabled (outlet open)."""
+    cfg = cfg.with_changes({"numerics.precision": precision})
+    pos, vel, omega = bed
+    diam = np.full(len(pos), cfg.d)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # float32 on glass warns about resting overlaps: speed only here
+        sim = Simulation(scene_of_grains(cfg, [(pos, diam, vel, omega)] * replicas), device=device)
+    sim.set_wall(PLATE, False)
+    t0 = time.perf_counter()
+    sim.step(warmup)
+    sim.finish()
+    t1 = time.perf_counter()
+    sim.step(steps)
+    sim.finish()
+    s = (time.perf_counter() - t1) / steps
+    from pyclog.device import device_label
+
+    return {"s_per_step": s, "setup_and_warmup_s": t1 - t0, "device": device_label(sim.device), "grains": sim.n}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--quick", action="store_true", help="N = 1000 only, 500 settle and 300 timed steps: proves the chain works")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000, 20000])
+    ap.add_argument("--steps", type=int, default=5000, help="timed steps per code and row")
+    ap.add_argument("--warmup", type=int, default=200, help="untimed steps before timing")
+    ap.add_argument("--settle", type=int, default=20000, help="LIGGGHTS settling steps (closed floor)")
+    ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2], help="LIGGGHTS MPI ranks")
+    ap.add_argument("--precisions", nargs="+", default=["float64", "mixed", "float32"])
+    ap.add_argument("--replicas", type=int, nargs="+", default=[4], help="pyclog batch sizes beyond 1 (copies of the bed)")
+    ap.add_argument("--pyclog-only", action="store_true", help="skip LIGGGHTS; pyclog starts from the unsettled lattice")
+    ap.add_argument("--device", default=None, help="pyclog's OpenCL device (index or name; default as `pyclog devices`)")
+    ap.add_argument("--json", default=None, help="write every row and the machine here")
+    ap.add_argument("--workdir", default=None, help="keep LIGGGHTS inputs, logs and beds here (default: a temporary folder)")
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.sizes, a.steps, a.warmup, a.settle = [1000], 300, 50, 500
+    bad = [(k, v) for k, v in (("--steps", a.steps), ("--settle", a.settle)) if v < 1] + \
+          [("--sizes", v) for v in a.sizes if not 100 <= v <= 10**6] + [("--ranks", v) for v in a.ranks if v < 1] + \
+          [("--replicas", v) for v in a.replicas if v < 1]
+    if bad:
+        sys.exit("bad argument: " + ", ".join(f"{k} = {v}" for k, v in bad) + " (steps, settle, ranks, replicas >= 1; sizes 100..1e6)")
+    if not a.pyclog_only:
+        missing = [t for t in ("liggghts", "mpirun") if shutil.which(t) is None]
+        if missing:
+            sys.exit(f"missing: {', '.join(missing)}. {GET_PEERS}")
+    where = machine()
+    print(f"# {where['cpu']}, {where['cores']} cores, load average {where['load_average']}, {where['date_utc']} UTC")
+    print(f"# command: {' '.join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))}")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(a.workdir) if a.workdir else Path(tmp)
+        for n in a.sizes:
+            cfg = hopper_config(n)
+            skin = cfg["numerics"]["skin"]
+            work = root / f"n{n}"
+            work.mkdir(parents=True, exist_ok=True)
+            if a.pyclog_only:
+                p = lattice_bed(cfg)
+                bed, settle_s = (p, np.zeros_like(p), np.zeros_like(p)), 0.0
+            else:
+                *bed, settle_s = settle_with_liggghts(work, cfg, a.settle, skin)
+                print(f"N = {n}: LIGGGHTS settled the bed in {settle_s:.1f} s ({a.settle} steps, 1 rank); "
+                      f"highest grain at {bed[0][:, 2].max() / cfg.d:.1f} d")
+                for ranks in a.ranks:
+                    s = time_liggghts(work, cfg, a.steps, a.warmup, ranks, skin)
+                    rows.append({"code": "LIGGGHTS", "variant": f"{ranks} MPI rank" + "s" * (ranks > 1), "ranks": ranks,
+                                 "n": n, "grains": n, "s_per_step": s})
+            for precision in a.precisions:
+                for replicas in [1, *a.replicas]:
+                    t = time_pyclog(cfg, bed, precision, replicas, a.steps, a.warmup, a.device)
+                    rows.append({"code": "pyclog", "variant": precision + (f", {replicas} replicas" if replicas > 1 else ""),
+                                 "precision": precision, "replicas": replicas, "n": n, "grains": t["grains"],
+                                 "s_per_step": t["s_per_step"], "device": t["device"],
+                                 "setup_and_warmup_s": t["setup_and_warmup_s"]})
+            _print_rows([r for r in rows if r["n"] == n], a.ranks)
+    for r in rows:
+        r["particle_steps_per_s"] = r["grains"] / r["s_per_step"]
+    if a.json:
+        Path(a.json).write_text(json.dumps({"machine": where, "args": vars(a), "rows": rows}, indent=1) + "\n")
+        print(f"wrote {a.json}")
+
+
+def _print_rows(rows, ranks):
+    peer = [r for r in rows if r["code"] == "LIGGGHTS"]
+    ref = max(peer, key=lambda r: r["ranks"]) if peer else None
+    label = f"vs LIGGGHTS {ref['ranks']} rank{'s' * (ref['ranks'] > 1)}" if ref else "vs LIGGGHTS"
+    print(f"| N per bed | code | variant | grains | s/step | particle-steps/s | {label} |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        ps = r["grains"] / r["s_per_step"]
+        ratio = f"{ps / (ref['grains'] / ref['s_per_step']):.2f}x" if ref else "-"
+        print(f"| {r['n']} | {r['code']} | {r['variant']} | {r['grains']} | {r['s_per_step']:.3g} | {ps:.3g} | {ratio} |")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
