@@ -19,7 +19,9 @@ from .walls import Plane
 
 
 def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None = None,
-               dt_rayleigh: float = 0.2) -> Scene:
+               dt_rayleigh: float = 0.2, replicas: int = 1) -> Scene:
+    """n grains on the jittered lattice; with replicas > 1, that many independent copies of it in one
+    batch (replica indices 0..R-1, the same walls), n x R grains in all."""
     rng = np.random.default_rng(seed)
     side = int(math.ceil(n ** (1 / 3)))
     nx = ny = side
@@ -36,17 +38,27 @@ def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None
     )
     from .materials import rayleigh_time
 
-    return Scene(positions=pos, radii=0.5 * d, materials=(material,), walls=box,
-                 dt=dt_rayleigh * rayleigh_time(material, 0.5 * d))
+    return Scene(positions=np.tile(pos, (replicas, 1)), radii=0.5 * d, materials=(material,), walls=box,
+                 dt=dt_rayleigh * rayleigh_time(material, 0.5 * d),
+                 replica=np.repeat(np.arange(replicas, dtype=np.int32), n), n_replicas=replicas)
 
 
-def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 100) -> dict:
-    scene = packed_bed(n)
+def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 100, replicas: int = 1,
+          seconds: float | None = None) -> dict:
+    """Particle-steps per second of R packed beds of n grains. With seconds, the timed steps are
+    chosen (at most `steps`, at least 20) so that timing takes about that long, from 10 probe steps."""
+    scene = packed_bed(n, replicas=replicas)
     t0 = time.perf_counter()
     sim = Simulation(scene, device=device, precision=precision)
     sim.step(warmup)
     sim.finish()
     t1 = time.perf_counter()
+    if seconds is not None:
+        sim.step(10)
+        sim.finish()
+        probe = (time.perf_counter() - t1) / 10
+        steps = int(min(max(seconds / probe, 20), steps))
+        t1 = time.perf_counter()
     rebuilds0 = sim.rebuilds
     sim.step(steps)
     sim.finish()
@@ -54,9 +66,11 @@ def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 
     s_per_step = (t2 - t1) / steps
     from .device import device_label
 
-    return {"device": device_label(sim.device), "precision": precision, "n": n, "steps": steps,
-            "particle_steps_per_s": n / s_per_step, "s_per_step": s_per_step,
-            "setup_and_warmup_s": t1 - t0, "rebuilds": sim.rebuilds - rebuilds0}
+    grains = n * replicas
+    return {"device": device_label(sim.device), "precision": precision, "n": n, "replicas": replicas,
+            "grains": grains, "steps": steps, "particle_steps_per_s": grains / s_per_step, "s_per_step": s_per_step,
+            "s_per_particle_step": s_per_step / grains, "setup_and_warmup_s": t1 - t0,
+            "rebuilds": sim.rebuilds - rebuilds0}
 
 
 # Typical steps of one run, for "runs per hour": the paper's protocol is a fixed 6 s (1.2e7 steps);
@@ -91,6 +105,64 @@ def bench_replicas(preset: str, replicas: int, steps: int = 200, device=None, pr
             "n": n, "steps": steps, "particle_steps_per_s": n / s_per_step, "s_per_step": s_per_step,
             "steps_per_run": run_steps, "runs_per_hour": 3600.0 * replicas / (run_steps * s_per_step),
             "setup_and_warmup_s": t1 - t0}
+
+
+SCALING_N = (1000, 10_000, 100_000, 1_000_000)
+SCALING_REPLICAS = (1, 4, 16, 64, 256)
+
+
+def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int = 1_000_000,
+                 seconds: float = 5.0, steps: int = 2000, on_row=None) -> list[dict]:
+    """Cost per particle-step over bed sizes (one replica each) and over batches of R replicas of the
+    smallest bed, total grains at most max_grains (larger rows are skipped, not truncated)."""
+    plan = [(n, 1) for n in sorted(sizes)] + [(min(sizes), r) for r in sorted(replicas) if r > 1]
+    rows = []
+    for n, r in plan:
+        if n * r > max_grains:
+            continue
+        row = bench(n, precision, steps=steps, device=device, warmup=20, replicas=r, seconds=seconds)
+        rows.append(row)
+        if on_row:
+            on_row(row)
+    return rows
+
+
+def scaling_figure(rows: list[dict], path, title: str = "") -> str:
+    """Cost per particle-step (s) against total grains: one line for single beds of growing N, one
+    for batches of replicas of the smallest bed. A flat line is linear cost in N."""
+    from pathlib import Path
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.6))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for prec in sorted({r["precision"] for r in rows}):
+        single = sorted((r for r in rows if r["precision"] == prec and r["replicas"] == 1), key=lambda r: r["grains"])
+        batch = sorted((r for r in rows if r["precision"] == prec and r["replicas"] > 1), key=lambda r: r["grains"])
+        line, = ax.plot([r["grains"] for r in single], [r["s_per_particle_step"] for r in single], "o-",
+                        label=f"{prec}: one bed of N grains")
+        if batch:
+            base = [r for r in single if r["n"] == batch[0]["n"]]
+            batch = base + batch
+            ax.plot([r["grains"] for r in batch], [r["s_per_particle_step"] for r in batch], "s--", color=line.get_color(),
+                    label=f"{prec}: R replicas of {batch[0]['n']} grains")
+            for r in batch[1:]:
+                ax.annotate(f"R={r['replicas']}", (r["grains"], r["s_per_particle_step"]), textcoords="offset points",
+                            xytext=(4, 4), fontsize=7)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("grains in the batch, N x R")
+    ax.set_ylabel("wall time per particle-step, s")
+    ax.set_title(title, fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    return str(path)
 
 
 def machine() -> dict:

@@ -146,6 +146,8 @@ def cmd_bench(args):
     if default_precision(dev) != "float64":
         precisions = [p for p in precisions if p == "float32"]
         print("note: this device has no fp64; float64 and mixed skipped", file=sys.stderr)
+    if args.scaling:
+        return _bench_scaling(args, dev, precisions)
     if args.replicas:
         from .bench import bench_replicas
 
@@ -162,6 +164,42 @@ def cmd_bench(args):
             _print_row(row, args.json, f"{row['device']}  {prec:<8} N = {n:>7}  {row['particle_steps_per_s']:>12.4g} "
                        f"particle-steps/s  {row['s_per_step'] * 1e6:>9.1f} us/step  ({row['steps']} steps, "
                        f"{row['rebuilds']} rebuilds; build + warm-up {row['setup_and_warmup_s']:.1f} s)")
+    return 0
+
+
+def _bench_scaling(args, dev, precisions):
+    """`pyclog bench --scaling`: cost per particle-step over packed beds of N grains and R replicas."""
+    from pathlib import Path
+
+    from .bench import SCALING_N, SCALING_REPLICAS, machine, scaling_figure, scaling_rows
+
+    sizes = args.n or ([1000, 10_000] if args.quick else list(SCALING_N))
+    replicas = args.replicas or ([1, 4] if args.quick else list(SCALING_REPLICAS))
+    seconds = 1.0 if args.quick and args.seconds is None else (args.seconds or 5.0)
+    bad = [f"--n {n}" for n in sizes if n < 8] + [f"--replicas {r}" for r in replicas if r < 1]
+    if bad or seconds <= 0 or args.max_grains < 8:
+        raise SystemExit(f"pyclog bench: bad {', '.join(bad) or '--seconds/--max-grains'} (n >= 8, replicas >= 1, "
+                         "seconds > 0, max-grains >= 8)")
+    where = machine()
+    print(f"# {where['cpu']}, {where['cores']} cores, load average {where['load_average']}, {where['date_utc']} UTC",
+          flush=True)
+
+    def show(row):
+        _print_row(row, args.json, f"{row['device']}  {row['precision']:<8} N = {row['n']:>8} x R = {row['replicas']:>4}  "
+                   f"{row['s_per_particle_step']:>10.3g} s/particle-step  {row['particle_steps_per_s']:>10.4g} particle-steps/s  "
+                   f"{row['s_per_step'] * 1e3:>9.3f} ms/step  ({row['steps']} steps, {row['rebuilds']} rebuilds; "
+                   f"build + warm-up {row['setup_and_warmup_s']:.1f} s)")
+
+    rows = []
+    for prec in precisions:
+        rows += scaling_rows(sizes, replicas, prec, device=dev, max_grains=args.max_grains, seconds=seconds,
+                             steps=args.steps, on_row=show)
+    if args.plot and rows:
+        title = f"pyclog bench --scaling: {rows[0]['device']}\n{where['cpu']}, load {where['load_average'][0]}, {where['date_utc']} UTC"
+        print(f"plot: {scaling_figure(rows, args.plot, title)}", file=sys.stderr)
+    if args.save:
+        Path(args.save).write_text(json.dumps({"machine": where, "rows": rows}, indent=1) + "\n")
+        print(f"rows: {args.save}", file=sys.stderr)
     return 0
 
 
@@ -278,6 +316,14 @@ def build_parser():
     b.add_argument("--replicas", type=int, action="append",
                    help="batches of R hopper replicas instead of the packed bed (repeatable: 1, 4, 16, 64)")
     b.add_argument("--scene", action="append", help="with --replicas: preset(s) (default: default, paper-flat-D3)")
+    b.add_argument("--scaling", action="store_true",
+                   help="cost per particle-step over packed beds of N = 1e3 ... 1e6 grains and R = 1 ... 256 replicas "
+                        "of the smallest (--n and --replicas choose others)")
+    b.add_argument("--quick", action="store_true", help="with --scaling: N = 1e3, 1e4; R = 1, 4; about 1 s a row")
+    b.add_argument("--seconds", type=float, help="with --scaling: timed seconds per row (default 5; steps at most --steps)")
+    b.add_argument("--max-grains", type=int, default=1_000_000, help="with --scaling: skip rows of more grains (default 1e6)")
+    b.add_argument("--plot", help="with --scaling: write the cost per particle-step figure here (PNG)")
+    b.add_argument("--save", help="with --scaling: write the rows and the machine here (JSON)")
     b.add_argument("--device")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)

@@ -149,7 +149,8 @@ def _mpirun(ranks: int) -> list[str]:
 
 def run_liggghts(workdir: Path, script: str, ranks: int, log: str) -> str:
     (workdir / f"{log}.in").write_text(script)
-    cmd = _mpirun(ranks) + ["liggghts", "-in", f"{log}.in", "-log", f"{log}.log", "-echo", "none", "-screen", f"{log}.screen"]  # -screen none crashes the mesh reader
+    # -screen none crashes LIGGGHTS 3.8's mesh reader (it prints to the missing screen): a file instead
+    cmd = _mpirun(ranks) + ["liggghts", "-in", f"{log}.in", "-log", f"{log}.log", "-echo", "none", "-screen", f"{log}.screen"]
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True)
     out = (workdir / f"{log}.log").read_text() if (workdir / f"{log}.log").exists() else ""
     if proc.returncode != 0 or "ERROR" in out:
