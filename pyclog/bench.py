@@ -155,7 +155,9 @@ def scaling_figure(rows: list[dict], path, title: str = "") -> str:
     ax.set_yscale("log")
     ax.set_xlabel("grains in the batch, N x R")
     ax.set_ylabel("wall time per particle-step, s")
-    ax.set_title(title, fontsize=8)
+    import textwrap
+
+    ax.set_title("\n".join(textwrap.fill(line, 100) for line in title.splitlines()), fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     path = Path(path)

@@ -1,0 +1,93 @@
+"""The benchmark tools work end to end (they print figures; no figure is checked here, only the plumbing).
+
+* `pyclog bench --scaling` on tiny beds writes its rows (JSON) and its figure (PNG);
+* the peer benchmark's bed is the paper hopper's: N grains, no overlap, inside the cylinder, above the
+  floor, and pyclog starts from it in the hopper's walls with the plate switchable;
+* the LIGGGHTS side (only where `liggghts` and `mpirun` exist) runs its --quick chain.
+"""
+
+import importlib.util
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pyclog import cli
+from pyclog.hopper import PLATE, scene_of_grains
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _peers():
+    spec = importlib.util.spec_from_file_location("peers", ROOT / "bench" / "peers" / "liggghts_vs_pyclog.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_scaling_bench_writes_rows_and_figure(tmp_path, capsys):
+    png, rows = tmp_path / "scaling.png", tmp_path / "rows.json"
+    assert cli.main(["bench", "--scaling", "--precision", "float64", "--n", "27", "--n", "64", "--replicas", "1",
+                     "--replicas", "3", "--seconds", "0.05", "--steps", "40", "--plot", str(png), "--save", str(rows)]) == 0
+    data = json.loads(rows.read_text())
+    got = {(r["n"], r["replicas"]) for r in data["rows"]}
+    assert got == {(27, 1), (64, 1), (27, 3)}  # replicas of the smallest bed
+    for r in data["rows"]:
+        assert r["grains"] == r["n"] * r["replicas"] and 20 <= r["steps"] <= 40
+        assert r["s_per_particle_step"] == pytest.approx(r["s_per_step"] / r["grains"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "s/particle-step" in capsys.readouterr().out
+
+
+def test_scaling_bench_refuses_bad_sizes():
+    with pytest.raises(SystemExit, match="--n 2"):
+        cli.main(["bench", "--scaling", "--n", "2", "--precision", "float64"])
+
+
+@pytest.mark.parametrize("n", [1000, 5000])
+def test_peer_bed_is_the_paper_hopper_bed(n):
+    peers = _peers()
+    cfg = peers.hopper_config(n)
+    pos = peers.lattice_bed(cfg)
+    d, r0 = cfg.d, 0.5 * cfg["hopper"]["diameter"]
+    assert pos.shape == (n, 3)
+    assert (np.hypot(pos[:, 0], pos[:, 1]) <= r0 - 0.5 * d).all() and (pos[:, 2] >= 0.5 * d).all()
+    from scipy.spatial import cKDTree
+
+    assert not cKDTree(pos).query_pairs(d * (1 - 1e-12))  # no two grains overlap
+    scene = scene_of_grains(cfg, [(pos, np.full(n, d), np.zeros((n, 3)))] * 2)
+    assert scene.n_replicas == 2 and scene.walls[PLATE].name == "plate"
+    assert np.array_equal(scene.positions[:n], scene.positions[n:])
+
+
+def test_peer_data_file_and_mesh(tmp_path):
+    peers = _peers()
+    cfg = peers.hopper_config(1000)
+    pos = peers.lattice_bed(cfg)
+    peers.write_data(tmp_path / "bed.data", cfg, pos, np.zeros_like(pos), np.zeros_like(pos))
+    text = (tmp_path / "bed.data").read_text()
+    assert "1000 atoms" in text and text.count("\n1000 1 ") == 1
+    peers.write_annulus_stl(tmp_path / "b.stl", 1.5e-3, 7.5e-3, segments=8)
+    stl = (tmp_path / "b.stl").read_text()
+    assert stl.count("facet normal") == 16
+    v = np.array([[float(x) for x in line.split()[1:]] for line in stl.splitlines() if line.startswith("vertex")])
+    r = np.hypot(v[:, 0], v[:, 1])
+    assert r.min() == pytest.approx(1.5e-3) and r.max() == pytest.approx(7.5e-3) and (v[:, 2] == 0).all()
+
+
+@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+                    reason="liggghts and mpirun are not installed (apt-get install liggghts openmpi-bin)")
+def test_peer_benchmark_quick_chain_runs(tmp_path):
+    out = tmp_path / "peers.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "peers" / "liggghts_vs_pyclog.py"), "--quick",
+                           "--ranks", "1", "--precisions", "float64",
+                           "--replicas", "2", "--json", str(out), "--workdir", str(tmp_path / "work")],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = json.loads(out.read_text())["rows"]
+    assert {(r["code"], r.get("replicas", 1)) for r in rows} == {("LIGGGHTS", 1), ("pyclog", 1), ("pyclog", 2)}
+    assert all(r["s_per_step"] > 0 for r in rows)
