@@ -19,15 +19,20 @@ from .walls import Plane
 
 
 def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None = None,
-               dt_rayleigh: float = 0.2, replicas: int = 1) -> Scene:
-    """n grains on the jittered lattice; with replicas > 1, that many independent copies of it in one
-    batch (replica indices 0..R-1, the same walls), n x R grains in all."""
+               dt_rayleigh: float = 0.2, replicas: int = 1, jitter: float = 0.01) -> Scene:
+    """n grains on the lattice jittered by up to +-jitter d per coordinate; with replicas > 1, that
+    many independent copies of it in one batch (replica indices 0..R-1, the same walls), n x R grains.
+
+    The default jitter (0.01 d) overlaps neighbours by up to 0.02 d: for glass that stored energy throws
+    grains apart at m/s speeds within the first steps (a granular gas, frequent rebuilds); the default
+    `pyclog bench` keeps it so its figures stay comparable. jitter = 1e-4 d (overlaps <= 0.2 um) keeps
+    the bed packed: every grain keeps its ~6 contacts (the scaling bench's bed)."""
     rng = np.random.default_rng(seed)
     side = int(math.ceil(n ** (1 / 3)))
     nx = ny = side
     idx = np.arange(n)
     lattice = np.column_stack([idx % nx, (idx // nx) % ny, idx // (nx * ny)]).astype(float)
-    pos = (lattice + 0.5) * d + rng.uniform(-0.01, 0.01, (n, 3)) * d
+    pos = (lattice + 0.5) * d + rng.uniform(-jitter, jitter, (n, 3)) * d
     material = material or Material()
     box = (
         Plane(name="floor", point=(0, 0, 0), normal=(0, 0, 1)),
@@ -44,10 +49,10 @@ def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None
 
 
 def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 100, replicas: int = 1,
-          seconds: float | None = None) -> dict:
+          seconds: float | None = None, jitter: float = 0.01) -> dict:
     """Particle-steps per second of R packed beds of n grains. With seconds, the timed steps are
     chosen (at most `steps`, at least 20) so that timing takes about that long, from 10 probe steps."""
-    scene = packed_bed(n, replicas=replicas)
+    scene = packed_bed(n, replicas=replicas, jitter=jitter)
     t0 = time.perf_counter()
     sim = Simulation(scene, device=device, precision=precision)
     sim.step(warmup)
@@ -109,18 +114,21 @@ def bench_replicas(preset: str, replicas: int, steps: int = 200, device=None, pr
 
 SCALING_N = (1000, 10_000, 100_000, 1_000_000)
 SCALING_REPLICAS = (1, 4, 16, 64, 256)
+SCALING_JITTER = 1e-4  # of d: a bed that stays packed (see packed_bed)
 
 
 def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int = 1_000_000,
                  seconds: float = 5.0, steps: int = 2000, on_row=None) -> list[dict]:
-    """Cost per particle-step over bed sizes (one replica each) and over batches of R replicas of the
-    smallest bed, total grains at most max_grains (larger rows are skipped, not truncated)."""
+    """Cost per particle-step over packed beds (jitter 1e-4 d, about 6 contacts a grain) of each size
+    (one replica each) and over batches of R replicas of the smallest bed, total grains at most
+    max_grains (larger rows are skipped, not truncated)."""
     plan = [(n, 1) for n in sorted(sizes)] + [(min(sizes), r) for r in sorted(replicas) if r > 1]
     rows = []
     for n, r in plan:
         if n * r > max_grains:
             continue
-        row = bench(n, precision, steps=steps, device=device, warmup=20, replicas=r, seconds=seconds)
+        row = bench(n, precision, steps=steps, device=device, warmup=20, replicas=r, seconds=seconds,
+                    jitter=SCALING_JITTER)
         rows.append(row)
         if on_row:
             on_row(row)
