@@ -84,7 +84,7 @@ def test_peer_data_file_and_mesh(tmp_path):
 def test_peer_benchmark_quick_chain_runs(tmp_path):
     out = tmp_path / "peers.json"
     proc = subprocess.run([sys.executable, str(ROOT / "bench" / "peers" / "liggghts_vs_pyclog.py"), "--quick",
-                           "--ranks", "1", "--precisions", "float64",
+                           "--steps", "40", "--settle", "100", "--ranks", "1", "--precisions", "float64",
                            "--replicas", "2", "--json", str(out), "--workdir", str(tmp_path / "work")],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -215,11 +215,12 @@ def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    ap.add_argument("--quick", action="store_true", help="N = 1000 only, 500 settle and 300 timed steps: proves the chain works")
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000, 20000])
-    ap.add_argument("--steps", type=int, default=5000, help="timed steps per code and row")
-    ap.add_argument("--warmup", type=int, default=200, help="untimed steps before timing")
-    ap.add_argument("--settle", type=int, default=20000, help="LIGGGHTS settling steps (closed floor)")
+    ap.add_argument("--quick", action="store_true",
+                    help="defaults N = 1000, 500 settle, 300 timed, 50 warm-up steps: proves the chain works in ~10 s")
+    ap.add_argument("--sizes", type=int, nargs="+", help="grains per bed (default 1000 5000 20000)")
+    ap.add_argument("--steps", type=int, help="timed steps per code and row (default 5000)")
+    ap.add_argument("--warmup", type=int, help="untimed steps before timing (default 200)")
+    ap.add_argument("--settle", type=int, help="LIGGGHTS settling steps on the closed floor (default 20000)")
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2], help="LIGGGHTS MPI ranks")
     ap.add_argument("--precisions", nargs="+", default=["float64", "mixed", "float32"])
     ap.add_argument("--replicas", type=int, nargs="+", default=[4], help="pyclog batch sizes beyond 1 (copies of the bed)")
@@ -228,9 +229,12 @@ def main(argv=None):
     ap.add_argument("--json", default=None, help="write every row and the machine here")
     ap.add_argument("--workdir", default=None, help="keep LIGGGHTS inputs, logs and beds here (default: a temporary folder)")
     a = ap.parse_args(argv)
-    if a.quick:
-        a.sizes, a.steps, a.warmup, a.settle = [1000], 300, 50, 500
-    bad = [(k, v) for k, v in (("--steps", a.steps), ("--settle", a.settle)) if v < 1] + \
+    defaults = {"sizes": [1000], "steps": 300, "warmup": 50, "settle": 500} if a.quick else \
+        {"sizes": [1000, 5000, 20000], "steps": 5000, "warmup": 200, "settle": 20000}
+    for k, v in defaults.items():
+        if getattr(a, k) is None:
+            setattr(a, k, v)
+    bad = [(k, v) for k, v in (("--steps", a.steps), ("--settle", a.settle), ("--warmup", a.warmup)) if v < 1] + \
           [("--sizes", v) for v in a.sizes if not 100 <= v <= 10**6] + [("--ranks", v) for v in a.ranks if v < 1] + \
           [("--replicas", v) for v in a.replicas if v < 1]
     if bad:
