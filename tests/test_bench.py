@@ -91,3 +91,20 @@ def test_peer_benchmark_quick_chain_runs(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert {(r["code"], r.get("replicas", 1)) for r in rows} == {("LIGGGHTS", 1), ("pyclog", 1), ("pyclog", 2)}
     assert all(r["s_per_step"] > 0 for r in rows)
+
+
+def test_device_check_quick_runs_every_section(tmp_path):
+    """The GPU script is run rarely and by others: its --quick mode must keep working on a CPU."""
+    out = tmp_path / "dc.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "device-check"), "--quick", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads(out.read_text())
+    for name in ("devices", "builds", "scaling", "replicas", "agreement"):
+        assert name in report and "error" not in report[name] and "skipped" not in report[name], (name, report.get(name))
+    assert all(r["ok"] for r in report["builds"]["rows"] if "skipped" not in r)
+    agree = report["agreement"]
+    if agree["self_check"]:  # one device: it must agree with itself bit for bit
+        assert agree["t0"]["bitwise_equal"] and agree[f"after_{agree['steps']}_steps"]["bitwise_equal"]
+    else:
+        assert agree["t0"]["within_1e-10"]
