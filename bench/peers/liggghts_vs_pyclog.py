@@ -6,7 +6,7 @@
 
 The bed: the paper's flat hopper (data/presets/paper.toml: glass grains of d = 1 mm, E = 70 GPa,
 nu = 0.25, e = 0.8, mu = 0.2, density 2500 kg/m^3; cylinder D0 = 15 d, outlet D = 3 d, dt = 5e-7 s)
-holding N grains. N grains start on a simple-cubic lattice of spacing 1.002 d (jitter 0.001 d, no
+holding N grains. N grains start on a simple-cubic lattice of spacing 1.0002 d (jitter < 1e-4 d, no
 overlap) filling the cylinder from the floor up; LIGGGHTS lets them settle under gravity on a closed
 floor for --settle steps (Hertz with tangential history, one MPI rank) and writes the bed. Both codes
 then start from that bed (positions, velocities, angular velocities) in the same walls: the cylinder
@@ -54,10 +54,13 @@ def hopper_config(n: int):
 
 
 def lattice_bed(cfg, seed: int = 0):
-    """N grain centres on a simple-cubic lattice in the cylinder, from the floor up, m (no overlap)."""
+    """N grain centres on a simple-cubic lattice in the cylinder, from the floor up, m (no overlap).
+
+    Spacing 1.0002 d, jitter below 1e-4 d per coordinate: gaps of at most 0.4 um, so the column closes
+    them within a few ms of falling (the top of a 20,000-grain column falls ~30 um) and then rests."""
     n, d = cfg["grains"]["count"], cfg.d
     r0 = 0.5 * cfg["hopper"]["diameter"]
-    a = 1.002 * d
+    a = 1.0002 * d
     k = np.arange(-int(r0 / a) - 1, int(r0 / a) + 2)
     gx, gy = np.meshgrid(k * a, k * a, indexing="ij")
     inside = np.hypot(gx, gy) <= r0 - 0.51 * d
@@ -66,7 +69,7 @@ def lattice_bed(cfg, seed: int = 0):
     z = 0.5 * a + a * np.arange(layers)
     pos = np.column_stack([np.tile(layer, (layers, 1)), np.repeat(z, len(layer))])[:n]
     rng = np.random.default_rng(seed)
-    return pos + rng.uniform(-1e-3, 1e-3, pos.shape) * d
+    return pos + rng.uniform(-0.9e-4, 0.9e-4, pos.shape) * d
 
 
 # ---- LIGGGHTS -------------------------------------------------------------------------------
@@ -259,8 +262,10 @@ def main(argv=None):
                 bed, settle_s = (p, np.zeros_like(p), np.zeros_like(p)), 0.0
             else:
                 *bed, settle_s = settle_with_liggghts(work, cfg, a.settle, skin)
+                speed = np.linalg.norm(bed[1], axis=1)
                 print(f"N = {n}: LIGGGHTS settled the bed in {settle_s:.1f} s ({a.settle} steps, 1 rank); "
-                      f"highest grain at {bed[0][:, 2].max() / cfg.d:.1f} d")
+                      f"highest grain at {bed[0][:, 2].max() / cfg.d:.1f} d; grain speeds then: mean "
+                      f"{speed.mean():.2g} m/s, largest {speed.max():.2g} m/s")
                 for ranks in a.ranks:
                     s = time_liggghts(work, cfg, a.steps, a.warmup, ranks, skin)
                     rows.append({"code": "LIGGGHTS", "variant": f"{ranks} MPI rank" + "s" * (ranks > 1), "ranks": ranks,
