@@ -6,7 +6,7 @@
 
 The bed: the paper's flat hopper (data/presets/paper.toml: glass grains of d = 1 mm, E = 70 GPa,
 nu = 0.25, e = 0.8, mu = 0.2, density 2500 kg/m^3; cylinder D0 = 15 d, outlet D = 3 d, dt = 5e-7 s)
-holding N grains. N grains start on a simple-cubic lattice of spacing 1.0002 d (jitter < 1e-4 d, no
+holding N grains. N grains start on a simple-cubic lattice of spacing 1.00002 d (jitter < 1e-5 d, no
 overlap) filling the cylinder from the floor up; LIGGGHTS lets them settle under gravity on a closed
 floor for --settle steps (Hertz with tangential history, one MPI rank) and writes the bed. Both codes
 then start from that bed (positions, velocities, angular velocities) in the same walls: the cylinder
@@ -56,11 +56,12 @@ def hopper_config(n: int):
 def lattice_bed(cfg, seed: int = 0):
     """N grain centres on a simple-cubic lattice in the cylinder, from the floor up, m (no overlap).
 
-    Spacing 1.0002 d, jitter below 1e-4 d per coordinate: gaps of at most 0.4 um, so the column closes
-    them within a few ms of falling (the top of a 20,000-grain column falls ~30 um) and then rests."""
+    Spacing 1.00002 d, jitter below 1e-5 d per coordinate: gaps of at most 0.04 um, so even the top of
+    a 20,000-grain column (137 layers) falls only ~5 um, about 1 ms, before the column rests (with
+    2 um gaps, the N = 20,000 column was still falling at 3 cm/s after 20,000 steps)."""
     n, d = cfg["grains"]["count"], cfg.d
     r0 = 0.5 * cfg["hopper"]["diameter"]
-    a = 1.0002 * d
+    a = 1.00002 * d
     k = np.arange(-int(r0 / a) - 1, int(r0 / a) + 2)
     gx, gy = np.meshgrid(k * a, k * a, indexing="ij")
     inside = np.hypot(gx, gy) <= r0 - 0.51 * d
@@ -69,7 +70,7 @@ def lattice_bed(cfg, seed: int = 0):
     z = 0.5 * a + a * np.arange(layers)
     pos = np.column_stack([np.tile(layer, (layers, 1)), np.repeat(z, len(layer))])[:n]
     rng = np.random.default_rng(seed)
-    return pos + rng.uniform(-0.9e-4, 0.9e-4, pos.shape) * d
+    return pos + rng.uniform(-0.9e-5, 0.9e-5, pos.shape) * d
 
 
 # ---- LIGGGHTS -------------------------------------------------------------------------------
@@ -177,25 +178,27 @@ write_dump all custom bed.dump id x y z vx vy vz omegax omegay omegaz radius mod
     return (*bed, time.perf_counter() - t0)
 
 
-def time_liggghts(workdir: Path, cfg, steps: int, warmup: int, ranks: int, skin: float) -> float:
-    """Seconds per step of LIGGGHTS on the bed in bed.data, outlet open (its own Loop time)."""
+def time_liggghts(workdir: Path, cfg, steps: int, warmup: int, ranks: int, skin: float, repeat: int = 1) -> float:
+    """Seconds per step of LIGGGHTS on the bed in bed.data, outlet open: the fastest of `repeat`
+    consecutive runs of `steps` steps (its own Loop time)."""
     h = cfg["hopper"]
     write_annulus_stl(workdir / "bottom.stl", 0.5 * h["outlet"], 0.5 * h["diameter"])
     script = _material_lines(cfg, skin) + f"""fix bottom all mesh/surface file bottom.stl type 1
 fix walls all wall/gran model hertz tangential history mesh n_meshes 1 meshes bottom
 run {warmup}
-run {steps}
-"""
+""" + f"run {steps}\n" * repeat
     out = run_liggghts(workdir, script, ranks, f"time_np{ranks}")
-    loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", out)
-    seconds, _, n_steps = loops[-1]
-    return float(seconds) / int(n_steps)
+    loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", out)[1:]
+    if len(loops) != repeat:
+        sys.exit(f"expected {repeat} timed runs in the LIGGGHTS log {workdir / f'time_np{ranks}.log'}, found {len(loops)}")
+    return min(float(sec) / int(n) for sec, _, n in loops)
 
 
 # ---- pyclog ---------------------------------------------------------------------------------
 
-def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None) -> dict:
-    """Seconds per step of pyclog on R copies of the bed, plate disabled (outlet open)."""
+def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None, repeat: int = 1) -> dict:
+    """Seconds per step of pyclog on R copies of the bed, plate disabled (outlet open): the fastest of
+    `repeat` consecutive runs of `steps` steps."""
     cfg = cfg.with_changes({"numerics.precision": precision})
     pos, vel, omega = bed
     diam = np.full(len(pos), cfg.d)
@@ -206,13 +209,16 @@ def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int
     t0 = time.perf_counter()
     sim.step(warmup)
     sim.finish()
-    t1 = time.perf_counter()
-    sim.step(steps)
-    sim.finish()
-    s = (time.perf_counter() - t1) / steps
+    t_warm = time.perf_counter()
+    s = math.inf
+    for _ in range(repeat):
+        t1 = time.perf_counter()
+        sim.step(steps)
+        sim.finish()
+        s = min(s, (time.perf_counter() - t1) / steps)
     from pyclog.device import device_label
 
-    return {"s_per_step": s, "setup_and_warmup_s": t1 - t0, "device": device_label(sim.device), "grains": sim.n}
+    return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(sim.device), "grains": sim.n}
 
 
 def main(argv=None):
@@ -224,6 +230,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, help="timed steps per code and row (default 5000)")
     ap.add_argument("--warmup", type=int, help="untimed steps before timing (default 200)")
     ap.add_argument("--settle", type=int, help="LIGGGHTS settling steps on the closed floor (default 20000)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time each row this many times in a row and keep the fastest (less sensitive to other jobs)")
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2], help="LIGGGHTS MPI ranks")
     ap.add_argument("--precisions", nargs="+", default=["float64", "mixed", "float32"])
     ap.add_argument("--replicas", type=int, nargs="+", default=[4], help="pyclog batch sizes beyond 1 (copies of the bed)")
@@ -237,7 +245,7 @@ def main(argv=None):
     for k, v in defaults.items():
         if getattr(a, k) is None:
             setattr(a, k, v)
-    bad = [(k, v) for k, v in (("--steps", a.steps), ("--settle", a.settle), ("--warmup", a.warmup)) if v < 1] + \
+    bad = [(k, v) for k, v in (("--steps", a.steps), ("--settle", a.settle), ("--warmup", a.warmup), ("--repeat", a.repeat)) if v < 1] + \
           [("--sizes", v) for v in a.sizes if not 100 <= v <= 10**6] + [("--ranks", v) for v in a.ranks if v < 1] + \
           [("--replicas", v) for v in a.replicas if v < 1]
     if bad:
@@ -267,12 +275,12 @@ def main(argv=None):
                       f"highest grain at {bed[0][:, 2].max() / cfg.d:.1f} d; grain speeds then: mean "
                       f"{speed.mean():.2g} m/s, largest {speed.max():.2g} m/s")
                 for ranks in a.ranks:
-                    s = time_liggghts(work, cfg, a.steps, a.warmup, ranks, skin)
+                    s = time_liggghts(work, cfg, a.steps, a.warmup, ranks, skin, a.repeat)
                     rows.append({"code": "LIGGGHTS", "variant": f"{ranks} MPI rank" + "s" * (ranks > 1), "ranks": ranks,
                                  "n": n, "grains": n, "s_per_step": s})
             for precision in a.precisions:
                 for replicas in [1, *a.replicas]:
-                    t = time_pyclog(cfg, bed, precision, replicas, a.steps, a.warmup, a.device)
+                    t = time_pyclog(cfg, bed, precision, replicas, a.steps, a.warmup, a.device, a.repeat)
                     rows.append({"code": "pyclog", "variant": precision + (f", {replicas} replicas" if replicas > 1 else ""),
                                  "precision": precision, "replicas": replicas, "n": n, "grains": t["grains"],
                                  "s_per_step": t["s_per_step"], "device": t["device"],
