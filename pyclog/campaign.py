@@ -16,8 +16,10 @@ A campaign file (TOML):
     kind = "local"
 
 A task is a batch of seeds of one configuration. The driver (run_campaign) is the only writer of the
-store; it writes each task's runs as the task finishes, in any order, and a restart skips every run
-the store holds, so a killed campaign resumes with no run lost and none counted twice.
+store (it holds the store's lock); it writes each task's runs as the task finishes, in any order, and
+a restart skips every run the store holds, so a killed campaign resumes with no run lost and none
+counted twice. Raising `seeds` or adding grid values to a campaign with a store runs only the new
+runs (see pyclog.campaign_store for what counts as growth).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from . import config as config_mod
 from . import presets
 from .campaign_store import CampaignStore
 from .errors import ParameterError
-from .store import config_digest
+from .store import config_digest, make_run_id
 
 CAMPAIGN_KEYS = {"name", "scene", "seeds", "first_seed", "batch", "set", "grid"}
 EXECUTOR_KINDS = ("local", "dask-local", "dask", "jobqueue")
@@ -56,10 +58,13 @@ class Campaign:
     seeds: tuple[int, ...]
     batch: int
     executor: dict = field(default_factory=dict)
+    digests: list[str] | None = None  # config_digest of each configuration, computed once
 
     @property
     def config_digests(self) -> list[str]:
-        return [config_digest(c) for c in self.configs]
+        if self.digests is None:  # a SHA-256 of the scene text each: once per campaign, not per run id
+            self.digests = [config_digest(c) for c in self.configs]
+        return self.digests
 
     @property
     def digest(self) -> str:
@@ -72,7 +77,7 @@ class Campaign:
         return len(self.configs) * len(self.seeds)
 
     def run_id(self, config: int, seed: int) -> str:
-        return f"{self.config_digests[config]}-seed{seed:08d}"
+        return make_run_id(self.config_digests[config], seed)
 
     def tasks(self, done: set[str]) -> list[Task]:
         """Batches of the seeds not yet in the store, configuration by configuration."""
@@ -133,7 +138,7 @@ def load_dict(raw: dict, text: str, base_dir: Path = Path(".")) -> Campaign:
     if kind not in EXECUTOR_KINDS:
         raise ParameterError("executor.kind", kind, f"must be one of {list(EXECUTOR_KINDS)}")
     return Campaign(name=c.get("name", "campaign"), text=text, configs=configs, grid_values=grid_values,
-                    seeds=tuple(range(first, first + seeds)), batch=batch, executor=executor)
+                    seeds=tuple(range(first, first + seeds)), batch=batch, executor=executor, digests=digests)
 
 
 def load(path_or_name: str | Path) -> Campaign:
@@ -208,32 +213,29 @@ def _duration(s: float) -> str:
     return f"{s / 3600:.1f} h"
 
 
-def result_row(campaign: Campaign, task: Task, result: dict, worker: str) -> dict:
-    row = {k: result[k] for k in result if k != "exit_times_s"}
-    row.update(run_id=campaign.run_id(task.config, result["seed"]), config=task.config, worker=worker,
-               exit_times_s=result["exit_times_s"])
-    return row
-
-
 def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: CampaignProgress | None = None,
                  log=None) -> dict:
-    """Run every missing run of the campaign and write it to the store at out. Returns a summary."""
+    """Run every missing run of the campaign and write it to the store at out. Returns a summary.
+
+    Before any work: the store's lock is taken (StoreLocked if another process writes it) and the store
+    checked against the campaign (StoreMismatch); the executor is then started (its devices, or its
+    scheduler, checked). Nothing is created until the first task's runs are committed."""
     from .executors import make_executor
 
-    store = CampaignStore(out)
-    done = store.open(campaign)  # raises before any work if the store belongs to another campaign
-    tasks = campaign.tasks(done)
-    progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)
-    if log:
-        log(f"campaign {campaign.name}: {len(campaign.configs)} configurations x {len(campaign.seeds)} seeds = "
-            f"{campaign.total_runs} runs; {len(done)} already in {out}; {len(tasks)} tasks to run")
-    written = 0
-    if tasks:
-        executor = executor or make_executor(campaign.executor)
-        with executor:
-            for task, results, worker in executor.run(campaign, tasks):
-                rows = [result_row(campaign, task, r, worker) for r in results]
-                written += store.append(rows)
-                progress.add(len(rows), worker)
-    progress.close()
-    return {"runs_written": written, "runs_in_store": len(done) + written, "total": campaign.total_runs}
+    with CampaignStore(out, log).writer(campaign) as store:
+        done = store.done
+        tasks = campaign.tasks(done)
+        progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)
+        if log:
+            log(f"campaign {campaign.name}: {len(campaign.configs)} configurations x {len(campaign.seeds)} seeds = "
+                f"{campaign.total_runs} runs; {len(done)} already in {out}; {len(tasks)} tasks to run")
+        written = 0
+        if tasks:
+            executor = executor or make_executor(campaign.executor)
+            with executor:
+                for task, results, worker in executor.run(campaign, tasks):
+                    rows = [store.row(task, r, worker) for r in results]
+                    written += store.append(rows)
+                    progress.add(len(rows), worker)
+        progress.close()
+    return {"runs_written": written, "runs_in_store": len(done), "total": campaign.total_runs}

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
 import tomllib
 
 from . import __version__
-from .errors import PyclogError
+from .errors import ParameterError, PyclogError
 
 
 def _parse_value(text: str):
@@ -90,12 +91,70 @@ def _estimate(cfg, device, quiet=False):
             "steps": c["steps"], "estimated_s_per_run": seconds}
 
 
+SEED_MAX = 2**62  # protocol.seed's range
+
+
+def _check_count(name: str, value, lo: int = 1, hi: int | None = None):
+    if value is None:
+        return
+    if value < lo or (hi is not None and value > hi):
+        allowed = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+        raise ParameterError(name, value, f"must be {allowed}")
+
+
+def _check_run_options(args, cfg) -> list[int]:
+    """The seeds of `pyclog run`, every option checked (a ParameterError names the first bad one)."""
+    _check_count("--runs", args.runs)
+    _check_count("--batch", args.batch)
+    _check_count("--seed", args.seed, 0, SEED_MAX)
+    if args.replace and args.keep_both:
+        raise PyclogError("give --replace or --keep-both, not both")
+    seed0 = cfg["protocol"]["seed"] if args.seed is None else args.seed
+    if seed0 + args.runs - 1 > SEED_MAX:
+        raise ParameterError("--runs", args.runs, f"the last seed {seed0} + runs - 1 must be <= {SEED_MAX}")
+    return list(range(seed0, seed0 + args.runs))
+
+
+def _check_output_folder(option: str, folder) -> None:
+    from pathlib import Path
+
+    from .store import check_writable_folder
+
+    path = Path(folder)
+    if path.exists() and not path.is_dir():
+        raise PyclogError(f"{option} {path} is a file; snapshots and pictures go into a folder: give a folder name")
+    check_writable_folder(path / "x", option)
+
+
+def _check_device(spec):
+    """The OpenCL device is found (and builds kernels) before any work; DeviceError otherwise."""
+    from .device import select_device
+
+    return select_device(spec)
+
+
 def cmd_run(args):
     from .protocol import Hooks, Progress, run_batch
     from .snapshots import OutputFiles
-    from .store import write_runs
+    from .store import Writer, add_runs, bytes_for_runs, check_target, config_digest, make_run_id
 
     cfg = _load_config(args)
+    seeds = _check_run_options(args, cfg)
+    o = cfg["output"]
+    every = o["snapshot_every"] or (2000 if args.snapshots else 0)
+    at_events = o["snapshots_at_events"] or bool(args.snapshots)
+    picture = o["arch_picture"] or args.picture or bool(args.snapshots)
+    if every or at_events or picture:
+        _check_output_folder("--snapshots" if args.snapshots else "output.directory", args.snapshots or o["directory"])
+    on_existing = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
+    if args.out and not args.estimate:
+        state = check_target(args.out, "runs", bytes_for_runs(min(args.batch, len(seeds)) * 3, cfg["grains"]["count"]))
+        digest = config_digest(cfg)
+        again = [s for s in seeds if make_run_id(digest, s) in state.runs]
+        if again and on_existing == "refuse":
+            raise PyclogError(f"--out {args.out} already holds seed(s) {', '.join(map(str, again[:5]))} of this scene; "
+                              "--replace overwrites them, --keep-both keeps both, or give other --seed / --out")
+    _check_device(args.device)
     if args.preset and args.preset != "default" or args.estimate:
         est = _estimate(cfg, args.device)
         msg = (f"estimate: {est['steps']:.3g} steps at most per run, {est['s_per_step'] * 1e3:.3g} ms/step on this "
@@ -105,32 +164,28 @@ def cmd_run(args):
         if args.estimate:
             print(json.dumps(est) if args.json else msg)
             return 0
-    seed0 = cfg["protocol"]["seed"] if args.seed is None else args.seed
-    seeds = list(range(seed0, seed0 + args.runs))
-    o = cfg["output"]
-    every = o["snapshot_every"] or (2000 if args.snapshots else 0)
-    hooks = OutputFiles(cfg, args.snapshots or o["directory"], every=every,
-                        at_events=o["snapshots_at_events"] or bool(args.snapshots),
-                        picture=o["arch_picture"] or args.picture or bool(args.snapshots))
+    hooks = OutputFiles(cfg, args.snapshots or o["directory"], every=every, at_events=at_events, picture=picture)
     if not (hooks.every_steps or hooks.at_events or hooks.picture):
         hooks = Hooks()
     progress = Progress(False if args.quiet else None)
     failures = 0
-    for start in range(0, len(seeds), args.batch):
-        batch = seeds[start:start + args.batch]
-        results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every)
-        if args.out:
-            write_runs(args.out, cfg, results)
-        for r in results:
-            failures += not r.conservation_ok
-            if args.json:
-                print(json.dumps(r.summary()), flush=True)
-            else:
-                state = "clogged" if r.clogged else f"censored ({r.end_reason})"
-                ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
-                print(f"seed {r.seed}: s = {r.avalanche_size} grains, {state}{ct}; opened at "
-                      f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
-                      + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
+    with Writer(args.out, "runs", log) if args.out else contextlib.nullcontext() as store:
+        for start in range(0, len(seeds), args.batch):
+            batch = seeds[start:start + args.batch]
+            results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every)
+            if store is not None:
+                add_runs(store, cfg, results, on_existing)
+            for r in results:
+                failures += not r.conservation_ok
+                if args.json:
+                    print(json.dumps(r.summary()), flush=True)
+                else:
+                    state = "clogged" if r.clogged else f"censored ({r.end_reason})"
+                    ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
+                    print(f"seed {r.seed}: s = {r.avalanche_size} grains, {state}{ct}; opened at "
+                          f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
+                          + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
     if args.out and not args.quiet:
         print(f"results: {args.out}", file=sys.stderr)
     return 1 if failures else 0
@@ -171,8 +226,9 @@ def _print_row(row: dict, as_json: bool, text: str):
 
 def cmd_campaign(args):
     from .campaign import CampaignProgress, campaign_presets, load, run_campaign
-    from .campaign_store import CampaignStore
+    from .campaign_store import check_matches
     from .executors import make_executor
+    from .store import bytes_for_runs, check_target
 
     if args.list:
         for name, path in campaign_presets().items():
@@ -182,6 +238,7 @@ def cmd_campaign(args):
     if not args.campaign:
         raise PyclogError("give a campaign file or preset name (`pyclog campaign --list`)")
     campaign = load(args.campaign)
+    _check_count("--workers", args.workers)
     spec = dict(campaign.executor)
     if args.executor:
         spec["kind"] = args.executor
@@ -189,7 +246,14 @@ def cmd_campaign(args):
         spec["workers"] = args.workers
     if args.scheduler:
         spec["kind"], spec["scheduler"] = "dask", args.scheduler
-    done = CampaignStore(args.out).open(campaign)  # checks the store before any work
+    if not args.out:
+        raise PyclogError("--out: a campaign needs a store (an HDF5 file name)")
+    n_grains = max(c["grains"]["count"] for c in campaign.configs)
+    state = check_target(args.out, "campaign", bytes_for_runs(3 * campaign.batch, n_grains))
+    check_matches(args.out, state, campaign)  # before any work: a store of another campaign is refused
+    if spec.get("kind", "local") == "local":
+        _check_device(args.device)  # Dask executors check their workers' devices when they start
+    done = {rid for rid in state.runs}
     progress = CampaignProgress(campaign.total_runs, len(done), enabled=False if args.quiet else None)
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
     summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log)
@@ -235,6 +299,9 @@ def build_parser():
     r.add_argument("--runs", type=int, default=1, help="number of runs (seeds seed, seed+1, ...)")
     r.add_argument("--batch", type=int, default=1, help="runs per device batch (replicas in one set of buffers)")
     r.add_argument("--out", default="pyclog-runs.h5", help="HDF5 results file (runs are added; '' for none)")
+    r.add_argument("--replace", action="store_true", help="a seed already in --out for this scene: overwrite its run")
+    r.add_argument("--keep-both", action="store_true",
+                   help="a seed already in --out for this scene: keep both runs (the new one's run id gets .2, .3, ...)")
     r.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--snapshots", metavar="DIR", help="VTK snapshots into DIR (every output.snapshot_every steps, "
@@ -308,6 +375,10 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("\npyclog: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a file the checks could not foresee (removed, permissions changed meanwhile)
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"pyclog: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -19,6 +19,7 @@ from typing import Any
 from .errors import ParameterError
 
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "cm": 1e-2}
+LENGTH_MAX = 1e3  # m: the bound of every length without its own (beyond it the fill volume overflows floats)
 
 
 @dataclass(frozen=True)
@@ -135,7 +136,7 @@ def _convert(name: str, raw, f: Field, d: float):
         kind = kind.split("|")[0]
     if kind == "length":
         x = parse_length(name, raw, d)
-        _check_range(name, x, f)
+        _check_range(name, x, f if f.hi is not None else replace(f, hi=LENGTH_MAX))
         return x
     if kind in ("float", "time", "angle"):
         if isinstance(raw, bool) or not isinstance(raw, int | float):
@@ -153,6 +154,8 @@ def _convert(name: str, raw, f: Field, d: float):
             raise ParameterError(name, raw, "must be true or false")
         return raw
     if kind == "str":
+        if not isinstance(raw, str) or not raw.strip():
+            raise ParameterError(name, raw, "must be a non-empty string" + (f", one of {list(f.choices)}" if f.choices else ""))
         if f.choices and raw not in f.choices:
             raise ParameterError(name, raw, f"must be one of {list(f.choices)}")
         return raw
@@ -231,7 +234,11 @@ def load_dict(raw: dict, source: str = "<dict>") -> HopperConfig:
         values[section] = {key: _convert(f"{section}.{key}", given.get(key, f.default), f, d)
                            for key, f in fields.items()}
     cfg = HopperConfig(values, source)
-    _cross_checks(cfg)
+    try:
+        _cross_checks(cfg)
+    except (OverflowError, ZeroDivisionError) as exc:  # values each in range, together beyond floats
+        raise ParameterError("scene", source, f"its lengths and counts together overflow floating point ({exc})",
+                             "check hopper.diameter, grains.count and the other lengths") from None
     return cfg
 
 
@@ -261,11 +268,21 @@ def load(path_or_text: str | Path, *, is_text: bool = False) -> HopperConfig:
         path = Path(path_or_text)
         if not path.exists():
             raise ParameterError("scene", str(path), "file not found")
-        text, source = path.read_text(), str(path)
+        if path.is_dir():
+            raise ParameterError("scene", str(path), "is a folder: give a scene file (TOML)")
+        try:
+            text, source = path.read_text(encoding="utf-8"), str(path)
+        except UnicodeDecodeError:
+            raise ParameterError("scene", str(path), "is not a text file: a scene file is TOML text") from None
+        except OSError as exc:
+            raise ParameterError("scene", str(path), f"cannot be read ({exc.strerror or exc})") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError("scene", source, f"is not valid TOML: {exc}") from exc
+    if not raw and not is_text:
+        raise ParameterError("scene", source, "is empty: a scene file needs at least one [section]",
+                             "leave the scene out to run the embedded default scene")
     return load_dict(raw, source)
 
 
