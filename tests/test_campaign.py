@@ -1,4 +1,4 @@
-"""Campaigns: the store, resuming after kill -9, executors in-process and on Dask (issues 5 and 7).
+"""Campaigns: the store, resuming after kill -9, growing, executors in-process and on Dask.
 
 The campaign is 2 configurations x 4 seeds of the tiny 150-grain hopper, in tasks of 2 seeds.
 """
@@ -26,15 +26,26 @@ seeds = {seeds}
 first_seed = 1
 batch = 2
 [campaign.grid]
-"hopper.outlet" = ["3 d", "2.5 d"]
+"hopper.outlet" = [{outlets}]
 """
 
 
-def write_campaign(folder: Path, seeds=4) -> Path:
+def write_campaign(folder: Path, seeds=4, outlets='"3 d", "2.5 d"', name="campaign.toml") -> Path:
     (folder / "tiny.toml").write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
-    path = folder / "campaign.toml"
-    path.write_text(CAMPAIGN.format(seeds=seeds))
+    path = folder / name
+    path.write_text(CAMPAIGN.format(seeds=seeds, outlets=outlets))
     return path
+
+
+def same_run(a, b):
+    """Every column but the provenance of the process that ran it: bitwise equal."""
+    for k in a:
+        if k in ("wall_s", "worker", "git_commit", "config"):
+            continue
+        if k == "exit_times_s":
+            assert a[k].tobytes() == b[k].tobytes(), k
+        else:
+            assert a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]), k
 
 
 def by_id(path):
@@ -78,13 +89,35 @@ def test_results_match_a_direct_run(reference, device):
     assert list(row["exit_times_s"]) == direct.exit_times_s
 
 
-def test_store_of_another_campaign_is_refused_untouched(reference, tmp_path):
+@pytest.mark.parametrize("change", ["another grid", "fewer seeds", "another name"])
+def test_store_of_another_campaign_is_refused_untouched(reference, tmp_path, change):
     _, store, _ = reference
-    other = load(write_campaign(tmp_path, seeds=5))
+    path = {"another grid": lambda: write_campaign(tmp_path, outlets='"3 d", "2 d"'),
+            "fewer seeds": lambda: write_campaign(tmp_path, seeds=3)}.get(change, lambda: None)()
+    if change == "another name":
+        path = write_campaign(tmp_path)
+        path.write_text(path.read_text().replace('name = "tiny"', 'name = "other"'))
     before = store.read_bytes()
     with pytest.raises(StoreMismatch, match="another campaign"):
-        run_campaign(other, store)
+        run_campaign(load(path), store)
     assert store.read_bytes() == before
+
+
+def test_a_campaign_grows_by_seeds_and_grid_points_running_only_the_new_runs(reference, tmp_path, device):
+    import shutil
+
+    _, ref_store, _ = reference
+    store = tmp_path / "grown.h5"
+    shutil.copy(ref_store, store)
+    grown = load(write_campaign(tmp_path, seeds=5, outlets='"3 d", "2.5 d", "2 d"'))
+    summary = run_campaign(grown, store, InProcess(device))
+    assert summary == {"runs_written": 7, "runs_in_store": 15, "total": 15}  # seed 5 twice, 5 seeds of 2 d
+    got, want = by_id(store), by_id(ref_store)
+    for rid in want:  # the earlier runs kept as they were
+        same_run(got[rid], want[rid])
+        assert got[rid]["config"] == want[rid]["config"]
+    assert sorted(r["grid.hopper.outlet"] for r in got.values()).count("2 d") == 5
+    assert run_campaign(grown, store, InProcess(device))["runs_written"] == 0
 
 
 def test_kill_minus_9_and_resume(reference, tmp_path):
@@ -113,8 +146,8 @@ def test_kill_minus_9_and_resume(reference, tmp_path):
     assert sorted(got) == sorted(want)
     assert len(read_campaign(store)) == 8  # none counted twice
     for rid in want:
-        assert got[rid]["avalanche_size"] == want[rid]["avalanche_size"]
-    assert not (tmp_path / "store.h5.tmp").exists()
+        same_run(got[rid], want[rid])  # bitwise as the uninterrupted campaign
+    assert sorted(os.listdir(tmp_path)) == ["campaign.toml", "store.h5", "tiny.toml"]  # no tmp, journal or lock left
 
 
 dask = pytest.importorskip("distributed")
@@ -151,14 +184,10 @@ def test_dask_worker_killed_mid_campaign(reference, cluster, tmp_path):
     ex = Dask("dask", client=client)
     pids = client.run(os.getpid)
     victim = sorted(pids.values())[0]
-    done = CampaignStore(store).open(campaign)
-    tasks = campaign.tasks(done)
     killed = False
-    with ex:
-        for task, results, worker in ex.run(campaign, tasks):
-            from pyclog.campaign import result_row
-
-            CampaignStore(store).append([result_row(campaign, task, r, worker) for r in results])
+    with CampaignStore(store).writer(campaign) as w, ex:
+        for task, results, worker in ex.run(campaign, campaign.tasks(w.done)):
+            w.append([w.row(task, r, worker) for r in results])
             if not killed:
                 os.kill(victim, signal.SIGKILL)
                 killed = True
@@ -169,18 +198,21 @@ def test_dask_worker_killed_mid_campaign(reference, cluster, tmp_path):
         assert r["avalanche_size"] == want[r["run_id"]]["avalanche_size"]
 
 
-def test_unreachable_scheduler_is_a_clear_error(reference, tmp_path):
+def test_unreachable_scheduler_is_a_clear_error_and_creates_nothing(reference, tmp_path):
     campaign, _, _ = reference
     store = tmp_path / "never.h5"
     with pytest.raises(PyclogError, match="cannot reach the Dask scheduler"):
         run_campaign(campaign, store, Dask("dask", scheduler="tcp://127.0.0.1:9"))
+    assert os.listdir(tmp_path) == []
 
 
-def test_the_committed_campaign_store_is_still_complete_for_the_current_code(tmp_path):
-    """Scene keys added to the schema after a campaign was stored (numerics.max_omega_dt) are left out
-    of the scene text while at their default, so the committed small-fig5 store still matches its
-    campaign (same digest) and holds every run: rerunning it would run nothing."""
+def test_the_committed_campaign_store_is_still_complete_for_the_current_code(tmp_path, capsys):
+    """The committed small-fig5 store (written in the earlier pyclog-campaign-1 layout) still matches its
+    campaign and holds every run: `pyclog campaign small-fig5 --out copy` computes nothing and leaves the
+    copy byte for byte as it was; `pyclog analyze` reads it."""
     import shutil
+
+    from pyclog import cli
 
     store = Path(__file__).resolve().parents[1] / "data" / "campaigns" / "results" / "small-fig5.h5"
     if not store.exists():
@@ -190,3 +222,8 @@ def test_the_committed_campaign_store_is_still_complete_for_the_current_code(tmp
     campaign = load("small-fig5")
     done = CampaignStore(copy).open(campaign)
     assert len(done) == campaign.total_runs and campaign.tasks(done) == []
+    assert cli.main(["campaign", "small-fig5", "--out", str(copy), "--quiet", "--json"]) == 0
+    assert '"runs_written": 0' in capsys.readouterr().out
+    assert copy.read_bytes() == store.read_bytes() and sorted(os.listdir(tmp_path)) == [store.name]
+    assert cli.main(["analyze", str(copy), "--out", str(tmp_path / "report"), "--bootstrap", "50"]) == 0
+    assert (tmp_path / "report").is_dir()
