@@ -22,8 +22,19 @@ from tiny_hopper import tiny
 
 from pyclog import store as store_mod
 from pyclog.protocol import RunResult
-from pyclog.store import (COLUMN_DOCS, DiskFull, StoreCorrupt, StoreError, StoreLocked, Writer, columns,
-                          journal_path, lock_path, read_runs, read_state, write_runs)
+from pyclog.store import (
+    DiskFull,
+    StoreCorrupt,
+    StoreError,
+    StoreLocked,
+    Writer,
+    columns,
+    journal_path,
+    lock_path,
+    read_runs,
+    read_state,
+    write_runs,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -46,7 +57,7 @@ def test_every_run_record_field_is_a_documented_column_with_units_and_a_checksum
     path = tmp_path / "r.h5"
     write_runs(path, tiny(), [result(1), result(2, 5, clogged=False)])
     fields = set(RunResult.__dataclass_fields__)
-    assert fields <= set(columns()) and set(columns()) <= set(COLUMN_DOCS)
+    assert fields <= set(columns()) and set(columns()) <= set(store_mod.COLUMN_DOCS)
     with h5py.File(path) as f:
         assert f.attrs["format"] == "pyclog-store-2" and f.attrs["kind"] == "runs"
         for name in fields | {"run_id", "config", "worker", "exit_times_offsets"}:

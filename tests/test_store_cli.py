@@ -23,7 +23,7 @@ def test_store_roundtrip_and_replace(tmp_path):
     cfg = tiny()
     path = tmp_path / "r.h5"
     write_runs(path, cfg, [_result(1), _result(2, 5)])
-    write_runs(path, cfg, [_result(2, 7)])  # same run id: replaced, not duplicated
+    write_runs(path, cfg, [_result(2, 7)], on_existing="replace")  # same run id: replaced, not duplicated
     runs = sorted(read_runs(path), key=lambda r: r["seed"])
     assert [r["seed"] for r in runs] == [1, 2]
     assert runs[1]["avalanche_size"] == 7 and len(runs[1]["exit_times_s"]) == 7
@@ -32,9 +32,11 @@ def test_store_roundtrip_and_replace(tmp_path):
     assert not (tmp_path / "r.h5.tmp").exists()
 
 
-def test_incomplete_run_is_not_read(tmp_path):
+def test_incomplete_run_of_a_legacy_store_is_not_read(tmp_path):
+    from test_store import _legacy_run_store
+
     path = tmp_path / "r.h5"
-    write_runs(path, tiny(), [_result(1)])
+    _legacy_run_store(path, [_result(1)])
     with h5py.File(path, "a") as f:
         g = f["runs"].create_group("half-written")
         g.attrs["seed"] = 9  # no "complete" attribute: a crash mid-write
