@@ -18,9 +18,7 @@ from pathlib import Path
 from .errors import PyclogError
 from .store import Config, State, StoreMismatch, Writer, config_entry, read_runs, read_state, result_row, scalar_columns
 
-__all__ = ["CampaignStore", "StoreMismatch", "read_campaign", "RUN_COLUMNS"]
-
-RUN_COLUMNS = scalar_columns  # the run columns, read off the run record (a function: protocol loads late)
+__all__ = ["CampaignStore", "StoreMismatch", "read_campaign", "scalar_columns"]
 
 
 def read_campaign(path) -> list[dict]:

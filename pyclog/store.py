@@ -617,8 +617,11 @@ class Writer:
 
     def __exit__(self, *exc):
         try:
-            if exc[0] is None or not issubclass(exc[0], DiskFull):
-                self.compact(quiet=exc[0] is not None)
+            if exc[0] is None:
+                self.compact()
+            elif not issubclass(exc[0], DiskFull):
+                with contextlib.suppress(Exception):  # the error that stopped the writer is the one to report
+                    self.compact(quiet=True)
         finally:
             self._release()
         return False

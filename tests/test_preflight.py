@@ -8,7 +8,7 @@ from pathlib import Path
 
 import h5py
 import pytest
-from test_store import result
+from test_store import result, small_disk  # noqa: F401 - small_disk: a 2 MB tmpfs (skipped where mount is refused)
 from tiny_hopper import TINY, tiny
 
 from pyclog import cli
@@ -162,3 +162,10 @@ def test_a_stale_tmp_does_not_block_pyclog_run(folder, capsys, device):
 
     a, b = sorted(read_runs(folder / "runs.h5"), key=lambda r: r["run_id"])
     assert b["run_id"] == a["run_id"] + ".2" and a["exit_times_s"].tobytes() == b["exit_times_s"].tobytes()
+
+
+def test_pyclog_run_on_a_nearly_full_disk_is_refused_before_any_work(folder, capsys, small_disk):  # noqa: F811
+    (small_disk / "filler").write_bytes(b"x" * (2 * 2**20 - 200_000))
+    err = refused(capsys, ["run", str(folder / "tiny.toml"), "--quiet", "--out", str(small_disk / "r.h5")],
+                  small_disk, "disk full")
+    assert str(small_disk) in err
