@@ -21,6 +21,8 @@ A store at PATH (say runs.h5) is up to three files side by side:
   included, so a crash never leaves the store locked; a second writer is refused at once with the
   holder's PID and host. The writer removes the lock file when it closes (taking the lock then
   checks that the locked file is still the one at PATH.lock, so removing it cannot let two in).
+  Local file systems and NFSv4 (Linux maps flock to NFS byte-range locks) honour it; a network file
+  system without locks does not: write a store there from one process only.
 
 Why this survives kill -9 and power loss: a record is written with one append and then fsync'ed
 before the commit returns, so at most the *last* record of a journal can be incomplete (the
@@ -459,7 +461,7 @@ def write_base(path: Path, state: State, mode: int | None = None):
     n = len(rows)
     chunk = (min(max(n, 1), 4096),)
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", libver=("v108", "v110")) as f:  # v108+: HDF5 checksums its own metadata too
             f.attrs["format"] = FORMAT
             f.attrs["kind"] = state.kind
             from . import __version__
@@ -762,13 +764,16 @@ def check_target(path: str | Path, kind: str, need_bytes: int) -> State:
         if not path.is_file():
             raise StoreError(f"--out {path} is not a regular file")
         st = path.stat()
-        if not st.st_mode & 0o222 or not os.access(path, os.W_OK):
+        if not st.st_mode & 0o222:
             raise StoreError(f"--out {path} is read-only (mode {st.st_mode & 0o777:o}); it is not replaced: make it "
                              "writable (chmod u+w) or give another --out")
         try:
+            if not os.access(path, os.W_OK):
+                raise PermissionError(errno.EACCES, "access denied or the file is immutable")
             os.close(os.open(path, os.O_RDWR))
         except OSError as exc:
-            raise StoreError(f"--out {path} cannot be written ({exc.strerror or exc}); give another --out") from None
+            raise StoreError(f"--out {path} cannot be written ({exc.strerror or exc}); it is not replaced: give "
+                             "another --out") from None
     state = read_state(path)
     if state.kind not in (None, kind):
         other = "a run store (pyclog run --out)" if state.kind == "runs" else "a campaign store (pyclog campaign --out)"

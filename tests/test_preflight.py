@@ -169,3 +169,14 @@ def test_pyclog_run_on_a_nearly_full_disk_is_refused_before_any_work(folder, cap
     err = refused(capsys, ["run", str(folder / "tiny.toml"), "--quiet", "--out", str(small_disk / "r.h5")],
                   small_disk, "disk full")
     assert str(small_disk) in err
+
+
+def test_an_immutable_store_is_refused(folder, capsys):
+    store = folder / "runs.h5"
+    write_runs(store, tiny(), [result(1)])
+    if subprocess.run(["chattr", "+i", str(store)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not supported here")
+    try:
+        refused(capsys, [*run(folder), "--seed", "5"], folder, "cannot be written")
+    finally:
+        subprocess.run(["chattr", "-i", str(store)], capture_output=True)
