@@ -180,3 +180,20 @@ def test_an_immutable_store_is_refused(folder, capsys):
         refused(capsys, [*run(folder), "--seed", "5"], folder, "cannot be written")
     finally:
         subprocess.run(["chattr", "-i", str(store)], capture_output=True)
+
+
+def test_a_second_campaign_on_one_store_is_refused_at_once(folder, capsys):
+    hold = ("import sys, time\nfrom pyclog.campaign import load\nfrom pyclog.campaign_store import CampaignStore\n"
+            "w = CampaignStore(sys.argv[1]).writer(load('small-fig5')).__enter__()\nprint('held', flush=True)\n"
+            "time.sleep(120)\n")
+    store = folder / "c.h5"
+    proc = subprocess.Popen([sys.executable, "-c", hold, str(store)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        err = refused(capsys, ["campaign", "small-fig5", "--quiet", "--out", str(store)], folder,
+                      f"PID {proc.pid}", "one writer at a time")
+        assert "Traceback" not in err
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not store.exists()

@@ -388,3 +388,23 @@ def test_the_journal_record_round_trips_bitwise():
     assert header["runs"][0]["exit_times_s"].tobytes() == exits[0].tobytes()
     assert len(header["runs"][1]["exit_times_s"]) == 0 and np.isnan(header["runs"][0]["x"])
     json.dumps(store_mod.COLUMN_DOCS)
+
+
+def test_readers_see_whole_commits_while_a_writer_commits_and_compacts(tmp_path):
+    """Readers take no lock: they read the journal before the base, so a compaction between the two
+    reads loses nothing, and a commit being written is simply not there yet."""
+    path = tmp_path / "r.h5"
+    write_runs(path, tiny(), [result(1, 50)])
+    proc = subprocess.Popen([sys.executable, "-c", COMMIT_FOREVER, str(path), str(REPO / "tests"), "2"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline()
+        seen = []
+        for _ in range(40):
+            stored = seeds_in(path)
+            assert stored == list(range(1, max(stored) + 1))  # whole commits only, in order
+            seen.append(len(stored))
+        assert seen == sorted(seen) and seen[-1] > seen[0]
+    finally:
+        proc.kill()
+        proc.wait()
