@@ -227,3 +227,40 @@ def test_the_committed_campaign_store_is_still_complete_for_the_current_code(tmp
     assert copy.read_bytes() == store.read_bytes() and sorted(os.listdir(tmp_path)) == [store.name]
     assert cli.main(["analyze", str(copy), "--out", str(tmp_path / "report"), "--bootstrap", "50"]) == 0
     assert (tmp_path / "report").is_dir()
+
+
+def test_a_committed_legacy_store_grows_and_is_migrated_keeping_every_run_bitwise(tmp_path):
+    """small-fig6 (pyclog-campaign-1 layout) grown by one seed: the first commit rewrites it in the
+    current layout; the 400 stored runs come back bitwise, the new ones beside them. The runs
+    committed here are made up (the store keeps whatever it is given), so no simulation is needed."""
+    import shutil
+    import tomllib
+
+    from test_store import result
+
+    from pyclog.campaign import campaign_presets, load_dict
+
+    store = Path(__file__).resolve().parents[1] / "data" / "campaigns" / "results" / "small-fig6.h5"
+    if not store.exists():
+        pytest.skip("no committed campaign store")
+    copy = tmp_path / store.name
+    shutil.copy(store, copy)
+    before = by_id(copy)
+    text = campaign_presets()["small-fig6"].read_text().replace("seeds = 100", "seeds = 101")
+    grown = load_dict(tomllib.loads(text), text)
+    with CampaignStore(copy).writer(grown) as w:
+        tasks = grown.tasks(w.done)
+        assert [t.seeds for t in tasks] == [(101,)] * 4
+        for t in tasks:
+            w.append([w.row(t, result(101).as_dict(), "test")])
+        assert w.migrated
+    import h5py
+
+    with h5py.File(copy) as f:
+        assert f.attrs["format"] == "pyclog-store-2"
+    after = by_id(copy)
+    assert len(after) == 404 and set(before) <= set(after)
+    for rid, row in before.items():
+        same_run(after[rid], row)
+        assert after[rid]["config"] == row["config"] and after[rid]["grid.hopper.angle"] == row["grid.hopper.angle"]
+    assert CampaignStore(copy).open(grown) == set(after)
