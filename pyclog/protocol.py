@@ -66,12 +66,13 @@ class RunResult:
     device: str = ""
     steps: int = 0
     wall_s: float = 0.0
-    # at a clog (None otherwise): the grains that carry the arch's load onto the outlet rim (pyclog.arch),
-    # and the arch record itself (the outlet region's grains and contacts, arrays; stored beside the run)
+    # at a clog (None otherwise): the grains that carry the arch's load onto the outlet rim (pyclog.arch)
     arch_load_grains: int | None = None
-    arch: dict | None = field(default=None, compare=False, repr=False)
     version: str = __version__
     git_commit: str = ""
+    # the arch record at a clog (the outlet region's grains and contacts, arrays; written as arch.vtp
+    # with the snapshots): a plain attribute, not a field, so the stores and comparisons leave it out
+    arch = None
 
     def summary(self) -> dict:
         """The JSON line of `pyclog run --json`."""
@@ -186,7 +187,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
             theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_label(sim.device),
             steps=sim.step_count, wall_s=time.perf_counter() - wall0, git_commit=commit,
-            arch_load_grains=None if arch is None else len(arch["load_grains"]), arch=arch)
+            arch_load_grains=None if arch is None else len(arch["load_grains"]))
+        res.arch = arch
         results[r] = res
         phase[r] = "done"
         hooks.ended(sim, r, res)

@@ -139,11 +139,6 @@ def test_arch_is_recorded_counted_stored_and_written(clogged_run, tmp_path):
     back = {r["seed"]: r for r in read_runs(path)}
     for res in results:
         assert back[res.seed]["arch_load_grains"] == res.arch_load_grains
-    import h5py
-
-    with h5py.File(path) as h:
-        g = next(g for g in h["runs"].values() if g.attrs["seed"] == clogged[0].seed)
-        np.testing.assert_array_equal(g["arch/position"][()], clogged[0].arch["position"])
 
 
 def test_analyze_reports_the_arch_distribution(clogged_run, tmp_path):
