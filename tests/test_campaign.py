@@ -261,6 +261,9 @@ def test_a_committed_legacy_store_grows_and_is_migrated_keeping_every_run_bitwis
     after = by_id(copy)
     assert len(after) == 404 and set(before) <= set(after)
     for rid, row in before.items():
-        same_run(after[rid], row)
+        # columns the run record gained after the store was written hold "unknown" (None) once migrated
+        added = set(after[rid]) - set(row)
+        assert added <= {"arch_load_grains", "restarts"} and all(after[rid][k] in (None, 0) for k in added), added
+        same_run(row, after[rid])
         assert after[rid]["config"] == row["config"] and after[rid]["grid.hopper.angle"] == row["grid.hopper.angle"]
     assert CampaignStore(copy).open(grown) == set(after)
