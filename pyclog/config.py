@@ -62,8 +62,18 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                lo_open=True),
         "min_fill_time": Field("time", 0.1, 0.0, None, "s"),
         "max_fill_time": Field("time", 1.0, 0.0, None, "s; the plate is removed then even if not settled", lo_open=True),
-        "clog_time": Field("time", 0.1, 0.0, None, "no grain exits for this long (and outlet grains at rest): a clog", lo_open=True),
-        "rest_speed": Field("float", 0.01, 0.0, None, "m/s; grains within one outlet diameter of the outlet must be slower", lo_open=True),
+        "clog_time": Field("time", 0.1, 0.0, None, "no grain exits for this long (and the rest test of clog_criterion holds): "
+                           "a clog", lo_open=True),
+        "rest_speed": Field("float", 0.01, 0.0, None, "m/s; clog_criterion = 'local': grains within one outlet diameter of "
+                            "the outlet must be slower", lo_open=True),
+        "clog_criterion": Field("str", "local", choices=("local", "global"),
+                                doc="the rest test of a clog (docs/clog-criteria.md): 'local', the grains within one outlet "
+                                    "diameter of the outlet slower than rest_speed; 'global', the mean kinetic energy per grain "
+                                    "of the whole replica below clog_energy x m g d", omit_at_default=True),
+        "clog_energy": Field("float", 1e-3, 0, 1.0, "clog_criterion = 'global': the mean kinetic energy per remaining grain "
+                             "must be below this x m g d", lo_open=True, omit_at_default=True),
+        "confirm_time": Field("time", 0.0, 0.0, None, "s; > 0: a detected clog is confirmed only if no grain exits for this long "
+                              "after it (an exit is a restart and the run goes on); 0: off", omit_at_default=True),
         "max_discharge_time": Field("time", 5.0, 0.0, None, "s; a run still flowing then is censored", lo_open=True),
         "exit_depth": Field("length", "0.5 d", 0.0, None, "a grain has exited when its centre is this far below the outlet"),
         "sink_depth": Field("length", "3 d", 0.0, None, "exited grains leave the simulation this far below the outlet", lo_open=True),

@@ -7,13 +7,17 @@ The host checks the protocol every numerics.poll_steps steps (the device runs fr
   removed at once, for that replica only.
 - flowing: grains whose centre falls exit_depth below the outlet are counted, once, with their step
   (on the device); sink_depth below the outlet they leave the simulation.
-- first clog: no grain has exited for clog_time and every grain within one outlet diameter of the
-  outlet centre is slower than rest_speed. The avalanche size s is the number of grains that exited.
+- first clog (pyclog.clog_criteria, protocol.clog_criterion): no grain has exited for clog_time and
+  the criterion's rest test holds: "local" (the default), every grain within one outlet diameter of
+  the outlet centre is slower than rest_speed; "global", the mean kinetic energy per grain of the
+  replica is below clog_energy x m g d. The avalanche size s is the number of grains that exited.
   s = 0 happens when an arch formed during filling holds as soon as the plate goes.
   A clog also needs a grain over the hole (its centre more than a grain radius inside the rim, at
   any height: an arch or dome may stand well above the outlet): a hopper whose flow stopped with
   the outlet open has *drained* (what remains rests on
   the bottom beside the outlet, as in any flat hopper), which is censored, not a clog.
+  With confirm_time > 0 a detected stop is confirmed only when no grain exits for confirm_time
+  after it; an exit is a restart (counted in RunResult.restarts) and the run goes on.
 - censored: still flowing after max_discharge_time, drained, or emptied; s is then a lower bound.
 - with open_plate = false the plate stays, and the run ends censored after max_discharge_time.
 
@@ -33,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .clog_criteria import ClogWatch, Criterion, Grains
 from .config import HopperConfig
 from .device import device_label
 from .engine import Simulation
@@ -65,6 +70,7 @@ class RunResult:
     device: str = ""
     steps: int = 0
     wall_s: float = 0.0
+    restarts: int = 0  # confirm_time > 0: detected stops after which the flow restarted
     version: str = __version__
     git_commit: str = ""
 
@@ -78,6 +84,10 @@ class RunResult:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    # run_batch(watch=...): {name: Decision} of the extra criteria that followed this run's trajectory
+    # (a plain attribute, not a field: the stores keep the scene's own outcome only)
+    watched: dict | None = None
 
 
 @lru_cache(maxsize=1)
@@ -133,10 +143,15 @@ class Hooks:
 
 
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
-              hooks: Hooks | None = None, snapshot_every: int | None = None) -> list[RunResult]:
+              hooks: Hooks | None = None, snapshot_every: int | None = None,
+              watch: dict[str, Criterion] | None = None) -> list[RunResult]:
     """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
 
     snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
+    watch: extra criteria {name: Criterion} that follow the same trajectories (a criterion only ends a
+    run, it never changes the motion); a replica then runs until its own and every watched criterion
+    have decided, each result is the scene criterion's outcome at its decision, and result.watched
+    holds the extra decisions (clog_criteria.Decision).
     """
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
@@ -149,7 +164,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     grain = material_of(cfg)
     m_grain = grain.density * math.pi / 6 * cfg.d**3
     settle_threshold = p["settle_energy"] * m_grain * G * cfg.d
-    outlet_reach = cfg["hopper"]["outlet"]
+    criteria = [Criterion.from_config(cfg), *(watch or {}).values()]
+    watches: list[list[ClogWatch]] = [[] for _ in range(n_rep)]
     poll = cfg["numerics"]["poll_steps"]
     snap_every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
     replica_of = scene.replica
@@ -158,12 +174,10 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     phase = ["filling"] * n_rep
     open_step = [None] * n_rep
     settled = [False] * n_rep
-    last_count = np.zeros(n_rep, int)
-    last_change = [0.0] * n_rep
     results: list[RunResult | None] = [None] * n_rep
     steps_done_at_last_snap = 0
 
-    def finish(r, reason):
+    def record(r, reason, restarts=0):
         exit_steps = sim.exit_steps()[replica_of == r]
         state_on = sim.active()[replica_of == r]
         exited = int((exit_steps >= 0).sum())
@@ -178,11 +192,22 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             end_time_s=sim.time, exit_times_s=times.tolist(), n_grains=n, exited=exited, remaining=remaining,
             conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
             theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_label(sim.device),
-            steps=sim.step_count, wall_s=time.perf_counter() - wall0, git_commit=commit)
+            steps=sim.step_count, wall_s=time.perf_counter() - wall0, restarts=restarts, git_commit=commit)
         results[r] = res
-        phase[r] = "done"
         hooks.ended(sim, r, res)
+
+    def finish(r, reason, restarts=0):
+        if results[r] is None:
+            record(r, reason, restarts)
+        if watch:
+            results[r].watched = dict(zip(watch, (w.decision for w in watches[r][1:]), strict=True))
+        phase[r] = "done"
         sim.remove_grains(replica_of == r)
+
+    def replica_grains(r, state):
+        x, v, w, on = state
+        mine = on & (replica_of == r)
+        return Grains(x[mine], v[mine], scene.radii[mine], scene.masses[mine], w[mine])
 
     while any(ph != "done" for ph in phase):
         sim.step(poll)
@@ -191,6 +216,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             steps_done_at_last_snap = sim.step_count
             hooks.every(sim, sim.step_count, seeds)
         counts = sim.exit_counts()
+        state = None  # the grains, read from the device at most once per check and only when a test needs them
         if "filling" in phase:
             ke = sim.kinetic_energy(per_replica=True) / n
         for r in range(n_rep):
@@ -199,7 +225,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                 if calm or t >= p["max_fill_time"]:
                     settled[r] = bool(calm)
                     open_step[r] = sim.step_count
-                    last_change[r] = t
+                    watches[r] = [ClogWatch(c, t) for c in criteria]
                     if p["open_plate"]:
                         sim.set_wall(PLATE, False, replicas=[r])
                         phase[r] = "flowing"
@@ -210,16 +236,27 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                 if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
                     finish(r, "plate_closed")
             elif phase[r] == "flowing":
-                if counts[r] > last_count[r]:
-                    last_count[r] = counts[r]
-                    last_change[r] = t
-                since_open = t - open_step[r] * scene.dt
+                ws = watches[r]
+                for w in ws:
+                    w.exits(t, counts[r])
                 if counts[r] >= n:
-                    finish(r, "emptied")
-                elif t - last_change[r] >= p["clog_time"] and _outlet_at_rest(sim, r, outlet_reach, p["rest_speed"]):
-                    finish(r, "clogged" if _outlet_covered(sim, r, 0.5 * outlet_reach) else "drained")
-                elif since_open >= p["max_discharge_time"]:
-                    finish(r, "max_discharge_time")
+                    for w in ws:
+                        w.end(t, "emptied")
+                else:
+                    if state is None and any(w.needs_grains(t) for w in ws):
+                        state = (sim.positions(), sim.velocities(), sim.angular_velocities(),
+                                 sim.active() & (sim.exit_steps() < 0))
+                    for w in ws:
+                        w.poll(t, replica_grains(r, state) if w.needs_grains(t) else None)
+                    if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
+                        for w in ws:
+                            if not w.confirming:
+                                w.end(t, "max_discharge_time")
+                main = ws[0].decision
+                if main is not None and results[r] is None:
+                    record(r, main.reason, main.restarts)
+                if all(w.decision is not None for w in ws):
+                    finish(r, main.reason, main.restarts)
         states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
         rate = sim.step_count / max(time.perf_counter() - wall0, 1e-9)
         progress.update(f"t = {t:.3f} s | filling {states['filling']}, flowing {states['flowing']}, "
@@ -227,20 +264,3 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     progress.close()
     return results
 
-
-def _outlet_at_rest(sim, r, reach, rest_speed) -> bool:
-    on = sim.active() & (sim.scene.replica == r) & (sim.exit_steps() < 0)
-    x, v = sim.positions()[on], sim.velocities()[on]
-    near = np.linalg.norm(x, axis=1) < reach
-    if not near.any():
-        return True
-    return bool(np.max(np.linalg.norm(v[near], axis=1)) < rest_speed)
-
-
-def _outlet_covered(sim, r, outlet_radius) -> bool:
-    """Whether some grain of replica r is over the hole: centre more than its radius inside the rim,
-    at any height. Grains resting on the bottom beside the hole are not."""
-    on = sim.active() & (sim.scene.replica == r) & (sim.exit_steps() < 0)
-    x, radius = sim.positions()[on], sim.scene.radii[on]
-    over = np.hypot(x[:, 0], x[:, 1]) < outlet_radius - radius
-    return bool(over.any())
