@@ -19,10 +19,15 @@ numerics.poll_steps steps on the host, as pyclog does:
 * opening: the plate facets are erased at once;
 * a grain has exited when its centre is exit_depth below the outlet plane (counted at the poll,
   so exit times have the poll resolution), and is erased below sink_depth;
-* first clog: no exit for clog_time, every remaining grain within one outlet diameter of the
-  outlet centre slower than rest_speed, and some grain over the hole (centre more than a grain
-  radius inside the rim); stopped with nothing over the hole is "drained" (censored);
-  still flowing after max_discharge_time is censored; all grains gone is "emptied".
+* first clog: the scene's protocol.clog_criterion with its parameters (clog_time, rest_speed,
+  clog_energy, confirm_time), decided by pyclog's own code (pyclog.clog_criteria.ClogWatch, fed
+  with YADE's grain states at each check): "local", no exit for clog_time and every remaining grain
+  within one outlet diameter of the outlet centre slower than rest_speed; "global", no exit for
+  clog_time and the mean kinetic energy per remaining grain below clog_energy x m g d; either way
+  some grain over the hole (centre more than a grain radius inside the rim), else "drained"
+  (censored); still flowing after max_discharge_time is censored; all grains gone is "emptied".
+  --criterion, --clog-time, --rest-speed, --clog-energy and --confirm-time change the scene's
+  values (the changed scene is what the output's scene_toml holds, so pyclog compares like with like).
 
 Geometry, as faithful as YADE's facets allow (pyclog's walls are exact analytic shapes):
 * floor: a flat annulus at z = 0 from the outlet radius to the hopper radius, made of
@@ -50,6 +55,9 @@ import math
 import os
 import sys
 import time
+import tomllib
+
+import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(sys.argv[0])))
 REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(sys.argv[0])), "..", ".."))
@@ -70,6 +78,7 @@ from yade.wrapper import (  # noqa: E402
     NewtonIntegrator,
 )
 
+from pyclog import clog_criteria as pcrit  # noqa: E402  (numpy only)
 from pyclog import config as pconfig  # noqa: E402  (pure python; no OpenCL needed)
 from pyclog import hopper as phopper  # noqa: E402
 from pyclog import materials as pmat  # noqa: E402
@@ -83,9 +92,28 @@ p.add_argument("--seeds", default="1:201", help="first:stop (python range) or a 
 p.add_argument("--segments", type=int, default=32, help="polygon sides of the cylinder and of the outlet")
 p.add_argument("--resume", action="store_true", help="keep the runs already in OUT and skip their seeds")
 p.add_argument("--max-runs", type=int, default=0, help="stop after this many new runs (0: all)")
+p.add_argument("--criterion", choices=list(pcrit.CRITERIA), help="protocol.clog_criterion")
+p.add_argument("--clog-time", type=float, help="protocol.clog_time, s")
+p.add_argument("--rest-speed", type=float, help="protocol.rest_speed, m/s")
+p.add_argument("--clog-energy", type=float, help="protocol.clog_energy, x m g d")
+p.add_argument("--confirm-time", type=float, help="protocol.confirm_time, s")
+p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+               help="any other scene value (TOML value syntax), as pyclog run --set")
 args = p.parse_args(sys.argv[1:])
 
 cfg = pconfig.load(args.scene)
+changes = {f"protocol.{k}": v for k, v in (("clog_criterion", args.criterion), ("clog_time", args.clog_time),
+                                           ("rest_speed", args.rest_speed), ("clog_energy", args.clog_energy),
+                                           ("confirm_time", args.confirm_time)) if v is not None}
+for item in args.set:
+    key, _, text = item.partition("=")
+    try:
+        changes[key.strip()] = tomllib.loads("v = " + text.strip())["v"]
+    except tomllib.TOMLDecodeError:
+        changes[key.strip()] = text.strip()
+if changes:
+    cfg = cfg.with_changes(changes)
+criterion = pcrit.Criterion.from_config(cfg)
 if cfg["hopper"]["angle"] != 0:
     raise SystemExit("hopper.py builds a flat-bottomed hopper only (hopper.angle = 0)")
 if cfg["grains"]["size_spread"] != 0:
@@ -178,7 +206,7 @@ def one_run(seed):
     phase = "filling"
     open_step = None
     settled = False
-    last_count, last_change = 0, 0.0
+    watch = None
     reason = None
     while reason is None:
         O.run(poll, True)
@@ -200,7 +228,7 @@ def one_run(seed):
             if calm or t >= prot["max_fill_time"]:
                 settled = bool(calm)
                 open_step = O.iter
-                last_change = t
+                watch = pcrit.ClogWatch(criterion, t)
                 if prot["open_plate"]:
                     for i in plate_ids:
                         O.bodies.erase(i)
@@ -212,15 +240,15 @@ def one_run(seed):
                 reason = "plate_closed"
         else:
             count = len(exited)
-            if count > last_count:
-                last_count, last_change = count, t
-            since_open = t - open_step * dt
+            watch.exits(t, count)
             if count >= n_grains:
-                reason = "emptied"
-            elif t - last_change >= prot["clog_time"] and outlet_at_rest(alive, exited):
-                reason = "clogged" if outlet_covered(alive, exited) else "drained"
-            elif since_open >= prot["max_discharge_time"]:
-                reason = "max_discharge_time"
+                watch.end(t, "emptied")
+            else:
+                watch.poll(t, grains_in_hopper(alive, exited) if watch.needs_grains(t) else None)
+                if t - open_step * dt >= prot["max_discharge_time"] and not watch.confirming:
+                    watch.end(t, "max_discharge_time")
+            if watch.decision is not None:
+                reason = watch.decision.reason
     s = len(exited)
     times = sorted((st - (open_step or 0)) * dt for st in exited.values())
     clogged = reason == "clogged"
@@ -230,31 +258,20 @@ def one_run(seed):
         "open_time_s": (open_step or 0) * dt, "settled": settled, "end_time_s": O.time,
         "exit_times_s": times, "steps": O.iter, "wall_s": time.time() - wall0,
         "remaining": len([i for i in alive if i not in exited]),
+        "restarts": watch.restarts if watch is not None else 0,
         "fill_checksum": checksum,
     }
 
 
-def outlet_at_rest(alive, exited):
-    reach = 2 * r_out
-    vmax = 0.0
-    for i in alive:
-        if i in exited:
-            continue
-        st = O.bodies[i].state
-        if st.pos.norm() < reach:
-            vmax = max(vmax, st.vel.norm())
-    return vmax < prot["rest_speed"]
-
-
-def outlet_covered(alive, exited):
-    for i in alive:
-        if i in exited:
-            continue
-        b = O.bodies[i]
-        x = b.state.pos
-        if math.hypot(x[0], x[1]) < r_out - b.shape.radius:
-            return True
-    return False
+def grains_in_hopper(alive, exited):
+    """The remaining (not exited) grains as pyclog.clog_criteria.Grains, outlet centre at the origin."""
+    ids = [i for i in alive if i not in exited]
+    st = [O.bodies[i].state for i in ids]
+    return pcrit.Grains(np.array([tuple(s.pos) for s in st], float).reshape(-1, 3),
+                        np.array([tuple(s.vel) for s in st], float).reshape(-1, 3),
+                        np.array([O.bodies[i].shape.radius for i in ids], float),
+                        np.array([s.mass for s in st], float),
+                        np.array([tuple(s.angVel) for s in st], float).reshape(-1, 3))
 
 
 runs = []
@@ -275,7 +292,7 @@ def save():
             "hopper_top": top, "dt": dt, "betan": betan, "beta": beta, "damping_map": num["damping_map"],
             "normal_force_pyclog_equivalent": num["normal_force"], "segments": NSEG,
             "polygon_circumradius_cylinder": poly_radius(r0), "polygon_circumradius_outlet": poly_radius(r_out),
-            "poll_steps": poll, "exit_time_resolution_s": poll * dt,
+            "poll_steps": poll, "exit_time_resolution_s": poll * dt, "clog_criterion": criterion.label(),
             "functors": "Ig2_Sphere_Sphere_ScGeom(avoidGranularRatcheting=False), Ig2_Facet_Sphere_ScGeom(hertzian=True), "
                         "Ip2_FrictMat_FrictMat_MindlinPhys(betan=betas), Law2_ScGeom_MindlinPhys_Mindlin, "
                         "NewtonIntegrator(damping=0)",
