@@ -1,0 +1,139 @@
+"""The right tail of P(s) in a comparison of two samples: tail fractions, exact tests, survival on log axes.
+
+KS and Mann-Whitney are driven by the body of the distribution: a few per cent of runs that nearly
+drain (s of the order of N/3 or more) move the empirical CDF by a few per cent only, which KS cannot
+see on a few hundred runs. The tail is compared directly here:
+
+- tail fraction f(T): the fraction of runs with s >= T grains, with the exact (Clopper-Pearson)
+  binomial interval. A clogged run counts by its s; a censored run with s >= T is in the tail (its
+  size S >= s >= T); a censored run with s < T is undetermined and left out of the denominator.
+- two samples: Fisher's exact test on the 2 x 2 table (in the tail, not) of the determined runs.
+- beside it, KS and the k-sample Anderson-Darling test (which weights the tails of the CDF more) on
+  the sizes of the clogged runs.
+- the survival S(s) = P(S > s) (Kaplan-Meier, censored runs as lower bounds) drawn on log axes,
+  where a tail difference is visible at a glance.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+from scipy import stats
+
+from .distributions import LEVEL
+
+
+def clopper_pearson(k: int, n: int, level: float = LEVEL) -> list:
+    """Exact binomial interval [lo, hi] for k successes in n trials ([None, None] when n = 0)."""
+    if n <= 0:
+        return [None, None]
+    a = 1 - level
+    lo = 0.0 if k <= 0 else float(stats.beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k >= n else float(stats.beta.ppf(1 - a / 2, k + 1, n - k))
+    return [lo, hi]
+
+
+def tail_fraction(sizes, clogged, threshold: int, level: float = LEVEL) -> dict:
+    """{threshold, k, n, value, ci, n_undetermined}: the fraction of runs with s >= threshold (grains)."""
+    s, c = np.asarray(sizes), np.asarray(clogged, bool)
+    inside = s >= threshold
+    known = c | inside
+    k, n = int(inside[known].sum()), int(known.sum())
+    return {"threshold": int(threshold), "k": k, "n": n, "value": (k / n if n else None),
+            "ci": clopper_pearson(k, n, level), "n_undetermined": int((~known).sum())}
+
+
+def compare_tails(a_sizes, a_clogged, b_sizes, b_clogged, threshold: int, level: float = LEVEL) -> dict:
+    """Tail fractions of two samples at one threshold and Fisher's exact two-sided p-value."""
+    fa = tail_fraction(a_sizes, a_clogged, threshold, level)
+    fb = tail_fraction(b_sizes, b_clogged, threshold, level)
+    table = [[fa["k"], fa["n"] - fa["k"]], [fb["k"], fb["n"] - fb["k"]]]
+    p = float(stats.fisher_exact(table).pvalue) if fa["n"] and fb["n"] else None
+    return {"threshold": int(threshold), "a": fa, "b": fb, "fisher_p": p, "table": table}
+
+
+def default_thresholds(n_grains: int | None, user: int | None = None) -> list[int]:
+    """N/3 (rounded up; a run that takes a third of the bed has nearly drained it) and the user's threshold."""
+    out = []
+    if n_grains:
+        out.append(int(math.ceil(n_grains / 3)))
+    if user is not None and int(user) not in out:
+        out.append(int(user))
+    return out
+
+
+def ks_ad(a, b) -> dict:
+    """KS and k-sample Anderson-Darling p-values of two samples of sizes (None where a sample has < 2 values)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.size < 2 or b.size < 2:
+        return {"ks_p": None, "ks_statistic": None, "ad_p": None, "ad_statistic": None}
+    ks = stats.ks_2samp(a, b)
+    if np.unique(np.concatenate([a, b])).size < 2:
+        ad_stat, ad_p = 0.0, 1.0
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # anderson_ksamp warns when it caps its p-value to [0.001, 0.25]
+            ad = stats.anderson_ksamp([a, b])
+        ad_stat, ad_p = float(ad.statistic), float(ad.pvalue)
+    return {"ks_p": float(ks.pvalue), "ks_statistic": float(ks.statistic), "ad_p": ad_p, "ad_statistic": ad_stat,
+            "ad_note": "scipy caps the Anderson-Darling p-value to [0.001, 0.25]"}
+
+
+def compare_samples(a_sizes, a_clogged, b_sizes, b_clogged, thresholds, level: float = LEVEL) -> dict:
+    """Body and tail of two samples: KS and Anderson-Darling on the clogged sizes, and the tail fractions
+    with Fisher's exact test at each threshold (grains)."""
+    a_s, a_c = np.asarray(a_sizes), np.asarray(a_clogged, bool)
+    b_s, b_c = np.asarray(b_sizes), np.asarray(b_clogged, bool)
+    out = ks_ad(a_s[a_c], b_s[b_c])
+    out["n"] = [int(a_s.size), int(b_s.size)]
+    out["tails"] = [compare_tails(a_s, a_c, b_s, b_c, t, level) for t in thresholds]
+    return out
+
+
+def survival_curve(sizes, clogged):
+    """(s, S) steps of the Kaplan-Meier survival S(s) = P(S > s) for plotting, s >= 1 (log axes)."""
+    from .survival import kaplan_meier
+
+    km = kaplan_meier(sizes, clogged)
+    s = np.concatenate([[0], km.sizes])
+    surv = np.concatenate([[1.0], km.survival])
+    return s, surv, km
+
+
+def survival_figure(samples: dict, path, thresholds=(), title: str = "") -> str:
+    """Survival P(S > s) of each sample {label: (sizes, clogged)} on log-log and semi-log axes, with the
+    pointwise Kaplan-Meier band and the tail thresholds marked; returns the file written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for k, (label, (sizes, clogged)) in enumerate(samples.items()):
+        s, surv, km = survival_curve(sizes, clogged)
+        colour = f"C{k}"
+        n = len(np.asarray(sizes))
+        for ax in axes:
+            ax.step(np.maximum(s, 0.5), surv, where="post", color=colour, label=f"{label} (n = {n})")
+            if km.sizes.size:
+                ax.fill_between(km.sizes, km.lower, km.upper, step="post", color=colour, alpha=0.15, lw=0)
+    for ax in axes:
+        for t in thresholds:
+            ax.axvline(t, color="0.4", ls=":", lw=1)
+        ax.set_yscale("log")
+        ax.set_xlabel("avalanche size s (grains)")
+        ax.set_ylabel("P(S > s), Kaplan-Meier")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].set_xscale("log")
+    axes[0].set_title("survival, log-log")
+    axes[1].set_title("survival, semi-log" + (f" (dotted: s = {', '.join(str(t) for t in thresholds)})"
+                                              if thresholds else ""))
+    axes[0].legend(fontsize=7.5)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
