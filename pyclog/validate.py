@@ -1087,8 +1087,15 @@ def _mean_ci(x, rng, n_boot=10000):
             "std": float(x.std(ddof=1))}
 
 
-def hopper_statistics(yade_runs, py_runs, poll_interval=None):
+TAIL_THRESHOLD = 40  # grains: "s > 40 is very rare" in the paper's D = 3 d hopper (its Fig. 2)
+
+
+def hopper_statistics(yade_runs, py_runs, poll_interval=None, n_grains=None, tail_threshold=TAIL_THRESHOLD):
+    """YADE against pyclog: the body (KS, Anderson-Darling, chi-square, Mann-Whitney, Welch) and the tail
+    (fractions of runs with s >= N/3 and s >= tail_threshold, exact intervals, Fisher's exact test)."""
     from scipy import stats
+
+    from .analysis.tails import compare_samples, default_thresholds
 
     def split(runs):
         s = np.array([r["avalanche_size"] for r in runs])
@@ -1146,6 +1153,9 @@ def hopper_statistics(yade_runs, py_runs, poll_interval=None):
     ry, rp = rate(yade_runs), rate(py_runs)
     big = 40
     out["tail"] = {"s": big, "yade": int(np.sum(a >= big)), "pyclog": int(np.sum(b >= big))}
+    # the tail over all runs (censored runs with s >= T are in it; see pyclog.analysis.tails)
+    thresholds = default_thresholds(n_grains, tail_threshold)
+    out["tail_fractions"] = compare_samples(ys, yc_, ps, pc, thresholds)["tails"]
     out["flow_rate"] = {"yade": _mean_ci(ry, rng), "pyclog": _mean_ci(rp, rng), "ks_p": float(stats.ks_2samp(ry, rp).pvalue),
                         "what": "s / (time of the last exit), clogged runs with s >= 5, grains/s"}
     return out
@@ -1158,7 +1168,7 @@ def _count(items):
     return c
 
 
-def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None):
+def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_threshold=TAIL_THRESHOLD):
     yd = load_json(HOPPER_JSON)
     from . import config
 
@@ -1181,7 +1191,8 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None):
     else:
         py = run_pyclog_hopper(ctx, seeds, batch, progress)
     ctx.hopper_runs = py
-    st = hopper_statistics(yruns, py["runs"], yd["parameters"]["exit_time_resolution_s"])
+    n_grains = cfg["grains"]["count"]
+    st = hopper_statistics(yruns, py["runs"], yd["parameters"]["exit_time_resolution_s"], n_grains, tail_threshold)
     # other pyclog samples of the same scene kept in the report folder (e.g. from an earlier engine build):
     # compared with YADE and with this run's sample, for information
     st["other_samples"] = []
@@ -1223,6 +1234,11 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None):
                 "p", at_least=True)
     ctx.add("4 hopper", "fraction of censored runs (drained / not clogged), Fisher exact p-value", st["censored_fisher"]["p"], alpha,
             "same censoring probability at the 1% level", 1, "p", at_least=True)
+    for tf in st["tail_fractions"]:
+        ctx.add("4 hopper", f"fraction of runs with s >= {tf['threshold']} (the tail), Fisher exact p-value",
+                tf["fisher_p"], alpha, f"same tail fraction at the 1% level (YADE {tf['a']['k']}/{tf['a']['n']}, "
+                f"pyclog {tf['b']['k']}/{tf['b']['n']}; censored runs with s >= {tf['threshold']} count as in it)", 1, "p",
+                at_least=True)
     return st
 
 
@@ -1502,7 +1518,15 @@ def plot_hopper(st, yruns, pruns, d: Path):
         a.legend()
     ax[0].set_ylabel("P(s)")
     ax[2].set_ylabel("fraction of clogged runs with size <= s")
-    return [_save(plt, fig, d, "hopper_histograms.png")]
+    files = [_save(plt, fig, d, "hopper_histograms.png")]
+    from .analysis.tails import survival_figure
+
+    split = {lab: ([r["avalanche_size"] for r in runs], [r["clogged"] for r in runs])
+             for lab, runs in (("YADE", yruns), ("pyclog", pruns))}
+    thresholds = [tf["threshold"] for tf in st.get("tail_fractions", [])]
+    files.append(survival_figure(split, d / "hopper_survival.png", thresholds,
+                                 "small hopper: survival of the flow, all runs (censored as lower bounds)"))
+    return files
 
 
 # ---- regenerating the YADE references ----------------------------------------------------------------------
@@ -1774,6 +1798,12 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
                        _fmt(st["censored_fisher"]["p"])],
                       ["Mann-Whitney U on the opening (fill) times, in polls", "-", _fmt(st["open_time"]["mann_whitney_p"])],
                       ["KS on the flow rates (s >= 5)", "-", _fmt(st["flow_rate"]["ks_p"])]]), "",
+              "The tail, over all runs (a censored run with s >= T is in it, one with s < T is left out): "
+              "fractions with exact (Clopper-Pearson) 95% intervals and Fisher's exact test.", "",
+              _table(["threshold T (grains)", "YADE: runs with s >= T", "pyclog: runs with s >= T", "Fisher exact p"],
+                     [[tf["threshold"]] + [f"{x['k']}/{x['n']} = {_fmt(x['value'])} [{_fmt(x['ci'][0])}, {_fmt(x['ci'][1])}]"
+                                           for x in (tf["a"], tf["b"])] + [_fmt(tf["fisher_p"])]
+                      for tf in st.get("tail_fractions", [])]), "",
               "Binned counts of the chi-square test: YADE " + str(st["chi2"]["yade"]) + ", pyclog " + str(st["chi2"]["pyclog"])
               + ".", "", f"YADE's {st['n_runs']['yade']} runs took {st['yade_runtime_s'] / 60:.0f} min of wall time on one "
               f"(shared) core; pyclog's took {ctx.hopper_runs['wall_s'] / 60:.1f} min.", ""]
@@ -1837,7 +1867,11 @@ def main(argv=None) -> int:
     ap.add_argument("--hopper-from", type=Path, default=None,
                     help="take pyclog's hopper runs from this JSON (a report's hopper_pyclog.json) instead of running them")
     ap.add_argument("--hopper-batch", type=int, default=50, help="replicas per pyclog hopper batch (default 50)")
+    ap.add_argument("--tail-threshold", type=int, default=TAIL_THRESHOLD,
+                    help=f"avalanche size (grains) of the tail compared beside s >= N/3 (default {TAIL_THRESHOLD})")
     args = ap.parse_args(argv)
+    if args.tail_threshold < 1:
+        ap.error(f"--tail-threshold {args.tail_threshold}: must be a size of at least 1 grain")
     from .device import select_device
 
     t_all = time.perf_counter()
@@ -1852,7 +1886,8 @@ def main(argv=None) -> int:
         if not args.quick:
             steps += [("chung_ooi", check_chung_ooi),
                       ("hopper", lambda c: check_hopper(c, args.hopper_from, args.hopper_batch,
-                                                        progress=lambda m: print(m, file=sys.stderr, flush=True)))]
+                                                        progress=lambda m: print(m, file=sys.stderr, flush=True),
+                                                        tail_threshold=args.tail_threshold))]
         for name, fn in steps:
             t0 = time.perf_counter()
             print(f"pyclog validate: {name} ...", file=sys.stderr, flush=True)

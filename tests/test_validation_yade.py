@@ -120,3 +120,21 @@ def test_hopper_statistics_on_identical_and_shifted_samples():
     shifted = [dict(r, avalanche_size=2 * r["avalanche_size"]) for r in runs]
     diff = V.hopper_statistics(runs, shifted)
     assert diff["ks"]["p"] < 1e-3 and diff["chi2"]["p"] < 1e-3
+
+
+def test_hopper_statistics_compare_the_tail():
+    """The tail rows: s >= N/3 and s >= the user's threshold, over all runs. Moving 5% of one sample's
+    runs to a drained s = 150 of N = 300 leaves KS at p > 0.05 on the clogged runs (they are censored) but
+    Fisher's test on s >= 100 rejects (15 of 300 against 0)."""
+    rng = np.random.default_rng(3)
+    runs = [{"avalanche_size": int(s), "clogged": True, "end_reason": "clogged", "open_time_s": 0.1, "clog_time_s": 0.1}
+            for s in rng.geometric(0.15, 300)]
+    same = V.hopper_statistics(runs, runs, n_grains=300, tail_threshold=40)
+    assert [t["threshold"] for t in same["tail_fractions"]] == [100, 40]
+    assert all(t["fisher_p"] == 1.0 for t in same["tail_fractions"])
+    drained = [dict(r, avalanche_size=150, clogged=False, end_reason="drained") if k % 20 == 0 else r
+               for k, r in enumerate(runs)]
+    diff = V.hopper_statistics(runs, drained, n_grains=300, tail_threshold=40)
+    assert diff["ks"]["p"] > 0.05
+    t100 = diff["tail_fractions"][0]
+    assert (t100["a"]["k"], t100["b"]["k"]) == (0, 15) and t100["fisher_p"] < 1e-3
