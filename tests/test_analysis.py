@@ -8,6 +8,7 @@ sets the fraction has a binomial standard deviation sqrt(0.95 * 0.05 / M).
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -381,3 +382,22 @@ def test_main_reads_a_results_file(tmp_path, capsys):
     assert main([str(tmp_path / "missing.h5")]) == 2
     # RunResult objects are accepted as records too
     assert group_runs(results)[0][next(iter(group_runs(results)[0]))].n_runs == 30
+
+
+def test_analyze_compares_two_result_sets_on_the_tail(tmp_path):
+    """--compare: the same configuration in two sets, one with 5% near-draining runs (s >= N/3, drained);
+    the report has the tail fractions, the comparison rows (Fisher p small) and the survival figures."""
+    rng = np.random.default_rng(5)
+    n = 300
+    a = [record(int(s), n_grains=n, seed=k) for k, s in enumerate(rng.geometric(0.15, 300))]
+    b = [record(int(s), n_grains=n, seed=k) if k % 20 else record(150, clogged=False, n_grains=n, seed=k, reason="drained")
+         for k, s in enumerate(rng.geometric(0.15, 300))]
+    res = analyze(a, tmp_path / "cmp", n_boot=50, tail_threshold=40, compare_records=b, labels=("one", "two"))
+    assert [x["threshold"] for x in res["tails"][0]["fractions"]] == [100, 40]
+    (row,) = res["comparison"]
+    t100 = row["tails"][0]
+    assert (t100["a"]["k"], t100["b"]["k"]) == (0, 15) and t100["fisher_p"] < 1e-3
+    text = (tmp_path / "cmp" / "report.md").read_text()
+    assert "## Comparison: one against two" in text and "## The tail: runs with s >= T" in text
+    for name in ("fig8_survival", "compare_survival_1"):
+        assert res["figures"][name] and Path(res["figures"][name]).stat().st_size > 10_000

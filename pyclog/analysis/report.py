@@ -20,6 +20,7 @@ from . import figures
 from .distributions import LEVEL, size_histogram
 from .records import Configuration, group_runs, load_records
 from .summary import RARE_ABOVE, angle_series, collapse_consistency, mean_size_series, summarize_sample
+from .tails import compare_groups, render_tails, survival_figure, tail_summaries
 
 PAPER = {"peak": 6, "A": 123.8, "D_c": 4.75, "gamma": 1.5, "theta_c": 77.0, "second_peak": 9}
 REFERENCE_D = 3.0
@@ -83,13 +84,16 @@ def _clean(x):
 
 
 def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float = LEVEL,
-            angle_threshold: int | None = None, draw: bool = True) -> dict:
+            angle_threshold: int | None = None, draw: bool = True, tail_threshold: int | None = None,
+            compare_records=None, labels=("A", "B")) -> dict:
     """Analyse run records; write the figures, report.md and analysis.json into out_dir.
 
     records: run dicts as from pyclog.store.read_runs (or objects with as_dict()). n_boot: bootstrap
     replicas per configuration; seed: of the bootstrap streams; level: confidence of every interval;
     angle_threshold: with it, a clog after more than this many grains also counts as "no clog" in the
-    critical-angle fit. Returns the results as a JSON-ready dict (also written to analysis.json):
+    critical-angle fit. tail_threshold: a tail size T (grains) reported beside N/3 (tails.py).
+    compare_records: a second set of run records; every configuration in both is compared, body and tail
+    (labels: the names of the two sets). Returns the results as a JSON-ready dict (also written to analysis.json):
 
     input (records read, used, left out and why), settings, configurations (one summary per (D, theta,
     N): see summary.summarize_sample), reference (the flat configuration of figures 2-3), mean_size_vs_D
@@ -110,6 +114,13 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
                  "settings": {"n_boot": n_boot, "seed": seed, "level": level, "angle_threshold": angle_threshold},
                  "configurations": [summaries[c] for c in samples], "figures": {}, "skipped": {},
                  "notes": [PAPER_TENSION]}
+    res["settings"]["tail_threshold"] = tail_threshold
+    res["tails"] = tail_summaries(samples, tail_threshold, level)
+    others = None
+    if compare_records is not None:
+        others, _, _ = group_runs(list(compare_records))
+        res["comparison"] = compare_groups(samples, others, tail_threshold, level)
+        res["comparison_labels"] = list(labels)
 
     ref = _reference(samples)
     res["reference"] = None if ref is None else {"label": ref.label(), "config": ref.as_dict(),
@@ -145,6 +156,7 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
 
     if draw:
         _draw(res, summaries, ref, primary, out)
+        _draw_survival(res, samples, others, labels, out)
     res["report"] = str(out / "report.md")
     clean = _clean(res)
     (out / "report.md").write_text(render_report(clean))
@@ -183,6 +195,29 @@ def _draw(res, summaries, ref, primary, out: Path):
                         and a["n_grains"] == primary[0].n_grains)
     attempt("fig7", prim_ser is not None, "fewer than 2 cone angles at one D and N", figures.fig7_critical_angle,
             prim_ser)
+
+
+def _draw_survival(res, samples, others, labels, out: Path):
+    """Survival on log axes: every configuration (fig8) and, with a comparison, one figure per shared one."""
+    def safe(name, fn):
+        try:
+            res["figures"][name] = fn()
+        except Exception as exc:  # a figure must never stop the report
+            res["skipped"][name] = f"drawing failed: {type(exc).__name__}: {exc}"
+            res["figures"][name] = None
+
+    shown = list(samples)[:8]
+    if shown:
+        thresholds = sorted({x["threshold"] for t in res["tails"] for x in t["fractions"]})
+        safe("fig8_survival", lambda: survival_figure({c.label(): (samples[c].sizes, samples[c].clogged) for c in shown},
+                                                      out / "fig8_survival.png", thresholds,
+                                                      "survival of the flow" + (" (first 8 configurations)"
+                                                                                if len(samples) > 8 else "")))
+    for k, c in enumerate([c for c in samples if others and c in others][:6]):
+        thresholds = [t["threshold"] for t in res["comparison"][k]["tails"]]
+        safe(f"compare_survival_{k + 1}", lambda c=c, k=k, th=thresholds: survival_figure(
+            {labels[0]: (samples[c].sizes, samples[c].clogged), labels[1]: (others[c].sizes, others[c].clogged)},
+            out / f"compare_survival_{k + 1}.png", th, c.label()))
 
 
 # ---- report.md ------------------------------------------------------------------------------------
@@ -243,6 +278,7 @@ def render_report(res: dict) -> str:
 
     L += _paper_table(res, lv)
     L += _configuration_table(res)
+    L += render_tails(res)
     L += _reference_section(res, lv)
     L += _mean_size_section(res, lv)
     L += _collapse_section(res)
@@ -543,6 +579,13 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="seed of the bootstrap (default 1)")
     p.add_argument("--angle-threshold", type=int, default=None,
                    help="also count a clog after more than this many grains as 'no clog' for the critical angle")
+    p.add_argument("--tail-threshold", type=int, default=None,
+                   help="a tail size T (grains): the fraction of runs with s >= T is reported (and compared) beside N/3")
+    p.add_argument("--compare", nargs="+", metavar="RESULTS", default=None,
+                   help="a second set of results files: each configuration in both is compared (KS, Anderson-Darling, "
+                        "tail fractions with Fisher's exact test, survival figures)")
+    p.add_argument("--labels", nargs=2, default=("A", "B"), metavar=("FIRST", "SECOND"),
+                   help="names of the two result sets in the comparison (default A B)")
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     return p
 
@@ -553,12 +596,19 @@ def main(argv=None) -> int:
         .parse_args(argv)
     first = Path(args.results[0])
     out = Path(args.out) if args.out else first.with_name(first.stem + "_analysis")
-    try:
-        records = load_records(args.results)
-    except (OSError, KeyError, ValueError) as exc:
-        print(f"pyclog analyze: cannot read {', '.join(args.results)}: {exc}", file=sys.stderr)
+    if args.tail_threshold is not None and args.tail_threshold < 1:
+        print(f"pyclog analyze: --tail-threshold {args.tail_threshold}: must be a size of at least 1 grain", file=sys.stderr)
         return 2
-    res = analyze(records, out, n_boot=args.bootstrap, seed=args.seed, angle_threshold=args.angle_threshold)
+    paths = list(args.results)
+    try:
+        records = load_records(paths)
+        paths = list(args.compare or [])
+        other = load_records(paths) if args.compare else None
+    except (OSError, KeyError, ValueError) as exc:
+        print(f"pyclog analyze: cannot read {', '.join(str(p) for p in paths)}: {exc}", file=sys.stderr)
+        return 2
+    res = analyze(records, out, n_boot=args.bootstrap, seed=args.seed, angle_threshold=args.angle_threshold,
+                  tail_threshold=args.tail_threshold, compare_records=other, labels=tuple(args.labels))
     if args.json:
         print(json.dumps(res))
     else:

@@ -137,3 +137,72 @@ def survival_figure(samples: dict, path, thresholds=(), title: str = "") -> str:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
+
+
+# ---- pyclog analyze: per configuration, and two result sets side by side ------------------------------
+
+
+def tail_summaries(samples: dict, user_threshold: int | None = None, level: float = LEVEL) -> list[dict]:
+    """{config, thresholds: [tail_fraction ...]} for each configuration of analysis.records.group_runs."""
+    return [{"config": cfg.as_dict(), "label": cfg.label(),
+             "fractions": [tail_fraction(smp.sizes, smp.clogged, t, level)
+                           for t in default_thresholds(cfg.n_grains, user_threshold)]}
+            for cfg, smp in samples.items()]
+
+
+def compare_groups(samples: dict, others: dict, user_threshold: int | None = None, level: float = LEVEL) -> list[dict]:
+    """compare_samples for every configuration present in both groupings (a = samples, b = others)."""
+    out = []
+    for cfg in samples:
+        if cfg in others:
+            a, b = samples[cfg], others[cfg]
+            row = compare_samples(a.sizes, a.clogged, b.sizes, b.clogged,
+                                  default_thresholds(cfg.n_grains, user_threshold), level)
+            out.append({"config": cfg.as_dict(), "label": cfg.label(), **row})
+    return out
+
+
+def render_tails(res: dict) -> list[str]:
+    """The report.md lines of the tail fractions and of the comparison (if any)."""
+    def frac(x):
+        v = x["value"]
+        if v is None:
+            return "n/a"
+        lo, hi = x["ci"]
+        return f"{x['k']}/{x['n']} = {v:.3g} [{lo:.3g}, {hi:.3g}]"
+
+    L = []
+    if res.get("tails"):
+        L += ["## The tail: runs with s >= T", "",
+              "Fraction of runs with s >= T over all runs (a censored run with s >= T is in the tail, one with "
+              "s < T is left out), exact (Clopper-Pearson) intervals. T = N/3 (a run that took a third of the "
+              "bed has nearly drained it) and the --tail-threshold, if given.", "",
+              "| configuration | T (grains) | runs with s >= T | censored runs left out |", "|---|---|---|---|"]
+        for t in res["tails"]:
+            for x in t["fractions"]:
+                L.append(f"| {t['label']} | {x['threshold']} | {frac(x)} | {x['n_undetermined']} |")
+        L.append("")
+    comp = res.get("comparison")
+    if comp is not None:
+        names = res.get("comparison_labels", ["A", "B"])
+        L += [f"## Comparison: {names[0]} against {names[1]}", ""]
+        if not comp:
+            L += ["No configuration is present in both result sets.", ""]
+        else:
+            L += ["Body: KS and k-sample Anderson-Darling (p capped to [0.001, 0.25] by scipy) on the clogged "
+                  "runs' sizes. Tail: Fisher's exact test on the fractions of runs with s >= T. Judge agreement "
+                  "on the tail rows as well as on the body: KS cannot see a difference of a few per cent of "
+                  "near-draining runs.", "",
+                  f"| configuration | runs | KS p | AD p | T | {names[0]}: s >= T | {names[1]}: s >= T | Fisher p |",
+                  "|---|---|---|---|---|---|---|---|"]
+            for c in comp:
+                for k, t in enumerate(c["tails"]):
+                    head = (f"| {c['label']} | {c['n'][0]} / {c['n'][1]} | {_p(c['ks_p'])} | {_p(c['ad_p'])} "
+                            if k == 0 else "| | | | ")
+                    L.append(head + f"| {t['threshold']} | {frac(t['a'])} | {frac(t['b'])} | {_p(t['fisher_p'])} |")
+            L.append("")
+    return L
+
+
+def _p(p):
+    return "n/a" if p is None else f"{p:.3g}"
