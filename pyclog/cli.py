@@ -210,6 +210,12 @@ def cmd_tradeoff(args):
     return tradeoff_main(args.rest)
 
 
+def cmd_clogstudy(args):
+    from .clogstudy import main as clogstudy_main
+
+    return clogstudy_main(args.rest)
+
+
 def cmd_validate(args):
     from .validate import main as validate_main
 
@@ -266,6 +272,11 @@ def build_parser():
     t.add_argument("rest", nargs=argparse.REMAINDER)
     t.set_defaults(func=cmd_tradeoff)
 
+    cs = sub.add_parser("clogstudy", help="P(s) and its tail under each clog criterion, clog_time and rest threshold",
+                        add_help=False)
+    cs.add_argument("rest", nargs=argparse.REMAINDER)
+    cs.set_defaults(func=cmd_clogstudy)
+
     v = sub.add_parser("validate", help="compare pyclog with the stored YADE references", add_help=False)
     v.add_argument("rest", nargs=argparse.REMAINDER)
     v.set_defaults(func=cmd_validate)
@@ -284,7 +295,7 @@ def build_parser():
     return p
 
 
-PASS_THROUGH = {"analyze": cmd_analyze, "validate": cmd_validate, "tradeoff": cmd_tradeoff}
+PASS_THROUGH = {"analyze": cmd_analyze, "validate": cmd_validate, "tradeoff": cmd_tradeoff, "clogstudy": cmd_clogstudy}
 
 
 def main(argv=None):

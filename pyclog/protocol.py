@@ -246,8 +246,11 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                     if state is None and any(w.needs_grains(t) for w in ws):
                         state = (sim.positions(), sim.velocities(), sim.angular_velocities(),
                                  sim.active() & (sim.exit_steps() < 0))
+                    grains = None
                     for w in ws:
-                        w.poll(t, replica_grains(r, state) if w.needs_grains(t) else None)
+                        if w.needs_grains(t) and grains is None:
+                            grains = replica_grains(r, state)
+                        w.poll(t, grains if w.needs_grains(t) else None)
                     if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
                         for w in ws:
                             if not w.confirming:
