@@ -128,6 +128,7 @@ def cmd_run(args):
             else:
                 state = "clogged" if r.clogged else f"censored ({r.end_reason})"
                 ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
+                ct += f", after {r.restarts} restart(s) of the flow" if r.restarts else ""
                 print(f"seed {r.seed}: s = {r.avalanche_size} grains, {state}{ct}; opened at "
                       f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
                       + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
