@@ -130,8 +130,9 @@ def render(summary: dict, meta: dict) -> str:
          f"Scene: `{meta['scene']}` ({meta['n_grains']} grains, outlet D = {meta['outlet_d']:g} d, theta = "
          f"{meta['theta_deg']:g} deg); {summary['n_runs']} runs, seeds {summary['seeds'][0]} to {summary['seeds'][1]}, "
          f"every setting decided on the same trajectories. Command: `{meta['command']}`.", "",
-         f"Wall time {meta['wall_s'] / 60:.1f} min on {meta['device']} ({meta['precision']}); load average at the "
-         f"start {meta['load']}.", "",
+         f"Wall time {meta['wall_s'] / 60:.1f} min on {meta['device']} ({meta['precision']}); load average (1, 5, 15 min) "
+         f"at the start {meta['load']}" + (f", at the end {meta['load_end']}" if meta.get("load_end") else "")
+         + " (the machine was shared with other jobs).", "",
          f"**Size of this study: {summary['n_runs']} runs.** At this size the exact 95% interval of a tail fraction "
          f"of 5% is [{100 * ci5[0]:.1f}%, {100 * ci5[1]:.1f}%]: smaller changes of the tail cannot be resolved.", "",
          "Reference: the scene's own criterion (`" + meta["reference_label"] + "`). Tail: the fraction of runs with "
@@ -212,7 +213,8 @@ def draw(summary: dict, runs: dict, out: Path, reference_label: str) -> list[str
     pick = ["scene"] + [n for n in names if n != "scene" and n.split()[1] == middle]
     samples = {n: ([runs[k][n]["s"] for k in seeds], [runs[k][n]["reason"] == "clogged" for k in seeds]) for n in pick}
     files.append(survival_figure(samples, out / "clogstudy_survival.png", summary["thresholds"],
-                                 f"survival by clog setting at clog_time {middle[3:]} s ({summary['n_runs']} runs)"))
+                                 f"survival by clog setting at clog_time {middle[3:]} s ({summary['n_runs']} runs; "
+                                 "band: the scene's criterion)", bands=1))
     return files
 
 
@@ -243,6 +245,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tail-threshold", type=int, default=None, help="a tail size T (grains) beside N/3")
     ap.add_argument("--out", default="clogstudy", help="output folder (clogstudy.json, clogstudy.md, figures)")
     ap.add_argument("--resume", action="store_true", help="keep the runs in OUT/clogstudy.json and run the missing seeds")
+    ap.add_argument("--report-only", action="store_true",
+                    help="no runs: rewrite the report and figures from OUT/clogstudy.json and OUT/clogstudy_summary.json")
     ap.add_argument("--device", help="OpenCL device index or name")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -273,6 +277,13 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     store = out / "clogstudy.json"
     done = {}
+    if args.report_only:
+        if not (store.exists() and (out / "clogstudy_summary.json").exists()):
+            raise PyclogError(f"--report-only: no study in {out} (clogstudy.json and clogstudy_summary.json)")
+        old = json.loads(store.read_text())
+        runs = {int(k): v for k, v in old["runs"].items()}
+        meta = json.loads((out / "clogstudy_summary.json").read_text())["meta"]
+        return _write(out, runs, old["settings"], cfg, args.tail_threshold, meta)
     if args.resume and store.exists():
         old = json.loads(store.read_text())
         if old["scene_toml"] != cfg.to_toml().split("\n", 1)[1] or sorted(old["settings"]) != sorted(crits):
@@ -294,17 +305,22 @@ def main(argv=None) -> int:
     runs = run_study(cfg, seeds, crits, args.batch, args.device, done, log, save)
     save(runs)
     runs = {k: runs[k] for k in seeds if k in runs}
-    summary = summarize(runs, list(crits), cfg["grains"]["count"], args.tail_threshold)
     from .device import device_label, select_device
 
     dev = select_device(args.device)
+    load_end = " ".join(f"{x:.2f}" for x in os.getloadavg())
     meta = {"scene": args.scene or args.preset or "embedded default scene", "n_grains": cfg["grains"]["count"],
             "outlet_d": cfg["hopper"]["outlet"] / cfg.d, "theta_deg": cfg["hopper"]["angle"],
             "command": "pyclog clogstudy " + " ".join(argv if argv is not None else sys.argv[2:]),
             "wall_s": time.perf_counter() - t0, "device": device_label(dev), "precision": cfg["numerics"]["precision"],
-            "load": load, "reference_label": Criterion.from_config(cfg).label()}
+            "load": load, "load_end": load_end, "reference_label": Criterion.from_config(cfg).label()}
+    return _write(out, runs, crits, cfg, args.tail_threshold, meta)
+
+
+def _write(out: Path, runs: dict, names, cfg, tail_threshold, meta) -> int:
+    summary = summarize(runs, list(names), cfg["grains"]["count"], tail_threshold)
     (out / "clogstudy_summary.json").write_text(json.dumps({"meta": meta, **summary}, indent=1) + "\n")
     (out / "clogstudy.md").write_text(render(summary, meta))
     draw(summary, runs, out, meta["reference_label"])
-    print(f"{summary['n_runs']} runs x {len(crits) + 1} settings: {out / 'clogstudy.md'}")
+    print(f"{summary['n_runs']} runs x {len(names) + 1} settings: {out / 'clogstudy.md'}")
     return 0

@@ -102,9 +102,10 @@ def survival_curve(sizes, clogged):
     return s, surv, km
 
 
-def survival_figure(samples: dict, path, thresholds=(), title: str = "") -> str:
+def survival_figure(samples: dict, path, thresholds=(), title: str = "", bands: int | None = None) -> str:
     """Survival P(S > s) of each sample {label: (sizes, clogged)} on log-log and semi-log axes, with the
-    pointwise Kaplan-Meier band and the tail thresholds marked; returns the file written."""
+    pointwise Kaplan-Meier band (of the first `bands` samples; all when None) and the tail thresholds
+    marked; returns the file written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -117,7 +118,7 @@ def survival_figure(samples: dict, path, thresholds=(), title: str = "") -> str:
         n = len(np.asarray(sizes))
         for ax in axes:
             ax.step(np.maximum(s, 0.5), surv, where="post", color=colour, label=f"{label} (n = {n})")
-            if km.sizes.size:
+            if km.sizes.size and (bands is None or k < bands):
                 ax.fill_between(km.sizes, km.lower, km.upper, step="post", color=colour, alpha=0.15, lw=0)
     for ax in axes:
         for t in thresholds:
