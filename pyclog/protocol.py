@@ -85,9 +85,10 @@ class RunResult:
     def as_dict(self) -> dict:
         return asdict(self)
 
-    # run_batch(watch=...): {name: Decision} of the extra criteria that followed this run's trajectory
-    # (a plain attribute, not a field: the stores keep the scene's own outcome only)
-    watched: dict | None = None
+    # run_batch(watch=...): {name: Decision} of the extra criteria that followed this run's trajectory.
+    # A plain class attribute, deliberately not annotated (so not a dataclass field): as_dict() and the
+    # stores keep the scene's own outcome only.
+    watched = None
 
 
 @lru_cache(maxsize=1)
