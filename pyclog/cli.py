@@ -183,6 +183,7 @@ def cmd_run(args):
                 else:
                     state = "clogged" if r.clogged else f"censored ({r.end_reason})"
                     ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
+                    ct += f", after {r.restarts} restart(s) of the flow" if r.restarts else ""
                     print(f"seed {r.seed}: s = {r.avalanche_size} grains, {state}{ct}; opened at "
                           f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
                           + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
@@ -312,6 +313,12 @@ def cmd_tradeoff(args):
     return tradeoff_main(args.rest)
 
 
+def cmd_clogstudy(args):
+    from .clogstudy import main as clogstudy_main
+
+    return clogstudy_main(args.rest)
+
+
 def cmd_validate(args):
     from .validate import main as validate_main
 
@@ -371,6 +378,11 @@ def build_parser():
     t.add_argument("rest", nargs=argparse.REMAINDER)
     t.set_defaults(func=cmd_tradeoff)
 
+    cs = sub.add_parser("clogstudy", help="P(s) and its tail under each clog criterion, clog_time and rest threshold",
+                        add_help=False)
+    cs.add_argument("rest", nargs=argparse.REMAINDER)
+    cs.set_defaults(func=cmd_clogstudy)
+
     v = sub.add_parser("validate", help="compare pyclog with the stored YADE references", add_help=False)
     v.add_argument("rest", nargs=argparse.REMAINDER)
     v.set_defaults(func=cmd_validate)
@@ -397,7 +409,7 @@ def build_parser():
     return p
 
 
-PASS_THROUGH = {"analyze": cmd_analyze, "validate": cmd_validate, "tradeoff": cmd_tradeoff}
+PASS_THROUGH = {"analyze": cmd_analyze, "validate": cmd_validate, "tradeoff": cmd_tradeoff, "clogstudy": cmd_clogstudy}
 
 
 def main(argv=None):

@@ -126,6 +126,7 @@ COLUMN_DOCS = {  # name: (units, description); every field of protocol.RunResult
     "wall_s": ("s", "wall-clock time from the start of the batch to the end of the run"),
     "version": ("", "pyclog version"),
     "git_commit": ("", "git commit of the code (-dirty: with local changes)"),
+    "restarts": ("", "flow restarts seen during protocol.confirm_time after a detected stop (0 when not confirmed)"),
     "arch_load_grains": ("grains", "grains carrying the arch's load onto the outlet rim at the first clog "
                          "(pyclog.arch; -1 when the run did not clog)"),
 }
