@@ -28,13 +28,14 @@ import json
 import time
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 from . import config as config_mod
 from . import presets
 from .campaign_store import CampaignStore
 from .errors import ParameterError
+from .estimate import duration, plural
+from .progress import DEFAULT_EVERY_S, Progress
 from .store import config_digest
 
 CAMPAIGN_KEYS = {"name", "scene", "seeds", "first_seed", "batch", "set", "grid"}
@@ -155,57 +156,72 @@ def load(path_or_name: str | Path) -> Campaign:
 
 
 def campaign_presets() -> dict[str, Path]:
-    try:
-        d = Path(str(resources.files("pyclog.data") / "campaigns"))
-        if not d.exists():
-            raise FileNotFoundError
-    except (ModuleNotFoundError, FileNotFoundError, TypeError):
-        d = Path(__file__).resolve().parent.parent / "data" / "campaigns"
+    from .datafiles import find
+
+    d = find("data", "campaigns")
     return {p.stem: p for p in sorted(d.glob("*.toml"))}
 
 
 class CampaignProgress:
-    """Runs done / total, runs per hour, time to completion and runs per worker, on one line."""
+    """Runs done / total, runs per hour, ETA and runs per worker, and the running task's own status
+    (in-process executor); a bar on a terminal, whole lines every `every` seconds in a log."""
 
-    def __init__(self, total: int, done: int, stream=None, enabled: bool | None = None):
-        import sys
-
-        self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
+    def __init__(self, total: int, done: int, stream=None, enabled: bool | None = None, mode: str | None = None,
+                 every: float = DEFAULT_EVERY_S, estimate_s: float | None = None):
+        self.status = Progress(enabled, stream=stream, mode=mode, every=every)
+        self.enabled = self.status.enabled
         self.total, self.done0, self.done = total, done, done
         self.t0 = time.perf_counter()
         self.per_worker: dict[str, int] = {}
+        self.estimate_s = estimate_s  # the whole campaign's estimate, until runs finish
+        self.task = ""
 
     def add(self, n: int, worker: str):
         self.done += n
         self.per_worker[worker] = self.per_worker.get(worker, 0) + n
-        if self.enabled:
-            self.stream.write("\r\033[K" + self.line())
-            self.stream.flush()
+        self.task = ""
+        self.status.update(self.line(), force=True)
+
+    def task_status(self, text: str):
+        """The running task's status line (from run_batch): shown after the campaign's counts."""
+        self.task = text
+        self.status.update(self.line())
 
     def line(self) -> str:
         elapsed = time.perf_counter() - self.t0
         new = self.done - self.done0
         rate = new / elapsed * 3600 if elapsed > 0 and new else 0.0
-        eta = (self.total - self.done) / rate * 3600 if rate else float("inf")
+        if rate:
+            eta = (self.total - self.done) / rate * 3600
+        elif self.estimate_s is not None:
+            eta = max(self.estimate_s - elapsed, 0.0) or float("inf")
+        else:
+            eta = float("inf")
         workers = ", ".join(f"{w}: {n}" for w, n in sorted(self.per_worker.items()))
-        return (f"runs {self.done}/{self.total} ({100 * self.done / self.total:.0f}%) | {rate:,.0f} runs/h | "
-                f"ETA {_duration(eta)} | {workers}")
+        parts = [f"runs {self.done}/{self.total} ({100 * self.done / max(self.total, 1):.0f}%)",
+                 f"{rate:,.0f} runs/h" if rate else "", f"ETA {duration(eta)}", workers,
+                 f"task: {self.task}" if self.task else ""]
+        return " | ".join(p for p in parts if p)
+
+    def task_progress(self):
+        """A progress object for run_batch that feeds task_status()."""
+        return _TaskStatus(self)
 
     def close(self):
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.status.close()
 
 
-def _duration(s: float) -> str:
-    if s == float("inf"):
-        return "?"
-    if s < 120:
-        return f"{s:.0f} s"
-    if s < 7200:
-        return f"{s / 60:.0f} min"
-    return f"{s / 3600:.1f} h"
+class _TaskStatus:
+    enabled = True
+
+    def __init__(self, campaign_progress: CampaignProgress):
+        self.cp = campaign_progress
+
+    def update(self, text: str, force=False):
+        self.cp.task_status(text)
+
+    def close(self):
+        pass
 
 
 def result_row(campaign: Campaign, task: Task, result: dict, worker: str) -> dict:
@@ -225,12 +241,17 @@ def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: C
     tasks = campaign.tasks(done)
     progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)
     if log:
-        log(f"campaign {campaign.name}: {len(campaign.configs)} configurations x {len(campaign.seeds)} seeds = "
-            f"{campaign.total_runs} runs; {len(done)} already in {out}; {len(tasks)} tasks to run")
+        log(f"campaign {campaign.name}: {plural(len(campaign.configs), 'configuration')} x "
+            f"{plural(len(campaign.seeds), 'seed')} = {plural(campaign.total_runs, 'run')}; {len(done)} already in "
+            f"{out}; {plural(len(tasks), 'task')} to run")
     written = 0
     if tasks:
         executor = executor or make_executor(campaign.executor)
         with executor:
+            if log and getattr(executor, "dashboard_link", None):
+                log(f"Dask dashboard: {executor.dashboard_link}")
+            if hasattr(executor, "progress"):
+                executor.progress = progress.task_progress() if progress.enabled else None
             for task, results, worker in executor.run(campaign, tasks):
                 rows = [result_row(campaign, task, r, worker) for r in results]
                 written += store.append(rows)

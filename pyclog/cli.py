@@ -1,15 +1,19 @@
-"""The `pyclog` command: devices, presets, run, bench."""
+"""The `pyclog` command: devices, presets, schema, run, campaign, analyze, validate, tradeoff, bench."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
-import time
 import tomllib
+from pathlib import Path
 
 from . import __version__
 from .errors import PyclogError
+from .progress import DEFAULT_EVERY_S, MODES
+
+DEFAULT_CONFIRM_ABOVE = "1 h"  # work estimated over this asks for --yes (or a 'y' on a terminal)
 
 
 def _parse_value(text: str):
@@ -71,56 +75,101 @@ def cmd_presets(args):
     return 0
 
 
-def _estimate(cfg, device, quiet=False):
-    """Time 300 steps of the scene on the device; return the estimated seconds per run (upper bound)."""
-    from .engine import Simulation
-    from .hopper import build_scene
-    from .presets import cost
+def _confirm_above(args) -> float:
+    from .estimate import parse_duration
 
-    sim = Simulation(build_scene(cfg, [cfg["protocol"]["seed"]]), device=device)
-    sim.step(50)
-    sim.finish()
-    t = time.perf_counter()
-    sim.step(300)
-    sim.finish()
-    per_step = (time.perf_counter() - t) / 300
-    c = cost(cfg)
-    seconds = c["steps"] * per_step
-    return {"s_per_step": per_step, "particle_steps_per_s": cfg["grains"]["count"] / per_step,
-            "steps": c["steps"], "estimated_s_per_run": seconds}
+    text = args.confirm_above or os.environ.get("PYCLOG_CONFIRM_ABOVE") or DEFAULT_CONFIRM_ABOVE
+    try:
+        return parse_duration(text)
+    except ValueError as exc:
+        raise PyclogError(f"--confirm-above / PYCLOG_CONFIRM_ABOVE: {exc}") from None
+
+
+def _ask_to_go_on(what: str, seconds: float, args) -> None:
+    """Work estimated over --confirm-above goes on with --yes, with a 'y' on a terminal, or not at all."""
+    from .estimate import duration
+
+    limit = _confirm_above(args)
+    if seconds <= limit or args.yes:
+        return
+    why = (f"{what} estimated at {duration(seconds)}, over the confirmation threshold of {duration(limit)} "
+           "(--confirm-above, PYCLOG_CONFIRM_ABOVE)")
+    if sys.stdin is not None and sys.stdin.isatty() and sys.stderr.isatty():
+        sys.stderr.write(f"pyclog: {why}. Go on? [y/N] ")
+        sys.stderr.flush()
+        if sys.stdin.readline().strip().lower() in ("y", "yes"):
+            return
+        raise PyclogError("not started")
+    raise PyclogError(f"{why}; add --yes to run it anyway, or make it smaller")
+
+
+class _NamedFiles:
+    """Names on stderr, once, each file written under a folder (new or rewritten since the last look)."""
+
+    def __init__(self, folder, quiet=False):
+        self.folder, self.quiet = Path(folder), quiet
+        self.seen = self._stamp()
+
+    def _stamp(self) -> dict:
+        if not self.folder.is_dir():
+            return {}
+        return {p: p.stat().st_mtime_ns for p in self.folder.rglob("*") if p.is_file()}
+
+    def report(self):
+        now = self._stamp()
+        new = sorted(p for p, m in now.items() if self.seen.get(p) != m)
+        self.seen = now
+        if self.quiet or not new:
+            return
+        groups: dict = {}
+        for p in new:
+            groups.setdefault((p.parent, p.suffix), []).append(p)
+        for (parent, suffix), files in sorted(groups.items()):
+            if len(files) == 1:
+                print(f"wrote {files[0]}", file=sys.stderr)
+            else:
+                print(f"wrote {len(files)} {suffix or 'extension-less'} files in {parent}/", file=sys.stderr)
 
 
 def cmd_run(args):
+    from .estimate import describe, measure, plural
     from .protocol import Hooks, Progress, run_batch
     from .snapshots import OutputFiles
     from .store import write_runs
 
     cfg = _load_config(args)
-    if args.preset and args.preset != "default" or args.estimate:
-        est = _estimate(cfg, args.device)
-        msg = (f"estimate: {est['steps']:.3g} steps at most per run, {est['s_per_step'] * 1e3:.3g} ms/step on this "
-               f"device ({est['particle_steps_per_s']:.3g} particle-steps/s) -> up to "
-               f"{est['estimated_s_per_run'] / 3600:.3g} h per run")
-        print(msg, file=sys.stderr)
-        if args.estimate:
-            print(json.dumps(est) if args.json else msg)
-            return 0
+    if args.runs < 1 or args.batch < 1:
+        raise PyclogError("--runs and --batch must be at least 1")
+    est = measure(cfg, args.device)
+    line = describe(est, args.runs)
+    if args.estimate:
+        print(json.dumps(est.as_dict()) if args.json else line)
+        return 0
+    if not args.quiet:
+        print(line, file=sys.stderr)
+    _ask_to_go_on(plural(args.runs, "run"), args.runs * est.typical_s, args)
     seed0 = cfg["protocol"]["seed"] if args.seed is None else args.seed
     seeds = list(range(seed0, seed0 + args.runs))
     o = cfg["output"]
     every = o["snapshot_every"] or (2000 if args.snapshots else 0)
-    hooks = OutputFiles(cfg, args.snapshots or o["directory"], every=every,
-                        at_events=o["snapshots_at_events"] or bool(args.snapshots),
+    out_dir = args.snapshots or o["directory"]
+    hooks = OutputFiles(cfg, out_dir, every=every, at_events=o["snapshots_at_events"] or bool(args.snapshots),
                         picture=o["arch_picture"] or args.picture or bool(args.snapshots))
     if not (hooks.every_steps or hooks.at_events or hooks.picture):
         hooks = Hooks()
-    progress = Progress(False if args.quiet else None)
-    failures = 0
+    named = _NamedFiles(out_dir, quiet=args.quiet)
+    progress = Progress(stream=sys.stderr, mode="none" if args.quiet else args.progress, every=args.progress_every)
+    failures, finished_wall = 0, []
     for start in range(0, len(seeds), args.batch):
         batch = seeds[start:start + args.batch]
+        per_run = sum(finished_wall) / len(finished_wall) if finished_wall else est.typical_s
+        label = (f"run {start + 1} of {len(seeds)}" if len(batch) == 1 else
+                 f"runs {start + 1}-{start + len(batch)} of {len(seeds)}")
+        progress.set_label(label, per_run * (len(seeds) - start))
         results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every)
         if args.out:
             write_runs(args.out, cfg, results)
+        finished_wall += [r.wall_s / len(batch) for r in results]
         for r in results:
             failures += not r.conservation_ok
             if args.json:
@@ -128,12 +177,28 @@ def cmd_run(args):
             else:
                 state = "clogged" if r.clogged else f"censored ({r.end_reason})"
                 ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
-                print(f"seed {r.seed}: s = {r.avalanche_size} grains, {state}{ct}; opened at "
+                print(f"seed {r.seed}: s = {plural(r.avalanche_size, 'grain')}, {state}{ct}; opened at "
                       f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
                       + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
+        named.report()
     if args.out and not args.quiet:
-        print(f"results: {args.out}", file=sys.stderr)
+        print(f"wrote {args.out} (the runs; `pyclog analyze {args.out}` for the statistics)", file=sys.stderr)
     return 1 if failures else 0
+
+
+def cmd_schema(args):
+    from .config import schema_rows, schema_table
+
+    if args.json:
+        print(json.dumps(schema_rows(), indent=1))
+    elif args.markdown:
+        print(schema_table())
+    else:
+        for r in schema_rows():
+            rng = f", range {r['range']}" if r["range"] else ""  # ranges are in the unit
+            unit = f" {r['unit']}" if r["unit"] and not r["default"].startswith('"') else ""
+            print(f"{r['key']}  (default {r['default']}{unit}{rng})\n    {r['meaning']}")
+    return 0
 
 
 def cmd_bench(args):
@@ -169,9 +234,24 @@ def _print_row(row: dict, as_json: bool, text: str):
     print(json.dumps(row) if as_json else text, flush=True)
 
 
+def _campaign_estimate(campaign, done, device):
+    """Seconds for the campaign's missing runs on this device, one worker: the seconds per particle-step
+    measured on the first configuration, the typical steps of each configuration from its model."""
+    from .estimate import measure, run_model
+
+    first = measure(campaign.configs[0], device)
+    per_particle_step = first.s_per_step / campaign.configs[0]["grains"]["count"]
+    total = 0.0
+    for k, cfg in enumerate(campaign.configs):
+        left = sum(1 for s in campaign.seeds if campaign.run_id(k, s) not in done)
+        total += left * run_model(cfg).typical_steps * cfg["grains"]["count"] * per_particle_step
+    return total, first
+
+
 def cmd_campaign(args):
     from .campaign import CampaignProgress, campaign_presets, load, run_campaign
     from .campaign_store import CampaignStore
+    from .estimate import duration, plural
     from .executors import make_executor
 
     if args.list:
@@ -190,7 +270,25 @@ def cmd_campaign(args):
     if args.scheduler:
         spec["kind"], spec["scheduler"] = "dask", args.scheduler
     done = CampaignStore(args.out).open(campaign)  # checks the store before any work
-    progress = CampaignProgress(campaign.total_runs, len(done), enabled=False if args.quiet else None)
+    left = campaign.total_runs - len(done)
+    estimate_s = None
+    if left:
+        estimate_s, first = _campaign_estimate(campaign, done, args.device)
+        where = "this device, one worker" if spec.get("kind", "local") == "local" else "this machine's device, one worker"
+        line = (f"estimate: about {duration(estimate_s)} for {plural(left, 'run')} on {where} "
+                f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration)")
+        if args.estimate:
+            print(line)
+            return 0
+        if not args.quiet:
+            print(line, file=sys.stderr)
+        if spec.get("kind", "local") == "local":
+            _ask_to_go_on(f"the campaign ({plural(left, 'run')})", estimate_s, args)
+    elif args.estimate:
+        print(f"estimate: nothing to run, {plural(campaign.total_runs, 'run')} already in {args.out}")
+        return 0
+    progress = CampaignProgress(campaign.total_runs, len(done), mode="none" if args.quiet else args.progress,
+                                every=args.progress_every, estimate_s=estimate_s)
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
     summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log)
     print(json.dumps(summary) if args.json else
@@ -216,6 +314,18 @@ def cmd_validate(args):
     return validate_main(args.rest)
 
 
+def _add_work_options(p):
+    p.add_argument("--progress", choices=MODES, default="auto",
+                   help="auto (default): a bar on a terminal, else lines; bar; lines: a line every "
+                        "--progress-every seconds (logs); none")
+    p.add_argument("--progress-every", type=float, default=DEFAULT_EVERY_S, metavar="SECONDS",
+                   help=f"seconds between progress lines in 'lines' mode (default {DEFAULT_EVERY_S:g})")
+    p.add_argument("--yes", action="store_true", help="run even if the estimate is over --confirm-above")
+    p.add_argument("--confirm-above", metavar="DURATION",
+                   help=f"ask for --yes above this estimate, e.g. '20 min', '2 h' (default $PYCLOG_CONFIRM_ABOVE, "
+                        f"else {DEFAULT_CONFIRM_ABOVE})")
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="pyclog", description="OpenCL DEM for the first clog of a 3D hopper")
     p.add_argument("--version", action="version", version=f"pyclog {__version__}")
@@ -236,11 +346,13 @@ def build_parser():
     r.add_argument("--batch", type=int, default=1, help="runs per device batch (replicas in one set of buffers)")
     r.add_argument("--out", default="pyclog-runs.h5", help="HDF5 results file (runs are added; '' for none)")
     r.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
-    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--quiet", action="store_true", help="no estimate, progress or file names on stderr")
     r.add_argument("--snapshots", metavar="DIR", help="VTK snapshots into DIR (every output.snapshot_every steps, "
                    "default 2000, at opening and at the end) and a PNG of the outlet region")
     r.add_argument("--picture", action="store_true", help="a PNG of the outlet region at the end of each run")
-    r.add_argument("--estimate", action="store_true", help="only measure the speed and estimate the cost")
+    r.add_argument("--estimate", action="store_true",
+                   help="only measure this device's speed on the scene and print the estimated time (once)")
+    _add_work_options(r)
     r.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
     r.add_argument("--precision", choices=["float32", "float64", "mixed"])
     r.set_defaults(func=cmd_run)
@@ -253,9 +365,16 @@ def build_parser():
     c.add_argument("--scheduler", help="an existing Dask scheduler, tcp://host:port")
     c.add_argument("--device", help="in-process executor: OpenCL device index or name")
     c.add_argument("--list", action="store_true", help="list the campaign presets")
-    c.add_argument("--json", action="store_true")
-    c.add_argument("--quiet", action="store_true")
+    c.add_argument("--json", action="store_true", help="the summary as JSON on stdout")
+    c.add_argument("--quiet", action="store_true", help="no estimate, log or progress on stderr")
+    c.add_argument("--estimate", action="store_true", help="only print the estimated time of the missing runs")
+    _add_work_options(c)
     c.set_defaults(func=cmd_campaign)
+
+    s = sub.add_parser("schema", help="every scene key with its unit, range, default and meaning")
+    s.add_argument("--json", action="store_true", help="as JSON")
+    s.add_argument("--markdown", action="store_true", help="as a Markdown table (docs/schema.md)")
+    s.set_defaults(func=cmd_schema)
 
     a = sub.add_parser("analyze", help="P(s), fits, critical D and angle, figures and report.md (--help for more)",
                        add_help=False)
@@ -288,6 +407,17 @@ PASS_THROUGH = {"analyze": cmd_analyze, "validate": cmd_validate, "tradeoff": cm
 
 
 def main(argv=None):
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # the reader went away (`pyclog presets | head -3`): stop quietly, and let the
+        # interpreter's final flush of stdout go nowhere
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
+
+
+def _main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in PASS_THROUGH:  # these parse their own arguments (and --help)
         try:

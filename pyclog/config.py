@@ -12,7 +12,6 @@ import math
 import re
 import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -27,59 +26,67 @@ class Field:
     default: Any
     lo: float | None = None  # inclusive lower bound
     hi: float | None = None  # inclusive upper bound
-    doc: str = ""
+    doc: str = ""  # what the key means, for a user (`pyclog schema`, docs/schema.md); every key has one
     choices: tuple | None = None
     lo_open: bool = False  # lower bound exclusive
     # keys added after scenes were first stored: left out of to_toml() while at their default, so the
     # digests (run ids) of earlier scenes, and the scenes stored with their runs, stay the same
     omit_at_default: bool = False
+    unit: str = ""  # the SI unit where the kind does not say it (lengths m, times s, angles deg)
 
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "grains": {
-        "diameter": Field("length", 1e-3, 0, 1.0, "grain diameter d", lo_open=True),
-        "count": Field("int", 5000, 1, 10_000_000, "number of grains N"),
+        "diameter": Field("length", 1e-3, 0, 1.0, "grain diameter d (the mean diameter when size_spread > 0)", lo_open=True),
+        "count": Field("int", 5000, 1, 10_000_000, "number of grains N in each run"),
         "size_spread": Field("float", 0.0, 0.0, 0.5, "relative half-width of a uniform diameter spread (0: monodisperse)"),
     },
     "material": {
-        "density": Field("float", 2500.0, 0, 1e5, "kg/m^3", lo_open=True),
-        "young": Field("float", 70e9, 0, 1e13, "Young's modulus, Pa", lo_open=True),
-        "poisson": Field("float", 0.25, -0.999, 0.499, "Poisson ratio"),
+        "density": Field("float", 2500.0, 0, 1e5, "grain density rho", lo_open=True, unit="kg/m^3"),
+        "young": Field("float", 70e9, 0, 1e13, "Young's modulus E of grains and walls", lo_open=True, unit="Pa"),
+        "poisson": Field("float", 0.25, -0.999, 0.499, "Poisson ratio nu of grains and walls"),
         "friction": Field("float", 0.2, 0.0, 100.0, "Coulomb friction mu (grain-grain and grain-wall)"),
         "restitution": Field("float", 0.8, 0.0, 1.0, "restitution e (grain-grain and grain-wall)", lo_open=True),
     },
     "hopper": {
         "diameter": Field("length", "15 d", 0, None, "hopper diameter D0", lo_open=True),
         "outlet": Field("length", "3 d", 0, None, "outlet diameter D", lo_open=True),
-        "angle": Field("angle", 0.0, 0.0, 85.0, "cone angle theta from the horizontal, deg (0: flat bottom)"),
-        "height": Field("length|auto", "auto", 0, None, "height of the cylinder above the cone top", lo_open=True),
+        "angle": Field("angle", 0.0, 0.0, 85.0, "cone angle theta from the horizontal (0: flat bottom)"),
+        "height": Field("length|auto", "auto", 0, None, "height of the cylinder above the cone top ('auto': tall "
+                        "enough for the fill)", lo_open=True),
     },
     "protocol": {
         "fill_fraction": Field("float", 0.25, 0.01, 0.35, "packing fraction of the random fill region"),
         "fill_gap": Field("length", "2 d", 0, None, "gap between the cone top and the bottom of the fill region"),
-        "fill_speed": Field("float", 0.1, 0.0, 10.0, "largest initial grain speed, m/s (random direction)"),
+        "fill_speed": Field("float", 0.1, 0.0, 10.0, "largest initial grain speed (random direction)", unit="m/s"),
         "settle_energy": Field("float", 1e-3, 0, 1.0, "filling ends when the mean kinetic energy per grain < this x m g d",
                                lo_open=True),
-        "min_fill_time": Field("time", 0.1, 0.0, None, "s"),
-        "max_fill_time": Field("time", 1.0, 0.0, None, "s; the plate is removed then even if not settled", lo_open=True),
+        "min_fill_time": Field("time", 0.1, 0.0, None, "shortest filling: the plate stays at least this long"),
+        "max_fill_time": Field("time", 1.0, 0.0, None, "longest filling: the plate is removed then even if not settled",
+                               lo_open=True),
         "clog_time": Field("time", 0.1, 0.0, None, "no grain exits for this long (and outlet grains at rest): a clog", lo_open=True),
-        "rest_speed": Field("float", 0.01, 0.0, None, "m/s; grains within one outlet diameter of the outlet must be slower", lo_open=True),
-        "max_discharge_time": Field("time", 5.0, 0.0, None, "s; a run still flowing then is censored", lo_open=True),
+        "rest_speed": Field("float", 0.01, 0.0, None, "grains within one outlet diameter of the outlet must be slower "
+                            "than this for a clog", lo_open=True, unit="m/s"),
+        "max_discharge_time": Field("time", 5.0, 0.0, None, "a run still flowing this long after the opening is censored",
+                                    lo_open=True),
         "exit_depth": Field("length", "0.5 d", 0.0, None, "a grain has exited when its centre is this far below the outlet"),
         "sink_depth": Field("length", "3 d", 0.0, None, "exited grains leave the simulation this far below the outlet", lo_open=True),
-        "open_plate": Field("bool", True, doc="false keeps the plate closed (a control run: nothing may exit)"),
-        "seed": Field("int", 1, 0, 2**62, "seed of the first run"),
+        "open_plate": Field("bool", True, doc="remove the plate after filling; false keeps it (a control run: nothing may exit)"),
+        "seed": Field("int", 1, 0, 2**62, "seed of the first run (run k uses seed + k)"),
     },
     "numerics": {
-        "precision": Field("str", "float64", choices=("float64", "float32", "mixed")),
-        "dt": Field("float|auto", "auto", 0, 1.0, "time step, s; 'auto' uses dt_rayleigh", lo_open=True),
+        "precision": Field("str", "float64", doc="floating-point precision of the device arithmetic (mixed: float32 "
+                           "forces, float64 positions and velocities)", choices=("float64", "float32", "mixed")),
+        "dt": Field("float|auto", "auto", 0, 1.0, "time step; 'auto' uses dt_rayleigh", lo_open=True, unit="s"),
         "dt_rayleigh": Field("float", 0.2, 0, 2.0, "time step as a fraction of the Rayleigh time (when dt = 'auto')", lo_open=True),
-        "allow_large_dt": Field("bool", False, doc="insist on a dt above the Rayleigh time"),
+        "allow_large_dt": Field("bool", False, doc="insist on a dt above the Rayleigh-time limit"),
         "max_omega_dt": Field("float", 1.25, 0, 2.0, "a contact whose fastest mode has omega dt above this stops the run "
-                              "(velocity Verlet is unstable at 2; Scene.max_omega_dt)", lo_open=True, omit_at_default=True),
-        "skin": Field("length", "0.1 d", 0, None, "neighbour-list skin", lo_open=True),
-        "normal_force": Field("str", "attractive", choices=("attractive", "clamped")),
-        "damping_map": Field("str", "paper", choices=("paper", "calibrated")),
+                              "(velocity Verlet is unstable at 2)", lo_open=True, omit_at_default=True),
+        "skin": Field("length", "0.1 d", 0, None, "neighbour-list skin: pairs closer than 2 R + skin are listed", lo_open=True),
+        "normal_force": Field("str", "attractive", doc="the damped normal force as written ('attractive', the model's) "
+                              "or clamped at zero (no pull, as YADE)", choices=("attractive", "clamped")),
+        "damping_map": Field("str", "paper", doc="how e becomes the damping ratio: the paper's formula or one "
+                             "calibrated to give e exactly", choices=("paper", "calibrated")),
         "poll_steps": Field("int", 200, 1, 1_000_000, "steps between protocol checks on the host"),
     },
     "output": {
@@ -89,6 +96,57 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "directory": Field("str", "pyclog-output", doc="where snapshots and pictures go (seed<seed>/ in it)"),
     },
 }
+
+KIND_UNITS = {"length": "m", "length|auto": "m", "time": "s", "angle": "deg"}
+
+
+def unit_of(f: Field) -> str:
+    """The SI unit a key's value is stored in ("" for a pure number, a flag or a name)."""
+    return f.unit or KIND_UNITS.get(f.kind, "")
+
+
+def _range_text(f: Field) -> str:
+    if f.choices:
+        return " | ".join(f.choices)
+    if f.kind == "bool":
+        return "true | false"
+    if f.lo is None and f.hi is None:
+        return ""
+    lo = "-inf" if f.lo is None else f"{f.lo:g}"
+    hi = "inf" if f.hi is None else f"{f.hi:g}"
+    text = f"{'(' if f.lo_open else '['}{lo}, {hi}]"
+    return text + (" or 'auto'" if f.kind.endswith("|auto") else "")
+
+
+def _default_text(f: Field) -> str:
+    if isinstance(f.default, bool):
+        return "true" if f.default else "false"
+    if isinstance(f.default, str):
+        return f'"{f.default}"'
+    return f"{f.default:g}" if isinstance(f.default, float) else str(f.default)
+
+
+def schema_rows() -> list[dict]:
+    """Every scene key: key, kind, unit, range, default, meaning (what `pyclog schema` prints)."""
+    return [{"key": f"{s}.{k}", "kind": f.kind, "unit": unit_of(f), "range": _range_text(f),
+             "default": _default_text(f), "meaning": f.doc}
+            for s, fields in SCHEMA.items() for k, f in fields.items()]
+
+
+def schema_table() -> str:
+    """SCHEMA as Markdown (docs/schema.md is this text)."""
+    lines = ["# Scene keys", "",
+             "Generated from `pyclog/config.py` (`SCHEMA`) by `pyclog schema --markdown`; every key of a scene "
+             "file, its unit, allowed range, default and meaning. Lengths are stored in metres and may be written "
+             "as a number (m) or a string with a unit: `\"3 d\"` (grain diameters), `\"1.5 mm\"`, `\"0.2 cm\"`, "
+             "`\"0.002 m\"`. A range `(a, b]` excludes a and includes b.", ""]
+    for section, fields in SCHEMA.items():
+        lines += [f"## [{section}]", "", "| key | unit | range | default | meaning |", "|---|---|---|---|---|"]
+        for key, f in fields.items():
+            lines.append(f"| `{section}.{key}` | {unit_of(f)} | {_range_text(f)} | `{_default_text(f)}` | "
+                         f"{f.doc.replace('|', '/')} |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def parse_length(field: str, value, d: float) -> float:
@@ -271,11 +329,9 @@ def load(path_or_text: str | Path, *, is_text: bool = False) -> HopperConfig:
 
 def default_scene_text() -> str:
     """The embedded default scene (data/default.toml)."""
-    try:
-        p = resources.files("pyclog.data") / "default.toml"
-        return p.read_text()
-    except (ModuleNotFoundError, FileNotFoundError, TypeError):
-        return (Path(__file__).resolve().parent.parent / "data" / "default.toml").read_text()
+    from .datafiles import find
+
+    return find("data", "default.toml").read_text()
 
 
 def default_scene() -> HopperConfig:

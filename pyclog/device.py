@@ -13,15 +13,15 @@ import os
 import warnings
 from dataclasses import dataclass
 from functools import cache, lru_cache
-from importlib import resources
 from pathlib import Path
 
+from . import datafiles
 from .errors import DeviceError
 
 KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "forces.cl", "integrate.cl")
 
 NO_DEVICE_HELP = (
-    "no OpenCL device found. Install an OpenCL driver: `pip install pyclog[pocl]` "
+    "no OpenCL device found. Install an OpenCL driver: `pip install pyclog-dem[pocl]` "
     "(PoCL, a CPU driver from PyPI) or, on Debian/Ubuntu, `apt-get install pocl-opencl-icd`; "
     "GPUs need their vendor's OpenCL driver."
 )
@@ -149,13 +149,7 @@ def kernel_dir() -> Path:
     """Where the OpenCL sources are: $PYCLOG_KERNELS, the installed package data, or clkernels/."""
     if os.environ.get("PYCLOG_KERNELS"):
         return Path(os.environ["PYCLOG_KERNELS"])
-    try:
-        p = Path(str(resources.files("pyclog.clkernels")))
-        if (p / KERNEL_FILES[0]).exists():
-            return p
-    except (ModuleNotFoundError, TypeError):
-        pass
-    return Path(__file__).resolve().parent.parent / "clkernels"
+    return datafiles.find("clkernels", KERNEL_FILES[0]).parent
 
 
 @lru_cache(maxsize=1)

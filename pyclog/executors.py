@@ -20,13 +20,14 @@ import socket
 from .errors import DeviceError, PyclogError
 
 
-def run_task(scene_toml: str, seeds, device=None) -> tuple[list[dict], str]:
-    """Run one task on this process's device; returns (the runs as dicts, worker label)."""
+def run_task(scene_toml: str, seeds, device=None, progress=None) -> tuple[list[dict], str]:
+    """Run one task on this process's device; returns (the runs as dicts, worker label).
+    progress: a protocol.Progress-like object for the task's status line (None: silent)."""
     from .config import load
     from .protocol import run_batch
 
     cfg = load(scene_toml, is_text=True)
-    results = run_batch(cfg, list(seeds), device=device)
+    results = run_batch(cfg, list(seeds), device=device, progress=progress)
     return [r.as_dict() for r in results], _worker_label()
 
 
@@ -72,6 +73,7 @@ def check_worker(dask_worker=None):
 class InProcess:
     def __init__(self, device=None):
         self.device = device
+        self.progress = None  # set by run_campaign: the running task's status goes there
 
     def __enter__(self):
         return self
@@ -81,7 +83,7 @@ class InProcess:
 
     def run(self, campaign, tasks):
         for task in tasks:
-            results, worker = run_task(campaign.configs[task.config].to_toml(), task.seeds, self.device)
+            results, worker = run_task(campaign.configs[task.config].to_toml(), task.seeds, self.device, self.progress)
             yield task, results, "local"
 
 
@@ -99,7 +101,7 @@ class Dask:
         try:
             from distributed import Client, LocalCluster
         except ImportError as exc:
-            raise PyclogError("Dask executors need `pip install pyclog[dask]` (distributed)") from exc
+            raise PyclogError("Dask executors need `pip install pyclog-dem[dask]` (distributed)") from exc
         if self.client is None:
             if self.kind == "dask-local":
                 from .device import list_devices
@@ -125,6 +127,14 @@ class Dask:
             raise DeviceError(f"a Dask worker cannot run pyclog: {exc}") from exc
         self.worker_devices = labels
         return self
+
+    @property
+    def dashboard_link(self) -> str | None:
+        """The Dask dashboard's address (None when the scheduler has none)."""
+        try:
+            return self.client.dashboard_link if self.client is not None else None
+        except (AttributeError, KeyError):
+            return None
 
     def __exit__(self, *exc):
         if self._own and self.client is not None:

@@ -7,10 +7,8 @@ The paper presets are GPU-sized (5000 or 40,000 glass grains at dt = 5e-7 s, 1.2
 
 from __future__ import annotations
 
-from importlib import resources
-from pathlib import Path
-
 from .config import HopperConfig, default_scene, load
+from .datafiles import find
 from .errors import ParameterError
 
 PAPER_OUTLETS = (3.0, 3.25, 3.5, 3.75, 4.0)
@@ -19,10 +17,7 @@ LARGE_ANGLES = (75, 77, 80, 85)
 
 
 def _preset_text(name: str) -> str:
-    try:
-        return (resources.files("pyclog.data") / "presets" / f"{name}.toml").read_text()
-    except (ModuleNotFoundError, FileNotFoundError, TypeError):
-        return (Path(__file__).resolve().parent.parent / "data" / "presets" / f"{name}.toml").read_text()
+    return find("data", "presets", f"{name}.toml").read_text()
 
 
 def _fmt(x: float) -> str:

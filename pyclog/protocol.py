@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -37,6 +36,7 @@ from .config import HopperConfig
 from .device import device_label
 from .engine import Simulation
 from .hopper import PLATE, build_scene, material_of
+from .progress import Progress  # the status line of run_batch (importable from here too)
 
 G = 9.81
 
@@ -93,30 +93,6 @@ def git_commit() -> str:
     except (OSError, subprocess.SubprocessError):
         pass
     return "unknown"
-
-
-class Progress:
-    """One status line on stderr, rewritten in place; silent when disabled or not a terminal."""
-
-    def __init__(self, enabled: bool | None = None, stream=None):
-        self.stream = stream or sys.stderr
-        self.enabled = (self.stream.isatty() if enabled is None else enabled)
-        self._last = 0.0
-        self._t0 = time.perf_counter()
-
-    def update(self, text: str, force=False):
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if force or now - self._last > 0.25:
-            self._last = now
-            self.stream.write("\r\033[K" + text)
-            self.stream.flush()
-
-    def close(self):
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 class Hooks:

@@ -1,4 +1,4 @@
-"""`pyclog validate`: pyclog against stored YADE 2023.02a references (issue 4).
+"""`pyclog validate`: pyclog against stored YADE 2023.02a references.
 
     python -m pyclog.validate [--quick] [--report DIR] [--regenerate] [--device N]
 
@@ -17,8 +17,9 @@ YADE reference files in data/yade/ and compares, check by check, each with a sta
 4. (full run only) avalanche-size histograms of a small flat hopper, both codes, 500 seeds each.
 
 --quick runs checks 1 and 2 only. The report (report.md and PNG plots) goes to --report
-(default validation/report/). The exit status is 1 when any check fails. validation/README.md
-lists every difference between YADE's Hertz-Mindlin law and MODEL.md that the tolerances cite.
+(default ./pyclog-validation/, in the working folder; the clone's committed report is
+validation/report/). The exit status is 1 when any check fails. validation/README.md lists every
+difference between YADE's Hertz-Mindlin law and docs/model.md that the tolerances cite.
 """
 
 from __future__ import annotations
@@ -37,14 +38,15 @@ from pathlib import Path
 import numpy as np
 
 from . import materials as mat
+from .datafiles import find
 from .materials import Material
 from .scene import Scene
 from .walls import Plane
 
 REPO = Path(__file__).resolve().parent.parent
-DATA = REPO / "data" / "yade"
-YADE_SCRIPTS = REPO / "validation" / "yade"
-DEFAULT_REPORT = REPO / "validation" / "report"
+DATA = find("data", "yade", "normal_force.json").parent  # shipped with pyclog (wheel or clone)
+YADE_SCRIPTS = REPO / "validation" / "yade"  # in the clone only (--regenerate)
+DEFAULT_REPORT = Path("pyclog-validation")  # in the working folder, never into the package
 HOPPER_TOML = REPO / "validation" / "hopper_small.toml"
 HOPPER_JSON = "hopper_small.json"
 HOPPER_SEEDS = (1, 501)  # python range: seeds 1..500 (two YADE jobs of 250, ~1 h each on one core)
@@ -1828,7 +1830,7 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(prog="pyclog validate", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="contact-force and restitution checks only (well under a minute)")
-    ap.add_argument("--report", type=Path, default=DEFAULT_REPORT, help="report folder (default validation/report/)")
+    ap.add_argument("--report", type=Path, default=DEFAULT_REPORT, help="report folder (default ./pyclog-validation)")
     ap.add_argument("--regenerate", action="store_true",
                     help="first rerun the YADE scripts and refresh data/yade/ (needs yade on PATH; the hopper alone, "
                          "500 seeds, takes 1-2 h on one core)")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..datafiles import is_packaged, stored_campaigns
 from . import figures
 from .distributions import LEVEL, size_histogram
 from .records import Configuration, group_runs, load_records
@@ -536,7 +537,8 @@ def _angle_section(res, lv) -> list[str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("results", nargs="+", help="results file(s): `pyclog run --out` files or a campaign store")
+    p.add_argument("results", nargs="+", help="results file(s): `pyclog run --out` files or a campaign store; "
+                   f"or the name of a store shipped with pyclog ({', '.join(stored_campaigns()) or 'none'})")
     p.add_argument("--out", help="folder for report.md, analysis.json and the figures "
                                  "(default: <first results file>_analysis beside it)")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicas per configuration (default 2000)")
@@ -547,12 +549,21 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
+def _stored_or_path(name: str) -> Path:
+    """A results file, or the name of a campaign store shipped with pyclog (small-fig5, small-fig6)."""
+    stored = stored_campaigns()
+    return stored[name] if name in stored and not Path(name).exists() else Path(name)
+
+
 def main(argv=None) -> int:
     """`pyclog analyze RESULTS.h5 [RESULTS.h5 ...] [--out DIR]`; returns the exit status."""
     args = add_arguments(argparse.ArgumentParser(prog="pyclog analyze", description=__doc__.splitlines()[0])) \
         .parse_args(argv)
+    args.results = [str(_stored_or_path(r)) for r in args.results]
     first = Path(args.results[0])
-    out = Path(args.out) if args.out else first.with_name(first.stem + "_analysis")
+    # beside the results file, unless that is a store shipped inside the package: then here
+    out = Path(args.out) if args.out else (Path(first.stem + "_analysis") if is_packaged(first)
+                                           else first.with_name(first.stem + "_analysis"))
     try:
         records = load_records(args.results)
     except (OSError, KeyError, ValueError) as exc:

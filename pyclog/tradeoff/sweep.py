@@ -23,6 +23,7 @@ import numpy as np
 from .. import __version__
 from .. import materials as mat
 from ..bench import packed_bed
+from ..datafiles import find
 from ..device import device_label, select_device
 from ..engine import Simulation
 from ..errors import InstabilityError
@@ -36,7 +37,7 @@ YOUNGS = (70e9, 7e9, 7e8, 7e7)
 DT_FRACTIONS = (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.98, 1.2)
 SPEEDS = (0.1, 1.0)
 
-REFERENCE_STORE = Path(__file__).resolve().parents[2] / "data" / "campaigns" / "results" / "small-fig5.h5"
+REFERENCE_STORE = find("data", "campaigns", "results", "small-fig5.h5")  # shipped with pyclog
 
 
 @dataclass
