@@ -1,6 +1,6 @@
 """pyclog: a portable OpenCL discrete-element code for the first clog of a 3D hopper.
 
-SI units inside. See README.md and ../shared/paper/MODEL.md for the model.
+SI units inside. See README.md and docs/model.md for the model.
 """
 
 __version__ = "0.1.0"

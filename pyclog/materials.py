@@ -1,4 +1,4 @@
-"""Materials and the effective contact properties of a pair of them (MODEL.md, "effective values").
+"""Materials and the effective contact properties of a pair of them (docs/model.md, "effective values").
 
 All quantities in SI units: density kg/m^3, Young's modulus Pa, lengths m, masses kg, times s.
 """
@@ -93,7 +93,7 @@ class ScaledImpact:
 
 @lru_cache(maxsize=256)
 def scaled_hertz_impact(beta: float, clamped: bool) -> ScaledImpact:
-    """The head-on collision of MODEL.md's law in the continuous limit (float64, DOP853, rtol 1e-11):
+    """The head-on collision of docs/model.md's law in the continuous limit (float64, DOP853, rtol 1e-11):
     x'' = -F, F = x^(3/2) + sqrt(5) |beta| x^(1/4) x', x(0) = 0, x'(0) = 1. The grains separate when x
     returns to 0 if the normal force may turn attractive, when F first reaches 0 if it is clamped.
     Peak overlap and peak force are found as events (x' = 0, dF/dt = 0), not by sampling."""

@@ -1,7 +1,7 @@
 """What float32 positions can resolve in a scene, checked before a float32 run starts.
 
 A float32 coordinate x is known to one ulp, about 1.2e-7 |x|: 1e-9 m at 1 cm. Two things a granular
-run needs can fall below that (issue 6, docs/tradeoff/tradeoff.md):
+run needs can fall below that (docs/tradeoff/tradeoff.md):
 
 * resting contacts: a grain of mass m under its own weight overlaps its neighbour by the Hertz
   delta = (3 m g / (4 Y* sqrt(R*)))^(2/3) (R* = R / 2), 6e-10 m for 1 mm glass. The overlap is a

@@ -133,7 +133,7 @@ def _simulation(scene, ctx, precision=None):
 
 
 def glass(e=0.8, mu=0.2) -> Material:
-    """The paper's material (MODEL.md Table 1), the one of data/yade/normal_force.json and restitution.json."""
+    """The paper's material (docs/model.md Table 1), the one of data/yade/normal_force.json and restitution.json."""
     return Material("glass", density=2500.0, young=70e9, poisson=0.25, restitution=e, friction=mu)
 
 
@@ -281,8 +281,8 @@ def check_contact_forces(ctx: Context):
             scale = max(abs(r["Fn_damp_model"]), r["Fn_elastic_model"])
             bound = _tol64(r["delta_over_R"] * R, R)
             e_att = max(e_att, abs(f_n - r["Fn_total_model_attractive"]) / scale / bound)
-    ctx.add("1 forces", "damping: attractive normal force = MODEL.md (no YADE equivalent)", e_att, 1.0,
-            "pyclog's `attractive` variant against MODEL.md's formula as evaluated by the YADE script from the imposed "
+    ctx.add("1 forces", "damping: attractive normal force = docs/model.md (no YADE equivalent)", e_att, 1.0,
+            "pyclog's `attractive` variant against docs/model.md's formula as evaluated by the YADE script from the imposed "
             "overlap (pyclog takes it from the positions, so each point gets the float64 bound of its overlap, as the "
             "elastic check)", len(dss) + len(dsw), "scaled")
     # tangential viscous force: pyclog caps the total at mu Fn, YADE does not
@@ -302,7 +302,7 @@ def check_contact_forces(ctx: Context):
             max(t_err["sw"]), 1e-8, "as above; YADE's 1e8 R wall radius makes its gamma_t 2.5e-9 low", len(t_err["sw"]))
     caps = t_cap["ss"] + t_cap["sw"]
     ctx.add("1 forces", "tangential viscous force above the Coulomb limit: pyclog = mu Fn_yade", max(c[0] for c in caps), 1e-8,
-            "pyclog caps the total tangential force (spring + viscous) at mu |Fn| (MODEL.md); YADE does not cap the "
+            "pyclog caps the total tangential force (spring + viscous) at mu |Fn| (docs/model.md); YADE does not cap the "
             f"viscous part (validation/README.md item 9): YADE's force is {min(c[1] for c in caps):.2f}-"
             f"{max(c[1] for c in caps):.2f} x mu Fn there. Tolerance: the 1e8 R wall's Fn is 5e-9 low", len(caps))
     out["damping"] = {"dss": dss, "dsw": dsw, "tss": tss, "tsw": tsw,
@@ -363,12 +363,12 @@ def check_contact_forces(ctx: Context):
     # -- overlap change at fixed tangential displacement: total vs incremental spring ------------
     oc = nf["overlap_change"]
     ocr = _overlap_change(ctx, oc, R, mu, P["dt_one_step"])
-    ctx.add("1 forces", "overlap change at fixed u_t: pyclog F_t = k_t(delta) u_t (MODEL.md total spring)",
-            ocr["law_err"], 1e-12, "pyclog against MODEL.md at its own overlaps (float64)", 3)
+    ctx.add("1 forces", "overlap change at fixed u_t: pyclog F_t = k_t(delta) u_t (docs/model.md total spring)",
+            ocr["law_err"], 1e-12, "pyclog against docs/model.md at its own overlaps (float64)", 3)
     ctx.add("1 forces", "overlap change: pyclog vs YADE before the overlap changes", ocr["same_err"], 2e-8,
             "equal while the overlap has not changed; 1e8 R wall radius", 1)
     ctx.add("1 forces", "overlap change: pyclog vs YADE after the overlap changed", ocr["diff"], None,
-            "expected: YADE's incremental spring keeps F_t when only the overlap changes, MODEL.md's total spring "
+            "expected: YADE's incremental spring keeps F_t when only the overlap changes, docs/model.md's total spring "
             "scales it with k_t ~ sqrt(delta) (README item 5); pyclog/YADE = "
             + ", ".join(f"{x:.4f}" for x in ocr["ratios"]), 2)
     out["overlap_change"] = ocr
@@ -799,7 +799,7 @@ def check_restitution(ctx: Context):
 
 
 def continuous_impact(beta: float, clamped: bool):
-    """The head-on impact of MODEL.md's law in the continuous limit, scaled by delta_0 = (m* v0^2/K)^(2/5)
+    """The head-on impact of docs/model.md's law in the continuous limit, scaled by delta_0 = (m* v0^2/K)^(2/5)
     and t_0 = delta_0/v0 (K = 4/3 Y* sqrt(R*)): x'' = -(x^(3/2) + sqrt(5)|beta| x^(1/4) x'), as in
     pyclog.materials.restitution_of_beta. Returns (e, duration, peak overlap), the duration measured as
     the YADE script does (from first touch to the zero of the post-impact free-flight gap, so a clamped
@@ -848,7 +848,7 @@ def hertz_exact(im: Impact):
 
 def oblique_reference(grain: Material, wall: Material, R, v_n, v_t, dt, law="total", arm="mid"):
     """A sphere hitting a plane obliquely under the continuous contact law, integrated in float64 NumPy
-    at a step dt far below the contact time (vectorised over the impacts). law: "total" (MODEL.md,
+    at a step dt far below the contact time (vectorised over the impacts). law: "total" (docs/model.md,
     pyclog: F_t = -k_t u_t - gamma_t v_t, total capped at mu F_n, u_t truncated) or "incremental"
     (YADE: dF_el = -k_t v_t dt, F_el capped at mu F_n with no viscous part while sliding, else
     F_el - gamma_t v_t). arm: "mid" (R - delta/2 for the spin and the torque: pyclog, YADE facets) or
@@ -1004,7 +1004,7 @@ def check_chung_ooi(ctx: Context):
     tol_ob = 2e-3
     ctx.add("3 Chung & Ooi", "test 4 oblique: pyclog vs the total-spring law integrated in NumPy with pyclog's scheme at the same step",
             worst["pyclog_vs_same_dt"], 1e-4, "e_n, e_t and omega R/v_t0, absolute, at YADE's step t_H/500 (40 impacts): the "
-            "kernels implement MODEL.md's law as written (float64 rounding and the step at which stick turns to slip)", 2 * 20,
+            "kernels implement docs/model.md's law as written (float64 rounding and the step at which stick turns to slip)", 2 * 20,
             "abs")
     ctx.add("3 Chung & Ooi", "test 4 oblique: pyclog (t_H/500) vs the continuous total-spring law (t_H/10000)",
             worst["pyclog_vs_total"], 2e-2, "the step error at t_H/500, first order in dt: the spin after a 1 deg impact "
@@ -1023,7 +1023,7 @@ def check_chung_ooi(ctx: Context):
             "measured e_n; pyclog's lever arm R - delta/2 (delta/R up to 3e-3) lowers the spin by up to 1.5e-3", 2 * 2 * 10,
             "abs")
     ctx.add("3 Chung & Ooi", "test 4 oblique, incidence below the sliding limit: pyclog vs YADE e_t", worst["stick_py_vs_yade"], None,
-            "expected: MODEL.md's total spring (pyclog) and YADE's incremental spring differ while the contact sticks and "
+            "expected: docs/model.md's total spring (pyclog) and YADE's incremental spring differ while the contact sticks and "
             "the overlap changes (README item 5); each code matches its own law (the two checks above)", 2 * 10, "abs")
     out["test4"] = t4
     out["test4_critical_angle"] = crit
@@ -1330,7 +1330,7 @@ def plot_forces(res, d: Path):
     ax[1].plot([r["delta_over_R"] * 1e3 for r in oc["pyclog"]], [-r["Ft"] for r in oc["pyclog"]], "s", label="pyclog (total spring)")
     dd = np.linspace(0.6, 2.1, 50)
     kt1 = -oc["pyclog"][0]["Ft"] / math.sqrt(oc["pyclog"][0]["delta_over_R"])
-    ax[1].plot(dd, kt1 * np.sqrt(dd * 1e-3), "k:", lw=0.8, label="MODEL.md: k_t(delta) u_0")
+    ax[1].plot(dd, kt1 * np.sqrt(dd * 1e-3), "k:", lw=0.8, label="docs/model.md: k_t(delta) u_0")
     for k, r in enumerate(oc["yade"]):
         ax[1].annotate(["loaded", "overlap up", "overlap down"][k], (dy[k], -r["Ft_yade"]), fontsize=7,
                        xytext=(4, -10), textcoords="offset points")
@@ -1590,7 +1590,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
     L += ["Made by these commands, from the repository root (the first one makes this report):", "", "```bash",
           ". .venv/bin/activate",
           "python -m pyclog.validate --report validation/report            # checks 1-4 (`pyclog validate`)",
-          "python -m pyclog.validate --quick --report /tmp/quick-report    # checks 1-2 only, well under a minute",
+          "python -m pyclog.validate --quick --report quick-report         # checks 1-2 only, well under a minute",
           "python -m pyclog.validate --regenerate                          # first reruns the YADE scripts (needs yade)",
           "```", "",
           f"This run: `python -m pyclog.validate {' '.join(argv)}`, {total_s:.0f} s in all "
@@ -1599,7 +1599,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
           "(float32 where stated); " + f"{platform.platform()}, Python {platform.python_version()}",
           f"* references: `data/yade/*.json`, made with YADE {yade_info['yade_version']} (Debian package, double precision, "
           "headless, one thread) by the scripts in `validation/yade/`; how, and how long: `data/yade/README.md`",
-          "* every difference between YADE's Hertz-Mindlin law and MODEL.md that a tolerance below cites: "
+          "* every difference between YADE's Hertz-Mindlin law and docs/model.md that a tolerance below cites: "
           "`validation/README.md` (\"item N\")",
           "* pyclog's side is run like-for-like with YADE: `normal_force = \"clamped\"` (YADE never lets the normal force "
           "pull) with the damping map of the YADE reference (YADE `betan = betas = sqrt(5/6)|beta|`); the paper's "
@@ -1640,7 +1640,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
                       for k, dd in enumerate(la["delta_over_R"])]), ""]
         oc = f["overlap_change"]
         L += ["Overlap change at fixed tangential displacement u_0 = u_c/2 (sphere-wall):", "",
-              _table(["stage", "delta/R", "YADE F_t (N)", "pyclog F_t (N)", "MODEL.md k_t(delta) u_0 (N)"],
+              _table(["stage", "delta/R", "YADE F_t (N)", "pyclog F_t (N)", "docs/model.md k_t(delta) u_0 (N)"],
                      [[r["phase"], _fmt(r["delta_over_R"]), _fmt(-r["Ft_yade"]), _fmt(-p["Ft"]), _fmt(-p["Ft_model_u0"])]
                       for r, p in zip(oc["yade"], oc["pyclog"], strict=True)]), ""]
         L += why("1 forces")
@@ -1728,7 +1728,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
               "5 mu (1 + e)/(2 tan theta); below it a rigid sphere would leave rolling (e_t = omega R/v_t = 5/7). With "
               "tangential compliance (Maw, Barber & Fawcett 1976) the tangential spring stores and returns energy at small "
               "angles (e_t > 5/7, contact-point velocity reversed between ~10 and ~30 deg). The continuous curves are the "
-              "laws integrated at t_H/10000 (`pyclog.validate.oblique_reference`): MODEL.md's total spring (pyclog) and "
+              "laws integrated at t_H/10000 (`pyclog.validate.oblique_reference`): docs/model.md's total spring (pyclog) and "
               "YADE's incremental spring.", ""]
         t = c["test4"]["aluminium_oxide"]
         rows = []

@@ -1,11 +1,11 @@
 """Independent (non-YADE) reference: restitution coefficient of the damped Hertz
-contact of MODEL.md, integrated with RK4 at a very fine step.  Plain python, no deps.
+contact of docs/model.md, integrated with RK4 at a very fine step.  Plain python, no deps.
 
     python3 validation/hertz_restitution_ode.py
 
 Dimensionless form (m* = kno = v0 = 1; e depends on the damping ratio only):
     x'' = -F(x, x'),  F = x^1.5 + 2 b sqrt(1.5 sqrt(x)) x'   (x = overlap, x' = approach speed)
-which is MODEL.md's law with b = -sqrt(5/6) beta (b is YADE's `betan`).
+which is docs/model.md's law with b = -sqrt(5/6) beta (b is YADE's `betan`).
 "attractive": F used as is (paper); "clamped": F = max(F, 0) (YADE).
 The contact ends when x < 0; e = -x'(end) / x'(0).
 """

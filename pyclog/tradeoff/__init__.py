@@ -1,4 +1,4 @@
-"""`pyclog tradeoff`: speed against accuracy (issue 6).
+"""`pyclog tradeoff`: speed against accuracy.
 
 Sweeps precision (float64, mixed, float32), the time step (a fraction of the Rayleigh time) and the
 stiffness (E = 70 GPa .. 70 MPa, the step scaled to match), measures the cost of each setting and its
@@ -30,7 +30,7 @@ def main(argv=None) -> int:
                     help="comma-separated subset of cost,grid,hopper,specialization")
     ap.add_argument("--report-only", action="store_true", help="rewrite the tables and plots from OUT/results.json")
     ap.add_argument("--reference", default=None, help="campaign store with the reference P(s) runs "
-                    "(default: data/campaigns/results/small-fig5.h5)")
+                    "(default: the small-fig5 store shipped with pyclog)")
     args = ap.parse_args(argv)
     from . import report, sweep
 

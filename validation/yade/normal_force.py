@@ -11,7 +11,7 @@ Sections of the output JSON:
   tangential  tangential force vs tangential displacement at fixed overlap, loaded past
               the Coulomb limit, reversed, reloaded (sphere-sphere and sphere-wall)
   overlap_change  tangential force when the overlap changes at fixed tangential
-              displacement (incremental YADE spring vs total MODEL.md spring)
+              displacement (incremental YADE spring vs total docs/model.md spring)
   lever_arm   |torque| / |shear force| on the sphere for every obstacle type
 
 How: bodies are placed at an imposed overlap with imposed velocities, O.step() is
@@ -61,7 +61,7 @@ mat = lambda: yc.make_material(args.E, args.nu, args.rho, args.mu)  # noqa: E731
 
 
 def model_R_m(kind):
-    """MODEL.md effective radius and mass: a wall is a sphere of infinite R and m."""
+    """docs/model.md effective radius and mass: a wall is a sphere of infinite R and m."""
     if kind == "sphere":
         return 0.5 * R, 0.5 * m
     return R, m
@@ -239,7 +239,7 @@ def tangential_path(geom, dr):
         for k in range(n_uc * args.tang_steps):
             O.step()
             u_model += sign * du
-            # MODEL.md: u_t truncated so that k_t |u_t| <= mu Fn
+            # docs/model.md: u_t truncated so that k_t |u_t| <= mu Fn
             u_model = max(-uc, min(uc, u_model))
             if k % args.tang_record == args.tang_record - 1:
                 i = yc.the_interaction()
@@ -263,7 +263,7 @@ out["tangential"] = {g: tangential_path(g, args.tang_overlap) for g in ["sphere_
 # ---------------------------------------------------------------- overlap change
 def overlap_change(dr1=1e-3, dr2=2e-3, dr3=0.7e-3, u_frac=0.5, nsteps=200):
     """sphere_wall, no damping: tangential displacement u0 = u_frac*u_c(dr1) at dr1, then
-    normal motion only to dr2, then to dr3.  MODEL.md: F_t = k_t(delta) u_t (total);
+    normal motion only to dr2, then to dr3.  docs/model.md: F_t = k_t(delta) u_t (total);
     YADE: F_t changes only by ks*du_t (incremental), so it keeps its value."""
     geom = "sphere_wall"
     kind, sid, oid = place(geom, dr1 * R, fixed=True)

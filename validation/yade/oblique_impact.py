@@ -79,7 +79,7 @@ angles = [float(a) for a in args.angles.split(",")]
 
 
 def pair_moduli(E, nu, Ew):
-    """Y*, G* of MODEL.md for a sphere (E, nu) on a plane (Ew, nu)."""
+    """Y*, G* of docs/model.md for a sphere (E, nu) on a plane (Ew, nu)."""
     ystar = 1.0 / ((1 - nu ** 2) / E + (1 - nu ** 2) / Ew)
     gstar = 1.0 / (2 * (2 - nu) * (1 + nu) / E + 2 * (2 - nu) * (1 + nu) / Ew)
     return ystar, gstar

@@ -2,7 +2,7 @@
 ``yade -n -x <script>.py OUT.json [options]``).
 
 Only YADE's public python API is used.  Nothing here is taken from YADE's code.
-The MODEL.md formulas below are ours (they restate /work/shared/paper/MODEL.md).
+The docs/model.md formulas below are ours (they restate the paper).
 """
 import datetime
 import json
@@ -34,17 +34,17 @@ PI = math.pi
 
 
 # ----------------------------------------------------------------------------
-# MODEL.md quantities (same material for grains and walls)
+# docs/model.md quantities (same material for grains and walls)
 # ----------------------------------------------------------------------------
 def model_moduli(E, nu):
-    """Y*, G* of MODEL.md for two bodies of the same material."""
+    """Y*, G* of docs/model.md for two bodies of the same material."""
     Ystar = 1.0 / (2.0 * (1.0 - nu ** 2) / E)
     Gstar = 1.0 / (2.0 * 2.0 * (2.0 - nu) * (1.0 + nu) / E)
     return Ystar, Gstar
 
 
 def beta_paper(e):
-    """MODEL.md: beta = ln e / sqrt(ln^2 e + pi^2) (negative)."""
+    """docs/model.md: beta = ln e / sqrt(ln^2 e + pi^2) (negative)."""
     if e >= 1.0:
         return 0.0
     le = math.log(e)

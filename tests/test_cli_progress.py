@@ -1,0 +1,160 @@
+"""The command in a log and in a pipe: progress lines on a schedule, the cost estimate and its
+threshold, a closed pipe, plurals, and the files a run names."""
+
+from __future__ import annotations
+
+import collections
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from tiny_hopper import TINY
+
+from pyclog import campaign
+from pyclog.datafiles import find
+from pyclog.estimate import duration, parse_duration, plural, run_model
+from pyclog.progress import Progress
+from pyclog.store import read_runs
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+class Log:
+    """A non-terminal stream (a log file)."""
+
+    def __init__(self):
+        self.text = ""
+
+    def write(self, s):
+        self.text += s
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return False
+
+
+def test_progress_lines_appear_within_their_interval_when_not_a_terminal():
+    clock, log = FakeClock(), Log()
+    p = Progress(stream=log, mode="auto", every=10.0, clock=clock)
+    assert p.mode == "lines"  # auto on a non-terminal
+    p.set_label("run 2 of 5", eta_s=100.0)
+    times = []
+    for k in range(1, 400):  # a status every 0.1 s for 40 s
+        clock.t = 0.1 * k
+        before = log.text.count("\n")
+        p.update(f"t = {k * 1e-3:.3f} s | exited {k // 10}")
+        if log.text.count("\n") > before:
+            times.append(clock.t)
+    p.close()
+    lines = log.text.splitlines()
+    assert times[0] == pytest.approx(0.1)  # the first status is written at once
+    gaps = np.diff(times)
+    assert np.all(gaps >= 10.0 - 1e-9) and np.all(gaps <= 10.0 + 0.1 + 1e-9), gaps  # one per interval
+    assert len(lines) == 4 and "\r" not in log.text  # whole lines, no carriage returns in a log
+    assert all("run 2 of 5" in line and "ETA" in line and "exited" in line for line in lines)
+    assert "ETA 90 s" in lines[1]  # 100 s estimated, 10 s gone
+    p2 = Progress(stream=log, mode="none", clock=clock)
+    p2.update("x", force=True)
+    assert log.text.count("\n") == 4
+
+
+def test_progress_bar_rewrites_one_line_and_ends_it():
+    log = Log()
+    p = Progress(stream=log, mode="bar", clock=FakeClock())
+    p.update("a")
+    p.update("b", force=True)
+    p.close()
+    assert log.text == "\r\033[Ka\r\033[Kb\n"
+    assert Progress(stream=Log()).mode == "none"  # the earlier API: silent when not a terminal
+
+
+def test_durations_and_plurals():
+    assert [duration(x) for x in (0.5, 45, 150, 7300, 4 * 86400)] == ["0.5 s", "45 s", "2 min", "2.0 h", "4.0 days"]
+    assert parse_duration("30 min") == 1800 and parse_duration("2h") == 7200 and parse_duration("90") == 90
+    with pytest.raises(ValueError):
+        parse_duration("soon")
+    assert plural(1, "configuration") == "1 configuration" and plural(3, "run") == "3 runs"
+
+
+def test_the_run_model_matches_the_committed_flat_campaign():
+    """The typical steps of a run (estimate.run_model) against the mean steps of the 300 runs at each
+    outlet of the committed flat-hopper campaign. The model's two laws were fitted to these means, so
+    this checks that the fit is what the code uses: within 15% at every D, while the upper bound
+    (max_fill_time + max_discharge_time) is 3-9 times the mean."""
+    runs = read_runs(find("data", "campaigns", "results", "small-fig5.h5"))
+    camp = campaign.load(find("data", "campaigns", "small-fig5.toml"))
+    steps = collections.defaultdict(list)
+    for r in runs:
+        steps[r["config"]].append(r["steps"])
+    for k, cfg in enumerate(camp.configs):
+        m, measured = run_model(cfg), np.mean(steps[k])
+        assert m.typical_steps / measured == pytest.approx(1.0, abs=0.15), (cfg["hopper"]["outlet"], m, measured)
+        assert m.max_steps / measured > 3
+
+
+def _pyclog(*args, cwd, stdin=subprocess.DEVNULL, timeout=300):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("PYCLOG_CONFIRM_ABOVE", None)
+    return subprocess.run([sys.executable, "-m", "pyclog.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          stdin=stdin, timeout=timeout, env=env)
+
+
+def test_a_run_over_the_threshold_is_refused_without_yes_when_not_on_a_terminal(tmp_path, device):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
+    out = _pyclog("run", str(scene), "--runs", "3", "--confirm-above", "0.5 s", "--out", "runs.h5", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert "estimate: about" in out.stderr
+    assert "3 runs estimated at" in out.stderr and "--yes" in out.stderr and "Traceback" not in out.stderr
+    assert not (tmp_path / "runs.h5").exists()  # refused before any work
+    bad = _pyclog("run", str(scene), "--confirm-above", "soon", cwd=tmp_path)
+    assert bad.returncode == 2 and "--confirm-above" in bad.stderr
+
+
+def test_estimate_prints_once_and_quiet_is_quiet(tmp_path, device):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
+    out = _pyclog("run", str(scene), "--estimate", "--quiet", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("estimate: about") == 1 and out.stderr.count("estimate") == 0
+    assert " s " in out.stdout or " min " in out.stdout
+
+
+def test_a_logged_run_shows_run_k_of_k_eta_and_exits_and_names_its_files(tmp_path, device):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
+    out = _pyclog("run", str(scene), "--runs", "2", "--progress-every", "0.5", "--picture", "--out", "r.h5",
+                  cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    err = out.stderr
+    progress = [line for line in err.splitlines() if line.startswith("[")]
+    assert any("run 1 of 2" in line for line in progress) and any("run 2 of 2" in line for line in progress)
+    assert all("ETA" in line and "exited" in line for line in progress)
+    assert "\r" not in err
+    for name in ("pyclog-output/seed1/outlet.png", "pyclog-output/seed2/outlet.png", "r.h5"):
+        assert err.count(f"wrote {name}") == 1, err
+        assert (tmp_path / name).exists()
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    """`pyclog presets | head -1`: the reader goes away; no traceback, no 'Exception ignored'."""
+    proc = subprocess.Popen([sys.executable, "-m", "pyclog.cli", "presets"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the first line is written
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=120)
+    assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
+    assert proc.returncode == 1
