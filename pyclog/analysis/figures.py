@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import FixedLocator, LogLocator, NullFormatter, ScalarFormatter
 
 PAPER_PEAK = 6
 PAPER_DIVERGENT = {"A": 123.8, "D_c": 4.75, "gamma": 1.5}
@@ -33,6 +34,26 @@ def _save(fig, path) -> str:
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     return str(path)
+
+
+def _log_ticks(ax, axis: str = "x"):
+    """Readable ticks on a log axis: below two decades, plain numbers at a few round values and no
+    minor labels (matplotlib's default labels every minor tick there, and they overlap); above,
+    labels only at the decades."""
+    lo, hi = (ax.get_xlim() if axis == "x" else ax.get_ylim())
+    target = ax.xaxis if axis == "x" else ax.yaxis
+    target.set_minor_formatter(NullFormatter())
+    if lo > 0 and hi / lo < 100:
+        candidates = np.array([1, 2, 3, 5]) * 10.0 ** np.floor(np.log10(lo))
+        ticks = np.concatenate([candidates * 10**k for k in range(4)])
+        ticks = ticks[(ticks >= lo) & (ticks <= hi)]
+        if ticks.size >= 2:
+            target.set_major_locator(FixedLocator(ticks))
+            fmt = ScalarFormatter()
+            fmt.set_scientific(False)
+            target.set_major_formatter(fmt)
+            return
+    target.set_major_locator(LogLocator(base=10, numticks=12))
 
 
 def _errorbar(ax, h: dict, mask=None, log=False, **kw):
@@ -66,15 +87,15 @@ def fig2_distribution(summary: dict, path) -> str:
 
 
 def fig3_tails(summary: dict, path) -> str:
-    """Figure 3: right of the peak on semi-log axes with the geometric fit; inset: left of it, log-log,
-    with the power-law fit."""
+    """Figure 3, two panels: left of the peak on log-log axes with the power-law fit, and right of the
+    peak on semi-log axes with the geometric fit."""
     h = summary["histogram"]
     s = np.asarray(h["s"], float)
     n = summary["n_runs"]
     pk = summary["peak"]["s"]
     tail = summary["tail"]
-    fig = _figure()
-    ax = fig.add_subplot()
+    fig = _figure(11, 4.6)
+    left_ax, ax = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     s0 = tail.get("s_start", pk)
     _errorbar(ax, h, mask=s >= pk, log=True, label="P(s), s >= peak")
     if tail.get("p") is not None and 0 < tail["p"] < 1:
@@ -86,25 +107,33 @@ def fig3_tails(summary: dict, path) -> str:
     ax.set_yscale("log")
     ax.set_xlabel("avalanche size s (grains)")
     ax.set_ylabel("P(s)")
-    ax.set_title(f"right of the peak (semi-log): {summary['label']}", fontsize=10)
+    ax.set_title("right of the peak (semi-log)", fontsize=10)
     ax.legend(fontsize=8, loc="upper right")
     left = summary["power_law_left"]
     hl = summary.get("histogram_unit")
     split = summary["peak"].get("split_s", pk)
+    shown = False
     if hl and split is not None and split >= 1:
         sl = np.asarray(hl["s"], float)
         m = (sl >= 1) & (sl <= split)
         if np.any(m & (np.asarray(hl["P"]) > 0)):
-            ins = ax.inset_axes([0.1, 0.1, 0.38, 0.38])
-            _errorbar(ins, hl, mask=m, log=True, ms=3)
+            _errorbar(left_ax, hl, mask=m, log=True, label="P(s), 1 <= s <= peak (unit bins)")
             if left.get("alpha") is not None:
                 x = np.arange(1, split + 1, dtype=float)
                 z = np.exp(left["alpha"] * np.log(x))
-                ins.plot(x, left["n_clogged"] / n * z / z.sum(), "C1-")
-                ins.set_title(f"left of peak (log-log): alpha = {left['alpha']:.2f}", fontsize=7)
-            ins.set_xscale("log")
-            ins.set_yscale("log")
-            ins.tick_params(labelsize=6)
+                left_ax.plot(x, left["n_clogged"] / n * z / z.sum(), "C1-", label=f"s^alpha: alpha = {left['alpha']:.2f}")
+            left_ax.set_xscale("log")
+            left_ax.set_yscale("log")
+            left_ax.set_xlim(0.8, split * 1.25)
+            _log_ticks(left_ax, "x")
+            left_ax.legend(fontsize=8, loc="lower right")
+            shown = True
+    if not shown:
+        left_ax.text(0.5, 0.5, "no clogs left of the peak", ha="center", va="center", transform=left_ax.transAxes)
+    left_ax.set_xlabel("avalanche size s (grains)")
+    left_ax.set_ylabel("P(s)")
+    left_ax.set_title("left of the peak (log-log)", fontsize=10)
+    fig.suptitle(f"P(s) either side of the peak: {summary['label']}", fontsize=11)
     return _save(fig, path)
 
 
@@ -112,7 +141,7 @@ def fig4_collapse(collapse: list[dict], path) -> str:
     """Figure 4: P(s / <s>) = <s> P(s) against s / <s> for every outlet size, semi-log."""
     fig = _figure()
     ax = fig.add_subplot()
-    xmax = 0.0
+    xmax, ymin = 0.0, math.inf
     for i, c in enumerate(collapse):
         x, p = np.asarray(c["x"]), np.asarray(c["P"])
         lo, hi = np.asarray(c["P_lower"]), np.asarray(c["P_upper"])
@@ -121,9 +150,13 @@ def fig4_collapse(collapse: list[dict], path) -> str:
         ax.errorbar(x[m], p[m], yerr=yerr, fmt="o-", ms=3, lw=0.8, capsize=1.5, color=f"C{i % 10}",
                     label=f"D = {c['outlet_d']:g} d ({MEAN} = {c['mean_size']:.3g}, {c['n_runs']} runs)")
         xmax = max(xmax, float(x[m].max()) if m.any() else 0.0)
+        if m.any():
+            ymin = min(ymin, float(np.min(p[m] - yerr[0])))
     xs = np.linspace(0, max(xmax, 1.0), 200)
     ax.plot(xs, np.exp(-xs), "k--", lw=1, label=f"exp(-s/{MEAN}) (geometric law, large {MEAN})")
     ax.set_yscale("log")
+    if math.isfinite(ymin) and ymin > 0:  # the data set the range, not the reference line's far end
+        ax.set_ylim(bottom=ymin / 3)
     ax.set_xlabel(f"s / {MEAN}")
     ax.set_ylabel(f"P(s / {MEAN})")
     ax.set_title(f"collapse of P(s / {MEAN}) (flat hopper)")
@@ -148,12 +181,14 @@ def fig5_mean_size(series: dict, path) -> str:
                 label="no clog: lower bound")
     comp = series.get("comparison") or {}
     dmin, dmax = float(d.min()), float(d.max())
-    top = float(np.nanmax(hi)) * 1.6 if hi.size else 1.0
+    # log axis: the means span decades (a linear one flattens all but the largest to zero)
+    top = float(np.nanmax(hi)) * 3 if hi.size else 10.0
+    bottom = max(float(np.nanmin(lo[lo > 0])) / 3 if np.any(lo > 0) else 0.3, 0.1)
     div = comp.get("divergent") or {}
     if div.get("A") is not None and div.get("D_c") is not None:
         xx = np.linspace(dmin - 0.1, min(div["D_c"] - 1e-3, dmax + 0.5 * (div["D_c"] - dmax) + 0.2), 300)
         yy = div["A"] / np.abs(xx - div["D_c"]) ** div["gamma"]
-        keep = yy < top
+        keep = (yy < top) & (yy > bottom)
         crit = comp["divergent"].get("criteria") or {}
         ax.plot(xx[keep], yy[keep], "C0-", label=f"A/|D-D_c|^γ: A = {div['A']:.3g}, D_c = {div['D_c']:.3g}, "
                                                 f"γ = {div['gamma']:.3g}; AIC {crit.get('AIC', math.nan):.1f}")
@@ -163,16 +198,19 @@ def fig5_mean_size(series: dict, path) -> str:
     if ex.get("C") is not None:
         xx = np.linspace(dmin - 0.1, dmax + 0.3, 300)
         yy = ex["C"] * np.exp(ex["k"] * xx**2)
-        keep = yy < top
+        keep = (yy < top) & (yy > bottom)
         crit = ex.get("criteria") or {}
         ax.plot(xx[keep], yy[keep], "C2--",
                 label=f"C exp(k D^2): C = {ex['C']:.3g}, k = {ex['k']:.3g}; AIC {crit.get('AIC', math.nan):.1f}")
     xx = np.linspace(dmin - 0.1, min(PAPER_DIVERGENT["D_c"] - 0.05, dmax + 0.3), 200)
     yy = PAPER_DIVERGENT["A"] / np.abs(xx - PAPER_DIVERGENT["D_c"]) ** PAPER_DIVERGENT["gamma"]
-    ax.plot(xx[yy < top], yy[yy < top], color="0.6", ls=":", label="paper: 123.8/|D - 4.75|^1.5")
+    keep = (yy < top) & (yy > bottom)
+    ax.plot(xx[keep], yy[keep], color="0.6", ls=":", label="paper: 123.8/|D - 4.75|^1.5")
     ax.set_xlabel("outlet diameter D (grain diameters d)")
     ax.set_ylabel(f"{MEAN} (grains)")
-    ax.set_ylim(bottom=0, top=top)
+    ax.set_yscale("log")
+    ax.set_ylim(bottom=bottom, top=top)
+    ax.yaxis.set_minor_formatter(NullFormatter())
     ax.set_title("mean avalanche size against outlet size (flat hopper)")
     ax.legend(fontsize=7, loc="upper left")
     return _save(fig, path)
