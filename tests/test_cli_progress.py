@@ -158,3 +158,30 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
     proc.wait(timeout=120)
     assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
     assert proc.returncode == 1
+
+
+CAMPAIGN = """
+[campaign]
+name = "tiny"
+scene = "tiny.toml"
+seeds = 1
+first_seed = 1
+batch = 1
+[campaign.grid]
+"hopper.outlet" = ["3 d", "2.5 d"]
+"""
+
+
+def test_a_logged_campaign_estimates_and_shows_progress_within_its_tasks(tmp_path, device):
+    (tmp_path / "tiny.toml").write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
+    (tmp_path / "c.toml").write_text(CAMPAIGN)
+    out = _pyclog("campaign", "c.toml", "--out", "c.h5", "--progress-every", "0.5", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    err = out.stderr
+    assert "estimate: about" in err and "for 2 runs" in err
+    assert "2 configurations x 1 seed = 2 runs" in err and "2 tasks to run" in err
+    lines = [line for line in err.splitlines() if line.startswith("[")]
+    assert any(line.startswith("[") and "runs 0/2" in line and "task: t = " in line for line in lines), err
+    assert any("runs 1/2" in line for line in lines) and "\r" not in err
+    again = _pyclog("campaign", "c.toml", "--out", "c.h5", "--estimate", cwd=tmp_path)
+    assert again.returncode == 0 and "nothing to run" in again.stdout
