@@ -14,6 +14,7 @@ from .errors import PyclogError
 from .progress import DEFAULT_EVERY_S, MODES
 
 DEFAULT_CONFIRM_ABOVE = "1 h"  # work estimated over this asks for --yes (or a 'y' on a terminal)
+LARGE_SCENE = 20_000  # grains from which the measurement itself is announced
 
 
 def _parse_value(text: str):
@@ -70,8 +71,9 @@ def cmd_presets(args):
         c = presets.cost(cfg)
         print(f"{name:<20} {cfg['grains']['count']:>7} {c['steps']:>10.3g} {c['particle_steps']:>15.3g}  "
               f"{presets.describe(name)}")
-    print("\nsteps and particle-steps are upper bounds (full fill + discharge time). The paper presets are "
-          "GPU-sized;\n`pyclog run --preset NAME --estimate` measures this device on the scene first.")
+    print("\nsteps and particle-steps are upper bounds (max_fill_time + max_discharge_time). The paper presets "
+          "are GPU-sized;\n`pyclog run --preset NAME --estimate` measures this device on the scene and estimates "
+          "a typical run.")
     return 0
 
 
@@ -140,6 +142,9 @@ def cmd_run(args):
     cfg = _load_config(args)
     if args.runs < 1 or args.batch < 1:
         raise PyclogError("--runs and --batch must be at least 1")
+    if cfg["grains"]["count"] >= LARGE_SCENE and not args.quiet:  # building and timing it takes a while
+        print(f"estimate: measuring this device on the scene ({cfg['grains']['count']:,} grains) ...", file=sys.stderr,
+              flush=True)
     est = measure(cfg, args.device)
     line = describe(est, args.runs)
     if args.estimate:

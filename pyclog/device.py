@@ -21,8 +21,9 @@ from .errors import DeviceError
 KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "forces.cl", "integrate.cl")
 
 NO_DEVICE_HELP = (
-    "no OpenCL device found. Install an OpenCL driver: `pip install pyclog-dem[pocl]` "
-    "(PoCL, a CPU driver from PyPI) or, on Debian/Ubuntu, `apt-get install pocl-opencl-icd`; "
+    "no OpenCL device found. Install an OpenCL driver: `pip install 'pyclog-dem[pocl]'` "
+    "(that is `pip install pocl-binary-distribution`: PoCL, a CPU driver from PyPI) or, on Debian/Ubuntu, "
+    "`apt-get install pocl-opencl-icd`; "
     "GPUs need their vendor's OpenCL driver."
 )
 

@@ -15,6 +15,11 @@ steps of a *typical* run come from the protocol and two laws, not from the limit
   mean s 7.6, 36, 220, 337; grains per second during the avalanche 115, 180, 355, 580); the paper's
   <s>(D) fit gives s = 37 at 2.5 d where pyclog measures 7.6, so it is not used.
 
+The seconds per step are those of the fresh fill (dilute, few contacts). A packed bed costs more
+per step; measured back to back on a loaded 2-core machine (PoCL, float64): 1.15x for the 600-grain
+small scene, 2.5-3.4x for the 2000-grain default one, which the estimate does not include (the
+load itself moved the step time by more than that during one run).
+
 The upper bound (every run to max_fill_time + max_discharge_time) is printed beside it. Conical
 hoppers at 60-75 deg clog later than this flat-bottom model says. Checked against the committed
 runs (mean steps per run): flat, D = 2.5, 3, 3.5, 4 d: model / measured = 1.09, 1.01, 0.95, 1.0

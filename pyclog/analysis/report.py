@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..datafiles import is_packaged, stored_campaigns
+from ..estimate import plural
 from . import figures
 from .distributions import LEVEL, size_histogram
 from .records import Configuration, group_runs, load_records
@@ -574,6 +575,6 @@ def main(argv=None) -> int:
         print(json.dumps(res))
     else:
         n_fig = sum(1 for v in res["figures"].values() if v)
-        print(f"{res['input']['n_used']} runs in {res['input']['n_configurations']} configuration(s): "
-              f"report {res['report']}, {n_fig} figure(s) in {out}")
+        print(f"{plural(res['input']['n_used'], 'run')} in {plural(res['input']['n_configurations'], 'configuration')}: "
+              f"report {res['report']}, {plural(n_fig, 'figure')} in {out}")
     return 0
