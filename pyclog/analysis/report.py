@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..datafiles import is_packaged, stored_campaigns
+from ..estimate import plural
 from . import figures
 from .arches import arch_distributions, arch_section
 from .distributions import LEVEL, size_histogram
@@ -575,7 +577,8 @@ def _angle_section(res, lv) -> list[str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("results", nargs="+", help="results file(s): `pyclog run --out` files or a campaign store")
+    p.add_argument("results", nargs="+", help="results file(s): `pyclog run --out` files or a campaign store; "
+                   f"or the name of a store shipped with pyclog ({', '.join(stored_campaigns()) or 'none'})")
     p.add_argument("--out", help="folder for report.md, analysis.json and the figures "
                                  "(default: <first results file>_analysis beside it)")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicas per configuration (default 2000)")
@@ -593,12 +596,21 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
+def _stored_or_path(name: str) -> Path:
+    """A results file, or the name of a campaign store shipped with pyclog (small-fig5, small-fig6)."""
+    stored = stored_campaigns()
+    return stored[name] if name in stored and not Path(name).exists() else Path(name)
+
+
 def main(argv=None) -> int:
     """`pyclog analyze RESULTS.h5 [RESULTS.h5 ...] [--out DIR]`; returns the exit status."""
     args = add_arguments(argparse.ArgumentParser(prog="pyclog analyze", description=__doc__.splitlines()[0])) \
         .parse_args(argv)
+    args.results = [str(_stored_or_path(r)) for r in args.results]
     first = Path(args.results[0])
-    out = Path(args.out) if args.out else first.with_name(first.stem + "_analysis")
+    # beside the results file, unless that is a store shipped inside the package: then here
+    out = Path(args.out) if args.out else (Path(first.stem + "_analysis") if is_packaged(first)
+                                           else first.with_name(first.stem + "_analysis"))
     if args.tail_threshold is not None and args.tail_threshold < 1:
         print(f"pyclog analyze: --tail-threshold {args.tail_threshold}: must be a size of at least 1 grain", file=sys.stderr)
         return 2
@@ -616,6 +628,6 @@ def main(argv=None) -> int:
         print(json.dumps(res))
     else:
         n_fig = sum(1 for v in res["figures"].values() if v)
-        print(f"{res['input']['n_used']} runs in {res['input']['n_configurations']} configuration(s): "
-              f"report {res['report']}, {n_fig} figure(s) in {out}")
+        print(f"{plural(res['input']['n_used'], 'run')} in {plural(res['input']['n_configurations'], 'configuration')}: "
+              f"report {res['report']}, {plural(n_fig, 'figure')} in {out}")
     return 0
