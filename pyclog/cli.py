@@ -567,6 +567,8 @@ def _main(argv=None):
     except KeyboardInterrupt:
         print("\npyclog: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # an OSError too, but not a file problem: main() ends quietly
+        raise
     except OSError as exc:  # a file the checks could not foresee (removed, permissions changed meanwhile)
         where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
         print(f"pyclog: error: {exc.strerror or exc}{where}", file=sys.stderr)

@@ -726,8 +726,8 @@ def check_writable_folder(path: Path, what: str) -> Path:
 def check_target(path: str | Path, kind: str, need_bytes: int) -> State:
     """Everything about an output store that can be checked before any work: not a folder, not under a
     file, a folder where files can be created, an existing store readable, of this kind, writable (a
-    read-only store is refused, never replaced) and undamaged, need_bytes of free space. Creates and
-    changes nothing. Returns the store's state (empty when there is no store yet)."""
+    read-only store is refused, never replaced) and undamaged, not being written by another process
+    (StoreLocked), need_bytes of free space. Creates and changes nothing. Returns the store's state (empty when there is no store yet)."""
     path = Path(path)
     if path.is_dir():
         raise StoreError(f"--out {path} is a folder; give a file name such as {path / ('runs.h5' if kind == 'runs' else 'campaign.h5')}")
@@ -751,6 +751,10 @@ def check_target(path: str | Path, kind: str, need_bytes: int) -> State:
         other = "a run store (pyclog run --out)" if state.kind == "runs" else "a campaign store (pyclog campaign --out)"
         raise StoreMismatch(f"--out {path} is {other}; `pyclog {'run' if kind == 'runs' else 'campaign'}` writes "
                             f"{'run' if kind == 'runs' else 'campaign'} stores: give another --out")
+    if lock_path(path).exists():  # a writer holds it (or one just ended): refused now, not after the estimate
+        probe = _Lock(path)
+        probe.acquire()
+        probe.release()
     free = _free_bytes(folder)
     if free < need_bytes:
         raise DiskFull(f"disk full: {folder} has {free / 2**20:.1f} MiB free, and the first runs need about "
