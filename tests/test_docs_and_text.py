@@ -84,6 +84,9 @@ def _user_facing_texts():
     md = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md")), *sorted((REPO / "validation").rglob("*.md")),
           *sorted((REPO / "data").rglob("*.md")), REPO / "LICENSE"]
     texts += [(str(p.relative_to(REPO)), p.read_text()) for p in md]
+    # the committed results (their stored scene texts name the file a scene came from)
+    texts += [(str(p.relative_to(REPO)), p.read_text()) for p in
+              sorted((REPO / "docs").rglob("*.json")) + sorted((REPO / "validation").rglob("*.json"))]
     for p in sorted((REPO / "pyclog").rglob("*.py")) + sorted((REPO / "validation").rglob("*.py")):
         texts += [(f"{p.relative_to(REPO)}:{line}", s) for line, s in _python_strings(p)]
     return texts
