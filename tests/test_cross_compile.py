@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import os
 import shutil
 import subprocess
@@ -39,12 +40,29 @@ TARGETS = {
 }
 
 
+# Non-boolean switches: their values, and the boolean switches whose code they share. The sliding
+# rule changes only the friction branch of the contact law, which no wall switch touches: each of its
+# other values is compiled with friction on, over every precision x damping x attractive.
+OTHER_VALUES = {"sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)})}
+
+
 def every_combination() -> list[Features]:
-    """Every precision x every value of each boolean switch of Features (2^k x 3 builds)."""
-    switches = [f.name for f in dataclasses.fields(Features) if f.type in (bool, "bool")]
-    assert len(switches) + 1 == len(dataclasses.fields(Features)), "a non-boolean switch needs its values listed here"
-    return [Features(precision=p, **dict(zip(switches, values, strict=True)))
-            for p in PRECISIONS for values in itertools.product((False, True), repeat=len(switches))]
+    """Every precision x every value of each boolean switch of Features (2^k x 3 builds) at the default of
+    each non-boolean switch, and each other value of those with the switches it interacts with."""
+    fields = dataclasses.fields(Features)
+    switches = [f.name for f in fields if f.type in (bool, "bool")]
+    others = [f.name for f in fields if f.name != "precision" and f.name not in switches]
+    assert set(others) == set(OTHER_VALUES), "a non-boolean switch needs its values listed in OTHER_VALUES"
+    combos = [Features(precision=p, **dict(zip(switches, values, strict=True)))
+              for p in PRECISIONS for values in itertools.product((False, True), repeat=len(switches))]
+    for name, (values, with_switches) in OTHER_VALUES.items():
+        rest = {k: True for k in switches if k not in with_switches}  # every other feature compiled in
+        for value in values:
+            for p in PRECISIONS:
+                for chosen in itertools.product(*with_switches.values()):
+                    combos.append(Features(precision=p, **rest, **dict(zip(with_switches, chosen, strict=True)),
+                                           **{name: value}))
+    return combos
 
 
 def _compile(job):
@@ -60,7 +78,10 @@ def _compile(job):
                     reason=f"{CLANG} is not installed (apt-get install clang-15): the GPU cross-compile check cannot run")
 def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
     combos = every_combination()
-    assert len(combos) == len(PRECISIONS) * 2 ** (len(dataclasses.fields(Features)) - 1)
+    n_switches = len(dataclasses.fields(Features)) - 1 - len(OTHER_VALUES)
+    extra = sum(len(values) * math.prod(len(v) for v in w.values()) for values, w in OTHER_VALUES.values())
+    assert len(combos) == len(PRECISIONS) * (2 ** n_switches + extra)
+    assert len({devmod.program_source(f) for f in combos}) == len(combos)  # no build repeated
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
