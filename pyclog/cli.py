@@ -25,6 +25,17 @@ def _parse_value(text: str):
         return text
 
 
+def parse_set(items) -> dict:
+    """{"section.key": value} from `--set section.key=value` arguments (values read as TOML, else text)."""
+    changes = {}
+    for item in items or []:
+        if "=" not in item:
+            raise PyclogError(f"--set expects section.key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        changes[k.strip()] = _parse_value(v.strip())
+    return changes
+
+
 def _load_config(args):
     from . import config, presets
 
@@ -36,12 +47,7 @@ def _load_config(args):
         cfg = config.load(args.scene)
     else:
         cfg = config.default_scene()
-    changes = {}
-    for item in args.set or []:
-        if "=" not in item:
-            raise PyclogError(f"--set expects section.key=value, got {item!r}")
-        k, v = item.split("=", 1)
-        changes[k.strip()] = _parse_value(v.strip())
+    changes = parse_set(args.set)
     if args.precision:
         changes["numerics.precision"] = args.precision
     if changes:

@@ -229,7 +229,7 @@ def _floats(text, name):
 
 
 def main(argv=None) -> int:
-    from .cli import _parse_value
+    from .cli import parse_set
 
     ap = argparse.ArgumentParser(prog="pyclog clogstudy", description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", nargs="?", help="scene file (TOML); default: the embedded default scene")
@@ -263,12 +263,7 @@ def main(argv=None) -> int:
     if args.scene and args.preset:
         raise PyclogError("give a scene file or --preset, not both")
     cfg = presets.get(args.preset) if args.preset else (config.load(args.scene) if args.scene else config.default_scene())
-    changes = {}
-    for item in args.set or []:
-        if "=" not in item:
-            raise PyclogError(f"--set expects section.key=value, got {item!r}")
-        k, v = item.split("=", 1)
-        changes[k.strip()] = _parse_value(v.strip())
+    changes = parse_set(args.set)
     if changes:
         cfg = cfg.with_changes(changes)
     crits = settings(cfg, _floats(args.clog_times, "--clog-times"), _floats(args.rest_speeds, "--rest-speeds"),
