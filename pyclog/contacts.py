@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reference import SQRT_5_6, saturated_shear, wall_contact
+from .reference import SQRT_5_6, normal_force, saturated_shear, wall_contact
 from .walls import pack_walls
 
 SHEAR_SLIDES = 1  # as in hertz_mindlin.h
@@ -67,14 +67,9 @@ class Contacts:
 
 def contact_force(n, delta, radius_eff, mass_eff, v_ij, spin, pair, u, sliding_now, attractive, sliding_rule):
     """(F_n vector, F_t vector, slip v_t) on grain i of one contact from its stored u_t and mode."""
-    young_eff, shear_eff, beta, mu = (float(x) for x in pair)
-    sqrt_rd = math.sqrt(radius_eff * delta)
-    k_n = 4.0 / 3.0 * young_eff * sqrt_rd
-    v_n = float(v_ij @ n)
-    gamma_n = -2.0 * SQRT_5_6 * beta * math.sqrt(2.0 * young_eff * mass_eff * sqrt_rd)
-    f_n = k_n * delta - gamma_n * v_n
-    if not attractive:
-        f_n = max(f_n, 0.0)
+    pair = tuple(float(x) for x in pair)
+    _young_eff, shear_eff, beta, mu = pair
+    f_n, sqrt_rd, v_n = normal_force(n, delta, radius_eff, mass_eff, v_ij, pair, attractive)
     v_t = v_ij - v_n * n - np.cross(spin, n)
     if mu <= 0:
         return f_n * n, np.zeros(3), v_t

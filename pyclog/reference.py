@@ -33,12 +33,10 @@ def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist,
     return f_n * n + f_t, lever_i * np.cross(f_t, n), u
 
 
-def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_old, dt_shear,
-                attractive=True, sliding="elastic_cap"):
-    """(F_n, F_t, u_t, mode) of one contact: the signed normal force along n (N), the tangential force
-    on grain i (3-vector, N), the new tangential displacement (m), and what Coulomb did: STICKS (below
-    mu |F_n|, spring + viscous shear) or SLIDES (the spring alone, capped at mu |F_n|; hertz_mindlin.h)."""
-    young_eff, shear_eff, beta, mu = pair
+def normal_force(n, delta, radius_eff, mass_eff, v_ij, pair, attractive=True):
+    """(F_n, sqrt(R* delta), v_n): the signed damped Hertz normal force along n (N), clamped at 0 unless
+    attractive; F_n = k_n delta - gamma_n v_n, k_n = 4/3 Y* sqrt(R* delta) (hertz_mindlin.h)."""
+    young_eff, _shear_eff, beta, _mu = pair
     sqrt_Rd = math.sqrt(radius_eff * delta)
     k_n = 4.0 / 3.0 * young_eff * sqrt_Rd
     v_n = float(v_ij @ n)
@@ -46,6 +44,16 @@ def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_ol
     f_n = k_n * delta - gamma_n * v_n
     if not attractive:
         f_n = max(f_n, 0.0)
+    return f_n, sqrt_Rd, v_n
+
+
+def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_old, dt_shear,
+                attractive=True, sliding="elastic_cap"):
+    """(F_n, F_t, u_t, mode) of one contact: the signed normal force along n (N), the tangential force
+    on grain i (3-vector, N), the new tangential displacement (m), and what Coulomb did: STICKS (below
+    mu |F_n|, spring + viscous shear) or SLIDES (the spring alone, capped at mu |F_n|; hertz_mindlin.h)."""
+    _young_eff, shear_eff, beta, mu = pair
+    f_n, sqrt_Rd, v_n = normal_force(n, delta, radius_eff, mass_eff, v_ij, pair, attractive)
     if mu == 0:  # no friction compiled in: no spring, no torque
         return f_n, np.zeros(3), np.zeros(3), STICKS
     v_t = v_ij - v_n * n - np.cross(spin, n)
