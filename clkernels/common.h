@@ -1,6 +1,7 @@
 /* common.h: the `real` type and small vector helpers shared by every pyclog kernel.
  *
- * The host prepends the feature defines (PYCLOG_DOUBLE, PYCLOG_FRICTION, ...; each 0 or 1).
+ * The host prepends the feature defines (PYCLOG_DOUBLE, PYCLOG_FRICTION, ...; each 0 or 1) and the
+ * constants shared with Python (pyclog/constants.py).
  * Vectors are real4 with w used for a scalar (pos.w = radius) or 0, so that one load brings a
  * whole grain and the OpenCL geometric built-ins (dot, cross, length) apply.
  * Units are SI throughout.
@@ -33,38 +34,10 @@ typedef float4 preal4;
 #define TO_PREAL4(v) (v)
 #endif
 
-/* grain states */
-#define GRAIN_ACTIVE 0
-#define GRAIN_REMOVED 1
-#define GRAIN_LEAVING 2  /* fell below the sink in this step's kick: removed at the next drift, so that
-                          * the force sums of the same launch still see it as active */
-
-/* slots of the flags buffer, shared with pyclog/engine.py */
-#define FLAG_REBUILD 0        /* a grain moved more than half the skin since the last build (even steps) */
-#define FLAG_STATUS 1         /* bit set of the STATUS_ codes below */
-#define FLAG_GRAIN 2          /* smallest grain id involved in an instability */
-#define FLAG_NB_NEEDED 3      /* largest neighbour count seen by the last build */
-#define FLAG_CELL_NEEDED 4    /* largest cell occupancy seen by the last binning */
-#define FLAG_OMEGA_DT 5       /* largest omega dt above the limit, in units of 1e-4 */
-#define FLAG_STEP 6           /* the step counter: steps completed, the current one once its drift ran */
-#define FLAG_HALT 7           /* an instability stopped the block: the builds and forces do nothing */
-#define FLAG_HALT_DRIFT 8     /* FLAG_HALT as the drift reads it (copied by bin_grains, one launch later) */
-#define FLAG_NB_CUR 9         /* the current neighbour-list set (0 or 1) before this step's build, if any */
-#define FLAG_REBUILDS 10      /* neighbour-list builds decided on the device */
-#define FLAG_SUNK 11          /* grains removed below the sink (the host then shortens the work list) */
-#define FLAG_OVERFLOW 12      /* the STATUS_OVERFLOW bits again, in a slot that only the builds write */
-#define FLAG_REBUILD_ODD 13   /* FLAG_REBUILD of the odd steps */
-#define N_FLAGS 16
-
-#define STATUS_NAN 1
-#define STATUS_OVERLAP 2
-#define STATUS_SPEED 4
-#define STATUS_NB_OVERFLOW 8
-#define STATUS_CELL_OVERFLOW 16
-#define STATUS_DAMPING 32     /* gamma_n dt / m* > 1: the explicit step cannot follow the damping */
-#define STATUS_UNRESOLVED 64  /* omega dt above the limit: the step cannot follow the contact's oscillation */
-#define STATUS_UNSTABLE (STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED)
-#define STATUS_OVERFLOW (STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW)
+/* Grain states (GRAIN_*), the slots of the flags buffer (FLAG_*, N_FLAGS), the status bits
+ * (STATUS_*), the Coulomb modes (SHEAR_*), the wall kinds and edge bits (WALL_KIND_*, EDGE_*) and the
+ * physical constants (SPHERE_INERTIA, SQRT_5_6) are not typed here: the host generates their
+ * `#define`s from pyclog/constants.py (where each is explained) into the prelude of the program. */
 
 /* The step loop stays on the device: the host enqueues a block of steps (kick_drift, bin_grains,
  * build_neighbours, forces_and_kick each) and reads the flags once at its end. Each kernel decides

@@ -3,6 +3,7 @@
  * Each grain sums over its own (full, sorted) neighbour list and then over the walls in index
  * order, so no floating-point atomics are needed and the sum order is fixed. Both grains of a pair
  * evaluate it and keep their own copy of u_t; hertz_mindlin() makes the two exactly opposite.
+ * Beside the law, contact_stability() watches each contact: the grain's worst one raises the flags.
  * dt_shear advances u_t (0 when forces are only evaluated, e.g. at start-up).
  *
  * contact_forces only evaluates (start-up); forces_and_kick is the second half of every step: the
@@ -12,19 +13,22 @@
  * GRAIN_LEAVING, still active for the neighbours' sums, and kick_drift removes it next step).
  */
 
+/* The arguments every contact sum needs, shared by grain_contacts and both force kernels (the host
+ * binds kernel arguments by name, pyclog/kernel_args.py: their order is free) */
+#define CONTACT_PARAMS __global const real *mass, __global const int *material, __global const int *replica, \
+    __global const real4 *pair_table, const int n_materials, const int n_walls, __global const preal *wall_real, \
+    __global const int *wall_int, __global const int *wall_enabled, __global real4 *wall_shear, \
+    const real max_overlap_fraction, const real max_omega_dt, __global real4 *force, __global real4 *torque, \
+    __global int *flags
+#define CONTACT_ARGS mass, material, replica, pair_table, n_materials, n_walls, wall_real, wall_int, wall_enabled, \
+    wall_shear, max_overlap_fraction, max_omega_dt, force, torque, flags
+
 /* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned),
  * flagging the instabilities it sees. Neighbours leaving at the sink in this launch still count. */
 inline void grain_contacts(const int i, const real dt_shear, __global const preal4 *pos,
-                           __global const real4 *vel, __global const real4 *omega,
-                           __global const real *mass, __global const int *material,
-                           __global const int *replica, __global const int *state,
+                           __global const real4 *vel, __global const real4 *omega, __global const int *state,
                            __global const int *nb_count, __global const int *nb_index,
-                           __global real4 *nb_shear, const int nb_cap,
-                           __global const real4 *pair_table, const int n_materials,
-                           const int n_walls, __global const preal *wall_real,
-                           __global const int *wall_int, __global const int *wall_enabled,
-                           __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt,
-                           __global real4 *force, __global real4 *torque, __global int *flags,
+                           __global real4 *nb_shear, const int nb_cap, CONTACT_PARAMS,
                            real4 *f_out, real4 *t_out) {
     const preal4 xi = pos[i];
     const real4 vi = vel[i];
@@ -64,14 +68,17 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
 #else
         const real4 spin = (real4)(0);
 #endif
+        const real m_eff = mi * mj / (mi + mj);
+        const real4 u_old = nb_shear[slot];
         const ContactResult c = hertz_mindlin(
-            n_ij, delta, Ri * Rj / (Ri + Rj), mi * mj / (mi + mj), xyz(vi) - xyz(vel[j]), spin, a_i,
-            (real)((preal)1 / dist), pair_table[mat_i * n_materials + material[j]], nb_shear[slot], dt_shear, omega2_limit);
+            n_ij, delta, Ri * Rj / (Ri + Rj), m_eff, xyz(vi) - xyz(vel[j]), spin, a_i,
+            (real)((preal)1 / dist), pair_table[mat_i * n_materials + material[j]], u_old, dt_shear);
+        const ContactStability s = contact_stability(c, m_eff, u_old, omega2_limit);
         f += c.force;
         t += c.torque;
-        damping_rate = fmax(damping_rate, c.damping_rate);
-        omega2 = fmax(omega2, c.omega2);
-        nb_shear[slot] = c.shear;
+        damping_rate = fmax(damping_rate, s.damping_rate);
+        omega2 = fmax(omega2, s.omega2);
+        nb_shear[slot] = kept_shear(c, s);
     }
 
 #if PYCLOG_WALLS
@@ -86,14 +93,16 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
         }
         if (delta > max_overlap_fraction * Ri) unstable = 1;
         const real a_i = Ri - (real)0.5 * delta;
+        const real4 u_old = wall_shear[slot];
         const ContactResult c = hertz_mindlin(
             n_w, delta, Ri, mi, xyz(vi), a_i * wi, a_i, (real)0,
-            pair_table[mat_i * n_materials + wall_int[4 * k + 2]], wall_shear[slot], dt_shear, omega2_limit);
+            pair_table[mat_i * n_materials + wall_int[INTS_PER_WALL * k + 2]], u_old, dt_shear);
+        const ContactStability s = contact_stability(c, mi, u_old, omega2_limit);
         f += c.force;
         t += c.torque;
-        damping_rate = fmax(damping_rate, c.damping_rate);
-        omega2 = fmax(omega2, c.omega2);
-        wall_shear[slot] = c.shear;
+        damping_rate = fmax(damping_rate, s.damping_rate);
+        omega2 = fmax(omega2, s.omega2);
+        wall_shear[slot] = kept_shear(c, s);
     }
 #endif
     if (unstable) flag_instability(flags, STATUS_OVERLAP, i);
@@ -112,46 +121,33 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
     *t_out = t;
 }
 
-__kernel void contact_forces(const int n_work, __global const int *work, const real dt_shear, __global const preal4 *pos,
-                             __global const real4 *vel, __global const real4 *omega,
-                             __global const real *mass, __global const int *material,
-                             __global const int *replica, __global const int *state,
+__kernel void contact_forces(const int n_work, __global const int *work, const real dt_shear,
+                             __global const preal4 *pos, __global const real4 *vel_pred,
+                             __global const real4 *omega_pred, __global const int *state,
                              __global const int *nb_count, __global const int *nb_index,
-                             __global real4 *nb_shear, const int nb_cap,
-                             __global const real4 *pair_table, const int n_materials,
-                             const int n_walls, __global const preal *wall_real,
-                             __global const int *wall_int, __global const int *wall_enabled,
-                             __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt,
-                             __global real4 *force, __global real4 *torque, __global int *flags) {
+                             __global real4 *nb_shear, const int nb_cap, CONTACT_PARAMS) {
     if ((int)get_global_id(0) >= n_work) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
     real4 f, t;
-    grain_contacts(i, dt_shear, pos, vel, omega, mass, material, replica, state, nb_count, nb_index, nb_shear,
-                   nb_cap, pair_table, n_materials, n_walls, wall_real, wall_int, wall_enabled, wall_shear,
-                   max_overlap_fraction, max_omega_dt, force, torque, flags, &f, &t);
+    grain_contacts(i, dt_shear, pos, vel_pred, omega_pred, state, nb_count, nb_index, nb_shear, nb_cap,
+                   CONTACT_ARGS, &f, &t);
 }
 
 __kernel void forces_and_kick(const int n_work, __global const int *work, const real dt, const real gx,
                               const real gy, const real gz, __global const preal4 *pos,
                               __global real4 *vel, __global real4 *omega,
                               __global const real4 *vel_pred, __global const real4 *omega_pred,
-                              __global const real *mass, __global const int *material,
-                              __global const int *replica, __global int *state,
+                              __global int *state,
                               __global const int *count_0, __global const int *index_0,
                               __global real4 *shear_0, const int cap_0,
                               __global const int *count_1, __global const int *index_1,
-                              __global real4 *shear_1, const int cap_1,
-                              __global const real4 *pair_table, const int n_materials,
-                              const int n_walls, __global const preal *wall_real,
-                              __global const int *wall_int, __global const int *wall_enabled,
-                              __global real4 *wall_shear, const real max_overlap_fraction,
-                              const real max_omega_dt, const preal lo_x, const preal lo_y,
+                              __global real4 *shear_1, const int cap_1, CONTACT_PARAMS,
+                              const preal lo_x, const preal lo_y,
                               const preal lo_z, const preal inv_cell, const int nx, const int ny,
                               const int nz, __global int *cell_count, const preal exit_z,
                               const preal sink_z, __global int *exit_step, __global int *exit_count,
-                              const real max_speed, __global real4 *force, __global real4 *torque,
-                              __global int *flags, const int parity) {
+                              const real max_speed, const int parity) {
     if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int built = flags[rebuild_slot(parity)];
     const int i = work[get_global_id(0)];
@@ -162,10 +158,8 @@ __kernel void forces_and_kick(const int n_work, __global const int *work, const 
                             cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz)] = 0;
     const int set_1 = flags[FLAG_NB_CUR] ^ built;
     real4 f, t;
-    grain_contacts(i, dt, pos, vel_pred, omega_pred, mass, material, replica, state, set_1 ? count_1 : count_0,
-                   set_1 ? index_1 : index_0, set_1 ? shear_1 : shear_0, set_1 ? cap_1 : cap_0, pair_table,
-                   n_materials, n_walls, wall_real, wall_int, wall_enabled, wall_shear, max_overlap_fraction,
-                   max_omega_dt, force, torque, flags, &f, &t);
+    grain_contacts(i, dt, pos, vel_pred, omega_pred, state, set_1 ? count_1 : count_0, set_1 ? index_1 : index_0,
+                   set_1 ? shear_1 : shear_0, set_1 ? cap_1 : cap_0, CONTACT_ARGS, &f, &t);
     closing_kick(i, flags[FLAG_STEP], dt, gx, gy, gz, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
                  exit_step, exit_count, max_speed, flags);
 }

@@ -7,86 +7,78 @@
  * term of du_t/dt vanishes: inv_dist = 0). It is written so that swapping i and j gives exactly the
  * opposite force and tangential displacement in floating point: every input is either symmetric
  * (delta, R*, m*, the sums a_i w_i + a_j w_j) or exactly antisymmetric (n, v_ij, u_t).
+ *
+ * Three small functions, each a section of docs/model.md: hertz_normal (the normal force),
+ * mindlin_tangential (the tangential force and Coulomb, docs/model-sliding.md), and, beside the law,
+ * contact_stability (the observer of "Time step and the stability checks": whether the step still
+ * follows the contact). hertz_mindlin() is the law: the first two together.
  */
 
+/* ---- the normal part: F_n = k_n delta - gamma_n v_n along n, k_n = 4/3 Y* sqrt(R* delta) ---- */
 typedef struct {
-    real4 force;   /* on grain i, N */
-    real4 torque;  /* on grain i about its centre, N m */
-    real4 shear;   /* updated tangential displacement u_t, m */
-    real damping_rate; /* gamma_n / m*, 1/s: the step must stay well below its inverse */
-    real omega2;       /* squared angular frequency of the contact's fastest mode, k / m_eff, 1/s^2:
-                        * the normal spring always, the tangential one once it has been loaded above
-                        * the limit for STUCK_STEPS steps in a row (counted in shear.w) */
-} ContactResult;
+    real f_n;      /* signed normal force along n on grain i, N (clamped at 0 unless PYCLOG_ATTRACTIVE) */
+    real k_n;      /* normal stiffness 4/3 Y* sqrt(R* delta), N/m */
+    real gamma_n;  /* normal damping coefficient -2 sqrt(5/6) beta sqrt(2 Y* m* sqrt(R* delta)), kg/s (0 undamped) */
+    real sqrt_Rd;  /* sqrt(R* delta), m: the tangential stiffness shares it */
+} NormalForce;
 
-/* a tangential spring above the omega dt limit drifts only when it stays there: an impact's few steps
- * do not count (glass at the paper's step reaches omega_t dt ~ 1.3 in 2 m/s impacts) */
-#define STUCK_STEPS 20
-
-/* what the tangential force did this step, kept with u_t (shear.w = 4 x stuck steps + mode) so that the
- * host can rebuild each contact's force (Simulation.contacts) */
-#define SHEAR_STICKS 0  /* spring and viscous shear */
-#define SHEAR_SLIDES 1  /* the spring alone, capped at mu |F_n| */
-
-/* n: unit normal pointing from the partner to grain i; delta: overlap (> 0), m;
- * v_ij: v_i - v_j; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i to the
- * contact point; lever_i = a_i; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu);
- * u_old: tangential displacement carried from the previous step (its w: 4 x the steps it has been
- * above the limit + the last SHEAR_* mode); dt_shear: the step that advances it; omega2_limit: (max_omega_dt / dt)^2.
- */
-inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real mass_eff,
-                                   real4 v_ij, real4 spin, real lever_i, real inv_dist,
-                                   real4 pair, real4 u_old, real dt_shear, real omega2_limit) {
-    ContactResult out;
-    const real young_eff = pair.x, shear_eff = pair.y, beta = pair.z, mu = pair.w;
-    const real sqrt_Rd = sqrt(radius_eff * delta);
-
-    /* normal: F_n = k_n delta n - gamma_n v_n, k_n = 4/3 Y* sqrt(R* delta) */
-    const real k_n = (real)(4.0 / 3.0) * young_eff * sqrt_Rd;
-    const real v_n = dot3(v_ij, n);
-    real f_n = k_n * delta;
+/* delta: overlap (> 0), m; v_n = v_ij . n, m/s; pair = (Y*, G*, beta, mu) */
+inline NormalForce hertz_normal(real delta, real radius_eff, real mass_eff, real v_n, real4 pair) {
+    NormalForce out;
+    const real young_eff = pair.x, beta = pair.z;
+    out.sqrt_Rd = sqrt(radius_eff * delta);
+    out.k_n = (real)(4.0 / 3.0) * young_eff * out.sqrt_Rd;
+    real f_n = out.k_n * delta;
 #if PYCLOG_DAMPING
-    const real gamma_n = (real)(-2.0 * 0.912870929175276855) * beta   /* -2 sqrt(5/6) beta */
-                         * sqrt((real)2 * young_eff * mass_eff * sqrt_Rd);
+    const real gamma_n = (real)(-2.0 * SQRT_5_6) * beta   /* -2 sqrt(5/6) beta */
+                         * sqrt((real)2 * young_eff * mass_eff * out.sqrt_Rd);
     f_n -= gamma_n * v_n;
-    out.damping_rate = gamma_n / mass_eff;
+    out.gamma_n = gamma_n;
 #else
-    out.damping_rate = (real)0;
+    out.gamma_n = (real)0;
 #endif
 #if !PYCLOG_ATTRACTIVE
     f_n = fmax(f_n, (real)0);
 #endif
-    out.force = f_n * n;
-    /* normal mode: dF_n/d delta = 2 Y* sqrt(R* delta) = 3/2 k_n on m* */
-    out.omega2 = (real)1.5 * k_n / mass_eff;
-    out.torque = (real4)(0);
-    out.shear = (real4)(0);
+    out.f_n = f_n;
+    return out;
+}
 
-#if PYCLOG_FRICTION
+/* ---- the tangential part: the Mindlin spring with damping, capped by Coulomb ---- */
+typedef struct {
+    real4 force;  /* F_t on grain i, N */
+    real4 shear;  /* the new tangential displacement u_t, m; its w: the SHEAR_* mode */
+    real k_t;     /* tangential stiffness 8 G* sqrt(R* delta), N/m */
+    int loaded;   /* the integrated spring carries a displacement (not a head-on contact) */
+} TangentialForce;
+
+/* n: unit normal pointing from the partner to grain i; f_n, sqrt_Rd: from hertz_normal; v_ij: v_i - v_j;
+ * v_n = v_ij . n; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i to the
+ * contact point; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu); u_old: the tangential
+ * displacement carried from the previous step (xyz); dt_shear: the step that advances it. */
+inline TangentialForce mindlin_tangential(real4 n, real f_n, real sqrt_Rd, real mass_eff, real4 v_ij, real v_n,
+                                          real4 spin, real inv_dist, real4 pair, real4 u_old, real dt_shear) {
+    TangentialForce out;
+    const real shear_eff = pair.y, beta = pair.z, mu = pair.w;
     /* tangential relative velocity at the contact point: v_t = v_ij - v_n n - (a_i w_i + a_j w_j) x n */
     const real4 v_t = v_ij - v_n * n - cross3(spin, n);
     /* du_t/dt = v_t - (u_t . v_ij) r_ij / |r_ij|^2, then kept exactly in the current contact plane */
     real4 u = u_old + dt_shear * (v_t - (dot3(u_old, v_ij) * inv_dist) * n);
     u.w = (real)0;
     u -= dot3(u, n) * n;
+    out.loaded = dot3(u, u) > (real)0;
     /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
     const real k_t = (real)8 * shear_eff * sqrt_Rd;
+    out.k_t = k_t;
     const real4 f_e = -k_t * u; /* the elastic spring alone */
 #if PYCLOG_DAMPING
-    const real gamma_t = (real)(-2.0 * 0.912870929175276855) * beta * sqrt(k_t * mass_eff);
+    const real gamma_t = (real)(-2.0 * SQRT_5_6) * beta * sqrt(k_t * mass_eff);
     real4 f_t = f_e - gamma_t * v_t;
 #else
     real4 f_t = f_e;
 #endif
     const real f_t_max = mu * fabs(f_n);
-    /* tangential mode, counted while the spring is loaded (an unloaded one is not integrated: head-on
-     * impacts): the contact point of two spheres (I = 2/5 m R^2) answers a tangential force with
-     * 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*, so its spring acts on 2/7 m*. Sliding does not reset the
-     * count: an unstable sticking spring grows until Coulomb caps it, then sticks again */
-    const real omega2_t = (real)3.5 * k_t / mass_eff;
-    const real stuck = (dot3(u, u) > (real)0 && omega2_t > omega2_limit) ? floor(u_old.w * (real)0.25) + (real)1 : (real)0;
     real mode = (real)SHEAR_STICKS;
-    if (stuck > (real)STUCK_STEPS) out.omega2 = fmax(out.omega2, omega2_t);
     /* Coulomb (docs/model-sliding.md): the contact slides when its elastic spring alone exceeds
      * mu |F_n|. A sliding contact carries no viscous shear: its force is the spring capped at mu |F_n|
      * along the spring's own direction, and the spring is set to agree with it, u_t = -F_t / k_t, so
@@ -119,11 +111,87 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
         f_t = f_e + s * f_d;
     }
 #endif
-    out.force += f_t;
-    /* torque about the centre of i: (-a_i n) x F_t */
-    out.torque = lever_i * cross3(f_t, n);
+    out.force = f_t;
     out.shear = u;
-    out.shear.w = (real)4 * stuck + mode;
+    out.shear.w = mode;
+    return out;
+}
+
+/* ---- the law: one contact's force, torque and new u_t ---- */
+typedef struct {
+    real4 force;   /* on grain i, N */
+    real4 torque;  /* on grain i about its centre, N m */
+    real4 shear;   /* updated tangential displacement u_t, m; its w: the SHEAR_* mode (contact_stability adds
+                    * 4 x the steps stuck above the omega dt limit) */
+    real k_n, gamma_n, k_t;  /* the contact's stiffnesses (N/m) and normal damping (kg/s), for the observer */
+    int loaded;              /* the tangential spring is loaded (see TangentialForce) */
+} ContactResult;
+
+/* lever_i = a_i; the other arguments as for hertz_normal and mindlin_tangential */
+inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real mass_eff,
+                                   real4 v_ij, real4 spin, real lever_i, real inv_dist,
+                                   real4 pair, real4 u_old, real dt_shear) {
+    ContactResult out;
+    const real v_n = dot3(v_ij, n);
+    const NormalForce normal = hertz_normal(delta, radius_eff, mass_eff, v_n, pair);
+    out.force = normal.f_n * n;
+    out.torque = (real4)(0);
+    out.shear = (real4)(0);
+    out.k_n = normal.k_n;
+    out.gamma_n = normal.gamma_n;
+    out.k_t = (real)0;
+    out.loaded = 0;
+#if PYCLOG_FRICTION
+    const TangentialForce tangential = mindlin_tangential(n, normal.f_n, normal.sqrt_Rd, mass_eff, v_ij, v_n, spin,
+                                                          inv_dist, pair, u_old, dt_shear);
+    out.force += tangential.force;
+    /* torque about the centre of i: (-a_i n) x F_t */
+    out.torque = lever_i * cross3(tangential.force, n);
+    out.shear = tangential.shear;
+    out.k_t = tangential.k_t;
+    out.loaded = tangential.loaded;
 #endif
     return out;
+}
+
+/* ---- the stability observer, beside the law: can the step follow this contact? ---- */
+typedef struct {
+    real damping_rate; /* gamma_n / m*, 1/s: the step must stay well below its inverse */
+    real omega2;       /* squared angular frequency of the contact's fastest mode, k / m_eff, 1/s^2:
+                        * the normal spring always, the tangential one once it has been loaded above
+                        * the limit for STUCK_STEPS steps in a row */
+    real stuck;        /* the steps in a row the loaded tangential spring has been above the limit */
+} ContactStability;
+
+/* c: the law's result for this contact; stuck_before: c's count of the previous step (from the w of the
+ * u_t it started from: 4 x stuck + mode); omega2_limit: (max_omega_dt / dt)^2 */
+inline ContactStability contact_stability(const ContactResult c, real mass_eff, real4 u_old, real omega2_limit) {
+    ContactStability out;
+#if PYCLOG_DAMPING
+    out.damping_rate = c.gamma_n / mass_eff;
+#else
+    out.damping_rate = (real)0;
+#endif
+    /* normal mode: dF_n/d delta = 2 Y* sqrt(R* delta) = 3/2 k_n on m* */
+    out.omega2 = (real)1.5 * c.k_n / mass_eff;
+    out.stuck = (real)0;
+#if PYCLOG_FRICTION
+    /* tangential mode, counted while the spring is loaded (an unloaded one is not integrated: head-on
+     * impacts): the contact point of two spheres (I = 2/5 m R^2) answers a tangential force with
+     * 1/m* + 5/2 (1/m_i + 1/m_j) = 7/2 / m*, so its spring acts on 2/7 m*. Sliding does not reset the
+     * count: an unstable sticking spring grows until Coulomb caps it, then sticks again */
+    const real omega2_t = (real)3.5 * c.k_t / mass_eff;
+    out.stuck = (c.loaded && omega2_t > omega2_limit) ? floor(u_old.w * (real)0.25) + (real)1 : (real)0;
+    if (out.stuck > (real)STUCK_STEPS) out.omega2 = fmax(out.omega2, omega2_t);
+#endif
+    return out;
+}
+
+/* the u_t a contact keeps: the law's, with the observer's count packed into w (4 x stuck + mode) */
+inline real4 kept_shear(const ContactResult c, const ContactStability s) {
+    real4 u = c.shear;
+#if PYCLOG_FRICTION
+    u.w = (real)4 * s.stuck + c.shear.w;
+#endif
+    return u;
 }

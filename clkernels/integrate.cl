@@ -7,7 +7,7 @@
  *   [forces at x(t+dt) with v*, w*]
  *   kick:       v(t+dt) = v(t+dt/2) + dt/2 a(t+dt)
  *
- * a = F/m + g, dw/dt = T/I with I = 2/5 m R^2 (spheres; the inertia tensor is isotropic, so no
+ * a = F/m + g, dw/dt = T/I with I = 2/5 m R^2 (SPHERE_INERTIA) (spheres; the inertia tensor is isotropic, so no
  * orientation needs integrating). kick also counts exits, removes grains below the sink and flags
  * NaN/Inf and runaway speeds. The kick runs in the force launch (forces_and_kick in forces.cl),
  * right after the grain's force sum; one step is kick_drift, the two (usually idle) build kernels of
@@ -51,7 +51,7 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
     vel[i] = v;
     vel_pred[i] = v + half_dt * a;
 #if PYCLOG_FRICTION
-    const real4 alpha = torque[i] / ((real)0.4 * m * R * R);
+    const real4 alpha = torque[i] / ((real)SPHERE_INERTIA * m * R * R);
     const real4 w = omega[i] + half_dt * alpha;
     omega[i] = w;
     omega_pred[i] = w + half_dt * alpha;
@@ -73,7 +73,7 @@ inline void closing_kick(const int i, const int step, const real dt, const real 
     const real4 v = vel[i] + half_dt * (f / m + vec3(gx, gy, gz));
     vel[i] = v;
 #if PYCLOG_FRICTION
-    const real4 w = omega[i] + half_dt * t / ((real)0.4 * m * R * R);
+    const real4 w = omega[i] + half_dt * t / ((real)SPHERE_INERTIA * m * R * R);
     omega[i] = w;
     if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, i);
 #endif

@@ -24,7 +24,7 @@ typedef float4 sreal4;
 
 __kernel void replica_summary(const int n_replicas, __global const int *rep_start, __global const int *rep_grains,
                               __global const preal4 *pos, __global const real4 *vel, __global const real4 *omega,
-                              __global const sreal *mass, __global const sreal *radius, __global const int *state,
+                              __global const sreal *mass_s, __global const sreal *radius_s, __global const int *state,
                               __global const int *exit_step, const sreal cx, const sreal cy, const sreal cz,
                               const sreal reach, const sreal hole_radius, __global sreal4 *summary) {
     const int r = get_global_id(0);
@@ -35,10 +35,10 @@ __kernel void replica_summary(const int n_replicas, __global const int *rep_star
         if (state[i] != GRAIN_ACTIVE) continue;
         const sreal vx = (sreal)vel[i].x, vy = (sreal)vel[i].y, vz = (sreal)vel[i].z;
         const sreal wx = (sreal)omega[i].x, wy = (sreal)omega[i].y, wz = (sreal)omega[i].z;
-        const sreal m = mass[i], R = radius[i];
+        const sreal m = mass_s[i], R = radius_s[i];
         const sreal v2 = vx * vx + vy * vy + vz * vz, w2 = wx * wx + wy * wy + wz * wz;
         /* 0.5 m v^2 + 0.5 (2/5) m R^2 w^2, as Simulation.kinetic_energy writes it */
-        energy += (sreal)0.5 * m * v2 + (sreal)0.2 * m * (R * R) * w2;
+        energy += (sreal)0.5 * m * v2 + (sreal)(0.5 * SPHERE_INERTIA) * m * (R * R) * w2;
         if (exit_step[i] >= 0) continue;
         const sreal x = (sreal)pos[i].x - cx, y = (sreal)pos[i].y - cy, z = (sreal)pos[i].z - cz;
         if (sqrt(x * x + y * y + z * z) < reach) {

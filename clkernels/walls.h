@@ -1,18 +1,11 @@
 /* walls.h: closest points on the analytic walls (see pyclog/walls.py for the shapes and edge rules).
  *
- * Each wall has 8 reals and 4 ints (kind, edge flags, material, guard). A function returns 1 and the
+ * Each wall has REALS_PER_WALL = 8 reals and INTS_PER_WALL = 4 ints (kind, edge flags, material, guard). A function returns 1 and the
  * closest point c when the grain centre x has a valid closest point on the wall (inside the face, or
  * on an edge that is switched on), else 0. The contact is then the usual one with n = (x - c)/|x - c|
  * and delta = R - |x - c|; a plane gives n and the signed distance directly.
  */
-#define WALL_KIND_PLANE 0
-#define WALL_KIND_ANNULUS 1
-#define WALL_KIND_CYLINDER 2
-#define WALL_KIND_CONE 3
-
-#define EDGE_LOW 1
-#define EDGE_HIGH 2
-#define EDGE_LOW_GUARDED 4
+/* WALL_KIND_*, EDGE_*, REALS_PER_WALL and INTS_PER_WALL come from pyclog/constants.py (the prelude). */
 
 /* parameter t of the closest point along an edge-bounded coordinate, or -1 when the edge is off */
 inline int clamp_with_edges(preal *t, preal lo, preal hi, int low_edge_on, int high_edge_on) {
@@ -67,8 +60,9 @@ inline int wall_closest_point(int kind, __global const preal *p, int low_on, int
 /* Contact geometry of grain (x, radius) with wall k: returns 1 and n, delta when they overlap. */
 inline int wall_contact(int k, __global const preal *wall_real, __global const int *wall_int,
                         __global const int *wall_on, preal4 x, preal radius, real4 *n, real *delta) {
-    __global const preal *p = wall_real + 8 * k;
-    const int kind = wall_int[4 * k + 0], edges = wall_int[4 * k + 1], guard = wall_int[4 * k + 3];
+    __global const preal *p = wall_real + REALS_PER_WALL * k;
+    __global const int *q = wall_int + INTS_PER_WALL * k;
+    const int kind = q[0], edges = q[1], guard = q[3];
 #if PYCLOG_WALL_PLANE
     if (kind == WALL_KIND_PLANE) {
         preal4 normal = pvec3(p[3], p[4], p[5]);

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from functools import cache, lru_cache
 from pathlib import Path
 
-from . import datafiles
+from . import constants, datafiles
 from .errors import DeviceError
 
 KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "integrate.cl", "forces.cl", "observe.cl")
@@ -162,20 +162,29 @@ def kernel_source() -> str:
     return "\n".join(parts)
 
 
+def constants_prelude() -> str:
+    """The `#define` lines of the constants the kernels share with Python (pyclog.constants), in
+    their order there: the kernels keep no copy of their own."""
+    return "".join(f"#define {k} {v}\n" for k, v in constants.kernel_defines().items())
+
+
 def program_source(features) -> str:
-    """The OpenCL program text built for features: one `#define` line per switch, then the kernels.
+    """The OpenCL program text built for features: one `#define` line per switch, the shared
+    constants, then the kernels.
 
     The one place the build text is assembled: the cross-compile test (NVIDIA and AMD targets) compiles
-    exactly this string."""
+    exactly this string, and the program cache key is its digest."""
     prelude = "".join(f"#define {k} {v}\n" for k, v in sorted(features.defines().items()))
-    return prelude + kernel_source()
+    return prelude + constants_prelude() + kernel_source()
 
 
-BUILD_OPTIONS = ("-cl-std=CL1.2",)
+# -cl-kernel-arg-info: the kernels report their parameter names, by which the host binds them (kernel_args.py)
+BUILD_OPTIONS = ("-cl-std=CL1.2", "-cl-kernel-arg-info")
 
 
-def source_digest() -> str:
-    return hashlib.sha256(kernel_source().encode()).hexdigest()[:16]
+def source_digest(features) -> str:
+    """The digest of the whole build text of features: switches, shared constants and kernels."""
+    return hashlib.sha256(program_source(features).encode()).hexdigest()[:16]
 
 
 _contexts: dict = {}
@@ -200,7 +209,7 @@ def build_program(dev, features):
     cl = _cl()
     check_precision(dev, features.precision)
     ctx, _ = context_and_queue(dev)
-    key = (dev.int_ptr, dev.driver_version, features, source_digest())
+    key = (dev.int_ptr, dev.driver_version, features, source_digest(features))
     if key not in _programs:
         try:
             prog = cl.Program(ctx, program_source(features)).build(options=list(BUILD_OPTIONS))

@@ -20,6 +20,7 @@ import numpy as np
 from . import device as devmod
 from .errors import InstabilityError, PrecisionWarning
 from .features import Features
+from .kernel_args import ArgumentTable
 from .precision import float32_problems
 from .walls import pack_walls
 
@@ -214,56 +215,48 @@ class Simulation:
                 "shear": self._empty(4 * self.real().itemsize * self.n * cap)}
 
     def _kernels(self):
-        """The step's kernels, with their arguments set once (set_arg costs more than a launch): one
-        instance of each per parity of the step number (their last argument)."""
-        p, R, i32 = self.program, self.real, np.int32
-        g = [R(x) for x in self.scene.gravity]
+        """The step's kernels, bound by name to one argument table (set_arg costs more than a launch):
+        one instance of each per parity of the step number (their argument `parity`)."""
+        R, P, i32 = self.real, self.preal, np.int32
+        sc = self.scene
+        gx, gy, gz = (R(x) for x in sc.gravity)
+        self.kernel_args = ArgumentTable({
+            "n_work": i32(self.n_work), "work": self.work, "dt": R(self.dt), "gx": gx, "gy": gy, "gz": gz,
+            "pos": self.pos, "vel": self.vel, "omega": self.omega, "vel_pred": self.vel_pred,
+            "omega_pred": self.omega_pred, "force": self.force, "torque": self.torque, "mass": self.mass,
+            "material": self.material, "replica": self.replica, "state": self.state, "flags": self.flags,
+            "pos_at_build": self.pos_at_build, "half_skin": P(0.5 * sc.skin), "skin": P(sc.skin),
+            **self._cell_args(), "cell_count": self.cell_count, "cell_grains": self.cell_grains,
+            "cell_cap": i32(self.cell_cap), **self._nb_args(),
+            "pair_table": self.pair_table, "n_materials": i32(self.n_materials), "n_walls": i32(self.n_walls),
+            "wall_real": self.wall_real, "wall_int": self.wall_int, "wall_enabled": self.wall_enabled,
+            "wall_shear": self.wall_shear, "max_overlap_fraction": R(sc.max_overlap_fraction),
+            "max_omega_dt": R(sc.max_omega_dt), "max_speed": R(sc.max_speed), "exit_z": self.exit_z,
+            "sink_z": self.sink_z, "exit_step": self.exit_step, "exit_count": self.exit_count,
+            "n_replicas": i32(self.n_replicas), "rep_start": self.rep_start, "rep_grains": self.rep_grains,
+            "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary,
+        })
+        p = self.program
         self.k_force = self.cl.Kernel(p, "contact_forces")
         self.k_summary = self.cl.Kernel(p, "replica_summary")
-        self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = [], [], [], []
-        for parity in (0, 1):
-            drift, bin_, nb, step = (self.cl.Kernel(p, name) for name in
-                                     ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
-            drift.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
-                           self.omega_pred, self.force, self.torque, self.mass, self.state,
-                           self.pos_at_build, self.preal(0.5 * self.scene.skin), self.flags, i32(parity))
-            bin_.set_args(i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
-                          self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags, i32(parity))
-            step.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
-                          self.omega_pred, self.mass, self.material, self.replica, self.state, *self._nb_args(),
-                          self.pair_table, i32(self.n_materials), i32(self.n_walls), self.wall_real, self.wall_int,
-                          self.wall_enabled, self.wall_shear, R(self.scene.max_overlap_fraction),
-                          R(self.scene.max_omega_dt), *self._cell_args(), self.cell_count, self.exit_z, self.sink_z,
-                          self.exit_step, self.exit_count, R(self.scene.max_speed), self.force, self.torque,
-                          self.flags, i32(parity))
-            self.k_kick_drift.append(drift)
-            self.k_bin.append(bin_)
-            self.k_nb.append(nb)
-            self.k_step.append(step)
-        self._set_nb_args()
-
-    def _per_grain_kernels(self):
-        return self.k_kick_drift + self.k_bin + self.k_nb + self.k_step
+        self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = (
+            [self.kernel_args.bind(self.cl.Kernel(p, name), parity=i32(parity)) for parity in (0, 1)]
+            for name in ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
 
     def _nb_args(self):
         """Both neighbour-list sets (count, index, shear, capacity): the device picks the current one."""
-        return [x for nb in self._nb for x in (nb["count"], nb["index"], nb["shear"], np.int32(nb["cap"]))]
+        return {f"{what}_{k}": (np.int32(nb["cap"]) if what == "cap" else nb[what])
+                for k, nb in enumerate(self._nb) for what in ("count", "index", "shear", "cap")}
 
     def _set_nb_args(self):
-        args = self._nb_args()
-        for parity in (0, 1):
-            for k, a in enumerate(args):
-                self.k_step[parity].set_arg(15 + k, a)
-            self.k_nb[parity].set_args(np.int32(self.n_work), self.work, self.pos, self.replica, self.state,
-                                       *self._cell_args(), self.cell_count, self.cell_grains, np.int32(self.cell_cap),
-                                       self.preal(self.scene.skin), *args, self.pos_at_build, self.flags,
-                                       np.int32(parity))
+        self.kernel_args.update(**self._nb_args())
 
     # ---- neighbour lists -----------------------------------------------------------------------
     def _cell_args(self):
-        R, i32 = self.preal, np.int32
+        P, i32 = self.preal, np.int32
         lo, d = self.cell_lo, self.cell_dims
-        return [R(lo[0]), R(lo[1]), R(lo[2]), R(1.0 / self.cell_size), i32(d[0]), i32(d[1]), i32(d[2])]
+        return {"lo_x": P(lo[0]), "lo_y": P(lo[1]), "lo_z": P(lo[2]), "inv_cell": P(1.0 / self.cell_size),
+                "nx": i32(d[0]), "ny": i32(d[1]), "nz": i32(d[2])}
 
     def _set_work_size(self, n_work):
         self.n_work = int(n_work)
@@ -287,8 +280,7 @@ class Simulation:
         if active.size:
             self.cl.enqueue_copy(self.queue, self.work, active)
         self._set_work_size(active.size)
-        for k in self._per_grain_kernels():
-            k.set_arg(0, np.int32(self.n_work))
+        self.kernel_args.update(n_work=np.int32(self.n_work))
 
     def _write_flags(self, build_parity=None):
         """Reset the status slots on the device, keeping the step counter, the current list set, the
@@ -335,9 +327,7 @@ class Simulation:
             if status & STATUS_CELL_OVERFLOW:
                 self.cell_cap = int(self._flags[FLAG_CELL_NEEDED] * 1.25) + 1
                 self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
-                for k in self.k_bin + self.k_nb:
-                    k.set_arg(13, self.cell_grains)
-                    k.set_arg(14, np.int32(self.cell_cap))
+                self.kernel_args.update(cell_grains=self.cell_grains, cell_cap=np.int32(self.cell_cap))
                 continue
             if status & STATUS_NB_OVERFLOW:
                 self.nb_cap = int(self._flags[FLAG_NB_NEEDED] * 1.25) + 1
@@ -370,13 +360,10 @@ class Simulation:
 
     # ---- the step ------------------------------------------------------------------------------
     def _compute_forces(self, dt_shear):
-        R, i32 = self.real, np.int32
         nb = self._nb[self._nb_cur]
-        self.k_force(self.queue, self._global, None, i32(self.n_work), self.work, R(dt_shear), self.pos, self.vel_pred,
-                     self.omega_pred, self.mass, self.material, self.replica, self.state, nb["count"],
-                     nb["index"], nb["shear"], i32(nb["cap"]), self.pair_table, i32(self.n_materials),
-                     i32(self.n_walls), self.wall_real, self.wall_int, self.wall_enabled, self.wall_shear,
-                     R(self.scene.max_overlap_fraction), R(self.scene.max_omega_dt), self.force, self.torque, self.flags)
+        self.k_force(self.queue, self._global, None,
+                     *self.kernel_args.args_for(self.k_force, dt_shear=self.real(dt_shear), nb_count=nb["count"],
+                                         nb_index=nb["index"], nb_shear=nb["shear"], nb_cap=np.int32(nb["cap"])))
 
     def step(self, n_steps: int = 1):
         """Advance every replica by n_steps time steps (in blocks of block_steps, one read of the
@@ -656,9 +643,8 @@ class Simulation:
         hole_radius (m) is the outlet's, whose axis passes through centre."""
         S = self.sreal
         k = self.k_summary
-        k.set_args(np.int32(self.n_replicas), self.rep_start, self.rep_grains, self.pos, self.vel, self.omega,
-                   self.mass_s, self.radius_s, self.state, self.exit_step, *(S(c) for c in centre), S(reach),
-                   S(hole_radius), self.summary)
+        cx, cy, cz = (S(c) for c in centre)
+        k.set_args(*self.kernel_args.args_for(k, cx=cx, cy=cy, cz=cz, reach=S(reach), hole_radius=S(hole_radius)))
         size = max(int(math.ceil(self.n_replicas / GROUP)), 1) * GROUP
         self.cl.enqueue_nd_range_kernel(self.queue, k, (size,), None)
         out = self._read(self.summary, (self.n_replicas, 4), S).astype(float)
@@ -671,9 +657,7 @@ class Simulation:
         if per_cell > self.cell_cap:
             self.cell_cap = int(per_cell)
             self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
-            for k in self.k_bin:
-                k.set_arg(13, self.cell_grains)
-                k.set_arg(14, np.int32(self.cell_cap))
+            self.kernel_args.update(cell_grains=self.cell_grains, cell_cap=np.int32(self.cell_cap))
         self.nb_cap = max(self.nb_cap, int(neighbours))
         self._set_nb_args()
         self._rebuild()
