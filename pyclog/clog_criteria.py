@@ -36,7 +36,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-G = 9.81
+from .constants import GRAVITY as G
+from .constants import SPHERE_INERTIA
+
 CRITERIA = ("local", "global")
 STOPPED = ("clogged", "drained")
 
@@ -112,7 +114,7 @@ def mean_kinetic_energy(g: Grains) -> float:
         return 0.0
     e = 0.5 * g.masses * (g.velocities**2).sum(1)
     if g.angular_velocities is not None:
-        e = e + 0.5 * 0.4 * g.masses * g.radii**2 * (g.angular_velocities**2).sum(1)
+        e = e + 0.5 * SPHERE_INERTIA * g.masses * g.radii**2 * (g.angular_velocities**2).sum(1)
     return float(e.sum() / n)
 
 

@@ -34,7 +34,7 @@ GRAIN_LEAVING = 2
 # slots of the flags buffer (int32, N_FLAGS long) that the device loop keeps (see common.h)
 FLAG_REBUILD = 0  # a grain moved more than half the skin since the last build (even steps)
 FLAG_STATUS = 1  # bit set of the STATUS_ codes below
-FLAG_GRAIN = 2  # smallest grain id involved in an instability
+FLAG_GRAIN = 2  # smallest grain id involved in an instability (NO_GRAIN when none)
 FLAG_NB_NEEDED = 3  # largest neighbour count seen by the last build
 FLAG_CELL_NEEDED = 4  # largest cell occupancy seen by the last binning
 FLAG_OMEGA_DT = 5  # largest omega dt above the limit, in units of 1e-4
@@ -47,6 +47,7 @@ FLAG_SUNK = 11  # grains removed below the sink (the host then shortens the work
 FLAG_OVERFLOW = 12  # the STATUS_OVERFLOW bits again, in a slot that only the builds write
 FLAG_REBUILD_ODD = 13  # FLAG_REBUILD of the odd steps
 N_FLAGS = 16
+NO_GRAIN = 2**31 - 1  # FLAG_GRAIN before any grain is flagged: the largest int32, which atomic_min lowers
 
 # status bits (FLAG_STATUS)
 STATUS_NAN = 1  # NaN or Inf in a position, velocity or spin

@@ -20,10 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reference import SQRT_5_6, normal_force, saturated_shear, wall_contact
+from .constants import SHEAR_SLIDES, SQRT_5_6
+from .reference import normal_force, saturated_shear, wall_contact
 from .walls import pack_walls
-
-SHEAR_SLIDES = 1  # as in hertz_mindlin.h
 
 
 @dataclass(frozen=True)

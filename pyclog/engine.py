@@ -18,24 +18,39 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import device as devmod
-from .errors import InstabilityError, PrecisionWarning
+from .constants import (
+    FLAG_CELL_NEEDED,
+    FLAG_GRAIN,
+    FLAG_HALT,
+    FLAG_NB_CUR,
+    FLAG_NB_NEEDED,
+    FLAG_OVERFLOW,
+    FLAG_REBUILD,
+    FLAG_REBUILD_ODD,
+    FLAG_REBUILDS,
+    FLAG_STATUS,
+    FLAG_STEP,
+    FLAG_SUNK,
+    GRAIN_ACTIVE,
+    GRAIN_LEAVING,
+    GRAIN_REMOVED,
+    N_FLAGS,
+    NO_GRAIN,
+    SPHERE_INERTIA,
+    STATUS_CELL_OVERFLOW,
+    STATUS_NB_OVERFLOW,
+)
+from .constants import STATUS_UNSTABLE as UNSTABLE
+from .diagnostics import instability_error
+from .errors import PrecisionWarning
 from .features import Features
 from .kernel_args import ArgumentTable
 from .precision import float32_problems
 from .walls import pack_walls
 
-# flag slots and status bits, as in clkernels/common.h
-FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, FLAG_OMEGA_DT = 0, 1, 2, 3, 4, 5
-FLAG_STEP, FLAG_HALT, FLAG_HALT_DRIFT, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_OVERFLOW = 6, 7, 8, 9, 10, 11, 12
-FLAG_REBUILD_ODD, N_FLAGS = 13, 16
 REBUILD_SLOT = (FLAG_REBUILD, FLAG_REBUILD_ODD)  # the rebuild request of even and odd steps
-STATUS_NAN, STATUS_OVERLAP, STATUS_SPEED, STATUS_NB_OVERFLOW, STATUS_CELL_OVERFLOW = 1, 2, 4, 8, 16
-STATUS_DAMPING, STATUS_UNRESOLVED = 32, 64
-UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
-GRAIN_ACTIVE, GRAIN_REMOVED, GRAIN_LEAVING = 0, 1, 2
 # the slots the device keeps from block to block; the host rewrites the others when it resets the flags
 KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FLAG_REBUILD_ODD)
-INT_MAX = 2**31 - 1
 GROUP = 64
 MAX_CELLS = 50_000_000
 # steps enqueued per read of the flags. Measured on PoCL (2-core Xeon, float64, one 600-grain
@@ -109,7 +124,7 @@ class Simulation:
         self._host_rebuilds = 0
         self._sunk_at_refresh = 0
         self._flags = np.zeros(N_FLAGS, np.int32)
-        self._flags[FLAG_GRAIN] = INT_MAX
+        self._flags[FLAG_GRAIN] = NO_GRAIN
         self._upload(scene)
         self._setup_cells(scene)
         self._kernels()
@@ -288,7 +303,7 @@ class Simulation:
         kept = self._flags[list(KEPT_FLAGS)].copy()
         self._flags[:] = 0
         self._flags[list(KEPT_FLAGS)] = kept
-        self._flags[FLAG_GRAIN] = INT_MAX
+        self._flags[FLAG_GRAIN] = NO_GRAIN
         if build_parity is not None:
             self._flags[REBUILD_SLOT[build_parity]] = 1
         self.cl.enqueue_copy(self.queue, self.flags, self._flags)
@@ -404,100 +419,7 @@ class Simulation:
             self._raise_instability(at_start)
 
     def _raise_instability(self, at_start=False):
-        status, grain = int(self._flags[FLAG_STATUS]), int(self._flags[FLAG_GRAIN])
-        omega_dt = 1e-4 * int(self._flags[FLAG_OMEGA_DT])
-        reasons = []
-        if status & STATUS_NAN:
-            reasons.append("NaN or Inf in a position or velocity")
-        if status & STATUS_OVERLAP:
-            reasons.append(f"an overlap above {self.scene.max_overlap_fraction:g} of the grain radius")
-        if status & STATUS_SPEED:
-            reasons.append(f"a speed above max_speed = {self.scene.max_speed:g} m/s (energy blow-up)")
-        if status & STATUS_DAMPING:
-            reasons.append("a contact damped too strongly for the step (gamma_n dt / m* > 1: the explicit "
-                           "integration of the damping turns unstable; raise the restitution or reduce dt)")
-        if status & STATUS_UNRESOLVED:
-            reasons.append(f"a contact too stiff for the step (omega dt = {omega_dt:.4g} > max_omega_dt = "
-                           f"{self.scene.max_omega_dt:g}: a normal impact then lasts only ~{4.0 / omega_dt:.1f} steps "
-                           "and its restitution is wrong, above 1 too; or a sticking tangential spring has stayed "
-                           "that stiff for 20 steps, and its motion drifts)")
-        grains = self._bad_grains(status, grain)
-        raise InstabilityError(" and ".join(reasons), self.step_count, self.time, grains,
-                               self._advice(status, at_start, omega_dt, grains))
-
-    def _advice(self, status, at_start, omega_dt, grains):
-        """What to change, by cause: a step too long for the contacts, or grains too soft for the impacts."""
-        tr = self.scene.rayleigh_time
-        step = (f"The time step dt = {self.dt:.3g} s is {self.dt / tr:.3g} x the Rayleigh time ({tr:.3g} s)")
-        if at_start and status & STATUS_OVERLAP:
-            return "The grains were inserted overlapping: place them further apart."
-        if status & STATUS_UNRESOLVED:
-            dt_ok = self.dt * 0.5 / omega_dt  # omega dt = 0.5: ~8 steps per impact, e within ~2% (issue 6 sweep)
-            return (f"{step}: reduce dt to {dt_ok:.3g} s ({dt_ok / tr:.3g} x the Rayleigh time, about 8 steps per "
-                    "impact) or less, or soften the "
-                    "grains (a smaller Young's modulus: omega grows as E^(2/5) v^(1/5) in an impact), or make the impacts slower.")
-        if status & STATUS_OVERLAP and not status & (STATUS_NAN | STATUS_SPEED | STATUS_DAMPING):
-            # the step resolves the contact (omega dt below the limit): the overlap is the model's own
-            return ("The grains are too soft for the impacts: " + self._soft_impact_speed(grains)
-                    + " Use stiffer grains (a larger Young's modulus: the peak overlap scales as E^(-2/5) v^(4/5)) or "
-                    f"slower impacts, or raise max_overlap_fraction ({self.scene.max_overlap_fraction:g}) if such "
-                    "overlaps are acceptable; a smaller step does not reduce them.")
-        return (f"{step}: reduce dt (0.1-0.3 x the Rayleigh time is safe) or soften the grains "
-                "(smaller Young's modulus, which lengthens the contacts); also check that no grains "
-                "start overlapping and that impact speeds are below max_speed.")
-
-    def _soft_impact_speed(self, grains):
-        """The head-on impact speed at which the first named pair reaches the overlap limit (Hertz)."""
-        from . import materials as mat
-
-        if not grains:
-            return ""
-        sc, x = self.scene, self.positions()
-        i, j = grains[0], None
-        gaps = [(np.linalg.norm(x[i] - x[k]) - sc.radii[i] - sc.radii[k], k) for k in grains[1:]
-                if sc.replica[k] == sc.replica[i]]
-        if gaps and min(gaps)[0] < 0:
-            j = min(gaps)[1]
-        mi, ri = sc.materials[sc.material[i]], sc.radii[i]
-        if j is None:  # a wall: R* = R_i, m* = m_i
-            y, r_eff, m_eff, what = mat.effective_young(mi, mi), ri, sc.masses[i], f"grain {i} and a wall"
-        else:
-            mj, rj = sc.materials[sc.material[j]], sc.radii[j]
-            y, r_eff = mat.effective_young(mi, mj), ri * rj / (ri + rj)
-            m_eff, what = sc.masses[i] * sc.masses[j] / (sc.masses[i] + sc.masses[j]), f"grains {i} and {j}"
-            ri = min(ri, rj)
-        # the peak overlap grows as v^(4/5): invert the Hertz peak overlap of a 1 m/s impact
-        v = (sc.max_overlap_fraction * ri / mat.hertz_peak_overlap(y, r_eff, m_eff, 1.0)) ** 1.25
-        return f"{what} reach an overlap of {sc.max_overlap_fraction:g} R in a head-on impact at {v:.3g} m/s."
-
-    def _bad_grains(self, status, first):
-        """Every grain involved (at most 16 named): the kernels flag the smallest id; the rest are
-        found here from the state."""
-        grains = set() if first == INT_MAX else {first}
-        x, v, on = self.positions(), self.velocities(), self.active()
-        if status & STATUS_NAN:
-            grains |= set(np.flatnonzero(~(np.isfinite(x).all(1) & np.isfinite(v).all(1)))[:16].tolist())
-        if status & STATUS_SPEED:
-            grains |= set(np.flatnonzero(on & (np.linalg.norm(v, axis=1) > self.scene.max_speed))[:16].tolist())
-        if status & STATUS_OVERLAP and np.isfinite(x[on]).all():
-            from scipy.spatial import cKDTree
-
-            idx = np.flatnonzero(on)
-            r, rep = self.scene.radii, self.scene.replica
-            for a, b in cKDTree(x[idx]).query_pairs(2 * float(r.max())):
-                i, j = idx[a], idx[b]
-                if rep[i] != rep[j]:  # replicas share the space, not their contacts
-                    continue
-                overlap = r[i] + r[j] - np.linalg.norm(x[i] - x[j])
-                if overlap > self.scene.max_overlap_fraction * min(r[i], r[j]):
-                    grains |= {int(i), int(j)}
-        if status & STATUS_UNRESOLVED and first != INT_MAX and np.isfinite(x[on]).all():
-            r, rep = self.scene.radii, self.scene.replica
-            # the flags are read after the next drift: the partners are within the neighbour reach
-            reach = r + r[first] + self.scene.skin
-            touching = on & (rep == rep[first]) & (np.linalg.norm(x - x[first], axis=1) < reach)
-            grains |= set(np.flatnonzero(touching)[:16].tolist())
-        return sorted(grains)[:16]
+        raise instability_error(self, at_start)
 
     # ---- control -------------------------------------------------------------------------------
     @property
@@ -631,7 +553,7 @@ class Simulation:
         """Translational + rotational kinetic energy of the active grains, J."""
         m, r = self.scene.masses, self.scene.radii
         v, w, on = self.velocities(), self.angular_velocities(), self.active()
-        e = 0.5 * m * (v**2).sum(1) + 0.5 * 0.4 * m * r**2 * (w**2).sum(1)
+        e = 0.5 * m * (v**2).sum(1) + 0.5 * SPHERE_INERTIA * m * r**2 * (w**2).sum(1)
         e = np.where(on, e, 0.0)
         if per_replica:
             return np.bincount(self.scene.replica, weights=e, minlength=self.n_replicas)

@@ -33,7 +33,8 @@ import math
 import time
 from dataclasses import asdict, dataclass
 
-G = 9.81
+from .constants import GRAVITY as G
+
 S_AT_3D, S_GROWTH = 36.0, 3.4  # typical avalanche: s = S_AT_3D exp(S_GROWTH (D/d - 3)), grains
 BEVERLOO_C, BEVERLOO_K, BED_PACKING = 0.42, 1.3, 0.6
 DRAINED_FLAT = 0.55  # fraction of the grains that leave a drained flat-bottom hopper (committed D = 4 d runs: 0.56)

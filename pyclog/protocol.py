@@ -39,12 +39,11 @@ from . import __version__
 from .arch import outlet_arch
 from .clog_criteria import ClogWatch, Criterion, Grains
 from .config import HopperConfig
+from .constants import GRAVITY as G
 from .device import device_label
 from .engine import Simulation
 from .hopper import PLATE, build_scene, material_of
 from .progress import Progress  # the status line of run_batch (importable from here too)
-
-G = 9.81
 
 
 @dataclass

@@ -13,10 +13,20 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .walls import EDGE_HIGH, EDGE_LOW, EDGE_LOW_GUARDED, pack_walls
-
-SQRT_5_6 = math.sqrt(5.0 / 6.0)
-STICKS, SLIDES = 0, 1  # what Coulomb did to a contact (SHEAR_* in hertz_mindlin.h)
+from .constants import (
+    EDGE_HIGH,
+    EDGE_LOW,
+    EDGE_LOW_GUARDED,
+    SPHERE_INERTIA,
+    SQRT_5_6,
+    STUCK_STEPS,
+    WALL_KIND_ANNULUS,
+    WALL_KIND_CYLINDER,
+    WALL_KIND_PLANE,
+)
+from .constants import SHEAR_SLIDES as SLIDES
+from .constants import SHEAR_STICKS as STICKS
+from .walls import pack_walls
 
 
 def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist, pair, u_old, dt_shear,
@@ -51,11 +61,22 @@ def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_ol
                 attractive=True, sliding="elastic_cap"):
     """(F_n, F_t, u_t, mode) of one contact: the signed normal force along n (N), the tangential force
     on grain i (3-vector, N), the new tangential displacement (m), and what Coulomb did: STICKS (below
-    mu |F_n|, spring + viscous shear) or SLIDES (the spring alone, capped at mu |F_n|; hertz_mindlin.h)."""
-    _young_eff, shear_eff, beta, mu = pair
+    mu |F_n|, spring + viscous shear) or SLIDES (the spring alone, capped at mu |F_n|; hertz_mindlin.h).
+    The normal part (normal_force), then the tangential part (tangential_force)."""
     f_n, sqrt_Rd, v_n = normal_force(n, delta, radius_eff, mass_eff, v_ij, pair, attractive)
-    if mu == 0:  # no friction compiled in: no spring, no torque
+    if pair[3] == 0:  # no friction compiled in: no spring, no torque
         return f_n, np.zeros(3), np.zeros(3), STICKS
+    f_t, u, mode = tangential_force(n, f_n, sqrt_Rd, v_n, mass_eff, v_ij, spin, inv_dist, pair, u_old, dt_shear,
+                                    sliding)
+    return f_n, f_t, u, mode
+
+
+def tangential_force(n, f_n, sqrt_Rd, v_n, mass_eff, v_ij, spin, inv_dist, pair, u_old, dt_shear,
+                     sliding="elastic_cap"):
+    """(F_t, u_t, mode): the Mindlin spring with damping, capped by Coulomb (docs/model-sliding.md;
+    mindlin_tangential in hertz_mindlin.h). f_n, sqrt_Rd, v_n: from normal_force; F_t on grain i (N) and
+    the new u_t (m) are 3-vectors; mode: STICKS or SLIDES."""
+    _young_eff, shear_eff, beta, mu = pair
     v_t = v_ij - v_n * n - np.cross(spin, n)
     u = u_old + dt_shear * (v_t - (u_old @ v_ij) * inv_dist * n)
     u = u - (u @ n) * n
@@ -71,7 +92,29 @@ def contact_law(n, delta, radius_eff, mass_eff, v_ij, spin, inv_dist, pair, u_ol
         u, mode = (-f_t / k_t if k_t > 0 else np.zeros(3)), SLIDES
     elif sliding != "yade" and f_t_len > f_t_max:  # sticks: the viscous shear saturates at mu |F_n|
         f_t = saturated_shear(f_e, f_t - f_e, f_t_max)
-    return f_n, f_t, u, mode
+    return f_t, u, mode
+
+
+def contact_stability(delta, radius_eff, mass_eff, pair, loaded, stuck_before, omega2_limit):
+    """(damping rate gamma_n / m* in 1/s, omega^2 of the fastest mode in 1/s^2, stuck steps) of one
+    contact: the stability observer beside the law (contact_stability in hertz_mindlin.h; docs/model.md,
+    "Time step and the stability checks"). The step follows the contact while damping rate x dt <= 1 and
+    omega dt <= max_omega_dt. loaded: the tangential spring carries a displacement; stuck_before: the
+    steps in a row it had been above omega2_limit = (max_omega_dt / dt)^2 before this one. The normal
+    mode is k_n' / m* = 3/2 k_n / m*; the tangential spring acts on 2/7 m* (the contact points of two
+    spheres, I = 2/5 m R^2), and counts once it has stayed above the limit for STUCK_STEPS steps."""
+    young_eff, shear_eff, beta, mu = pair
+    sqrt_Rd = math.sqrt(radius_eff * delta)
+    k_n = 4.0 / 3.0 * young_eff * sqrt_Rd
+    gamma_n = -2.0 * SQRT_5_6 * beta * math.sqrt(2.0 * young_eff * mass_eff * sqrt_Rd)
+    omega2 = 1.5 * k_n / mass_eff
+    stuck = 0
+    if mu > 0:
+        omega2_t = 3.5 * 8.0 * shear_eff * sqrt_Rd / mass_eff
+        stuck = stuck_before + 1 if loaded and omega2_t > omega2_limit else 0
+        if stuck > STUCK_STEPS:
+            omega2 = max(omega2, omega2_t)
+    return gamma_n / mass_eff, omega2, stuck
 
 
 def saturated_shear(f_e, f_d, f_t_max):
@@ -89,7 +132,7 @@ def wall_contact(reals, ints, wall_on, x, radius):
     """(n, delta) of a grain with one wall, or None when they do not touch."""
     kind, edges, _material, guard = (int(v) for v in ints)
     p = reals
-    if kind == 0:
+    if kind == WALL_KIND_PLANE:
         normal = p[3:6]
         d = float((x - p[0:3]) @ normal)
         return (normal.copy(), radius - d) if radius - d > 0 else None
@@ -108,12 +151,12 @@ def wall_contact(reals, ints, wall_on, x, radius):
     dx, dy = x[0] - p[0], x[1] - p[1]
     rho = math.hypot(dx, dy)
     e = np.array([dx / rho, dy / rho, 0.0]) if rho > 0 else np.array([1.0, 0.0, 0.0])
-    if kind == 1:  # annulus
+    if kind == WALL_KIND_ANNULUS:
         r = clamp(rho, p[3], p[4])
         if r is None:
             return None
         c = np.array([p[0] + r * e[0], p[1] + r * e[1], p[2]])
-    elif kind == 2:  # cylinder
+    elif kind == WALL_KIND_CYLINDER:
         z = clamp(x[2], p[3], p[4])
         if z is None:
             return None
@@ -143,7 +186,7 @@ class ReferenceSimulation:
         self.w = s.angular_velocities.astype(float).copy()
         self.v_pred, self.w_pred = self.v.copy(), self.w.copy()
         self.r, self.m = s.radii.astype(float), s.masses.astype(float)
-        self.inertia = 0.4 * self.m * self.r**2
+        self.inertia = SPHERE_INERTIA * self.m * self.r**2
         self.g = np.array(s.gravity, float)
         self.table = s.pair_table()
         self.wall_real, self.wall_int = pack_walls(list(s.walls), len(s.materials))

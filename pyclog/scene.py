@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import materials as mat
+from .constants import GRAVITY
 from .errors import ParameterError
 from .walls import Wall, pack_walls
 
@@ -77,7 +78,7 @@ class Scene:
     replica: np.ndarray | None = None
     masses: np.ndarray | None = None
     walls: tuple[Wall, ...] = ()
-    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    gravity: tuple[float, float, float] = (0.0, 0.0, -GRAVITY)
     dt: float = 1e-7
     precision: str | None = None
     skin: float | None = None

@@ -19,19 +19,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# kind codes and edge bits: shared with clkernels/walls.h through pyclog.constants (re-exported here)
+from .constants import EDGE_HIGH, EDGE_LOW, EDGE_LOW_GUARDED, INTS_PER_WALL, REALS_PER_WALL
+from .constants import WALL_KIND_ANNULUS as ANNULUS
+from .constants import WALL_KIND_CONE as CONE
+from .constants import WALL_KIND_CYLINDER as CYLINDER
+from .constants import WALL_KIND_PLANE as PLANE
 from .errors import ParameterError
 
-# Kind codes shared with clkernels/walls.h
-PLANE, ANNULUS, CYLINDER, CONE = 0, 1, 2, 3
 KIND_NAMES = {PLANE: "plane", ANNULUS: "annulus", CYLINDER: "cylinder", CONE: "cone"}
-
-# Edge bits shared with clkernels/walls.h
-EDGE_LOW = 1  # inner edge of an annulus, lower edge of a cylinder or cone
-EDGE_HIGH = 2  # outer edge of an annulus, upper edge of a cylinder or cone
-EDGE_LOW_GUARDED = 4  # the low edge counts only while the guard wall is off
-
-REALS_PER_WALL = 8
-INTS_PER_WALL = 4
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import FixedLocator, LogLocator, NullFormatter, ScalarFormatter
 
-PAPER_PEAK = 6
-PAPER_DIVERGENT = {"A": 123.8, "D_c": 4.75, "gamma": 1.5}
-PAPER_CRITICAL_ANGLE = 77.0
+from ..constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK
+
 MEAN = r"$\langle s\rangle$"  # <s> in the labels
 
 
@@ -202,10 +201,11 @@ def fig5_mean_size(series: dict, path) -> str:
         crit = ex.get("criteria") or {}
         ax.plot(xx[keep], yy[keep], "C2--",
                 label=f"C exp(k D^2): C = {ex['C']:.3g}, k = {ex['k']:.3g}; AIC {crit.get('AIC', math.nan):.1f}")
-    xx = np.linspace(dmin - 0.1, min(PAPER_DIVERGENT["D_c"] - 0.05, dmax + 0.3), 200)
-    yy = PAPER_DIVERGENT["A"] / np.abs(xx - PAPER_DIVERGENT["D_c"]) ** PAPER_DIVERGENT["gamma"]
+    xx = np.linspace(dmin - 0.1, min(PAPER_DIVERGENCE["D_c"] - 0.05, dmax + 0.3), 200)
+    yy = PAPER_DIVERGENCE["A"] / np.abs(xx - PAPER_DIVERGENCE["D_c"]) ** PAPER_DIVERGENCE["gamma"]
     keep = (yy < top) & (yy > bottom)
-    ax.plot(xx[keep], yy[keep], color="0.6", ls=":", label="paper: 123.8/|D - 4.75|^1.5")
+    fit = PAPER_DIVERGENCE
+    ax.plot(xx[keep], yy[keep], color="0.6", ls=":", label=f"paper: {fit['A']:g}/|D - {fit['D_c']:g}|^{fit['gamma']:g}")
     ax.set_xlabel("outlet diameter D (grain diameters d)")
     ax.set_ylabel(f"{MEAN} (grains)")
     ax.set_yscale("log")
@@ -274,7 +274,7 @@ def fig7_critical_angle(series: dict, path) -> str:
             ax.axvspan(lo_c, hi_c, color="C0", alpha=0.15)
     elif fit.get("bracket") and None not in fit["bracket"]:
         ax.axvspan(*fit["bracket"], color="C0", alpha=0.15, label="theta_c bracket (separated data)")
-    ax.axvline(PAPER_CRITICAL_ANGLE, color="0.5", ls="--", label="paper: 77 deg")
+    ax.axvline(PAPER_CRITICAL_ANGLE, color="0.5", ls="--", label=f"paper: {PAPER_CRITICAL_ANGLE:g} deg")
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("cone angle theta (degrees)")
     ax.set_ylabel("fraction of runs without a clog")

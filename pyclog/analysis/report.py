@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK, PAPER_SECOND_PEAK
 from ..datafiles import is_packaged, stored_campaigns
 from ..estimate import plural
 from . import figures
@@ -25,11 +26,13 @@ from .records import Configuration, group_runs, load_records
 from .summary import RARE_ABOVE, angle_series, collapse_consistency, mean_size_series, summarize_sample
 from .tails import compare_groups, render_tails, survival_figure, tail_summaries
 
-PAPER = {"peak": 6, "A": 123.8, "D_c": 4.75, "gamma": 1.5, "theta_c": 77.0, "second_peak": 9}
+PAPER = {"peak": PAPER_PEAK, **PAPER_DIVERGENCE, "theta_c": PAPER_CRITICAL_ANGLE, "second_peak": PAPER_SECOND_PEAK}
 REFERENCE_D = 3.0
-PAPER_TENSION = ("the paper's own fit, 123.8 / |D - 4.75|^1.5, gives <s> = 53.5 at D = 3 d, which is hard to "
-                 "square with its peak at s = 6 and 's > 40 very rare' at the same D; the rows above compare "
-                 "with each statement separately")
+PAPER_FIT = f"{PAPER['A']:g} / |D - {PAPER['D_c']:g}|^{PAPER['gamma']:g}"
+PAPER_TENSION = (f"the paper's own fit, {PAPER_FIT}, gives <s> = "
+                 f"{PAPER['A'] / (PAPER['D_c'] - REFERENCE_D) ** PAPER['gamma']:.1f} at D = {REFERENCE_D:g} d, "
+                 f"which is hard to square with its peak at s = {PAPER['peak']} and 's > 40 very rare' at the same "
+                 "D; the rows above compare with each statement separately")
 FIGURE_FILES = {"fig2": "fig2_ps_linear.png", "fig3": "fig3_ps_tails.png", "fig4": "fig4_collapse.png",
                 "fig5": "fig5_mean_size_vs_D.png", "fig6": "fig6_ps_theta.png", "fig7": "fig7_critical_angle.png"}
 
@@ -369,7 +372,7 @@ def _paper_table(res, lv) -> list[str]:
                  f"(delta AIC = {_f(comp['delta_AIC'])}, delta BIC = {_f(comp['delta_BIC'])}) | {div['n_points']} D "
                  f"| divergent (assumed, not tested) |")
     else:
-        L.append(f"| A, D_c, gamma | no fit: {_cell(ms.get('status', 'n/a'))} | - | 123.8, 4.75, 1.5 |")
+        L.append(f"| A, D_c, gamma | no fit: {_cell(ms.get('status', 'n/a'))} | - | {PAPER['A']:g}, {PAPER['D_c']:g}, {PAPER['gamma']:g} |")
     angles = res["angle"]
     if angles:
         for a in angles:
@@ -483,8 +486,8 @@ def _mean_size_section(res, lv) -> list[str]:
     if div.get("A") is not None:
         L.append(f"- divergent <s> = A/|D - D_c|^gamma: A = {_f(div['A'], 4)} {_ci(bci.get('A'))}, D_c = "
                  f"{_f(div['D_c'], 4)} {_ci(bci.get('D_c'))} d, gamma = {_f(div['gamma'], 3)} {_ci(bci.get('gamma'))}; "
-                 f"chi2 = {_f(div['chi2'])} for {div['dof']} dof (p-value {_f(div['p_value'])}). Paper: A = 123.8, "
-                 "D_c = 4.75 d, gamma = 1.5.")
+                 f"chi2 = {_f(div['chi2'])} for {div['dof']} dof (p-value {_f(div['p_value'])}). Paper: A = {PAPER['A']:g}, "
+                 f"D_c = {PAPER['D_c']:g} d, gamma = {PAPER['gamma']:g}.")
         if div["status"] != "ok":
             L.append(f"  {div['status'][4:-1]}.")
         fb = (ms.get("bootstrap") or {}).get("fraction_D_c_at_bound")

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 from .. import materials as mat
+from ..constants import GRAVITY
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ def impact_reference(material: mat.Material, radius_eff: float, mass_eff: float,
     return ImpactReference(sol.restitution, sol.peak_force * k * delta0**1.5, duration * t0, sol.peak_overlap * delta0)
 
 
-def column_overlaps(material: mat.Material, radius: float, n: int, g: float = 9.81):
+def column_overlaps(material: mat.Material, radius: float, n: int, g: float = GRAVITY):
     """Static overlaps of a column of n equal spheres on a floor: [floor, contact 1-2, ..., (n-1)-n], m.
 
     The contact below grain k (from the bottom, k = 0 .. n-1) carries the weight of the n - k grains

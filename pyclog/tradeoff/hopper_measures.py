@@ -14,9 +14,8 @@ import time
 import numpy as np
 
 from ..config import HopperConfig
+from ..constants import GRAVITY as G
 from ..protocol import Hooks, run_batch
-
-G = 9.81
 
 
 def packing_stats(x: np.ndarray, radii: np.ndarray, cfg: HopperConfig) -> dict:

@@ -15,13 +15,12 @@ import time
 import numpy as np
 
 from .. import materials as mat
+from ..constants import GRAVITY as G
 from ..engine import Simulation
 from ..materials import Material
 from ..scene import Scene
 from ..walls import Plane
 from .hertz import column_overlaps, hertz_energy, impact_reference
-
-G = 9.81
 
 
 def material_with(base: Material, **changes) -> Material:

@@ -23,6 +23,7 @@ import numpy as np
 from .. import __version__
 from .. import materials as mat
 from ..bench import packed_bed
+from ..constants import GRAVITY
 from ..datafiles import find
 from ..device import device_label, select_device
 from ..engine import Simulation
@@ -291,7 +292,7 @@ def run_hopper(plan: Plan, log: Log, results: dict, out: Path, device=None):
         t0 = time.perf_counter()
         for D in plan.beverloo_outlets:
             # discharge time: long enough for 55% of the grains at half the Beverloo estimate's rate
-            est = 0.58 * 1500 * math.sqrt(9.81) * max((D - 1.5) * small.d, small.d) ** 2.5
+            est = 0.58 * 1500 * math.sqrt(GRAVITY) * max((D - 1.5) * small.d, small.d) ** 2.5
             m = small["material"]["density"] * math.pi / 6 * small.d**3
             t_dis = 0.45 * plan.beverloo_grains * m / (0.75 * est)
             cfg = hm.beverloo_scene(base, D, plan.beverloo_grains, plan.beverloo_diameter, t_dis)
