@@ -13,6 +13,7 @@ from tiny_hopper import tiny
 
 from pyclog import config
 from pyclog.clog_criteria import ClogWatch, Criterion, Grains, classify, mean_kinetic_energy
+from pyclog.constants import GRAVITY
 from pyclog.errors import ParameterError
 from pyclog.protocol import run_batch
 
@@ -90,7 +91,7 @@ def test_quiet_time_and_rest_thresholds():
     w = 0.002 / R  # a spin whose energy is 2/5 of that translation
     gw = grains(arch(), [0, 0, 0.002], [0, w, 0])
     assert math.isclose(mean_kinetic_energy(gw), e * 1.4, rel_tol=1e-12)
-    cg = crit("global", clog_energy=1.2 * e / (MASS * 9.81 * D_GRAIN))  # between 1.0 e and 1.4 e
+    cg = crit("global", clog_energy=1.2 * e / (MASS * GRAVITY * D_GRAIN))  # between 1.0 e and 1.4 e
     assert classify(cg, 0.1, grains(arch(), [0, 0, 0.002])) == "clogged"
     assert classify(cg, 0.1, gw) is None
 

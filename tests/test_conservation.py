@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from pyclog import Material, Scene, Simulation
+from pyclog.constants import SPHERE_INERTIA
 
 R = 0.5e-3
 
@@ -37,7 +38,7 @@ def momenta(sim):
     x, v, w = sim.positions(), sim.velocities(), sim.angular_velocities()
     p = (m[:, None] * v).sum(axis=0)
     orbital = np.cross(x, m[:, None] * v)
-    spin = (0.4 * m * r**2)[:, None] * w
+    spin = (SPHERE_INERTIA * m * r**2)[:, None] * w
     p_scale = (m * np.linalg.norm(v, axis=1)).sum()
     l_scale = np.linalg.norm(orbital, axis=1).sum() + np.linalg.norm(spin, axis=1).sum()
     return p, orbital.sum(axis=0) + spin.sum(axis=0), p_scale, l_scale

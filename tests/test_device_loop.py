@@ -10,6 +10,7 @@ from tiny_hopper import tiny
 
 from pyclog import InstabilityError, Material, Scene, Simulation
 from pyclog import materials as mat
+from pyclog.constants import GRAVITY
 from pyclog.errors import ParameterError
 from pyclog.hopper import PLATE, build_scene
 
@@ -116,7 +117,7 @@ def test_an_instability_inside_a_block_names_its_step_and_grains(device, block_s
 def test_exit_steps_stay_right_across_blocks(device):
     """Free fall past exit_z and sink_z in blocks of 16 steps (test_exits' scene): each grain's exit is
     counted at the step after its crossing, whatever block it falls in."""
-    g, dt = 9.81, 1e-4
+    g, dt = GRAVITY, 1e-4
     exit_z, sink_z = -1e-3, -1.2e-3
     n = 12
     k_exit = 5 + 2 * np.arange(n)

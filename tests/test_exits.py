@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from pyclog import Material, Scene, Simulation
+from pyclog.constants import GRAVITY
 from pyclog.reference import ReferenceSimulation
 
 R = 0.5e-3
@@ -16,7 +17,7 @@ def test_exits_and_sink_match_the_reference(device, precision):
     exit_steps, exit_counts and the removed state agree with the reference. Heights are chosen so that
     no grain crosses a level within 1e-3 of a step of the crossing time, so the step is unambiguous
     even with float32 positions (whose rounding shifts a crossing by ~1e-7 of a step)."""
-    g, dt = 9.81, 1e-4
+    g, dt = GRAVITY, 1e-4
     exit_z, sink_z = -1e-3, -1.2e-3  # the grains sink 64-70 steps after release
     n = 12
     # crossing at step k: z0 - g (k dt)^2 / 2 (velocity Verlet is exact for constant g); put each

@@ -13,6 +13,7 @@ from scipy.integrate import solve_ivp
 
 from pyclog import Material, Scene
 from pyclog import materials as mat
+from pyclog.constants import SQRT_5_6
 
 GLASS = Material()  # the paper's Table 1: 2500 kg/m^3, 70 GPa, nu = 0.25, e = 0.8, mu = 0.2
 R = 0.5e-3  # d = 1 mm
@@ -145,7 +146,7 @@ def test_restitution_of_beta_matches_dimensional_collision(clamped):
 
     def force(x, v):
         x = max(x, 0.0)
-        f = 4 / 3 * y * math.sqrt(r * x) * x + 2 * math.sqrt(5 / 6) * abs(beta) * math.sqrt(2 * y * m * math.sqrt(r * x)) * v
+        f = 4 / 3 * y * math.sqrt(r * x) * x + 2 * SQRT_5_6 * abs(beta) * math.sqrt(2 * y * m * math.sqrt(r * x)) * v
         return max(f, 0.0) if clamped else f
 
     def end(_t, s):

@@ -9,9 +9,9 @@ import pytest
 
 from pyclog import Material, Plane, Scene, Simulation
 from pyclog import materials as mat
+from pyclog.constants import GRAVITY as G
 
 R = 0.5e-3
-G = 9.81
 
 
 def static_overlap(material, load):

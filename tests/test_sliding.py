@@ -15,12 +15,12 @@ import pytest
 
 from pyclog import Material, Plane, Scene, Simulation
 from pyclog import materials as mat
+from pyclog.constants import GRAVITY as G
 from pyclog.reference import ReferenceSimulation
 
 R = 0.5e-3
 MU = 0.2
 SPEED = 3.9
-G = 9.81
 EPS = {"float64": float(np.finfo(np.float64).eps), "float32": float(np.finfo(np.float32).eps),
        "mixed": float(np.finfo(np.float32).eps)}
 

@@ -11,6 +11,7 @@ from tiny_hopper import TINY, tiny
 
 from pyclog import Plane, Scene, Simulation, cli
 from pyclog.arch import ROLE_LOAD_CARRIER, ROLE_OVER_HOLE, outlet_arch
+from pyclog.constants import GRAVITY
 from pyclog.protocol import run_batch
 from pyclog.snapshots import OutputFiles, contacts_vtp, grains_vtp, walls_vtp
 from pyclog.store import read_runs, write_runs
@@ -168,7 +169,7 @@ def test_arch_of_a_hand_built_arch(device):
     z_key = z_foot + np.sqrt((d * squeeze) ** 2 - foot**2)
     pos = [[-foot, 0, z_foot], [foot, 0, z_foot], [0, 0, z_key]]
     scene = Scene(positions=pos, radii=R, walls=(Annulus(z=0.0, r_inner=D / 2, r_outer=0.01, inner_edge=True),),
-                  dt=1e-8, gravity=(0, 0, -9.81))
+                  dt=1e-8, gravity=(0, 0, -GRAVITY))
     sim = Simulation(scene, device=device)
     a = outlet_arch(sim, 0, D, d)
     assert sorted(a["load_grains"].tolist()) == [0, 1]

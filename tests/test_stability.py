@@ -43,6 +43,7 @@ import pytest
 
 from pyclog import InstabilityError, Material, ParameterError, Plane, PrecisionWarning, Scene, Simulation
 from pyclog import materials as mat
+from pyclog.constants import GRAVITY
 from pyclog.tradeoff.hertz import column_overlaps, hertz_energy, impact_reference
 from pyclog.tradeoff.measures import impacts, slide_to_roll, static_column
 
@@ -427,8 +428,8 @@ def test_reference_solutions():
         assert el.duration == pytest.approx(mat.hertz_contact_duration(y, R / 2, mass / 2, v), rel=1e-4)
         assert el.peak_overlap == pytest.approx(mat.hertz_peak_overlap(y, R / 2, mass / 2, v), rel=1e-8)
     ov = column_overlaps(m, R, 3)
-    assert 4 / 3 * y * math.sqrt(R / 2) * ov[2] ** 1.5 == pytest.approx(mass * 9.81, rel=1e-12)
-    assert 4 / 3 * y * math.sqrt(R) * ov[0] ** 1.5 == pytest.approx(3 * mass * 9.81, rel=1e-12)
+    assert 4 / 3 * y * math.sqrt(R / 2) * ov[2] ** 1.5 == pytest.approx(mass * GRAVITY, rel=1e-12)
+    assert 4 / 3 * y * math.sqrt(R) * ov[0] ** 1.5 == pytest.approx(3 * mass * GRAVITY, rel=1e-12)
 
 
 def test_float32_resolution_check_of_the_hopper_scenes():

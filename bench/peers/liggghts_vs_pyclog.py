@@ -40,6 +40,7 @@ import numpy as np
 
 from pyclog import presets
 from pyclog.bench import machine
+from pyclog.constants import GRAVITY
 from pyclog.engine import Simulation
 from pyclog.hopper import PLATE, scene_of_grains
 
@@ -94,7 +95,7 @@ fix m4 all property/global coefficientFriction peratomtypepair 1 {m['friction']:
 pair_style gran model hertz tangential history
 pair_coeff * *
 timestep {cfg['numerics']['dt']:.9g}
-fix gravi all gravity 9.81 vector 0.0 0.0 -1.0
+fix gravi all gravity {GRAVITY:.9g} vector 0.0 0.0 -1.0
 fix cyl all wall/gran model hertz tangential history primitive type 1 zcylinder {0.5 * cfg['hopper']['diameter']:.9g} 0.0 0.0
 fix integr all nve/sphere
 thermo 1000

@@ -82,8 +82,8 @@ from pyclog import clog_criteria as pcrit  # noqa: E402  (numpy only)
 from pyclog import config as pconfig  # noqa: E402  (pure python; no OpenCL needed)
 from pyclog import hopper as phopper  # noqa: E402
 from pyclog import materials as pmat  # noqa: E402
-
-G = 9.81
+from pyclog.constants import GRAVITY as G  # noqa: E402
+from pyclog.constants import SQRT_5_6  # noqa: E402
 
 p = argparse.ArgumentParser()
 p.add_argument("scene", help="pyclog TOML scene")
@@ -131,7 +131,7 @@ if num["damping_map"] == "paper":
     beta = pmat.beta_paper(grain.restitution)
 else:
     beta = pmat.beta_calibrated(grain.restitution, clamped)
-betan = math.sqrt(5.0 / 6.0) * abs(beta)
+betan = SQRT_5_6 * abs(beta)
 m_grain = grain.density * math.pi / 6 * d ** 3
 settle_threshold = prot["settle_energy"] * m_grain * G * d
 poll = num["poll_steps"]

@@ -130,7 +130,7 @@ out = {
         "tang_overlap_over_R": args.tang_overlap, "tang_steps_per_uc": args.tang_steps,
     },
     "model_md": {"Ystar": Ystar, "Gstar": Gstar, "beta_paper": beta,
-                 "yade_betan_equivalent": math.sqrt(5.0 / 6.0) * abs(beta)},
+                 "yade_betan_equivalent": yc.SQRT_5_6 * abs(beta)},
     "conventions": (
         "YADE: normal n points from body 1 to body 2; i.phys.normalForce and shearForce are the "
         "forces on body 2 (body 1 gets the opposite). Sphere-sphere: body 1 = sphere at origin, "

@@ -74,7 +74,7 @@ args = p.parse_args(sys.argv[1:])
 t_start = time.time()
 R = args.R
 beta = pmat.beta_calibrated(args.e, True)
-betan = math.sqrt(5.0 / 6.0) * abs(beta)
+betan = yc.SQRT_5_6 * abs(beta)
 angles = [float(a) for a in args.angles.split(",")]
 
 

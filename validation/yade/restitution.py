@@ -35,7 +35,6 @@ Measured per run:
   peak_overlap      max overlap over the step samples
 """
 import argparse
-import math
 import os
 import sys
 import time
@@ -209,9 +208,9 @@ if "calibrated" in modes:
                       fine_dt("sphere_sphere", args.calib_speed, args.calib_steps_per_contact), args.fine_phase)
         calib_row = {"e": e, "betan": bn, "e_check": em, "bisection_steps": n,
                      "betan_yade_en_mode": r_en["betan_used"], "e_yade_en_mode": r_en["e_measured"],
-                     "beta_paper_equivalent": -bn / math.sqrt(5.0 / 6.0),
+                     "beta_paper_equivalent": -bn / yc.SQRT_5_6,
                      "beta_paper_formula": yc.beta_paper(e),
-                     "betan_paper_mode": math.sqrt(5.0 / 6.0) * abs(yc.beta_paper(e))}
+                     "betan_paper_mode": yc.SQRT_5_6 * abs(yc.beta_paper(e))}
         calib[("row", e)] = calib_row
 
 rows = []

@@ -30,6 +30,10 @@ from yade.wrapper import (
     NewtonIntegrator,
 )
 
+# the damping factor of docs/model.md (YADE's betan = betas = SQRT_5_6 |beta|); restated here, not imported:
+# these scripts use YADE's own python and API only, independent of pyclog
+SQRT_5_6 = math.sqrt(5.0 / 6.0)
+
 PI = math.pi
 
 
@@ -65,11 +69,11 @@ def model_kt(Gstar, Rstar, delta):
 
 
 def model_gamma_n(beta, Ystar, mstar, Rstar, delta):
-    return -2.0 * math.sqrt(5.0 / 6.0) * beta * math.sqrt(2.0 * Ystar * mstar * math.sqrt(Rstar * delta))
+    return -2.0 * SQRT_5_6 * beta * math.sqrt(2.0 * Ystar * mstar * math.sqrt(Rstar * delta))
 
 
 def model_gamma_t(beta, Gstar, mstar, Rstar, delta):
-    return -2.0 * math.sqrt(5.0 / 6.0) * beta * math.sqrt(8.0 * Gstar * mstar * math.sqrt(Rstar * delta))
+    return -2.0 * SQRT_5_6 * beta * math.sqrt(8.0 * Gstar * mstar * math.sqrt(Rstar * delta))
 
 
 def hertz_duration(Ystar, Rstar, mstar, v):
@@ -111,7 +115,7 @@ def make_ip2(damping, e=None, betan=None, betas=None):
         return Ip2_FrictMat_FrictMat_MindlinPhys(en=e)
     if damping == "betan":
         if betan is None:
-            betan = math.sqrt(5.0 / 6.0) * abs(beta_paper(e))
+            betan = SQRT_5_6 * abs(beta_paper(e))
         if betas is None:
             betas = betan
         return Ip2_FrictMat_FrictMat_MindlinPhys(betan=betan, betas=betas)
