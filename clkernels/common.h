@@ -34,9 +34,9 @@ typedef float4 preal4;
 #define TO_PREAL4(v) (v)
 #endif
 
-/* Grain states (GRAIN_*), the slots of the flags buffer (FLAG_*, N_FLAGS), the status bits
- * (STATUS_*), the Coulomb modes (SHEAR_*), the wall kinds and edge bits (WALL_KIND_*, EDGE_*) and the
- * physical constants (SPHERE_INERTIA, SQRT_5_6) are not typed here: the host generates their
+/* Grain states (GRAIN_*), the slots of the flags buffer (FLAG_*), the status bits
+ * (STATUS_*), the Coulomb modes (SHEAR_*, STUCK_STEPS), the wall kinds, edge bits and table widths
+ * (WALL_KIND_*, EDGE_*, *_PER_WALL) and the physical constants (SPHERE_INERTIA, SQRT_5_6) are not typed here: the host generates their
  * `#define`s from pyclog/constants.py (where each is explained) into the prelude of the program. */
 
 /* The step loop stays on the device: the host enqueues a block of steps (kick_drift, bin_grains,

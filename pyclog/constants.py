@@ -31,7 +31,7 @@ GRAIN_REMOVED = 1
 # same launch still see it as active
 GRAIN_LEAVING = 2
 
-# slots of the flags buffer (int32, N_FLAGS long) that the device loop keeps (see common.h)
+# slots of the flags buffer (int32, N_FLAGS long) through which the device loop reports (see common.h)
 FLAG_REBUILD = 0  # a grain moved more than half the skin since the last build (even steps)
 FLAG_STATUS = 1  # bit set of the STATUS_ codes below
 FLAG_GRAIN = 2  # smallest grain id involved in an instability (NO_GRAIN when none)
@@ -79,14 +79,15 @@ EDGE_LOW_GUARDED = 4  # the low edge counts only while the guard wall is off
 REALS_PER_WALL = 8
 INTS_PER_WALL = 4
 
+# the names the kernels read (the others above are the host's alone)
 KERNEL_SHARED = (
     "SPHERE_INERTIA", "SQRT_5_6",
     "GRAIN_ACTIVE", "GRAIN_REMOVED", "GRAIN_LEAVING",
     "FLAG_REBUILD", "FLAG_STATUS", "FLAG_GRAIN", "FLAG_NB_NEEDED", "FLAG_CELL_NEEDED", "FLAG_OMEGA_DT",
     "FLAG_STEP", "FLAG_HALT", "FLAG_HALT_DRIFT", "FLAG_NB_CUR", "FLAG_REBUILDS", "FLAG_SUNK", "FLAG_OVERFLOW",
-    "FLAG_REBUILD_ODD", "N_FLAGS",
+    "FLAG_REBUILD_ODD",
     "STATUS_NAN", "STATUS_OVERLAP", "STATUS_SPEED", "STATUS_NB_OVERFLOW", "STATUS_CELL_OVERFLOW",
-    "STATUS_DAMPING", "STATUS_UNRESOLVED", "STATUS_UNSTABLE", "STATUS_OVERFLOW",
+    "STATUS_DAMPING", "STATUS_UNRESOLVED",
     "SHEAR_STICKS", "SHEAR_SLIDES", "STUCK_STEPS",
     "WALL_KIND_PLANE", "WALL_KIND_ANNULUS", "WALL_KIND_CYLINDER", "WALL_KIND_CONE",
     "EDGE_LOW", "EDGE_HIGH", "EDGE_LOW_GUARDED", "REALS_PER_WALL", "INTS_PER_WALL",

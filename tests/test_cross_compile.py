@@ -28,6 +28,7 @@ from pathlib import Path
 
 import pytest
 
+from pyclog import constants
 from pyclog import device as devmod
 from pyclog.features import Features
 from pyclog.scene import PRECISIONS
@@ -100,10 +101,14 @@ def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
 
 
 def test_the_source_compiled_is_the_source_built():
-    """The cross-compiled text is the engine's build text: the defines of the features, then the kernels."""
+    """The cross-compiled text is the engine's build text: the defines of the features, the constants
+    shared with Python (pyclog.constants), then the kernels."""
     f = Features(precision="mixed", friction=False, cone=True)
     src = devmod.program_source(f)
     assert src.endswith(devmod.kernel_source())
     prelude = src[: len(src) - len(devmod.kernel_source())].splitlines()
-    assert prelude == [f"#define {k} {v}" for k, v in sorted(f.defines().items())]
+    switches = [f"#define {k} {v}" for k, v in sorted(f.defines().items())]
+    shared = [f"#define {k} {v}" for k, v in constants.kernel_defines().items()]
+    assert prelude == switches + shared
     assert "#define PYCLOG_MIXED 1" in prelude and "#define PYCLOG_FRICTION 0" in prelude
+    assert "#define STATUS_UNRESOLVED 64" in prelude and "#define WALL_KIND_CONE 3" in prelude
