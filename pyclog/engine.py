@@ -7,6 +7,12 @@ reads the small flags buffer once per block: the step counter, the rebuild count
 stops a block early (an instability, reported with its step and grains; or a neighbour-list or cell
 capacity overflow, after which the host grows the buffers and resumes the same step, with the same
 result as if the capacity had been large enough). Everything else stays on the device until asked for.
+
+Beside this module: the kernels' shared constants (constants.py), the argument table the kernels are
+bound by name to (kernel_args.py), the cell grid (cell_grid.py), the read-back methods Simulation
+inherits (readback.py) and the diagnosis of an unstable run (diagnostics.py). Still ~490 lines, above
+the ~400 of the other modules: the block loop, the neighbour-list builds (two sets alternating by step
+parity) and the overflow recovery are one state machine over the flags buffer, and read best together.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import device as devmod
+from .cell_grid import cell_grid
 from .constants import (
     FLAG_CELL_NEEDED,
     FLAG_GRAIN,
@@ -36,23 +43,22 @@ from .constants import (
     GRAIN_REMOVED,
     N_FLAGS,
     NO_GRAIN,
-    SPHERE_INERTIA,
     STATUS_CELL_OVERFLOW,
     STATUS_NB_OVERFLOW,
 )
 from .constants import STATUS_UNSTABLE as UNSTABLE
 from .diagnostics import instability_error
 from .errors import PrecisionWarning
-from .features import Features
+from .features import Features, check_build
 from .kernel_args import ArgumentTable
 from .precision import float32_problems
+from .readback import ReadBack
 from .walls import pack_walls
 
 REBUILD_SLOT = (FLAG_REBUILD, FLAG_REBUILD_ODD)  # the rebuild request of even and odd steps
 # the slots the device keeps from block to block; the host rewrites the others when it resets the flags
 KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FLAG_REBUILD_ODD)
 GROUP = 64
-MAX_CELLS = 50_000_000
 # steps enqueued per read of the flags. Measured on PoCL (2-core Xeon, float64, one 600-grain
 # replica of the small preset filling, machine shared, load 9-11; best of 4 x 500 steps, process CPU
 # time per step): 1 step a block 1.4e-4 s, 10 to 200 steps 7.3-7.6e-5 s (flat), wall time still
@@ -75,7 +81,7 @@ class ReplicaSummary:
     over_hole: np.ndarray  # how many active, not exited grains have their axis distance < hole_radius - R
 
 
-class Simulation:
+class Simulation(ReadBack):
     """A scene living on an OpenCL device.
 
     >>> sim = Simulation(scene)          # default device, float64 where supported
@@ -104,7 +110,7 @@ class Simulation:
         devmod.check_precision(self.device, precision)
         needed = Features.of(scene, precision)
         if features is not None:
-            _check_features(features, needed)
+            check_build(features, needed)
         self.features = features or needed
         self.precision = self.features.precision
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
@@ -195,22 +201,7 @@ class Simulation:
         self.summary = self._empty(4 * self.sreal().itemsize * self.n_replicas)
 
     def _setup_cells(self, s):
-        lo = s.positions.min(axis=0)
-        hi = s.positions.max(axis=0)
-        if s.domain is not None:
-            lo = np.minimum(lo, s.domain[0])
-            hi = np.maximum(hi, s.domain[1])
-        for w in s.walls:
-            ext = _wall_extent(w)
-            if ext is not None:
-                lo, hi = np.minimum(lo, ext[0]), np.maximum(hi, ext[1])
-        cell = 2.0 * float(s.radii.max()) + s.skin
-        lo = lo - cell
-        hi = hi + cell
-        dims = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
-        while dims.prod() * self.n_replicas > MAX_CELLS:
-            cell *= 1.25
-            dims = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
+        cell, lo, dims = cell_grid(s)
         self.cell_size = cell
         self.cell_lo = lo
         self.cell_dims = dims
@@ -471,94 +462,6 @@ class Simulation:
     def finish(self):
         self.queue.finish()
 
-    # ---- reading back --------------------------------------------------------------------------
-    def _read(self, buf, shape, dtype):
-        out = np.empty(shape, dtype)
-        self.cl.enqueue_copy(self.queue, out, buf, is_blocking=True)
-        return out
-
-    def _read4(self, buf, dtype=None):
-        return self._read(buf, (self.n, 4), dtype or self.real)[:, :3].astype(float)
-
-    def positions(self):
-        return self._read4(self.pos, self.preal)
-
-    def velocities(self):
-        """Velocities at the current full step, m/s."""
-        return self._read4(self.vel)
-
-    def angular_velocities(self):
-        return self._read4(self.omega)
-
-    def forces(self):
-        """Total contact force on each grain (gravity not included), N."""
-        return self._read4(self.force)
-
-    def torques(self):
-        return self._read4(self.torque)
-
-    def grain_state(self):
-        """GRAIN_ACTIVE or GRAIN_REMOVED, per grain."""
-        state = self._read(self.state, (self.n,), np.int32)
-        state[state == GRAIN_LEAVING] = GRAIN_REMOVED
-        return state
-
-    def active(self):
-        return self.grain_state() == GRAIN_ACTIVE
-
-    def exit_steps(self):
-        """Step at which each grain's centre fell below exit_z, -1 if it has not."""
-        return self._read(self.exit_step, (self.n,), np.int32)
-
-    def exit_counts(self):
-        """Grains exited so far, per replica."""
-        return self._read(self.exit_count, (self.n_replicas,), np.int32)
-
-    def neighbour_lists(self):
-        """(count (N,), index (N, cap), shear (N, cap, 3)) of the current neighbour lists."""
-        nb = self._nb[self._nb_cur]
-        cap = nb["cap"]
-        count = self._read(nb["count"], (self.n,), np.int32)
-        count[~self.active()] = 0  # a removed grain's last list is stale (kept until the work list shrinks)
-        index = self._read(nb["index"], (self.n, cap), np.int32)
-        shear = self._read(nb["shear"], (self.n, cap, 4), self.real)[:, :, :3]
-        unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
-        index[unused] = -1
-        shear[unused] = 0
-        return count, index, shear.astype(float)
-
-    def contact_history(self):
-        """{(i, j): u_t} for every listed pair with a non-zero tangential displacement, m."""
-        count, index, shear = self.neighbour_lists()
-        out = {}
-        for i in range(self.n):
-            for k in range(count[i]):
-                if np.any(shear[i, k]):
-                    out[(i, int(index[i, k]))] = shear[i, k]
-        return out
-
-    def wall_history(self):
-        """(N, n_walls, 3) tangential displacements of the grain-wall contacts, m."""
-        w = max(self.n_walls, 1)
-        return self._read(self.wall_shear, (self.n, w, 4), self.real)[:, : self.n_walls, :3].astype(float)
-
-    def contacts(self, replica: int | None = None):
-        """Every contact of one replica (or all), between steps: pair (grain, grain or wall), overlap,
-        normal and tangential force vectors, contact point, and whether it slides (pyclog.contacts)."""
-        from .contacts import simulation_contacts
-
-        return simulation_contacts(self, replica)
-
-    def kinetic_energy(self, per_replica=False):
-        """Translational + rotational kinetic energy of the active grains, J."""
-        m, r = self.scene.masses, self.scene.radii
-        v, w, on = self.velocities(), self.angular_velocities(), self.active()
-        e = 0.5 * m * (v**2).sum(1) + 0.5 * SPHERE_INERTIA * m * r**2 * (w**2).sum(1)
-        e = np.where(on, e, 0.0)
-        if per_replica:
-            return np.bincount(self.scene.replica, weights=e, minlength=self.n_replicas)
-        return float(e.sum())
-
     def replica_summary(self, reach: float, hole_radius: float, centre=(0.0, 0.0, 0.0)) -> ReplicaSummary:
         """Per-replica exits, kinetic energy and outlet state (see ReplicaSummary), reading O(replicas)
         bytes: reach (m) bounds the 3D distance from centre of the grains whose speed counts;
@@ -587,37 +490,3 @@ class Simulation:
     def force_rebuild(self):
         """Rebuild the neighbour lists now (tests use this to check that history survives)."""
         self._rebuild()
-
-
-def _wall_extent(w):
-    from .walls import Annulus, Cone, Cylinder
-
-    big = 1e3
-    if isinstance(w, Annulus) and w.r_outer < big:
-        c = np.array([w.center[0], w.center[1], w.z])
-        r = np.array([w.r_outer, w.r_outer, 0.0])
-        return c - r, c + r
-    if isinstance(w, Cylinder):
-        return (np.array([w.center[0] - w.radius, w.center[1] - w.radius, w.z_low]),
-                np.array([w.center[0] + w.radius, w.center[1] + w.radius, w.z_high]))
-    if isinstance(w, Cone):
-        return (np.array([w.center[0] - w.r_high, w.center[1] - w.r_high, w.z_low]),
-                np.array([w.center[0] + w.r_high, w.center[1] + w.r_high, w.z_high]))
-    return None
-
-
-def _check_features(given: Features, needed: Features):
-    """A build may have more features than the scene needs, never fewer, and the same physics."""
-    missing = [name for name in ("friction", "damping", "plane", "annulus", "cylinder", "cone")
-               if getattr(needed, name) and not getattr(given, name)]
-    if missing:
-        from .errors import ParameterError
-
-        raise ParameterError("features", given, f"the scene needs {', '.join(missing)} compiled in")
-    if (given.attractive != needed.attractive or given.precision != needed.precision
-            or given.sliding != needed.sliding):
-        from .errors import ParameterError
-
-        raise ParameterError("features", given, f"must have attractive = {needed.attractive}, sliding = "
-                             f"{needed.sliding!r} and precision = {needed.precision!r} as the scene does (they "
-                             "change the physics, not just the build)")

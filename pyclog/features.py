@@ -65,3 +65,20 @@ class Features:
         """Every optional feature on (attractive and sliding are physics, not options: match the scene's)."""
         return cls(precision=precision, friction=True, damping=True, attractive=attractive, sliding=sliding,
                    plane=True, annulus=True, cylinder=True, cone=True)
+
+
+def check_build(given: Features, needed: Features):
+    """A build may have more features than the scene needs, never fewer, and the same physics."""
+    missing = [name for name in ("friction", "damping", "plane", "annulus", "cylinder", "cone")
+               if getattr(needed, name) and not getattr(given, name)]
+    if missing:
+        from .errors import ParameterError
+
+        raise ParameterError("features", given, f"the scene needs {', '.join(missing)} compiled in")
+    if (given.attractive != needed.attractive or given.precision != needed.precision
+            or given.sliding != needed.sliding):
+        from .errors import ParameterError
+
+        raise ParameterError("features", given, f"must have attractive = {needed.attractive}, sliding = "
+                             f"{needed.sliding!r} and precision = {needed.precision!r} as the scene does (they "
+                             "change the physics, not just the build)")
