@@ -163,8 +163,8 @@ typedef struct {
     real stuck;        /* the steps in a row the loaded tangential spring has been above the limit */
 } ContactStability;
 
-/* c: the law's result for this contact; stuck_before: c's count of the previous step (from the w of the
- * u_t it started from: 4 x stuck + mode); omega2_limit: (max_omega_dt / dt)^2 */
+/* c: the law's result for this contact; u_old: the u_t it started from, whose w holds the previous
+ * step's count (4 x stuck + mode); omega2_limit: (max_omega_dt / dt)^2 */
 inline ContactStability contact_stability(const ContactResult c, real mass_eff, real4 u_old, real omega2_limit) {
     ContactStability out;
 #if PYCLOG_DAMPING
