@@ -7,6 +7,12 @@ reads the small flags buffer once per block: the step counter, the rebuild count
 stops a block early (an instability, reported with its step and grains; or a neighbour-list or cell
 capacity overflow, after which the host grows the buffers and resumes the same step, with the same
 result as if the capacity had been large enough). Everything else stays on the device until asked for.
+
+Beside this module: the kernels' shared constants (constants.py), the argument table the kernels are
+bound by name to (kernel_args.py), the cell grid (cell_grid.py), the read-back methods Simulation
+inherits (readback.py) and the diagnosis of an unstable run (diagnostics.py). Still ~490 lines, above
+the ~400 of the other modules: the block loop, the neighbour-list builds (two sets alternating by step
+parity) and the overflow recovery are one state machine over the flags buffer, and read best together.
 """
 
 from __future__ import annotations
@@ -18,25 +24,41 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import device as devmod
-from .errors import InstabilityError, PrecisionWarning
-from .features import Features
+from .cell_grid import cell_grid
+from .constants import (
+    FLAG_CELL_NEEDED,
+    FLAG_GRAIN,
+    FLAG_HALT,
+    FLAG_NB_CUR,
+    FLAG_NB_NEEDED,
+    FLAG_OVERFLOW,
+    FLAG_REBUILD,
+    FLAG_REBUILD_ODD,
+    FLAG_REBUILDS,
+    FLAG_STATUS,
+    FLAG_STEP,
+    FLAG_SUNK,
+    GRAIN_ACTIVE,
+    GRAIN_LEAVING,
+    GRAIN_REMOVED,
+    N_FLAGS,
+    NO_GRAIN,
+    STATUS_CELL_OVERFLOW,
+    STATUS_NB_OVERFLOW,
+)
+from .constants import STATUS_UNSTABLE as UNSTABLE
+from .diagnostics import instability_error
+from .errors import PrecisionWarning
+from .features import Features, check_build
+from .kernel_args import ArgumentTable
 from .precision import float32_problems
+from .readback import ReadBack
 from .walls import pack_walls
 
-# flag slots and status bits, as in clkernels/common.h
-FLAG_REBUILD, FLAG_STATUS, FLAG_GRAIN, FLAG_NB_NEEDED, FLAG_CELL_NEEDED, FLAG_OMEGA_DT = 0, 1, 2, 3, 4, 5
-FLAG_STEP, FLAG_HALT, FLAG_HALT_DRIFT, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_OVERFLOW = 6, 7, 8, 9, 10, 11, 12
-FLAG_REBUILD_ODD, N_FLAGS = 13, 16
 REBUILD_SLOT = (FLAG_REBUILD, FLAG_REBUILD_ODD)  # the rebuild request of even and odd steps
-STATUS_NAN, STATUS_OVERLAP, STATUS_SPEED, STATUS_NB_OVERFLOW, STATUS_CELL_OVERFLOW = 1, 2, 4, 8, 16
-STATUS_DAMPING, STATUS_UNRESOLVED = 32, 64
-UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
-GRAIN_ACTIVE, GRAIN_REMOVED, GRAIN_LEAVING = 0, 1, 2
 # the slots the device keeps from block to block; the host rewrites the others when it resets the flags
 KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FLAG_REBUILD_ODD)
-INT_MAX = 2**31 - 1
 GROUP = 64
-MAX_CELLS = 50_000_000
 # steps enqueued per read of the flags. Measured on PoCL (2-core Xeon, float64, one 600-grain
 # replica of the small preset filling, machine shared, load 9-11; best of 4 x 500 steps, process CPU
 # time per step): 1 step a block 1.4e-4 s, 10 to 200 steps 7.3-7.6e-5 s (flat), wall time still
@@ -59,7 +81,7 @@ class ReplicaSummary:
     over_hole: np.ndarray  # how many active, not exited grains have their axis distance < hole_radius - R
 
 
-class Simulation:
+class Simulation(ReadBack):
     """A scene living on an OpenCL device.
 
     >>> sim = Simulation(scene)          # default device, float64 where supported
@@ -88,7 +110,7 @@ class Simulation:
         devmod.check_precision(self.device, precision)
         needed = Features.of(scene, precision)
         if features is not None:
-            _check_features(features, needed)
+            check_build(features, needed)
         self.features = features or needed
         self.precision = self.features.precision
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
@@ -108,7 +130,7 @@ class Simulation:
         self._host_rebuilds = 0
         self._sunk_at_refresh = 0
         self._flags = np.zeros(N_FLAGS, np.int32)
-        self._flags[FLAG_GRAIN] = INT_MAX
+        self._flags[FLAG_GRAIN] = NO_GRAIN
         self._upload(scene)
         self._setup_cells(scene)
         self._kernels()
@@ -179,22 +201,7 @@ class Simulation:
         self.summary = self._empty(4 * self.sreal().itemsize * self.n_replicas)
 
     def _setup_cells(self, s):
-        lo = s.positions.min(axis=0)
-        hi = s.positions.max(axis=0)
-        if s.domain is not None:
-            lo = np.minimum(lo, s.domain[0])
-            hi = np.maximum(hi, s.domain[1])
-        for w in s.walls:
-            ext = _wall_extent(w)
-            if ext is not None:
-                lo, hi = np.minimum(lo, ext[0]), np.maximum(hi, ext[1])
-        cell = 2.0 * float(s.radii.max()) + s.skin
-        lo = lo - cell
-        hi = hi + cell
-        dims = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
-        while dims.prod() * self.n_replicas > MAX_CELLS:
-            cell *= 1.25
-            dims = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
+        cell, lo, dims = cell_grid(s)
         self.cell_size = cell
         self.cell_lo = lo
         self.cell_dims = dims
@@ -214,56 +221,48 @@ class Simulation:
                 "shear": self._empty(4 * self.real().itemsize * self.n * cap)}
 
     def _kernels(self):
-        """The step's kernels, with their arguments set once (set_arg costs more than a launch): one
-        instance of each per parity of the step number (their last argument)."""
-        p, R, i32 = self.program, self.real, np.int32
-        g = [R(x) for x in self.scene.gravity]
+        """The step's kernels, bound by name to one argument table (set_arg costs more than a launch):
+        one instance of each per parity of the step number (their argument `parity`)."""
+        R, P, i32 = self.real, self.preal, np.int32
+        sc = self.scene
+        gx, gy, gz = (R(x) for x in sc.gravity)
+        self.kernel_args = ArgumentTable({
+            "n_work": i32(self.n_work), "work": self.work, "dt": R(self.dt), "gx": gx, "gy": gy, "gz": gz,
+            "pos": self.pos, "vel": self.vel, "omega": self.omega, "vel_pred": self.vel_pred,
+            "omega_pred": self.omega_pred, "force": self.force, "torque": self.torque, "mass": self.mass,
+            "material": self.material, "replica": self.replica, "state": self.state, "flags": self.flags,
+            "pos_at_build": self.pos_at_build, "half_skin": P(0.5 * sc.skin), "skin": P(sc.skin),
+            **self._cell_args(), "cell_count": self.cell_count, "cell_grains": self.cell_grains,
+            "cell_cap": i32(self.cell_cap), **self._nb_args(),
+            "pair_table": self.pair_table, "n_materials": i32(self.n_materials), "n_walls": i32(self.n_walls),
+            "wall_real": self.wall_real, "wall_int": self.wall_int, "wall_enabled": self.wall_enabled,
+            "wall_shear": self.wall_shear, "max_overlap_fraction": R(sc.max_overlap_fraction),
+            "max_omega_dt": R(sc.max_omega_dt), "max_speed": R(sc.max_speed), "exit_z": self.exit_z,
+            "sink_z": self.sink_z, "exit_step": self.exit_step, "exit_count": self.exit_count,
+            "n_replicas": i32(self.n_replicas), "rep_start": self.rep_start, "rep_grains": self.rep_grains,
+            "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary,
+        })
+        p = self.program
         self.k_force = self.cl.Kernel(p, "contact_forces")
         self.k_summary = self.cl.Kernel(p, "replica_summary")
-        self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = [], [], [], []
-        for parity in (0, 1):
-            drift, bin_, nb, step = (self.cl.Kernel(p, name) for name in
-                                     ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
-            drift.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
-                           self.omega_pred, self.force, self.torque, self.mass, self.state,
-                           self.pos_at_build, self.preal(0.5 * self.scene.skin), self.flags, i32(parity))
-            bin_.set_args(i32(self.n_work), self.work, self.pos, self.replica, self.state, *self._cell_args(),
-                          self.cell_count, self.cell_grains, i32(self.cell_cap), self.flags, i32(parity))
-            step.set_args(i32(self.n_work), self.work, R(self.dt), *g, self.pos, self.vel, self.omega, self.vel_pred,
-                          self.omega_pred, self.mass, self.material, self.replica, self.state, *self._nb_args(),
-                          self.pair_table, i32(self.n_materials), i32(self.n_walls), self.wall_real, self.wall_int,
-                          self.wall_enabled, self.wall_shear, R(self.scene.max_overlap_fraction),
-                          R(self.scene.max_omega_dt), *self._cell_args(), self.cell_count, self.exit_z, self.sink_z,
-                          self.exit_step, self.exit_count, R(self.scene.max_speed), self.force, self.torque,
-                          self.flags, i32(parity))
-            self.k_kick_drift.append(drift)
-            self.k_bin.append(bin_)
-            self.k_nb.append(nb)
-            self.k_step.append(step)
-        self._set_nb_args()
-
-    def _per_grain_kernels(self):
-        return self.k_kick_drift + self.k_bin + self.k_nb + self.k_step
+        self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = (
+            [self.kernel_args.bind(self.cl.Kernel(p, name), parity=i32(parity)) for parity in (0, 1)]
+            for name in ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
 
     def _nb_args(self):
         """Both neighbour-list sets (count, index, shear, capacity): the device picks the current one."""
-        return [x for nb in self._nb for x in (nb["count"], nb["index"], nb["shear"], np.int32(nb["cap"]))]
+        return {f"{what}_{k}": (np.int32(nb["cap"]) if what == "cap" else nb[what])
+                for k, nb in enumerate(self._nb) for what in ("count", "index", "shear", "cap")}
 
     def _set_nb_args(self):
-        args = self._nb_args()
-        for parity in (0, 1):
-            for k, a in enumerate(args):
-                self.k_step[parity].set_arg(15 + k, a)
-            self.k_nb[parity].set_args(np.int32(self.n_work), self.work, self.pos, self.replica, self.state,
-                                       *self._cell_args(), self.cell_count, self.cell_grains, np.int32(self.cell_cap),
-                                       self.preal(self.scene.skin), *args, self.pos_at_build, self.flags,
-                                       np.int32(parity))
+        self.kernel_args.update(**self._nb_args())
 
     # ---- neighbour lists -----------------------------------------------------------------------
     def _cell_args(self):
-        R, i32 = self.preal, np.int32
+        P, i32 = self.preal, np.int32
         lo, d = self.cell_lo, self.cell_dims
-        return [R(lo[0]), R(lo[1]), R(lo[2]), R(1.0 / self.cell_size), i32(d[0]), i32(d[1]), i32(d[2])]
+        return {"lo_x": P(lo[0]), "lo_y": P(lo[1]), "lo_z": P(lo[2]), "inv_cell": P(1.0 / self.cell_size),
+                "nx": i32(d[0]), "ny": i32(d[1]), "nz": i32(d[2])}
 
     def _set_work_size(self, n_work):
         self.n_work = int(n_work)
@@ -287,8 +286,7 @@ class Simulation:
         if active.size:
             self.cl.enqueue_copy(self.queue, self.work, active)
         self._set_work_size(active.size)
-        for k in self._per_grain_kernels():
-            k.set_arg(0, np.int32(self.n_work))
+        self.kernel_args.update(n_work=np.int32(self.n_work))
 
     def _write_flags(self, build_parity=None):
         """Reset the status slots on the device, keeping the step counter, the current list set, the
@@ -296,7 +294,7 @@ class Simulation:
         kept = self._flags[list(KEPT_FLAGS)].copy()
         self._flags[:] = 0
         self._flags[list(KEPT_FLAGS)] = kept
-        self._flags[FLAG_GRAIN] = INT_MAX
+        self._flags[FLAG_GRAIN] = NO_GRAIN
         if build_parity is not None:
             self._flags[REBUILD_SLOT[build_parity]] = 1
         self.cl.enqueue_copy(self.queue, self.flags, self._flags)
@@ -335,9 +333,7 @@ class Simulation:
             if status & STATUS_CELL_OVERFLOW:
                 self.cell_cap = int(self._flags[FLAG_CELL_NEEDED] * 1.25) + 1
                 self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
-                for k in self.k_bin + self.k_nb:
-                    k.set_arg(13, self.cell_grains)
-                    k.set_arg(14, np.int32(self.cell_cap))
+                self.kernel_args.update(cell_grains=self.cell_grains, cell_cap=np.int32(self.cell_cap))
                 continue
             if status & STATUS_NB_OVERFLOW:
                 self.nb_cap = int(self._flags[FLAG_NB_NEEDED] * 1.25) + 1
@@ -370,13 +366,10 @@ class Simulation:
 
     # ---- the step ------------------------------------------------------------------------------
     def _compute_forces(self, dt_shear):
-        R, i32 = self.real, np.int32
         nb = self._nb[self._nb_cur]
-        self.k_force(self.queue, self._global, None, i32(self.n_work), self.work, R(dt_shear), self.pos, self.vel_pred,
-                     self.omega_pred, self.mass, self.material, self.replica, self.state, nb["count"],
-                     nb["index"], nb["shear"], i32(nb["cap"]), self.pair_table, i32(self.n_materials),
-                     i32(self.n_walls), self.wall_real, self.wall_int, self.wall_enabled, self.wall_shear,
-                     R(self.scene.max_overlap_fraction), R(self.scene.max_omega_dt), self.force, self.torque, self.flags)
+        self.k_force(self.queue, self._global, None,
+                     *self.kernel_args.args_for(self.k_force, dt_shear=self.real(dt_shear), nb_count=nb["count"],
+                                         nb_index=nb["index"], nb_shear=nb["shear"], nb_cap=np.int32(nb["cap"])))
 
     def step(self, n_steps: int = 1):
         """Advance every replica by n_steps time steps (in blocks of block_steps, one read of the
@@ -417,100 +410,7 @@ class Simulation:
             self._raise_instability(at_start)
 
     def _raise_instability(self, at_start=False):
-        status, grain = int(self._flags[FLAG_STATUS]), int(self._flags[FLAG_GRAIN])
-        omega_dt = 1e-4 * int(self._flags[FLAG_OMEGA_DT])
-        reasons = []
-        if status & STATUS_NAN:
-            reasons.append("NaN or Inf in a position or velocity")
-        if status & STATUS_OVERLAP:
-            reasons.append(f"an overlap above {self.scene.max_overlap_fraction:g} of the grain radius")
-        if status & STATUS_SPEED:
-            reasons.append(f"a speed above max_speed = {self.scene.max_speed:g} m/s (energy blow-up)")
-        if status & STATUS_DAMPING:
-            reasons.append("a contact damped too strongly for the step (gamma_n dt / m* > 1: the explicit "
-                           "integration of the damping turns unstable; raise the restitution or reduce dt)")
-        if status & STATUS_UNRESOLVED:
-            reasons.append(f"a contact too stiff for the step (omega dt = {omega_dt:.4g} > max_omega_dt = "
-                           f"{self.scene.max_omega_dt:g}: a normal impact then lasts only ~{4.0 / omega_dt:.1f} steps "
-                           "and its restitution is wrong, above 1 too; or a sticking tangential spring has stayed "
-                           "that stiff for 20 steps, and its motion drifts)")
-        grains = self._bad_grains(status, grain)
-        raise InstabilityError(" and ".join(reasons), self.step_count, self.time, grains,
-                               self._advice(status, at_start, omega_dt, grains))
-
-    def _advice(self, status, at_start, omega_dt, grains):
-        """What to change, by cause: a step too long for the contacts, or grains too soft for the impacts."""
-        tr = self.scene.rayleigh_time
-        step = (f"The time step dt = {self.dt:.3g} s is {self.dt / tr:.3g} x the Rayleigh time ({tr:.3g} s)")
-        if at_start and status & STATUS_OVERLAP:
-            return "The grains were inserted overlapping: place them further apart."
-        if status & STATUS_UNRESOLVED:
-            dt_ok = self.dt * 0.5 / omega_dt  # omega dt = 0.5: ~8 steps per impact, e within ~2% (issue 6 sweep)
-            return (f"{step}: reduce dt to {dt_ok:.3g} s ({dt_ok / tr:.3g} x the Rayleigh time, about 8 steps per "
-                    "impact) or less, or soften the "
-                    "grains (a smaller Young's modulus: omega grows as E^(2/5) v^(1/5) in an impact), or make the impacts slower.")
-        if status & STATUS_OVERLAP and not status & (STATUS_NAN | STATUS_SPEED | STATUS_DAMPING):
-            # the step resolves the contact (omega dt below the limit): the overlap is the model's own
-            return ("The grains are too soft for the impacts: " + self._soft_impact_speed(grains)
-                    + " Use stiffer grains (a larger Young's modulus: the peak overlap scales as E^(-2/5) v^(4/5)) or "
-                    f"slower impacts, or raise max_overlap_fraction ({self.scene.max_overlap_fraction:g}) if such "
-                    "overlaps are acceptable; a smaller step does not reduce them.")
-        return (f"{step}: reduce dt (0.1-0.3 x the Rayleigh time is safe) or soften the grains "
-                "(smaller Young's modulus, which lengthens the contacts); also check that no grains "
-                "start overlapping and that impact speeds are below max_speed.")
-
-    def _soft_impact_speed(self, grains):
-        """The head-on impact speed at which the first named pair reaches the overlap limit (Hertz)."""
-        from . import materials as mat
-
-        if not grains:
-            return ""
-        sc, x = self.scene, self.positions()
-        i, j = grains[0], None
-        gaps = [(np.linalg.norm(x[i] - x[k]) - sc.radii[i] - sc.radii[k], k) for k in grains[1:]
-                if sc.replica[k] == sc.replica[i]]
-        if gaps and min(gaps)[0] < 0:
-            j = min(gaps)[1]
-        mi, ri = sc.materials[sc.material[i]], sc.radii[i]
-        if j is None:  # a wall: R* = R_i, m* = m_i
-            y, r_eff, m_eff, what = mat.effective_young(mi, mi), ri, sc.masses[i], f"grain {i} and a wall"
-        else:
-            mj, rj = sc.materials[sc.material[j]], sc.radii[j]
-            y, r_eff = mat.effective_young(mi, mj), ri * rj / (ri + rj)
-            m_eff, what = sc.masses[i] * sc.masses[j] / (sc.masses[i] + sc.masses[j]), f"grains {i} and {j}"
-            ri = min(ri, rj)
-        # the peak overlap grows as v^(4/5): invert the Hertz peak overlap of a 1 m/s impact
-        v = (sc.max_overlap_fraction * ri / mat.hertz_peak_overlap(y, r_eff, m_eff, 1.0)) ** 1.25
-        return f"{what} reach an overlap of {sc.max_overlap_fraction:g} R in a head-on impact at {v:.3g} m/s."
-
-    def _bad_grains(self, status, first):
-        """Every grain involved (at most 16 named): the kernels flag the smallest id; the rest are
-        found here from the state."""
-        grains = set() if first == INT_MAX else {first}
-        x, v, on = self.positions(), self.velocities(), self.active()
-        if status & STATUS_NAN:
-            grains |= set(np.flatnonzero(~(np.isfinite(x).all(1) & np.isfinite(v).all(1)))[:16].tolist())
-        if status & STATUS_SPEED:
-            grains |= set(np.flatnonzero(on & (np.linalg.norm(v, axis=1) > self.scene.max_speed))[:16].tolist())
-        if status & STATUS_OVERLAP and np.isfinite(x[on]).all():
-            from scipy.spatial import cKDTree
-
-            idx = np.flatnonzero(on)
-            r, rep = self.scene.radii, self.scene.replica
-            for a, b in cKDTree(x[idx]).query_pairs(2 * float(r.max())):
-                i, j = idx[a], idx[b]
-                if rep[i] != rep[j]:  # replicas share the space, not their contacts
-                    continue
-                overlap = r[i] + r[j] - np.linalg.norm(x[i] - x[j])
-                if overlap > self.scene.max_overlap_fraction * min(r[i], r[j]):
-                    grains |= {int(i), int(j)}
-        if status & STATUS_UNRESOLVED and first != INT_MAX and np.isfinite(x[on]).all():
-            r, rep = self.scene.radii, self.scene.replica
-            # the flags are read after the next drift: the partners are within the neighbour reach
-            reach = r + r[first] + self.scene.skin
-            touching = on & (rep == rep[first]) & (np.linalg.norm(x - x[first], axis=1) < reach)
-            grains |= set(np.flatnonzero(touching)[:16].tolist())
-        return sorted(grains)[:16]
+        raise instability_error(self, at_start)
 
     # ---- control -------------------------------------------------------------------------------
     @property
@@ -562,103 +462,14 @@ class Simulation:
     def finish(self):
         self.queue.finish()
 
-    # ---- reading back --------------------------------------------------------------------------
-    def _read(self, buf, shape, dtype):
-        out = np.empty(shape, dtype)
-        self.cl.enqueue_copy(self.queue, out, buf, is_blocking=True)
-        return out
-
-    def _read4(self, buf, dtype=None):
-        return self._read(buf, (self.n, 4), dtype or self.real)[:, :3].astype(float)
-
-    def positions(self):
-        return self._read4(self.pos, self.preal)
-
-    def velocities(self):
-        """Velocities at the current full step, m/s."""
-        return self._read4(self.vel)
-
-    def angular_velocities(self):
-        return self._read4(self.omega)
-
-    def forces(self):
-        """Total contact force on each grain (gravity not included), N."""
-        return self._read4(self.force)
-
-    def torques(self):
-        return self._read4(self.torque)
-
-    def grain_state(self):
-        """GRAIN_ACTIVE or GRAIN_REMOVED, per grain."""
-        state = self._read(self.state, (self.n,), np.int32)
-        state[state == GRAIN_LEAVING] = GRAIN_REMOVED
-        return state
-
-    def active(self):
-        return self.grain_state() == GRAIN_ACTIVE
-
-    def exit_steps(self):
-        """Step at which each grain's centre fell below exit_z, -1 if it has not."""
-        return self._read(self.exit_step, (self.n,), np.int32)
-
-    def exit_counts(self):
-        """Grains exited so far, per replica."""
-        return self._read(self.exit_count, (self.n_replicas,), np.int32)
-
-    def neighbour_lists(self):
-        """(count (N,), index (N, cap), shear (N, cap, 3)) of the current neighbour lists."""
-        nb = self._nb[self._nb_cur]
-        cap = nb["cap"]
-        count = self._read(nb["count"], (self.n,), np.int32)
-        count[~self.active()] = 0  # a removed grain's last list is stale (kept until the work list shrinks)
-        index = self._read(nb["index"], (self.n, cap), np.int32)
-        shear = self._read(nb["shear"], (self.n, cap, 4), self.real)[:, :, :3]
-        unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
-        index[unused] = -1
-        shear[unused] = 0
-        return count, index, shear.astype(float)
-
-    def contact_history(self):
-        """{(i, j): u_t} for every listed pair with a non-zero tangential displacement, m."""
-        count, index, shear = self.neighbour_lists()
-        out = {}
-        for i in range(self.n):
-            for k in range(count[i]):
-                if np.any(shear[i, k]):
-                    out[(i, int(index[i, k]))] = shear[i, k]
-        return out
-
-    def wall_history(self):
-        """(N, n_walls, 3) tangential displacements of the grain-wall contacts, m."""
-        w = max(self.n_walls, 1)
-        return self._read(self.wall_shear, (self.n, w, 4), self.real)[:, : self.n_walls, :3].astype(float)
-
-    def contacts(self, replica: int | None = None):
-        """Every contact of one replica (or all), between steps: pair (grain, grain or wall), overlap,
-        normal and tangential force vectors, contact point, and whether it slides (pyclog.contacts)."""
-        from .contacts import simulation_contacts
-
-        return simulation_contacts(self, replica)
-
-    def kinetic_energy(self, per_replica=False):
-        """Translational + rotational kinetic energy of the active grains, J."""
-        m, r = self.scene.masses, self.scene.radii
-        v, w, on = self.velocities(), self.angular_velocities(), self.active()
-        e = 0.5 * m * (v**2).sum(1) + 0.5 * 0.4 * m * r**2 * (w**2).sum(1)
-        e = np.where(on, e, 0.0)
-        if per_replica:
-            return np.bincount(self.scene.replica, weights=e, minlength=self.n_replicas)
-        return float(e.sum())
-
     def replica_summary(self, reach: float, hole_radius: float, centre=(0.0, 0.0, 0.0)) -> ReplicaSummary:
         """Per-replica exits, kinetic energy and outlet state (see ReplicaSummary), reading O(replicas)
         bytes: reach (m) bounds the 3D distance from centre of the grains whose speed counts;
         hole_radius (m) is the outlet's, whose axis passes through centre."""
         S = self.sreal
         k = self.k_summary
-        k.set_args(np.int32(self.n_replicas), self.rep_start, self.rep_grains, self.pos, self.vel, self.omega,
-                   self.mass_s, self.radius_s, self.state, self.exit_step, *(S(c) for c in centre), S(reach),
-                   S(hole_radius), self.summary)
+        cx, cy, cz = (S(c) for c in centre)
+        k.set_args(*self.kernel_args.args_for(k, cx=cx, cy=cy, cz=cz, reach=S(reach), hole_radius=S(hole_radius)))
         size = max(int(math.ceil(self.n_replicas / GROUP)), 1) * GROUP
         self.cl.enqueue_nd_range_kernel(self.queue, k, (size,), None)
         out = self._read(self.summary, (self.n_replicas, 4), S).astype(float)
@@ -671,9 +482,7 @@ class Simulation:
         if per_cell > self.cell_cap:
             self.cell_cap = int(per_cell)
             self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
-            for k in self.k_bin:
-                k.set_arg(13, self.cell_grains)
-                k.set_arg(14, np.int32(self.cell_cap))
+            self.kernel_args.update(cell_grains=self.cell_grains, cell_cap=np.int32(self.cell_cap))
         self.nb_cap = max(self.nb_cap, int(neighbours))
         self._set_nb_args()
         self._rebuild()
@@ -681,37 +490,3 @@ class Simulation:
     def force_rebuild(self):
         """Rebuild the neighbour lists now (tests use this to check that history survives)."""
         self._rebuild()
-
-
-def _wall_extent(w):
-    from .walls import Annulus, Cone, Cylinder
-
-    big = 1e3
-    if isinstance(w, Annulus) and w.r_outer < big:
-        c = np.array([w.center[0], w.center[1], w.z])
-        r = np.array([w.r_outer, w.r_outer, 0.0])
-        return c - r, c + r
-    if isinstance(w, Cylinder):
-        return (np.array([w.center[0] - w.radius, w.center[1] - w.radius, w.z_low]),
-                np.array([w.center[0] + w.radius, w.center[1] + w.radius, w.z_high]))
-    if isinstance(w, Cone):
-        return (np.array([w.center[0] - w.r_high, w.center[1] - w.r_high, w.z_low]),
-                np.array([w.center[0] + w.r_high, w.center[1] + w.r_high, w.z_high]))
-    return None
-
-
-def _check_features(given: Features, needed: Features):
-    """A build may have more features than the scene needs, never fewer, and the same physics."""
-    missing = [name for name in ("friction", "damping", "plane", "annulus", "cylinder", "cone")
-               if getattr(needed, name) and not getattr(given, name)]
-    if missing:
-        from .errors import ParameterError
-
-        raise ParameterError("features", given, f"the scene needs {', '.join(missing)} compiled in")
-    if (given.attractive != needed.attractive or given.precision != needed.precision
-            or given.sliding != needed.sliding):
-        from .errors import ParameterError
-
-        raise ParameterError("features", given, f"must have attractive = {needed.attractive}, sliding = "
-                             f"{needed.sliding!r} and precision = {needed.precision!r} as the scene does (they "
-                             "change the physics, not just the build)")
