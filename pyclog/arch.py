@@ -66,10 +66,60 @@ def outlet_arch(sim, replica: int, outlet_diameter: float, grain_diameter: float
     load = np.array(sorted(i for i in reached if on_rim[i]), np.int64)
     role = np.where(over_hole[ids], ROLE_OVER_HOLE, ROLE_OTHER)
     role[np.isin(ids, load)] = ROLE_LOAD_CARRIER
-    return {"grain_id": ids.astype(np.int64), "position": x[ids], "radius": sc.radii[ids], "role": role.astype(np.int64),
+    arch = {"grain_id": ids, "position": x[ids], "radius": sc.radii[ids], "role": role,
             "contact_grain": c.grain, "contact_other": c.other, "contact_wall": c.wall, "contact_point": c.point,
-            "contact_force": c.force, "contact_normal_force": f_n, "contact_slides": c.slides,
-            "load_grains": load}
+            "contact_normal": c.normal, "contact_force": c.force, "contact_normal_force": f_n,
+            "contact_slides": c.slides, "load_grains": load}
+    return as_arch(arch)
+
+
+# ---- the record's layout (the stores keep it field by field: pyclog.store) ----------------------------
+# name: (dtype, components, axis, units, description). axis: "grain" (one entry per region grain),
+# "contact" (one per contact) or "load" (one per load carrier); components 3 for vectors.
+ARCH_FIELDS = {
+    "grain_id": ("<i8", 1, "grain", "", "index of each region grain in the simulation (Scene order)"),
+    "position": ("<f8", 3, "grain", "m", "centre of each region grain at the clog"),
+    "radius": ("<f8", 1, "grain", "m", "radius of each region grain"),
+    "role": ("<i8", 1, "grain", "", "0 other region grain, 1 over the hole, 2 load carrier (pyclog.arch)"),
+    "contact_grain": ("<i8", 1, "contact", "", "the grain each contact force acts on (a grain_id)"),
+    "contact_other": ("<i8", 1, "contact", "", "the partner grain (a grain_id), or -1 for a wall"),
+    "contact_wall": ("<i8", 1, "contact", "", "the wall index of the scene, or -1 for a grain pair"),
+    "contact_point": ("<f8", 3, "contact", "m", "contact point"),
+    "contact_normal": ("<f8", 3, "contact", "", "unit normal from the partner to contact_grain"),
+    "contact_force": ("<f8", 3, "contact", "N", "total contact force on contact_grain (normal + tangential); the "
+                      "tangential part is contact_force - contact_normal_force contact_normal"),
+    "contact_normal_force": ("<f8", 1, "contact", "N", "normal force along contact_normal (> 0: compressive)"),
+    "contact_slides": ("|b1", 1, "contact", "", "Coulomb caps the tangential force (|F_t| = mu |F_n|)"),
+    "load_grains": ("<i8", 1, "load", "", "grain_id of the load carriers (arch_load_grains of them)"),
+}
+ARCH_AXES = ("grain", "contact", "load")
+
+
+def as_arch(arch: dict) -> dict:
+    """The arch record in its stored layout: every field of ARCH_FIELDS with its dtype and shape
+    (ValueError naming the field when one is missing or does not fit)."""
+    out, sizes = {}, {}
+    for name, (dtype, comps, axis, _, _) in ARCH_FIELDS.items():
+        if name not in arch:
+            raise ValueError(f"arch record: field {name!r} is missing")
+        a = np.asarray(arch[name]).astype(dtype, copy=False)
+        a = a.reshape(-1, 3) if comps == 3 else a.reshape(-1)
+        if sizes.setdefault(axis, len(a)) != len(a):
+            raise ValueError(f"arch record: field {name!r} has {len(a)} entries, the other {axis} fields {sizes[axis]}")
+        out[name] = np.ascontiguousarray(a)
+    return out
+
+
+def arch_sizes(arch: dict) -> tuple[int, int, int]:
+    """(region grains, contacts, load carriers) of an arch record."""
+    return len(arch["grain_id"]), len(arch["contact_grain"]), len(arch["load_grains"])
+
+
+def same_arch(a: dict | None, b: dict | None) -> bool:
+    """Two arch records bitwise equal, dtypes included (None: no arch)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return all(np.asarray(a[k]).dtype == np.asarray(b[k]).dtype and np.array_equal(a[k], b[k]) for k in ARCH_FIELDS)
 
 
 def write_arch_vtp(path, arch: dict, time_s: float | None = None):

@@ -42,6 +42,7 @@ from .config import HopperConfig
 from .device import device_label
 from .engine import Simulation
 from .hopper import PLATE, build_scene, material_of
+from .model_id import model_identity
 from .progress import Progress  # the status line of run_batch (importable from here too)
 
 G = 9.81
@@ -76,9 +77,14 @@ class RunResult:
     restarts: int = 0  # confirm_time > 0: detected stops after which the flow restarted
     version: str = __version__
     git_commit: str = ""
-    # the arch record at a clog (the outlet region's grains and contacts, arrays; written as arch.vtp
-    # with the snapshots): a plain attribute, not a field, so the stores and comparisons leave it out
-    arch = None
+    # the contact law that computed the run (pyclog.model_id; "" for runs stored before it was recorded)
+    model: str = ""
+    # the arch record at a clog (None otherwise): the outlet region's grains and contacts, arrays in SI
+    # units (pyclog.arch.outlet_arch), stored with the run and written as arch.vtp with the snapshots.
+    # Left out of ==: the arrays are a function of the scalars' trajectory (same seed, device and
+    # precision: the same arch, bitwise; tests compare them with pyclog.arch.same_arch), and dataclass
+    # equality cannot compare numpy arrays.
+    arch: dict | None = field(default=None, compare=False, repr=False)
 
     def summary(self) -> dict:
         """The JSON line of `pyclog run --json`."""
@@ -155,6 +161,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     snap_every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
     replica_of = scene.replica
     commit = git_commit()
+    model = model_identity(cfg)
 
     phase = ["filling"] * n_rep
     open_step = [None] * n_rep
@@ -179,8 +186,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
             theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_label(sim.device),
             steps=sim.step_count, wall_s=time.perf_counter() - wall0, restarts=restarts, git_commit=commit,
-            arch_load_grains=None if arch is None else len(arch["load_grains"]))
-        res.arch = arch
+            arch_load_grains=None if arch is None else len(arch["load_grains"]), model=model, arch=arch)
         results[r] = res
         hooks.ended(sim, r, res)
 

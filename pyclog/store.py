@@ -67,6 +67,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from .arch import ARCH_AXES, ARCH_FIELDS, arch_sizes, as_arch
 from .config import HopperConfig
 from .errors import PyclogError
 
@@ -129,6 +130,13 @@ COLUMN_DOCS = {  # name: (units, description); every field of protocol.RunResult
     "restarts": ("", "flow restarts seen during protocol.confirm_time after a detected stop (0 when not confirmed)"),
     "arch_load_grains": ("grains", "grains carrying the arch's load onto the outlet rim at the first clog "
                          "(pyclog.arch; -1 when the run did not clog)"),
+    "model": ("", "contact law that computed the run (pyclog.model_id; empty: stored before it was recorded)"),
+    "arch": ("", "the arch record at the first clog (pyclog.arch): the group /runs/arch"),
+    "arch/stored": ("", "the run has an arch record (it clogged, and was stored with its arch)"),
+    **{f"arch/offsets_{axis}": ("", f"run i's {axis} entries of /runs/arch are [offsets_{axis}[i], "
+                                    f"offsets_{axis}[i+1])") for axis in ARCH_AXES},
+    **{f"arch/{name}": (units, doc + f", all runs end to end (one entry per {axis})")
+       for name, (_, _, axis, units, doc) in ARCH_FIELDS.items()},
 }
 EXTRA_COLUMNS = {"run_id": "str", "config": "int", "worker": "str"}
 
@@ -136,12 +144,13 @@ EXTRA_COLUMNS = {"run_id": "str", "config": "int", "worker": "str"}
 @lru_cache(maxsize=1)
 def columns() -> dict[str, str]:
     """{column: kind} with kind int, float, optional float (None stored as NaN), optional int (None
-    stored as -1: counts, never negative), bool, str or list,
+    stored as -1: counts, never negative), bool, str, list (the exit times) or arch (the arch
+    record: named arrays of three ragged lengths, pyclog.arch.ARCH_FIELDS),
     read off protocol.RunResult (late import: the record lives beside the engine)."""
     from .protocol import RunResult
 
     kinds = {"int": "int", "float": "float", "bool": "bool", "str": "str", "list": "list",
-             "float | None": "float?", "int | None": "int?"}
+             "float | None": "float?", "int | None": "int?", "dict | None": "arch"}
     out = dict(EXTRA_COLUMNS)
     for f in dataclasses.fields(RunResult):
         t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
@@ -160,7 +169,7 @@ def field_defaults() -> dict:
 
 
 def scalar_columns() -> list[str]:
-    return [k for k, kind in columns().items() if kind != "list"]
+    return [k for k, kind in columns().items() if kind not in ("list", "arch")]
 
 
 # ---- run ids ---------------------------------------------------------------------------------------
@@ -232,9 +241,14 @@ def tmp_path(path: Path) -> Path:
     return path.with_name(path.name + ".tmp")
 
 
-def encode_record(header: dict, exits: list) -> bytes:
+def encode_record(header: dict, exits: list, arches: list = ()) -> bytes:
+    """One journal record: the JSON header, then every run's exit times (raw little-endian float64),
+    then the arch records in run order (the runs whose header has "arch": [grains, contacts, load]),
+    each field of ARCH_FIELDS in turn as raw little-endian bytes, padded to 8 bytes."""
     head = json.dumps(header, allow_nan=True).encode()
     tail = b"".join(np.asarray(e, dtype="<f8").tobytes() for e in exits)
+    tail += b"".join(a[name].tobytes() for a in arches for name in ARCH_FIELDS)
+    tail += bytes(-len(tail) % 8)
     payload = struct.pack("<I", len(head)) + head + tail
     first = struct.pack("<4sII", MAGIC, len(payload), zlib.crc32(payload))
     return first + struct.pack("<I", zlib.crc32(first)) + payload
@@ -243,12 +257,25 @@ def encode_record(header: dict, exits: list) -> bytes:
 def _decode_payload(payload: bytes) -> dict:
     (n,) = struct.unpack_from("<I", payload)
     header = json.loads(payload[4:4 + n])
-    flat = np.frombuffer(payload[4 + n:], dtype="<f8")
-    k = 0
+    pos = 4 + n
     for row in header.get("runs", []):
         m = row.pop("n_exits")
-        row["exit_times_s"] = flat[k:k + m].astype(np.float64)
-        k += m
+        row["exit_times_s"] = np.frombuffer(payload, "<f8", m, pos).astype(np.float64)
+        pos += 8 * m
+    for row in header.get("runs", []):  # records written before arches were stored have no "arch" key
+        sizes = row.pop("arch", None)
+        if sizes is None:
+            row["arch"] = None
+            continue
+        arch = {}
+        for name, (dtype, comps, axis, _, _) in ARCH_FIELDS.items():
+            count = sizes[ARCH_AXES.index(axis)] * comps
+            a = np.frombuffer(payload, dtype, count, pos)
+            pos += a.nbytes
+            arch[name] = (a.reshape(-1, 3) if comps == 3 else a).astype(dtype)  # a copy, writable
+        row["arch"] = arch
+    if len(payload) - pos >= 8:
+        raise ValueError(f"{len(payload) - pos} bytes after the last run's data")
     return header
 
 
@@ -302,7 +329,7 @@ def _read_checked(path: Path, ds, run_ids=None):
                 bad.append((a, min(a + chunk, ds.shape[0])))
         where = ", ".join(f"entries {a}..{b - 1}" for a, b in bad) or "its metadata"
         if run_ids is not None and bad and ds.name != "/runs/exit_times_s":
-            ids = [run_ids[i] for a, b in bad for i in range(a, b)][:4]
+            ids = [run_ids[i] for a, b in bad for i in range(a, b) if i < len(run_ids)][:4]
             where += f" (runs {', '.join(ids)}{', ...' if len(ids) == 4 else ''})"
         raise StoreCorrupt(f"{path}: dataset {ds.name} fails its checksum in {where}: the file was damaged after "
                            f"it was written ({exc}). Restore it from a copy") from exc
@@ -352,10 +379,31 @@ def _read_base(path: Path, state: State):
                 values = [None if v < 0 else v for v in values]
             lists[name] = values
         names = list(lists)
+        arches = _read_arches(path, runs, ids)
         for i, rid in enumerate(ids):
             row = {name: lists[name][i] for name in names}
             row["exit_times_s"] = flat[offsets[i]:offsets[i + 1]]
+            row["arch"] = arches[i]
             state.runs[rid] = row
+
+
+def _read_arches(path: Path, runs, ids: list) -> list:
+    """Each run's arch record (None: no arch; also every run of a store written before arches were
+    stored, which has no /runs/arch)."""
+    if "arch" not in runs:
+        return [None] * len(ids)
+    g = runs["arch"]
+    stored = _read_checked(path, g["stored"], ids)
+    offsets = {axis: _read_checked(path, g[f"offsets_{axis}"], ids) for axis in ARCH_AXES}
+    data = {name: _read_checked(path, g[name]) for name in ARCH_FIELDS}
+    out = []
+    for i in range(len(ids)):
+        if not stored[i]:
+            out.append(None)
+            continue
+        out.append({name: data[name][offsets[axis][i]:offsets[axis][i + 1]]
+                    for name, (_, _, axis, _, _) in ARCH_FIELDS.items()})
+    return out
 
 
 def _apply(state: State, record: dict):
@@ -400,6 +448,8 @@ def read_runs(path: str | Path) -> list[dict]:
         c = state.configs[row["config"]]
         d = dict(row)
         d["run_id"] = rid
+        d.setdefault("model", "")  # stored before the model was recorded (an earlier layout or version)
+        d.setdefault("arch", None)
         d["scene_toml"] = c.scene_toml
         d.update({"scene." + k: v for k, v in c.scene.items()})
         d.update({"grid." + k: v for k, v in c.grid.items()})
@@ -419,7 +469,12 @@ def _fsync_dir(path: Path):
 def _base_bytes_estimate(state: State) -> int:
     n = len(state.runs)
     exits = sum(len(r["exit_times_s"]) for r in state.runs.values())
-    return 64 * 1024 + n * 600 + 8 * exits + sum(len(c.scene_toml) * 3 for c in state.configs)
+    arches = sum(_arch_bytes(r.get("arch")) for r in state.runs.values())
+    return 64 * 1024 + n * 600 + 8 * exits + arches + sum(len(c.scene_toml) * 3 for c in state.configs)
+
+
+def _arch_bytes(arch) -> int:
+    return 0 if arch is None else sum(np.asarray(a).nbytes for a in arch.values())
 
 
 def write_base(path: Path, state: State, mode: int | None = None):
@@ -481,6 +536,7 @@ def write_base(path: Path, state: State, mode: int | None = None):
                     if rows else np.zeros(0, np.float64))
             put("exit_times_s", flat, "s", COLUMN_DOCS["exit_times_s"][1] + ", all runs end to end")
             put("exit_times_offsets", offsets, "", "run i's exit times are exit_times_s[offsets[i]:offsets[i+1]]")
+            _write_arches(runs.create_group("arch"), [r.get("arch") for r in rows])
         if mode is not None:
             os.chmod(tmp, mode)
         with open(tmp, "rb+") as fh:
@@ -494,6 +550,27 @@ def write_base(path: Path, state: State, mode: int | None = None):
             raise DiskFull(f"disk full: cannot write {path} (the store before this write is intact, "
                            "the partial file removed)") from exc
         raise
+
+
+def _write_arches(g, arches: list):
+    """/runs/arch: every run's arch record, field by field, all runs end to end (Fletcher32, units)."""
+    g.attrs["description"] = ("the arch record of each clogged run (pyclog.arch); run i's grain fields are "
+                              "[offsets_grain[i], offsets_grain[i+1]), and so on for contact and load")
+    present = [a for a in arches if a is not None]
+
+    def put(name, data):
+        shape = (None, *data.shape[1:])
+        rows = max(1, min(len(data), 4096))
+        ds = g.create_dataset(name, data=data, maxshape=shape, chunks=(rows, *data.shape[1:]), fletcher32=True)
+        ds.attrs["units"], ds.attrs["description"] = COLUMN_DOCS["arch/" + name]
+
+    put("stored", np.array([a is not None for a in arches], np.bool_))
+    sizes = np.array([arch_sizes(a) if a is not None else (0, 0, 0) for a in arches], np.int64).reshape(-1, 3)
+    for k, axis in enumerate(ARCH_AXES):
+        put(f"offsets_{axis}", np.concatenate([[0], np.cumsum(sizes[:, k])]).astype(np.int64))
+    for name, (dtype, comps, _, _, _) in ARCH_FIELDS.items():
+        empty = np.zeros((0, 3) if comps == 3 else 0, dtype)
+        put(name, np.concatenate([a[name] for a in present] + [empty]).astype(dtype))
 
 
 def _free_bytes(folder: Path) -> int:
@@ -638,16 +715,22 @@ class Writer:
         header = {"runs": [], "configs": [dataclasses.asdict(c) for c in new_configs]}
         if campaign is not None and campaign != st.campaign:
             header["campaign"] = campaign
-        exits = []
+        exits, arches = [], []
         for r in rows:
-            h = {k: (v if not isinstance(v, np.generic) else v.item()) for k, v in r.items() if k != "exit_times_s"}
+            h = {k: (v if not isinstance(v, np.generic) else v.item()) for k, v in r.items()
+                 if k not in ("exit_times_s", "arch")}
             h["n_exits"] = len(r["exit_times_s"])
+            arch = None if r.get("arch") is None else as_arch(r["arch"])
+            h["arch"] = None if arch is None else list(arch_sizes(arch))
             header["runs"].append(h)
             exits.append(r["exit_times_s"])
-        self._append(encode_record(header, exits))
+            arches += [arch] if arch is not None else []
+        self._append(encode_record(header, exits, arches))
+        arches = iter(arches)
         for h, r in zip(header["runs"], rows, strict=True):
             h.pop("n_exits")
             h["exit_times_s"] = np.asarray(r["exit_times_s"], np.float64)
+            h["arch"] = None if h["arch"] is None else next(arches)
         _apply(st, header)
         st.journal_records += 1
 
@@ -788,6 +871,7 @@ def result_row(res, rid: str, config: int, worker: str = "") -> dict:
     row = {k: d.get(k) for k in scalar_columns()}
     row.update(run_id=rid, config=config, worker=worker or d.get("worker") or "")
     row["exit_times_s"] = np.asarray(d["exit_times_s"], np.float64)
+    row["arch"] = None if d.get("arch") is None else as_arch(d["arch"])
     return row
 
 

@@ -60,10 +60,14 @@ def test_every_run_record_field_is_a_documented_column_with_units_and_a_checksum
     assert fields <= set(columns()) and set(columns()) <= set(store_mod.COLUMN_DOCS)
     with h5py.File(path) as f:
         assert f.attrs["format"] == "pyclog-store-2" and f.attrs["kind"] == "runs"
-        for name in fields | {"run_id", "config", "worker", "exit_times_offsets"}:
+        for name in fields - {"arch"} | {"run_id", "config", "worker", "exit_times_offsets"}:
             ds = f["runs"][name]
             assert ds.fletcher32, name
             assert "units" in ds.attrs and ds.attrs["description"], name
+        arch = f["runs/arch"]  # the arch record: a group of ragged columns, each documented and checksummed
+        assert set(arch) == {k.split("/", 1)[1] for k in store_mod.COLUMN_DOCS if k.startswith("arch/")}
+        for name, ds in arch.items():
+            assert ds.fletcher32 and "units" in ds.attrs and ds.attrs["description"], name
         assert f["runs/exit_times_s"].attrs["units"] == "s"
         assert f["runs/clog_time_s"].attrs["units"] == "s"
     runs = sorted(read_runs(path), key=lambda r: r["seed"])

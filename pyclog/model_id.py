@@ -1,0 +1,38 @@
+"""The model identity of a run: which contact law computed it, stored with every run.
+
+A scene's text names every setting a user chooses (materials, step, normal_force, sliding, ...), and
+the store keeps it with each run. What the text cannot say is which version of pyclog's force law
+the code implemented when the run was made: a scene written before the sliding rule was fixed reads
+the same today (numerics.sliding is omitted at its default), yet its runs were computed under
+another law. The model identity closes that gap:
+
+    "hertz-mindlin-<LAW_VERSION>/<numerics.sliding>"      for example "hertz-mindlin-2/elastic_cap"
+
+LAW_VERSION counts the changes of the contact law that change results (not refactorings that keep
+them bitwise): 1, the law up to the fix of the capped spring (a capped contact kept
+u_t = -(F_t + gamma_t v_t) / k_t, so friction could push a sliding grain); 2, the sliding rules of
+docs/model-sliding.md (elastic_cap, yade). The sliding rule is part of the identity because it is
+the physics choice that the law version introduced, and it makes a refusal message say what differs.
+An explicit version number rather than a digest of the kernel sources: a digest moves with every
+comment or bitwise-neutral rewrite and would refuse resumes for nothing, and "a1b2c3 vs d4e5f6"
+tells a user nothing. tests/test_model_id.py keeps the number honest: it records a digest of the
+force-law sources and fails when they change, so whoever changes the law decides whether to bump
+LAW_VERSION.
+
+Runs stored before the identity existed read as UNKNOWN ("").
+"""
+
+from __future__ import annotations
+
+LAW_VERSION = 2
+UNKNOWN = ""  # a run stored before pyclog recorded the model
+
+
+def model_identity(cfg) -> str:
+    """The identity of the model that computes the runs of scene cfg (a HopperConfig)."""
+    return f"hertz-mindlin-{LAW_VERSION}/{cfg['numerics']['sliding']}"
+
+
+def describe(model: str) -> str:
+    """A model identity as a user reads it (the unknown one spelled out)."""
+    return repr(model) if model != UNKNOWN else "unknown (stored before pyclog recorded the model)"
