@@ -230,15 +230,17 @@ class _TaskStatus:
 
 
 def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: CampaignProgress | None = None,
-                 log=None) -> dict:
+                 log=None, on_stale: str = "refuse") -> dict:
     """Run every missing run of the campaign and write it to the store at out. Returns a summary.
 
     Before any work: the store's lock is taken (StoreLocked if another process writes it) and the store
-    checked against the campaign (StoreMismatch); the executor is then started (its devices, or its
-    scheduler, checked). Nothing is created until the first task's runs are committed."""
+    checked against the campaign (StoreMismatch), its stored runs included: runs computed under another
+    contact model (pyclog.model_id) are refused, or with on_stale="replace" run again, each replacing
+    its stored run. The executor is then started (its devices, or its scheduler, checked). Nothing is
+    created until the first task's runs are committed."""
     from .executors import make_executor
 
-    with CampaignStore(out, log).writer(campaign) as store:
+    with CampaignStore(out, log).writer(campaign, on_stale) as store:
         done = store.done
         tasks = campaign.tasks(done)
         progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)

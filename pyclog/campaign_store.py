@@ -8,7 +8,9 @@ A campaign may grow: rerun with more seeds (the stored seed range must lie insid
 more grid points (every stored configuration must still be one of the campaign's), and only the new
 runs are run; the stored description becomes the new one. A store whose campaign has another name,
 or whose configurations or seeds the description no longer holds, is another campaign's: refused
-(StoreMismatch) and left untouched.
+(StoreMismatch) and left untouched. So is a store holding runs computed under another contact model
+(pyclog.model_id: the previous sliding rule, or a store from before the model was recorded), unless
+the writer is asked to replace them (on_stale="replace": they are run again under this model).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .errors import PyclogError
+from .model_id import CAMPAIGN_OPTIONS, check_models, stale_runs
 from .store import Config, State, StoreMismatch, Writer, config_entry, read_runs, read_state, result_row, scalar_columns
 
 __all__ = ["CampaignStore", "StoreMismatch", "read_campaign", "scalar_columns"]
@@ -70,8 +73,8 @@ class CampaignStore:
         check_matches(self.path, state, campaign)
         return set(state.runs)
 
-    def writer(self, campaign) -> CampaignWriter:
-        return CampaignWriter(self.path, campaign, self.log)
+    def writer(self, campaign, on_stale: str = "refuse") -> CampaignWriter:
+        return CampaignWriter(self.path, campaign, self.log, on_stale)
 
     def read(self) -> list[dict]:
         return read_campaign(self.path)
@@ -80,8 +83,11 @@ class CampaignStore:
 class CampaignWriter:
     """The driver's handle on the store: the lock held, the campaign checked, rows committed."""
 
-    def __init__(self, path: Path, campaign, log=None):
+    def __init__(self, path: Path, campaign, log=None, on_stale: str = "refuse"):
+        if on_stale not in ("refuse", "replace"):
+            raise ValueError(on_stale)
         self.campaign = campaign
+        self.on_stale = on_stale
         self._w = Writer(path, "campaign", log)
         self.done: set[str] = set()
 
@@ -90,7 +96,9 @@ class CampaignWriter:
         try:
             state = self._w.state
             check_matches(self._w.path, state, self.campaign)
-            self.done = set(state.runs)
+            if self.on_stale == "refuse":
+                check_models(self._w.path, state, CAMPAIGN_OPTIONS)
+            self.done = set(state.runs) - set(stale_runs(state))  # replace: the stale runs are run again
             n_old = len(state.configs)
             self._pending: list[Config] = []
             self.index = []  # campaign configuration k -> its index in the store

@@ -184,6 +184,7 @@ def _check_device(spec):
 
 def cmd_run(args):
     from .estimate import describe, measure, plural
+    from .model_id import RUN_OPTIONS, check_models
     from .protocol import Hooks, Progress, run_batch
     from .snapshots import OutputFiles
     from .store import Writer, add_runs, bytes_for_runs, check_target, config_digest, make_run_id
@@ -201,6 +202,8 @@ def cmd_run(args):
     if args.out and not args.estimate:
         state = check_target(args.out, "runs", bytes_for_runs(min(args.batch, len(seeds)) * 3, cfg["grains"]["count"]))
         digest = config_digest(cfg)
+        if on_existing == "refuse":  # runs of another contact model: never mixed in silently
+            check_models(args.out, state, RUN_OPTIONS)
         again = [s for s in seeds if make_run_id(digest, s) in state.runs]
         if again and on_existing == "refuse":
             raise PyclogError(f"--out {args.out} already holds seed(s) {', '.join(map(str, again[:5]))} of this scene; "
@@ -357,6 +360,7 @@ def cmd_campaign(args):
     from .campaign_store import check_matches
     from .estimate import duration, plural
     from .executors import make_executor
+    from .model_id import CAMPAIGN_OPTIONS, check_models, stale_runs
     from .store import bytes_for_runs, check_target
 
     if args.list:
@@ -380,9 +384,13 @@ def cmd_campaign(args):
     n_grains = max(c["grains"]["count"] for c in campaign.configs)
     state = check_target(args.out, "campaign", bytes_for_runs(3 * campaign.batch, n_grains))
     check_matches(args.out, state, campaign)  # before any work: a store of another campaign is refused
+    on_stale = "replace" if args.replace else "refuse"
+    stale = stale_runs(state)
+    if on_stale == "refuse":
+        check_models(args.out, state, CAMPAIGN_OPTIONS)
     if spec.get("kind", "local") == "local":
         _check_device(args.device)  # Dask executors check their workers' devices when they start
-    done = {rid for rid in state.runs}
+    done = {rid for rid in state.runs if rid not in stale}  # --replace: the stale runs are run again
     left = campaign.total_runs - len(done)
     estimate_s = None
     if left:
@@ -403,7 +411,8 @@ def cmd_campaign(args):
     progress = CampaignProgress(campaign.total_runs, len(done), mode="none" if args.quiet else args.progress,
                                 every=args.progress_every, estimate_s=estimate_s)
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
-    summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log)
+    summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log,
+                           on_stale=on_stale)
     print(json.dumps(summary) if args.json else
           f"{summary['runs_in_store']}/{summary['total']} runs in {args.out} ({summary['runs_written']} new)")
     return 0
@@ -490,6 +499,8 @@ def build_parser():
     c.add_argument("--json", action="store_true", help="the summary as JSON on stdout")
     c.add_argument("--quiet", action="store_true", help="no estimate, log or progress on stderr")
     c.add_argument("--estimate", action="store_true", help="only print the estimated time of the missing runs")
+    c.add_argument("--replace", action="store_true",
+                   help="stored runs computed under another contact model: run them again, each replacing its run")
     _add_work_options(c)
     c.set_defaults(func=cmd_campaign)
 

@@ -878,6 +878,10 @@ def result_row(res, rid: str, config: int, worker: str = "") -> dict:
 def add_runs(writer: Writer, cfg: HopperConfig, results, on_existing: str = "refuse", worker: str = "") -> list[str]:
     """Commit the results of one scene to an open run-store writer; returns their run ids."""
     entry = config_entry(cfg)
+    if on_existing == "refuse" and any(getattr(res, "model", "") for res in results):
+        from .model_id import RUN_OPTIONS, check_models  # records made by hand (no model) claim no law
+
+        check_models(writer.path, writer.state, RUN_OPTIONS)
     k = writer.state.config_index(entry.digest)
     k = len(writer.state.configs) if k is None else k
     rows = []

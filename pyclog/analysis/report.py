@@ -21,7 +21,7 @@ from ..estimate import plural
 from . import figures
 from .arches import arch_distributions, arch_section
 from .distributions import LEVEL, size_histogram
-from .records import Configuration, group_runs, load_records
+from .records import Configuration, _as_dict, group_runs, load_records
 from .summary import RARE_ABOVE, angle_series, collapse_consistency, mean_size_series, summarize_sample
 from .tails import compare_groups, render_tails, survival_figure, tail_summaries
 
@@ -118,6 +118,13 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
                  "configurations": [summaries[c] for c in samples], "figures": {}, "skipped": {},
                  "notes": [PAPER_TENSION]}
     res["settings"]["tail_threshold"] = tail_threshold
+    res["input"]["models"] = models = model_counts(records)
+    if len(models) > 1:
+        res["notes"].append(f"the runs were computed under {len(models)} contact models ("
+                            + ", ".join(f"{m}: {plural(n, 'run')}" for m, n in models.items())
+                            + "); each configuration pools them. Analyse the runs of one model at a time to "
+                            "compare them (the model is the stored column `model`; unknown: stored before "
+                            "pyclog recorded it).")
     res["tails"] = tail_summaries(samples, tail_threshold, level)
     others = None
     if compare_records is not None:
@@ -166,6 +173,19 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
     (out / "report.md").write_text(render_report(clean))
     (out / "analysis.json").write_text(json.dumps(clean, indent=1))
     return clean
+
+
+def model_counts(records) -> dict[str, int]:
+    """{contact model identity: runs} of the records (pyclog.model_id); "unknown" for runs stored
+    before the model was recorded."""
+    out: dict[str, int] = {}
+    for record in records:
+        try:
+            m = _as_dict(record).get("model") or "unknown"
+        except (TypeError, ValueError):
+            continue
+        out[m] = out.get(m, 0) + 1
+    return dict(sorted(out.items()))
 
 
 def _draw(res, summaries, ref, primary, out: Path):
@@ -276,6 +296,8 @@ def render_report(res: dict) -> str:
              f"configuration, seed {res['settings']['seed']}.")
     for why, n in (inp["excluded"] or {}).items():
         L.append(f"- left out: {n} record(s): {why}")
+    if inp.get("models"):
+        L.append("- contact model: " + ", ".join(f"{m} ({n})" for m, n in inp["models"].items()))
     L.append("")
     if inp["n_used"] == 0:
         L += ["**No usable run: nothing to analyse.** No figure and no fitted number.", ""]
