@@ -235,9 +235,10 @@ def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: C
 
     Before any work: the store's lock is taken (StoreLocked if another process writes it) and the store
     checked against the campaign (StoreMismatch), its stored runs included: runs computed under another
-    contact model (pyclog.model_id) are refused, or with on_stale="replace" run again, each replacing
-    its stored run. The executor is then started (its devices, or its scheduler, checked). Nothing is
-    created until the first task's runs are committed."""
+    contact model (pyclog.model_id) are refused when there are runs to add, run again (on_stale=
+    "replace", each replacing its stored run), or kept (on_stale="keep-both", the new runs beside
+    them). The executor is then started (its devices, or its scheduler, checked). Nothing is created
+    until the first task's runs are committed."""
     from .executors import make_executor
 
     with CampaignStore(out, log).writer(campaign, on_stale) as store:

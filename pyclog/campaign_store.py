@@ -10,7 +10,9 @@ runs are run; the stored description becomes the new one. A store whose campaign
 or whose configurations or seeds the description no longer holds, is another campaign's: refused
 (StoreMismatch) and left untouched. So is a store holding runs computed under another contact model
 (pyclog.model_id: the previous sliding rule, or a store from before the model was recorded), unless
-the writer is asked to replace them (on_stale="replace": they are run again under this model).
+the writer is asked to replace them (on_stale="replace": they are run again under this model) or to
+keep them (on_stale="keep-both": they count as done, and the new runs go beside them). A complete
+campaign adds nothing, so rerunning it is never refused for its models.
 """
 
 from __future__ import annotations
@@ -84,7 +86,7 @@ class CampaignWriter:
     """The driver's handle on the store: the lock held, the campaign checked, rows committed."""
 
     def __init__(self, path: Path, campaign, log=None, on_stale: str = "refuse"):
-        if on_stale not in ("refuse", "replace"):
+        if on_stale not in ("refuse", "replace", "keep-both"):
             raise ValueError(on_stale)
         self.campaign = campaign
         self.on_stale = on_stale
@@ -96,9 +98,11 @@ class CampaignWriter:
         try:
             state = self._w.state
             check_matches(self._w.path, state, self.campaign)
-            if self.on_stale == "refuse":
+            # runs another contact model computed: run again (replace), kept as done (keep-both), or,
+            # when the campaign has runs to add beside them, refused
+            self.done = set(state.runs) - (set(stale_runs(state)) if self.on_stale == "replace" else set())
+            if self.on_stale == "refuse" and self.campaign.tasks(self.done):
                 check_models(self._w.path, state, CAMPAIGN_OPTIONS)
-            self.done = set(state.runs) - set(stale_runs(state))  # replace: the stale runs are run again
             n_old = len(state.configs)
             self._pending: list[Config] = []
             self.index = []  # campaign configuration k -> its index in the store

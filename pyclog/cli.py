@@ -381,17 +381,19 @@ def cmd_campaign(args):
         spec["kind"], spec["scheduler"] = "dask", args.scheduler
     if not args.out:
         raise PyclogError("--out: a campaign needs a store (an HDF5 file name)")
+    if args.replace and args.keep_both:
+        raise PyclogError("give --replace or --keep-both, not both")
     n_grains = max(c["grains"]["count"] for c in campaign.configs)
     state = check_target(args.out, "campaign", bytes_for_runs(3 * campaign.batch, n_grains))
     check_matches(args.out, state, campaign)  # before any work: a store of another campaign is refused
-    on_stale = "replace" if args.replace else "refuse"
-    stale = stale_runs(state)
-    if on_stale == "refuse":
-        check_models(args.out, state, CAMPAIGN_OPTIONS)
+    on_stale = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
+    stale = stale_runs(state) if on_stale == "replace" else {}
     if spec.get("kind", "local") == "local":
         _check_device(args.device)  # Dask executors check their workers' devices when they start
     done = {rid for rid in state.runs if rid not in stale}  # --replace: the stale runs are run again
     left = campaign.total_runs - len(done)
+    if left and on_stale == "refuse":  # new runs beside runs of another contact model: refused
+        check_models(args.out, state, CAMPAIGN_OPTIONS)
     estimate_s = None
     if left:
         estimate_s, first = _campaign_estimate(campaign, done, args.device)
@@ -501,6 +503,8 @@ def build_parser():
     c.add_argument("--estimate", action="store_true", help="only print the estimated time of the missing runs")
     c.add_argument("--replace", action="store_true",
                    help="stored runs computed under another contact model: run them again, each replacing its run")
+    c.add_argument("--keep-both", action="store_true",
+                   help="stored runs computed under another contact model: keep them, add this model's runs beside them")
     _add_work_options(c)
     c.set_defaults(func=cmd_campaign)
 

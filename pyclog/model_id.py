@@ -85,4 +85,5 @@ def check_models(path, state, options: str):
 
 RUN_OPTIONS = ("--replace or --keep-both to add this model's runs beside them anyway (each run keeps its model "
                "column; a seed stored for this scene is then overwritten, or kept beside the new run)")
-CAMPAIGN_OPTIONS = "--replace to run those runs again under this model, each replacing its stored run"
+CAMPAIGN_OPTIONS = ("--replace to run those runs again under this model (each replaces its stored run), or "
+                    "--keep-both to keep them and add this model's runs beside them (each run keeps its model column)")

@@ -457,6 +457,16 @@ def read_runs(path: str | Path) -> list[dict]:
     return out
 
 
+def read_arches(path: str | Path) -> dict[str, dict]:
+    """{run id: arch record} of the runs of a store stored with their arch (the clogged runs): numpy
+    arrays in SI units, the fields of pyclog.arch.ARCH_FIELDS (docs/stores.md). Runs that did not clog,
+    and runs stored before pyclog kept the arch, are left out."""
+    path = Path(path)
+    if not path.exists():
+        raise StoreError(f"{path}: no such store")
+    return {rid: row["arch"] for rid, row in read_state(path).runs.items() if row.get("arch") is not None}
+
+
 # ---- writing the base ------------------------------------------------------------------------------
 def _fsync_dir(path: Path):
     fd = os.open(path.parent, os.O_RDONLY)

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from tiny_hopper import TINY
 
+from pyclog.arch import same_arch
 from pyclog.campaign import load, run_campaign
 from pyclog.campaign_store import CampaignStore, StoreMismatch, read_campaign
 from pyclog.errors import PyclogError
@@ -44,6 +45,8 @@ def same_run(a, b):
             continue
         if k == "exit_times_s":
             assert a[k].tobytes() == b[k].tobytes(), k
+        elif k == "arch":  # the arch record's arrays, bitwise
+            assert same_arch(a[k], b[k]), k
         else:
             assert a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]), k
 
@@ -248,7 +251,12 @@ def test_a_committed_legacy_store_grows_and_is_migrated_keeping_every_run_bitwis
     before = by_id(copy)
     text = campaign_presets()["small-fig6"].read_text().replace("seeds = 100", "seeds = 101")
     grown = load_dict(tomllib.loads(text), text)
-    with CampaignStore(copy).writer(grown) as w:
+    # its runs were computed before pyclog recorded the contact model (under the previous sliding rule):
+    # new runs beside them are refused, store untouched, unless asked to keep both
+    with pytest.raises(StoreMismatch, match="unknown .stored before pyclog recorded the model.*--keep-both"):
+        CampaignStore(copy).writer(grown).__enter__()
+    assert copy.read_bytes() == store.read_bytes() and sorted(os.listdir(tmp_path)) == [store.name]
+    with CampaignStore(copy).writer(grown, on_stale="keep-both") as w:
         tasks = grown.tasks(w.done)
         assert [t.seeds for t in tasks] == [(101,)] * 4
         for t in tasks:
