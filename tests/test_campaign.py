@@ -90,6 +90,7 @@ def test_results_match_a_direct_run(reference, device):
     row = by_id(store)[campaign.run_id(1, 3)]
     assert row["avalanche_size"] == direct.avalanche_size
     assert list(row["exit_times_s"]) == direct.exit_times_s
+    assert same_arch(row["arch"], direct.arch) and row["model"] == direct.model  # the stored arch, bitwise
 
 
 @pytest.mark.parametrize("change", ["another grid", "fewer seeds", "another name"])

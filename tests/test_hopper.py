@@ -11,6 +11,7 @@ import pytest
 from tiny_hopper import tiny
 
 from pyclog import presets
+from pyclog.arch import same_arch
 from pyclog.errors import ParameterError
 from pyclog.hopper import PLATE, build_scene, fill_region, walls
 from pyclog.protocol import run_batch
@@ -42,6 +43,7 @@ def test_same_seed_same_result(device, flat_runs):
     assert again.avalanche_size == first.avalanche_size
     assert again.exit_times_s == first.exit_times_s
     assert again.steps == first.steps
+    assert same_arch(again.arch, first.arch)  # RunResult == leaves the arrays out: compared here, bitwise
 
 
 def test_replica_in_a_batch_equals_the_run_alone(device, flat_runs):

@@ -10,10 +10,10 @@ import pytest
 from tiny_hopper import TINY, tiny
 
 from pyclog import Plane, Scene, Simulation, cli
-from pyclog.arch import ROLE_LOAD_CARRIER, ROLE_OVER_HOLE, outlet_arch
+from pyclog.arch import ROLE_LOAD_CARRIER, ROLE_OVER_HOLE, outlet_arch, same_arch
 from pyclog.protocol import run_batch
 from pyclog.snapshots import OutputFiles, contacts_vtp, grains_vtp, walls_vtp
-from pyclog.store import read_runs, write_runs
+from pyclog.store import read_arches, read_runs, write_runs
 
 R = 0.5e-3
 
@@ -139,6 +139,8 @@ def test_arch_is_recorded_counted_stored_and_written(clogged_run, tmp_path):
     back = {r["seed"]: r for r in read_runs(path)}
     for res in results:
         assert back[res.seed]["arch_load_grains"] == res.arch_load_grains
+        assert same_arch(back[res.seed]["arch"], res.arch)  # the arch itself is stored, bitwise
+    assert sorted(read_arches(path)) == sorted(r["run_id"] for r in back.values() if r["clogged"])
 
 
 def test_analyze_reports_the_arch_distribution(clogged_run, tmp_path):
