@@ -14,7 +14,7 @@ from tiny_hopper import tiny
 
 from pyclog import store as store_mod
 from pyclog.arch import ARCH_FIELDS, ROLE_LOAD_CARRIER, as_arch, same_arch
-from pyclog.store import StoreCorrupt, Writer, read_arches, read_runs, read_state, write_runs
+from pyclog.store import StoreCorrupt, StoreMismatch, Writer, read_arches, read_runs, read_state, write_runs
 
 
 def made_up_arch(seed, n_grains=7, n_contacts=11, n_load=2):
@@ -122,7 +122,9 @@ def test_a_store_without_arches_reads_every_run_as_without_one(tmp_path):
     old = {r["seed"]: r for r in read_runs(path)}
     assert old[1]["arch"] is None and old[1]["model"] == "" and read_arches(path) == {}
     assert old[1]["arch_load_grains"] == 2  # the count was a column already
-    write_runs(path, tiny(), [with_arch(3)])
+    with pytest.raises(StoreMismatch, match="unknown"):  # runs of an unknown model: not mixed unless asked
+        write_runs(path, tiny(), [with_arch(3)])
+    write_runs(path, tiny(), [with_arch(3)], on_existing="keep-both")
     new = {r["seed"]: r for r in read_runs(path)}
     assert new[1]["arch"] is None and same_arch(new[3]["arch"], with_arch(3).arch)
     assert new[1]["exit_times_s"].tobytes() == old[1]["exit_times_s"].tobytes()

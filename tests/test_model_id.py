@@ -91,7 +91,7 @@ def test_pyclog_run_refuses_a_store_of_another_model_before_any_work(tmp_path, c
         write_runs(out, tiny(discharge=0.3), [made(1, PREVIOUS)])
         said = f"'{PREVIOUS}'"
     else:  # a store from before the model was recorded (the pyclog-runs-1 layout)
-        _legacy_run_store(out, [result(1)])
+        _legacy_run_store(out, [made(1, "")])  # that layout had no model column
         said = "unknown (stored before pyclog recorded the model)"
     before = snapshot(folder)
     code = cli.main(["run", str(_scene(tmp_path)), "--out", str(out), "--seed", "5", "--quiet"])

@@ -21,6 +21,7 @@ import pytest
 from tiny_hopper import tiny
 
 from pyclog import store as store_mod
+from pyclog.model_id import model_identity
 from pyclog.protocol import RunResult
 from pyclog.store import (
     DiskFull,
@@ -40,12 +41,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def result(seed, s=3, clogged=True):
+    """A made-up run of the tiny scene, claiming the current contact model (as a run of it would)."""
     rng = np.random.default_rng(seed)
     return RunResult(seed=seed, avalanche_size=s, clogged=clogged, censored=not clogged,
                      end_reason="clogged" if clogged else "max_discharge_time",
                      clog_time_s=0.1 + seed * 1e-3 if clogged else None, open_time_s=0.2, settled=True,
                      end_time_s=0.5, exit_times_s=list(np.sort(rng.random(s))), n_grains=150, exited=s,
-                     remaining=150 - s, device="test", precision="float64")
+                     remaining=150 - s, device="test", precision="float64", model=model_identity(tiny()))
 
 
 def seeds_in(path):

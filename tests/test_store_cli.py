@@ -9,6 +9,7 @@ import pytest
 from tiny_hopper import TINY, tiny
 
 from pyclog import cli
+from pyclog.model_id import model_identity
 from pyclog.protocol import RunResult
 from pyclog.store import read_runs, write_runs
 
@@ -16,7 +17,8 @@ from pyclog.store import read_runs, write_runs
 def _result(seed, s=3):
     return RunResult(seed=seed, avalanche_size=s, clogged=True, censored=False, end_reason="clogged",
                      clog_time_s=0.1, open_time_s=0.2, settled=True, end_time_s=0.5,
-                     exit_times_s=list(np.linspace(0, 0.1, s)), n_grains=150, exited=s, remaining=150 - s)
+                     exit_times_s=list(np.linspace(0, 0.1, s)), n_grains=150, exited=s, remaining=150 - s,
+                     model=model_identity(tiny()))
 
 
 def test_store_roundtrip_and_replace(tmp_path):
