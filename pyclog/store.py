@@ -4,7 +4,8 @@ A store at PATH (say runs.h5) is up to three files side by side:
 
 - PATH, the *base*: an HDF5 file (format "pyclog-store-2") holding the store's description (kind
   "runs" or "campaign", the campaign text), one group per scene configuration and one column per
-  field of the run record (protocol.RunResult, plus run_id, config and worker), every dataset with
+  field of the run record (protocol.RunResult, plus run_id, config and worker; the arch record, a
+  set of ragged arrays, in the group /runs/arch, absent from stores written before it), every dataset with
   a `units` and a `description` attribute and HDF5's Fletcher32 checksum filter, so a flipped byte
   in the data is reported (StoreCorrupt, naming the store, the dataset and the runs), never read
   back as a number. The base is only ever replaced whole: written to PATH.tmp, fsync'ed, renamed
@@ -13,7 +14,8 @@ A store at PATH (say runs.h5) is up to three files side by side:
   records `b"PCJ1" | payload length | CRC-32 of the payload | CRC-32 of those 12 bytes | payload`
 (u32 each, little-endian), the payload a
   JSON header (the runs' columns, new configurations, the campaign description) followed by the
-  runs' exit times as raw little-endian float64 (bitwise what the run produced). A commit is one
+  runs' exit times as raw little-endian float64, then their arch records' arrays (pyclog.arch), each
+  bitwise what the run produced. A commit is one
   record: one write at the end of the file and one fsync, so its cost does not grow with the
   store (no copy of the file, no HDF5 metadata rewritten), at 100 runs as at 100,000.
 - PATH.lock, held (fcntl.flock, exclusive, non-blocking) by the one process writing the store and
@@ -571,7 +573,10 @@ def _write_arches(g, arches: list):
     def put(name, data):
         shape = (None, *data.shape[1:])
         rows = max(1, min(len(data), 4096))
-        ds = g.create_dataset(name, data=data, maxshape=shape, chunks=(rows, *data.shape[1:]), fletcher32=True)
+        # shuffle + gzip: the ids and flags are small integers in int64 (most bytes zero); the checksum
+        # is over the compressed bytes, so damage is still reported before anything is decompressed
+        ds = g.create_dataset(name, data=data, maxshape=shape, chunks=(rows, *data.shape[1:]), fletcher32=True,
+                              shuffle=True, compression="gzip", compression_opts=4)
         ds.attrs["units"], ds.attrs["description"] = COLUMN_DOCS["arch/" + name]
 
     put("stored", np.array([a is not None for a in arches], np.bool_))
@@ -856,8 +861,9 @@ def check_target(path: str | Path, kind: str, need_bytes: int) -> State:
 
 
 def bytes_for_runs(n_runs: int, n_grains: int) -> int:
-    """Room to ask for before a few runs of N grains: their records, and a base rewrite."""
-    return max(1 << 20, n_runs * (8 * n_grains + 4096) + (256 << 10))
+    """Room to ask for before a few runs of N grains: their records (exit times, columns, and an arch
+    record of up to a few hundred contacts, 64 kB), and a base rewrite."""
+    return max(1 << 20, n_runs * (8 * n_grains + 4096 + (64 << 10)) + (256 << 10))
 
 
 # ---- `pyclog run` files ------------------------------------------------------------------------------

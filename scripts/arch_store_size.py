@@ -32,11 +32,15 @@ def main(argv=None):
     for k in range(0, len(seeds), args.batch):
         results += run_batch(cfg, seeds[k:k + args.batch])
     clogged = [r for r in results if r.arch is not None]
-    with tempfile.TemporaryDirectory() as tmp:
-        with_arch, without = Path(tmp) / "with.h5", Path(tmp) / "without.h5"
-        write_runs(with_arch, cfg, results)
-        write_runs(without, cfg, [dataclasses.replace(r, arch=None) for r in results])
-        a, b = with_arch.stat().st_size, without.stat().st_size
+    def sizes_of(runs):
+        with tempfile.TemporaryDirectory() as tmp:
+            with_arch, without = Path(tmp) / "with.h5", Path(tmp) / "without.h5"
+            write_runs(with_arch, cfg, runs)
+            write_runs(without, cfg, [dataclasses.replace(r, arch=None) for r in runs])
+            return with_arch.stat().st_size, without.stat().st_size
+
+    a, b = sizes_of(results)
+    a1, b1 = sizes_of(clogged[:1]) if clogged else (0, 0)
     sizes = np.array([arch_sizes(r.arch) for r in clogged]).reshape(-1, 3)
     raw = sum(sum(v.nbytes for v in r.arch.values()) for r in clogged)
     print(f"scene: preset {args.preset}, outlet {args.outlet}, {cfg['grains']['count']} grains; {len(results)} runs, "
@@ -48,6 +52,10 @@ def main(argv=None):
     print(f"store with arches {a} B, without {b} B: {(a - b) / max(len(clogged), 1):.0f} B per clogged run "
           f"for the arch, {b / len(results):.0f} B per run without it (the base file; both include a fixed "
           "overhead of the HDF5 layout and the scene text)")
+    if len(clogged) > 1:  # the fixed cost of the arch datasets (one run's store) taken out
+        more = (a - b) - (a1 - b1)
+        print(f"marginal: {more / (len(clogged) - 1):.0f} B per further clogged run for its arch; the arch datasets "
+              f"cost {a1 - b1 - more / (len(clogged) - 1):.0f} B once per store")
 
 
 if __name__ == "__main__":
