@@ -330,7 +330,9 @@ def write(results_or_path, out: Path) -> list[str]:
     ph, pr, ref = hopper["psd"]
     md += [f"P(s) of the 'small' scene (600 grains, 7 MPa, D0 = 8 d, D = 3 d), compared with the stored campaign "
            f"({ref.get('n', 0)} clogged runs, float64, 0.3 T_R, seeds {ref.get('seeds', '-')}, "
-           f"`{Path(str(ref.get('source', '-'))).name}`) and with this sweep's first (most accurate) row; "
+           f"`{Path(str(ref.get('source', '-'))).name}`, contact model {', '.join(ref.get('models') or ['-'])}; "
+           "unknown: stored before pyclog recorded the model, see docs/stores.md) and with this sweep's first "
+           "(most accurate) row; "
            "the runs here use seeds 100001+, independent of the campaign's. Censored runs are left out of <s> and the tests. "
            "KS: two-sample Kolmogorov-Smirnov; AD: k-sample Anderson-Darling (p clipped to [0.001, 0.25] by scipy). "
            "Settled packing columns: at the plate's opening, mean over the runs' packings.", ""]

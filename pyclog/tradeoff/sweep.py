@@ -210,6 +210,7 @@ def reference_sizes(path: str, cfg) -> dict:
     match = [r for r in rows if same(r)]
     return {"sizes": [int(r["avalanche_size"]) for r in match if r["clogged"]],
             "n_censored": sum(1 for r in match if not r["clogged"]), "source": str(p),
+            "models": sorted({r.get("model") or "unknown" for r in match}),  # the contact law of the reference
             "seeds": sorted(int(r["seed"]) for r in match)}
 
 
