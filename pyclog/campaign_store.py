@@ -62,6 +62,18 @@ def check_matches(path: Path, state: State, campaign):
             "use another --out, or the campaign file that made it")
 
 
+def done_runs(path: Path, state: State, campaign, on_stale: str) -> set[str]:
+    """The stored run ids that count as done. Runs another contact model computed (pyclog.model_id)
+    are run again (replace), kept as done (keep-both), or, when the campaign has runs to add beside
+    them, refused (StoreMismatch)."""
+    if on_stale not in ("refuse", "replace", "keep-both"):
+        raise ValueError(on_stale)
+    done = set(state.runs) - (set(stale_runs(state)) if on_stale == "replace" else set())
+    if on_stale == "refuse" and campaign.tasks(done):
+        check_models(path, state, CAMPAIGN_OPTIONS)
+    return done
+
+
 class CampaignStore:
     """`with CampaignStore(path).writer(campaign) as w: ... w.append(rows)`; `open` only checks."""
 
@@ -69,11 +81,12 @@ class CampaignStore:
         self.path = Path(path)
         self.log = log
 
-    def open(self, campaign) -> set[str]:
-        """Check the store can hold this campaign; return the run ids done. Creates and changes nothing."""
+    def open(self, campaign, on_stale: str = "refuse") -> set[str]:
+        """Check the store can hold this campaign; return the run ids done (as the writer counts them).
+        Creates and changes nothing."""
         state = read_state(self.path)
         check_matches(self.path, state, campaign)
-        return set(state.runs)
+        return done_runs(self.path, state, campaign, on_stale)
 
     def writer(self, campaign, on_stale: str = "refuse") -> CampaignWriter:
         return CampaignWriter(self.path, campaign, self.log, on_stale)
@@ -86,8 +99,6 @@ class CampaignWriter:
     """The driver's handle on the store: the lock held, the campaign checked, rows committed."""
 
     def __init__(self, path: Path, campaign, log=None, on_stale: str = "refuse"):
-        if on_stale not in ("refuse", "replace", "keep-both"):
-            raise ValueError(on_stale)
         self.campaign = campaign
         self.on_stale = on_stale
         self._w = Writer(path, "campaign", log)
@@ -98,11 +109,7 @@ class CampaignWriter:
         try:
             state = self._w.state
             check_matches(self._w.path, state, self.campaign)
-            # runs another contact model computed: run again (replace), kept as done (keep-both), or,
-            # when the campaign has runs to add beside them, refused
-            self.done = set(state.runs) - (set(stale_runs(state)) if self.on_stale == "replace" else set())
-            if self.on_stale == "refuse" and self.campaign.tasks(self.done):
-                check_models(self._w.path, state, CAMPAIGN_OPTIONS)
+            self.done = done_runs(self._w.path, state, self.campaign, self.on_stale)
             n_old = len(state.configs)
             self._pending: list[Config] = []
             self.index = []  # campaign configuration k -> its index in the store

@@ -357,10 +357,9 @@ def _campaign_estimate(campaign, done, device):
 
 def cmd_campaign(args):
     from .campaign import CampaignProgress, campaign_presets, load, run_campaign
-    from .campaign_store import check_matches
+    from .campaign_store import check_matches, done_runs
     from .estimate import duration, plural
     from .executors import make_executor
-    from .model_id import CAMPAIGN_OPTIONS, check_models, stale_runs
     from .store import bytes_for_runs, check_target
 
     if args.list:
@@ -387,13 +386,11 @@ def cmd_campaign(args):
     state = check_target(args.out, "campaign", bytes_for_runs(3 * campaign.batch, n_grains))
     check_matches(args.out, state, campaign)  # before any work: a store of another campaign is refused
     on_stale = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
-    stale = stale_runs(state) if on_stale == "replace" else {}
+    # runs of another contact model: run again, kept, or (with runs to add beside them) refused
+    done = done_runs(args.out, state, campaign, on_stale)
     if spec.get("kind", "local") == "local":
         _check_device(args.device)  # Dask executors check their workers' devices when they start
-    done = {rid for rid in state.runs if rid not in stale}  # --replace: the stale runs are run again
     left = campaign.total_runs - len(done)
-    if left and on_stale == "refuse":  # new runs beside runs of another contact model: refused
-        check_models(args.out, state, CAMPAIGN_OPTIONS)
     estimate_s = None
     if left:
         estimate_s, first = _campaign_estimate(campaign, done, args.device)
