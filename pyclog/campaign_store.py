@@ -8,7 +8,11 @@ A campaign may grow: rerun with more seeds (the stored seed range must lie insid
 more grid points (every stored configuration must still be one of the campaign's), and only the new
 runs are run; the stored description becomes the new one. A store whose campaign has another name,
 or whose configurations or seeds the description no longer holds, is another campaign's: refused
-(StoreMismatch) and left untouched.
+(StoreMismatch) and left untouched. So is a store holding runs computed under another contact model
+(pyclog.model_id: the previous sliding rule, or a store from before the model was recorded), unless
+the writer is asked to replace them (on_stale="replace": they are run again under this model) or to
+keep them (on_stale="keep-both": they count as done, and the new runs go beside them). A complete
+campaign adds nothing, so rerunning it is never refused for its models.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .errors import PyclogError
+from .model_id import CAMPAIGN_OPTIONS, check_models, stale_runs
 from .store import Config, State, StoreMismatch, Writer, config_entry, read_runs, read_state, result_row, scalar_columns
 
 __all__ = ["CampaignStore", "StoreMismatch", "read_campaign", "scalar_columns"]
@@ -57,6 +62,18 @@ def check_matches(path: Path, state: State, campaign):
             "use another --out, or the campaign file that made it")
 
 
+def done_runs(path: Path, state: State, campaign, on_stale: str) -> set[str]:
+    """The stored run ids that count as done. Runs another contact model computed (pyclog.model_id)
+    are run again (replace), kept as done (keep-both), or, when the campaign has runs to add beside
+    them, refused (StoreMismatch)."""
+    if on_stale not in ("refuse", "replace", "keep-both"):
+        raise ValueError(on_stale)
+    done = set(state.runs) - (set(stale_runs(state)) if on_stale == "replace" else set())
+    if on_stale == "refuse" and campaign.tasks(done):
+        check_models(path, state, CAMPAIGN_OPTIONS)
+    return done
+
+
 class CampaignStore:
     """`with CampaignStore(path).writer(campaign) as w: ... w.append(rows)`; `open` only checks."""
 
@@ -64,14 +81,15 @@ class CampaignStore:
         self.path = Path(path)
         self.log = log
 
-    def open(self, campaign) -> set[str]:
-        """Check the store can hold this campaign; return the run ids done. Creates and changes nothing."""
+    def open(self, campaign, on_stale: str = "refuse") -> set[str]:
+        """Check the store can hold this campaign; return the run ids done (as the writer counts them).
+        Creates and changes nothing."""
         state = read_state(self.path)
         check_matches(self.path, state, campaign)
-        return set(state.runs)
+        return done_runs(self.path, state, campaign, on_stale)
 
-    def writer(self, campaign) -> CampaignWriter:
-        return CampaignWriter(self.path, campaign, self.log)
+    def writer(self, campaign, on_stale: str = "refuse") -> CampaignWriter:
+        return CampaignWriter(self.path, campaign, self.log, on_stale)
 
     def read(self) -> list[dict]:
         return read_campaign(self.path)
@@ -80,8 +98,9 @@ class CampaignStore:
 class CampaignWriter:
     """The driver's handle on the store: the lock held, the campaign checked, rows committed."""
 
-    def __init__(self, path: Path, campaign, log=None):
+    def __init__(self, path: Path, campaign, log=None, on_stale: str = "refuse"):
         self.campaign = campaign
+        self.on_stale = on_stale
         self._w = Writer(path, "campaign", log)
         self.done: set[str] = set()
 
@@ -90,7 +109,7 @@ class CampaignWriter:
         try:
             state = self._w.state
             check_matches(self._w.path, state, self.campaign)
-            self.done = set(state.runs)
+            self.done = done_runs(self._w.path, state, self.campaign, self.on_stale)
             n_old = len(state.configs)
             self._pending: list[Config] = []
             self.index = []  # campaign configuration k -> its index in the store

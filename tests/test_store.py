@@ -21,6 +21,7 @@ import pytest
 from tiny_hopper import tiny
 
 from pyclog import store as store_mod
+from pyclog.model_id import model_identity
 from pyclog.protocol import RunResult
 from pyclog.store import (
     DiskFull,
@@ -40,12 +41,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def result(seed, s=3, clogged=True):
+    """A made-up run of the tiny scene, claiming the current contact model (as a run of it would)."""
     rng = np.random.default_rng(seed)
     return RunResult(seed=seed, avalanche_size=s, clogged=clogged, censored=not clogged,
                      end_reason="clogged" if clogged else "max_discharge_time",
                      clog_time_s=0.1 + seed * 1e-3 if clogged else None, open_time_s=0.2, settled=True,
                      end_time_s=0.5, exit_times_s=list(np.sort(rng.random(s))), n_grains=150, exited=s,
-                     remaining=150 - s, device="test", precision="float64")
+                     remaining=150 - s, device="test", precision="float64", model=model_identity(tiny()))
 
 
 def seeds_in(path):
@@ -60,10 +62,14 @@ def test_every_run_record_field_is_a_documented_column_with_units_and_a_checksum
     assert fields <= set(columns()) and set(columns()) <= set(store_mod.COLUMN_DOCS)
     with h5py.File(path) as f:
         assert f.attrs["format"] == "pyclog-store-2" and f.attrs["kind"] == "runs"
-        for name in fields | {"run_id", "config", "worker", "exit_times_offsets"}:
+        for name in fields - {"arch"} | {"run_id", "config", "worker", "exit_times_offsets"}:
             ds = f["runs"][name]
             assert ds.fletcher32, name
             assert "units" in ds.attrs and ds.attrs["description"], name
+        arch = f["runs/arch"]  # the arch record: a group of ragged columns, each documented and checksummed
+        assert set(arch) == {k.split("/", 1)[1] for k in store_mod.COLUMN_DOCS if k.startswith("arch/")}
+        for name, ds in arch.items():
+            assert ds.fletcher32 and "units" in ds.attrs and ds.attrs["description"], name
         assert f["runs/exit_times_s"].attrs["units"] == "s"
         assert f["runs/clog_time_s"].attrs["units"] == "s"
     runs = sorted(read_runs(path), key=lambda r: r["seed"])
