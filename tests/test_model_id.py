@@ -27,7 +27,8 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # sha256 of the contact-law source. When this test fails, the force law changed: if results change
 # (not a bitwise-neutral rewrite), bump pyclog.model_id.LAW_VERSION (and say what it was in the
 # module's docstring); in either case record the new digest here.
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "5c7778fa45aea237c71eedc3f38d253cda69a5b1e8e79884b0d398e520a9eea2"}
+# (8ccf31f...: the law split into hertz_normal / mindlin_tangential / contact_stability, bitwise the same results)
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "8ccf31f25041b82ff3db563fdc6cb69b32c0bb55b054d9b2cb96f5700b30a4ec"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():
