@@ -34,6 +34,9 @@ class Field:
     # digests (run ids) of earlier scenes, and the scenes stored with their runs, stay the same
     omit_at_default: bool = False
     unit: str = ""  # the SI unit where the kind does not say it (lengths m, times s, angles deg)
+    # False: the key says how a run is carried out, never what it computes (checkpoints): left out of
+    # the scene text that run ids are made from (scene_digest_text), so changing it keeps them
+    in_run_id: bool = True
 
 
 SCHEMA: dict[str, dict[str, Field]] = {
@@ -108,8 +111,28 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "snapshots_at_events": Field("bool", False, doc="VTK snapshots of the packing at opening and at the end, and the arch at a clog"),
         "arch_picture": Field("bool", False, doc="a PNG of the outlet region at the clog"),
         "directory": Field("str", "pyclog-output", doc="where snapshots and pictures go (seed<seed>/ in it)"),
+        "checkpoint_minutes": Field("float", 10.0, 0.0, 10_080.0, "wall-clock minutes between checkpoints of a batch "
+                                    "in progress, which a killed batch resumes from with the same result (0: none; "
+                                    "docs/checkpoints.md); not part of the run id", omit_at_default=True,
+                                    unit="min", in_run_id=False),
     },
 }
+
+
+def scene_digest_text(scene_toml: str) -> str:
+    """The text of a scene (from HopperConfig.to_toml) that its run ids are made from: without the
+    provenance comment, and without the keys that never change a result (Field.in_run_id False)."""
+    body = scene_toml.split("\n", 1)[1]
+    kept, section = [], ""
+    for line in body.split("\n"):
+        if line.startswith("[") and line.endswith("]"):
+            section = line[1:-1]
+        else:
+            f = SCHEMA.get(section, {}).get(line.split(" = ", 1)[0]) if " = " in line else None
+            if f is not None and not f.in_run_id:
+                continue
+        kept.append(line)
+    return "\n".join(kept)
 
 KIND_UNITS = {"length": "m", "length|auto": "m", "time": "s", "angle": "deg"}
 

@@ -41,6 +41,7 @@ from .clog_criteria import ClogWatch, Criterion, Grains
 from .config import HopperConfig
 from .device import device_label
 from .engine import Simulation
+from .errors import ParameterError
 from .hopper import PLATE, build_scene, material_of
 from .progress import Progress  # the status line of run_batch (importable from here too)
 
@@ -128,7 +129,7 @@ class Hooks:
 
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
               hooks: Hooks | None = None, snapshot_every: int | None = None,
-              watch: dict[str, Criterion] | None = None) -> list[RunResult]:
+              watch: dict[str, Criterion] | None = None, checkpoint=None) -> list[RunResult]:
     """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
 
     snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
@@ -136,6 +137,10 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     run, it never changes the motion); a replica then runs until its own and every watched criterion
     have decided, each result is the scene criterion's outcome at its decision, and result.watched
     holds the extra decisions (clog_criteria.Decision).
+    checkpoint: a pyclog.checkpoint.BatchCheckpoint: the batch resumes from the state saved there
+    (when its tag is this batch's) and saves its state there every checkpoint.interval_s of wall
+    time, at the end of a poll; the results are bitwise those of an uninterrupted batch (wall_s
+    counts the time before the checkpoint too; a replica that ended before it keeps no arch record).
     """
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
@@ -197,6 +202,31 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
         mine = on & (replica_of == r)
         return Grains(x[mine], v[mine], scene.radii[mine], scene.masses[mine], w[mine])
 
+    tag = None
+    if checkpoint is not None:
+        from .checkpoint import make_tag, seed_span
+        from .store import config_digest
+
+        tag = make_tag(config_digest(cfg), seeds, sim.precision, device_label(sim.device))
+        saved = checkpoint.load(tag)
+        if saved is not None:
+            try:
+                sim.restore_state(saved[1])  # checks the grains before it writes anything
+            except (ParameterError, KeyError, ValueError) as exc:
+                checkpoint.log(f"checkpoint {checkpoint.path} does not fit this batch ({exc}); ignored: the batch "
+                               "starts from the beginning")
+                saved = None
+        if saved is not None:
+            meta = saved[0]
+            host = meta["protocol"]
+            phase[:], open_step[:], settled[:] = host["phase"], host["open_step"], host["settled"]
+            results[:] = [None if d is None else _result_from(d) for d in host["results"]]
+            watches = [[_watch_from(criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
+            steps_done_at_last_snap = host["snapshot_step"]
+            wall0 = time.perf_counter() - host["wall_s"]
+            checkpoint.log(f"resuming seeds {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
+                           f"{sim.step_count:,} ({checkpoint.path})")
+
     while any(ph != "done" for ph in phase):
         sim.step(poll)
         t = sim.time
@@ -254,6 +284,45 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
         rate = sim.step_count / max(time.perf_counter() - wall0, 1e-9)
         progress.update(f"t = {t:.3f} s | filling {states['filling']}, flowing {states['flowing']}, "
                         f"done {states['done']}/{n_rep} | exited {int(counts.sum())} | {rate:,.0f} steps/s")
+        # at the end of a poll the host and the device agree: the batch can be saved whole here
+        if checkpoint is not None and checkpoint.due() and states["done"] < n_rep:
+            host = {"phase": phase, "open_step": open_step, "settled": settled, "snapshot_step": steps_done_at_last_snap,
+                    "results": [None if res is None else _result_state(res) for res in results],
+                    "watches": [[_watch_state(w) for w in ws] for ws in watches],
+                    "wall_s": time.perf_counter() - wall0}
+            checkpoint.save(tag, host, sim.checkpoint_state())
     progress.close()
     return results
+
+
+# ---- the protocol's state in a checkpoint (JSON: Python floats round-trip exactly) ----------------------
+def _result_state(res: RunResult) -> dict:
+    d = res.as_dict()
+    d["watched"] = None if res.watched is None else {k: asdict(v) for k, v in res.watched.items()}
+    return d
+
+
+def _result_from(d: dict) -> RunResult:
+    from .clog_criteria import Decision
+
+    d = dict(d)
+    watched = d.pop("watched")
+    res = RunResult(**d)
+    res.watched = None if watched is None else {k: Decision(**v) for k, v in watched.items()}
+    return res
+
+
+def _watch_state(w: ClogWatch) -> dict:
+    return {"last_exit_t": w.last_exit_t, "count": w.count, "candidate": w.candidate, "restarts": w.restarts,
+            "decision": None if w.decision is None else asdict(w.decision)}
+
+
+def _watch_from(criterion: Criterion, d: dict) -> ClogWatch:
+    from .clog_criteria import Decision
+
+    w = ClogWatch(criterion, d["last_exit_t"])
+    w.count, w.restarts = d["count"], d["restarts"]
+    w.candidate = None if d["candidate"] is None else (d["candidate"][0], d["candidate"][1])
+    w.decision = None if d["decision"] is None else Decision(**d["decision"])
+    return w
 

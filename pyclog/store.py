@@ -67,7 +67,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .config import HopperConfig
+from .config import HopperConfig, scene_digest_text
 from .errors import PyclogError
 
 FORMAT = "pyclog-store-2"
@@ -165,8 +165,7 @@ def scalar_columns() -> list[str]:
 
 # ---- run ids ---------------------------------------------------------------------------------------
 def scene_text_digest(scene_toml: str) -> str:
-    text = scene_toml.split("\n", 1)[1]  # without the provenance comment
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
+    return hashlib.sha256(scene_digest_text(scene_toml).encode()).hexdigest()[:12]
 
 
 def config_digest(cfg: HopperConfig) -> str:

@@ -1,0 +1,190 @@
+"""Checkpoints of a batch in progress, so that a killed long batch resumes where it was saved.
+
+A checkpoint holds the complete state of one batch at a protocol poll (where host and device agree):
+the engine's (Simulation.state: every device buffer that carries state from step to step, the
+capacities and counters) and the protocol's (each replica's phase, opening step, clog watches and
+finished results). A batch restored from it goes on bitwise as the uninterrupted batch would have,
+on the same device with the same precision. It is written every ``output.checkpoint_minutes`` of
+wall-clock time (0: never) and removed once the batch's runs are committed to the store.
+
+The file (docs/checkpoints.md): a NumPy .npz archive (a zip of .npy arrays, no pickles; zip checks
+a CRC-32 of every member when it is read) with a JSON member ``meta``: the format, the tag (what the
+checkpoint is of: pyclog version, scene digest, seeds, precision, device), the protocol state and
+whatever the caller keeps with it. It is written to PATH.tmp, fsync'ed, renamed over PATH (atomic
+on POSIX) and the folder fsync'ed, so a kill or a power loss during a write leaves the previous
+checkpoint whole; a left-over PATH.tmp is overwritten by the next write.
+
+A checkpoint whose tag differs from the batch's (another scene, other seeds, precision, device or
+pyclog version) could not give the same result: `pyclog run` refuses it before any work (it would
+otherwise discard the interrupted command's work without a word); a campaign task ignores it with a
+message and starts from the beginning (the campaign, not the checkpoint, says what to run). A
+checkpoint that cannot be read (truncated, damaged) is ignored with a message, and the batch starts
+from the beginning: nothing stored is lost, only the time since the batch started.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PyclogError
+
+FORMAT = "pyclog-checkpoint-1"
+META = "meta"
+TAG_KEYS = ("format", "version", "scene", "seeds", "precision", "device")
+TAG_NAMES = {"format": "checkpoint format", "version": "pyclog version", "scene": "scene", "seeds": "seeds",
+             "precision": "precision", "device": "device"}
+
+
+class CheckpointError(PyclogError):
+    """A checkpoint that cannot be read (truncated or damaged) or that belongs to other work."""
+
+
+def tmp_of(path: Path) -> Path:
+    return path.with_name(path.name + ".tmp")
+
+
+def make_tag(scene_digest: str, seeds, precision: str, device: str) -> dict:
+    """What a checkpoint is of: only a batch with the same tag may resume from it."""
+    from . import __version__
+
+    return {"format": FORMAT, "version": __version__, "scene": scene_digest, "seeds": [int(s) for s in seeds],
+            "precision": precision, "device": device}
+
+
+def tag_differences(saved: dict, wanted: dict) -> list[str]:
+    """The names of what differs between two tags ("seeds", "device", ...)."""
+    return [TAG_NAMES[k] for k in TAG_KEYS if saved.get(k) != wanted.get(k)]
+
+
+def describe_tag(tag: dict) -> str:
+    from .estimate import plural
+
+    seeds = tag.get("seeds") or []
+    span = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seed_span(seeds)}"
+    return (f"{span} ({plural(len(seeds), 'replica')}) of scene {tag.get('scene')}, {tag.get('precision')} on "
+            f"{tag.get('device')}, pyclog {tag.get('version')}")
+
+
+def seed_span(seeds) -> str:
+    seeds = list(seeds)
+    if seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])
+    return ", ".join(map(str, seeds[:6])) + (", ..." if len(seeds) > 6 else "")
+
+
+def write(path: str | Path, meta: dict, arrays: dict[str, np.ndarray]):
+    """Write a checkpoint atomically: PATH.tmp, fsync, rename over PATH, fsync of the folder.
+    An OSError (disk full, permissions) leaves PATH as it was and removes PATH.tmp."""
+    path = Path(path)
+    tmp = tmp_of(path)
+    text = json.dumps(meta, allow_nan=True).encode()
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **{META: np.frombuffer(text, np.uint8)}, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def read(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """(meta, arrays) of a checkpoint; CheckpointError when it cannot be read whole."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}  # every member read: zip checks each one's CRC-32
+        meta = json.loads(arrays.pop(META).tobytes())
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+        raise CheckpointError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc}): it is truncated "
+                              "or damaged") from None
+    if not isinstance(meta, dict) or meta.get("tag", {}).get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint {path} is not a {FORMAT} file")
+    return meta, arrays
+
+
+def task_file(folder: str | Path, scene_digest: str, seeds) -> Path:
+    """The checkpoint of one campaign task (a batch of seeds of one configuration) in folder."""
+    seeds = [int(s) for s in seeds]
+    key = hashlib.sha256(json.dumps(seeds).encode()).hexdigest()[:8]
+    return Path(folder) / f"{scene_digest}-seed{seeds[0]:08d}-{len(seeds)}-{key}.ckpt"
+
+
+class BatchCheckpoint:
+    """Where and how often run_batch saves its batch, and what it keeps with the state.
+
+    path: the checkpoint file; minutes: wall-clock minutes between saves (0: never save, but still
+    resume from a checkpoint there); extra: JSON-able values written with every save (the caller's
+    bookkeeping, e.g. `pyclog run`'s command); log: where messages go (None: nowhere).
+    """
+
+    def __init__(self, path: str | Path, minutes: float, extra: dict | None = None, log=None, clock=time.monotonic):
+        self.path = Path(path)
+        self.interval_s = 60.0 * float(minutes)
+        self.extra = dict(extra or {})
+        self.log = log or (lambda message: None)
+        self.clock = clock
+        self._last = clock()
+        self.saves = 0
+        self.failed = False
+
+    def _say(self, message: str):
+        self.log(message)
+
+    def load(self, tag: dict) -> tuple[dict, dict] | None:
+        """The saved (meta, arrays) for a batch of this tag; None when there is none, or when it is
+        unreadable or of other work (ignored, with a message)."""
+        try:
+            meta, arrays = read(self.path)
+        except FileNotFoundError:
+            return None
+        except CheckpointError as exc:
+            self._say(f"{exc}; ignored: the batch starts from the beginning")
+            return None
+        if "protocol" not in meta:  # `pyclog run`'s bookkeeping between batches, no batch state
+            return None
+        diff = tag_differences(meta["tag"], tag)
+        if diff:
+            self._say(f"checkpoint {self.path} is of {describe_tag(meta['tag'])}, not of this batch (other "
+                      f"{', '.join(diff)}); ignored: the batch starts from the beginning")
+            return None
+        return meta, arrays
+
+    def due(self) -> bool:
+        return self.interval_s > 0 and not self.failed and self.clock() - self._last >= self.interval_s
+
+    def save(self, tag: dict, protocol: dict, arrays: dict):
+        """Write the batch's state now. A failure (disk full, permissions) is reported once and
+        checkpoints stop for this batch; the batch itself goes on (a checkpoint only saves time)."""
+        meta = {"tag": tag, "protocol": protocol, **self.extra}
+        try:
+            write(self.path, meta, arrays)
+        except OSError as exc:
+            self.failed = True
+            self._say(f"cannot write checkpoint {self.path} ({exc.strerror or exc}); the batch goes on without "
+                      "checkpoints")
+            return
+        self.saves += 1
+        self._last = self.clock()
+
+    def remove(self):
+        for p in (self.path, tmp_of(self.path)):
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
