@@ -188,3 +188,80 @@ class BatchCheckpoint:
         for p in (self.path, tmp_of(self.path)):
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
+
+
+# ---- `pyclog run`: the command being resumed ----------------------------------------------------------
+def run_file(out: str | Path) -> Path:
+    """The checkpoint of `pyclog run --out OUT`: OUT.checkpoint, beside the store."""
+    out = Path(out)
+    return out.with_name(out.name + ".checkpoint")
+
+
+class RunCheckpoint:
+    """The checkpoint file of one `pyclog run` command writing a store: between batches, which batch
+    comes next; during a batch, that batch's state (BatchCheckpoint); between a batch's end and its
+    commit, the runs about to be committed (so that a kill there neither loses nor doubles them: a
+    rerun commits exactly those rows, by run id, whatever --replace or --keep-both did).
+
+    command: what identifies the command (scene digest, all seeds, batch size, what an existing seed
+    does, precision, device, pyclog version); a checkpoint of another command is refused before any
+    work, with what differs, rather than silently discarded."""
+
+    def __init__(self, out: str | Path, command: dict, minutes: float, log=None):
+        self.path = run_file(out)
+        self.command = command
+        self.minutes = minutes
+        self.log = log or (lambda message: None)
+
+    def tag(self) -> dict:
+        c = self.command
+        return make_tag(c["scene"], c["seeds"], c["precision"], c["device"])
+
+    def resume_point(self) -> tuple[int, list[dict] | None]:
+        """(index in the seeds of the next batch, the rows of that batch awaiting their commit or
+        None); (0, None) with no checkpoint, or an unreadable one (with a message). CheckpointError
+        when the checkpoint is another command's."""
+        try:
+            meta, _ = read(self.path)
+        except FileNotFoundError:
+            return 0, None
+        except CheckpointError as exc:
+            self.log(f"{exc}; ignored: the command starts from its first batch")
+            return 0, None
+        saved = meta.get("command", {})
+        if saved != self.command:
+            diff = [k.replace("_", " ") for k in sorted(set(saved) | set(self.command))
+                    if saved.get(k) != self.command.get(k)]
+            was = saved.get("seeds") or [0]
+            raise CheckpointError(
+                f"{self.path} holds an interrupted `pyclog run` into this store (seeds {seed_span(was)}, batch "
+                f"{saved.get('batch')}, {saved.get('precision')} on {saved.get('device')}, pyclog {saved.get('version')}) "
+                f"that this command does not match (other {', '.join(diff)}); rerun that command to resume it, or "
+                "delete the file to discard its batch in progress")
+        return int(meta["batch_start"]), meta.get("pending")
+
+    def batch(self, start: int) -> BatchCheckpoint:
+        """The BatchCheckpoint of the batch that starts at seeds[start]."""
+        return BatchCheckpoint(self.path, self.minutes, extra={"command": self.command, "batch_start": start},
+                               log=self.log)
+
+    def _write(self, start: int, pending=None):
+        meta = {"tag": self.tag(), "command": self.command, "batch_start": start}
+        if pending is not None:
+            meta["pending"] = pending
+        write(self.path, meta, {})
+
+    def before_commit(self, start: int, rows: list[dict]):
+        self._write(start, [{**r, "exit_times_s": [float(x) for x in r["exit_times_s"]]} for r in rows])
+
+    def after_commit(self, next_start: int):
+        self._write(next_start)
+
+    def remove(self):
+        for p in (self.path, tmp_of(self.path)):
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+
+
+def rows_from_json(rows: list[dict]) -> list[dict]:
+    return [{**r, "exit_times_s": np.asarray(r["exit_times_s"], np.float64)} for r in rows]

@@ -183,10 +183,11 @@ def _check_device(spec):
 
 
 def cmd_run(args):
+    from .checkpoint import rows_from_json, seed_span
     from .estimate import describe, measure, plural
     from .protocol import Hooks, Progress, run_batch
     from .snapshots import OutputFiles
-    from .store import Writer, add_runs, bytes_for_runs, check_target, config_digest, make_run_id
+    from .store import Writer, bytes_for_runs, check_target, config_digest, config_entry, make_run_id, run_rows
 
     cfg = _load_config(args)
     seeds = _check_run_options(args, cfg)
@@ -198,25 +199,30 @@ def cmd_run(args):
     if every or at_events or picture:
         _check_output_folder("--snapshots" if args.snapshots else "output.directory", out_dir)
     on_existing = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
+    device = _check_device(args.device)
+    ckpt, start0, pending = None, 0, None
     if args.out and not args.estimate:
         state = check_target(args.out, "runs", bytes_for_runs(min(args.batch, len(seeds)) * 3, cfg["grains"]["count"]))
         digest = config_digest(cfg)
-        again = [s for s in seeds if make_run_id(digest, s) in state.runs]
+        if o["checkpoint_minutes"] > 0:  # a killed command resumes: from its next batch, or its batch's checkpoint
+            ckpt = _run_checkpoint(args, cfg, digest, seeds, on_existing, device)
+            start0, pending = ckpt.resume_point()
+        waiting = {r["seed"] for r in pending or []}  # rows of the interrupted command, committed again by run id
+        again = [s for s in seeds[start0:] if make_run_id(digest, s) in state.runs and s not in waiting]
         if again and on_existing == "refuse":
             raise PyclogError(f"--out {args.out} already holds seed(s) {', '.join(map(str, again[:5]))} of this scene; "
                               "--replace overwrites them, --keep-both keeps both, or give other --seed / --out")
-    _check_device(args.device)
     if cfg["grains"]["count"] >= LARGE_SCENE and not args.quiet:  # building and timing it takes a while
         print(f"estimate: measuring this device on the scene ({cfg['grains']['count']:,} grains) ...", file=sys.stderr,
               flush=True)
     est = measure(cfg, args.device)
-    line = describe(est, args.runs)
+    line = describe(est, args.runs - start0)
     if args.estimate:
         print(json.dumps(est.as_dict()) if args.json else line)
         return 0
     if not args.quiet:
         print(line, file=sys.stderr)
-    _ask_to_go_on(plural(args.runs, "run"), args.runs * est.typical_s, args)
+    _ask_to_go_on(plural(args.runs - start0, "run"), (args.runs - start0) * est.typical_s, args)
     hooks = OutputFiles(cfg, out_dir, every=every, at_events=at_events, picture=picture)
     if not (hooks.every_steps or hooks.at_events or hooks.picture):
         hooks = Hooks()
@@ -224,32 +230,80 @@ def cmd_run(args):
     progress = Progress(stream=sys.stderr, mode="none" if args.quiet else args.progress, every=args.progress_every)
     failures, finished_wall = 0, []
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
+    if start0 and log:
+        log(f"resuming the interrupted command: seeds {seed_span(seeds[:start0])} are already in {args.out}")
+
+    def report(results):
+        nonlocal failures
+        for r in results:
+            failures += not r.conservation_ok
+            if args.json:
+                print(json.dumps(r.summary()), flush=True)
+            else:
+                state = "clogged" if r.clogged else f"censored ({r.end_reason})"
+                ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
+                ct += f", after {plural(r.restarts, 'restart')} of the flow" if r.restarts else ""
+                print(f"seed {r.seed}: s = {plural(r.avalanche_size, 'grain')}, {state}{ct}; opened at "
+                      f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
+                      + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
+
     with Writer(args.out, "runs", log) if args.out else contextlib.nullcontext() as store:
-        for start in range(0, len(seeds), args.batch):
+        if pending:  # the batch ended before the kill, its commit may not have: committed (again) by run id
+            rows = rows_from_json(pending)
+            store.commit(rows, [config_entry(cfg, digest=digest)])
+            ckpt.after_commit(start0 + args.batch)
+            if log:
+                log(f"resuming the interrupted command: seeds {seed_span([r['seed'] for r in rows])} ended before "
+                    f"it was stopped; committed to {args.out}")
+            report([_result_of_row(r) for r in rows])
+            start0 += args.batch
+        for start in range(start0, len(seeds), args.batch):
             batch = seeds[start:start + args.batch]
             per_run = sum(finished_wall) / len(finished_wall) if finished_wall else est.typical_s
             label = (f"run {start + 1} of {len(seeds)}" if len(batch) == 1 else
                      f"runs {start + 1}-{start + len(batch)} of {len(seeds)}")
             progress.set_label(label, per_run * (len(seeds) - start))
-            results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every)
+            results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every,
+                                checkpoint=None if ckpt is None else ckpt.batch(start))
             if store is not None:
-                add_runs(store, cfg, results, on_existing)
+                rows, entry = run_rows(store, cfg, results, on_existing)
+                if ckpt is not None:  # the rows first, so that a kill in the commit neither loses nor doubles them
+                    ckpt.before_commit(start, rows)
+                store.commit(rows, [entry])
+                if ckpt is not None:
+                    ckpt.after_commit(start + args.batch)
             finished_wall += [r.wall_s / len(batch) for r in results]
-            for r in results:
-                failures += not r.conservation_ok
-                if args.json:
-                    print(json.dumps(r.summary()), flush=True)
-                else:
-                    state = "clogged" if r.clogged else f"censored ({r.end_reason})"
-                    ct = f", last exit {r.clog_time_s:.3f} s after opening" if r.clogged else ""
-                    ct += f", after {plural(r.restarts, 'restart')} of the flow" if r.restarts else ""
-                    print(f"seed {r.seed}: s = {plural(r.avalanche_size, 'grain')}, {state}{ct}; opened at "
-                          f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
-                          + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
+            report(results)
             named.report()
+        if ckpt is not None:
+            ckpt.remove()  # every batch committed
     if args.out and not args.quiet:
         print(f"wrote {args.out} (the runs; `pyclog analyze {args.out}` for the statistics)", file=sys.stderr)
     return 1 if failures else 0
+
+
+def _run_checkpoint(args, cfg, digest, seeds, on_existing, device):
+    """The checkpoint of this `pyclog run` command (CheckpointError: the file there is another command's)."""
+    from . import __version__
+    from .checkpoint import RunCheckpoint
+    from .device import device_label
+
+    command = {"scene": digest, "seeds": seeds, "batch": args.batch, "on_existing": on_existing,
+               "precision": cfg["numerics"]["precision"], "device": device_label(device), "version": __version__}
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    return RunCheckpoint(args.out, command, cfg["output"]["checkpoint_minutes"], log)
+
+
+def _result_of_row(row: dict):
+    """The run record of a store row (for the lines `pyclog run` prints)."""
+    import dataclasses
+
+    from .protocol import RunResult
+
+    names = {f.name for f in dataclasses.fields(RunResult)}
+    values = {k: v for k, v in row.items() if k in names}
+    values["exit_times_s"] = list(values["exit_times_s"])
+    return RunResult(**values)
 
 
 def cmd_schema(args):

@@ -792,6 +792,14 @@ def result_row(res, rid: str, config: int, worker: str = "") -> dict:
 
 def add_runs(writer: Writer, cfg: HopperConfig, results, on_existing: str = "refuse", worker: str = "") -> list[str]:
     """Commit the results of one scene to an open run-store writer; returns their run ids."""
+    rows, entry = run_rows(writer, cfg, results, on_existing, worker)
+    writer.commit(rows, [entry])
+    return [r["run_id"] for r in rows]
+
+
+def run_rows(writer: Writer, cfg: HopperConfig, results, on_existing: str = "refuse",
+             worker: str = "") -> tuple[list[dict], Config]:
+    """The rows (run ids chosen by on_existing) and the configuration entry that add_runs commits."""
     entry = config_entry(cfg)
     k = writer.state.config_index(entry.digest)
     k = len(writer.state.configs) if k is None else k
@@ -805,8 +813,7 @@ def add_runs(writer: Writer, cfg: HopperConfig, results, on_existing: str = "ref
             if on_existing == "keep-both":
                 rid = free_run_id(writer.runs, rid)
         rows.append(result_row(res, rid, k, worker))
-    writer.commit(rows, [entry])
-    return [r["run_id"] for r in rows]
+    return rows, entry
 
 
 def write_runs(path: str | Path, cfg: HopperConfig, results, on_existing: str = "refuse") -> list[str]:
