@@ -24,6 +24,7 @@ runs (see pyclog.campaign_store for what counts as growth).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -247,6 +248,8 @@ def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: C
                 f"{plural(len(campaign.seeds), 'seed')} = {plural(campaign.total_runs, 'run')}; {len(done)} already in "
                 f"{out}; {plural(len(tasks), 'task')} to run")
         written = 0
+        folder = checkpoint_folder(out)
+        _drop_stale_checkpoints(campaign, tasks, folder, log)
         if tasks:
             executor = executor or make_executor(campaign.executor)
             with executor:
@@ -254,9 +257,46 @@ def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: C
                     log(f"Dask dashboard: {executor.dashboard_link}")
                 if hasattr(executor, "progress"):
                     executor.progress = progress.task_progress() if progress.enabled else None
+                if hasattr(executor, "checkpoints"):
+                    executor.checkpoints = str(folder)
+                if hasattr(executor, "log"):
+                    executor.log = log
                 for task, results, worker in executor.run(campaign, tasks):
                     rows = [store.row(task, r, worker) for r in results]
                     written += store.append(rows)
+                    _remove_checkpoint(campaign, task, folder)  # its runs are committed
                     progress.add(len(rows), worker)
+        with contextlib.suppress(OSError):
+            folder.rmdir()  # gone once no task has a checkpoint left in it
         progress.close()
     return {"runs_written": written, "runs_in_store": len(done), "total": campaign.total_runs}  # done grows with each commit
+
+
+def checkpoint_folder(out: str | Path) -> Path:
+    """OUT.checkpoints: where the running tasks of the campaign with store OUT keep their checkpoints."""
+    out = Path(out)
+    return out.with_name(out.name + ".checkpoints")
+
+
+def _remove_checkpoint(campaign: Campaign, task: Task, folder: Path):
+    from .checkpoint import task_file, tmp_of
+
+    path = task_file(folder, campaign.config_digests[task.config], task.seeds)
+    for p in (path, tmp_of(path)):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+
+
+def _drop_stale_checkpoints(campaign: Campaign, tasks: list[Task], folder: Path, log=None):
+    """Remove the checkpoints of tasks this run will not run (their runs are stored, or the campaign
+    changed so that its tasks are other batches): they could never be resumed."""
+    from .checkpoint import task_file
+
+    if not folder.is_dir():
+        return
+    wanted = {task_file(folder, campaign.config_digests[t.config], t.seeds).name for t in tasks}
+    for p in sorted(folder.iterdir()):
+        if p.name not in wanted and p.is_file():
+            p.unlink()
+            if log and not p.name.endswith(".tmp"):
+                log(f"removed checkpoint {p}: no task of this campaign run resumes from it")

@@ -175,6 +175,7 @@ class BatchCheckpoint:
         checkpoints stop for this batch; the batch itself goes on (a checkpoint only saves time)."""
         meta = {"tag": tag, "protocol": protocol, **self.extra}
         try:
+            self.path.parent.mkdir(exist_ok=True)  # a campaign's checkpoint folder, made at its first save
             write(self.path, meta, arrays)
         except OSError as exc:
             self.failed = True

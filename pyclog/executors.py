@@ -16,19 +16,39 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 
 from .errors import DeviceError, PyclogError
 
 
-def run_task(scene_toml: str, seeds, device=None, progress=None) -> tuple[list[dict], str]:
+def run_task(scene_toml: str, seeds, device=None, progress=None, checkpoint: str | None = None,
+             log=None) -> tuple[list[dict], str]:
     """Run one task on this process's device; returns (the runs as dicts, worker label).
-    progress: a protocol.Progress-like object for the task's status line (None: silent)."""
+    progress: a protocol.Progress-like object for the task's status line (None: silent).
+    checkpoint: the task's checkpoint file (pyclog.checkpoint.task_file): the task resumes from it
+    and saves to it every output.checkpoint_minutes (None: no checkpoints); log: its messages."""
+    from .checkpoint import BatchCheckpoint
     from .config import load
     from .protocol import run_batch
 
     cfg = load(scene_toml, is_text=True)
-    results = run_batch(cfg, list(seeds), device=device, progress=progress)
+    minutes = cfg["output"]["checkpoint_minutes"]
+    ckpt = BatchCheckpoint(checkpoint, minutes, log=log) if checkpoint and minutes > 0 else None
+    results = run_batch(cfg, list(seeds), device=device, progress=progress, checkpoint=ckpt)
     return [r.as_dict() for r in results], _worker_label()
+
+
+def _to_stderr(message: str):
+    print(message, file=sys.stderr, flush=True)
+
+
+def checkpoint_of(campaign, task, folder) -> str | None:
+    """The checkpoint file of a task in the campaign's checkpoint folder (None: no folder)."""
+    if folder is None:
+        return None
+    from .checkpoint import task_file
+
+    return str(task_file(folder, campaign.config_digests[task.config], task.seeds))
 
 
 def _worker_label() -> str:
@@ -59,8 +79,9 @@ def _worker_device(name=None):
     return usable[k % len(usable)].index
 
 
-def dask_task(scene_toml: str, seeds):
-    return run_task(scene_toml, seeds, device=_worker_device())
+def dask_task(scene_toml: str, seeds, checkpoint: str | None = None):
+    # the checkpoint folder is the driver's: a worker that cannot write there says so and goes on without
+    return run_task(scene_toml, seeds, device=_worker_device(), checkpoint=checkpoint, log=_to_stderr)
 
 
 def check_worker(dask_worker=None):
@@ -74,6 +95,8 @@ class InProcess:
     def __init__(self, device=None):
         self.device = device
         self.progress = None  # set by run_campaign: the running task's status goes there
+        self.checkpoints = None  # set by run_campaign: the folder of the tasks' checkpoints
+        self.log = None
 
     def __enter__(self):
         return self
@@ -83,7 +106,8 @@ class InProcess:
 
     def run(self, campaign, tasks):
         for task in tasks:
-            results, worker = run_task(campaign.configs[task.config].to_toml(), task.seeds, self.device, self.progress)
+            results, worker = run_task(campaign.configs[task.config].to_toml(), task.seeds, self.device, self.progress,
+                                       checkpoint_of(campaign, task, self.checkpoints), self.log)
             yield task, results, "local"
 
 
@@ -96,6 +120,7 @@ class Dask:
         self.dashboard, self.jobqueue = dashboard, jobqueue or {}
         self.client, self._own = client, client is None
         self.cluster = None
+        self.checkpoints = None  # set by run_campaign: the folder of the tasks' checkpoints
 
     def __enter__(self):
         try:
@@ -149,7 +174,8 @@ class Dask:
         futures = {}
         for task in tasks:
             fut = self.client.submit(dask_task, campaign.configs[task.config].to_toml(), task.seeds,
-                                     pure=False, retries=3, key=f"pyclog-{campaign.digest}-{task.config}-{task.seeds[0]}")
+                                     checkpoint_of(campaign, task, self.checkpoints), pure=False, retries=3,
+                                     key=f"pyclog-{campaign.digest}-{task.config}-{task.seeds[0]}")
             futures[fut] = task
         for fut in as_completed(futures):
             results, worker = fut.result()
