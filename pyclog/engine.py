@@ -710,7 +710,7 @@ class Simulation:
             np.zeros((0, self.cell_cap), np.int32)
         return {
             "n": np.int64(self.n), "n_replicas": np.int64(self.n_replicas), "precision": np.array(self.precision),
-            "masses": np.asarray(self.scene.masses, float), "radii": np.asarray(self.scene.radii, float),
+            "scene_key": np.array(self._scene_key()),
             "pos": self._read(self.pos, real4, self.preal), "vel": self._read(self.vel, real4, self.real),
             "omega": self._read(self.omega, real4, self.real), "vel_pred": self._read(self.vel_pred, real4, self.real),
             "omega_pred": self._read(self.omega_pred, real4, self.real),
@@ -730,6 +730,19 @@ class Simulation:
                               self.cell_cap, self.n_work], np.int64),
         }
 
+    def _scene_key(self) -> str:
+        """A digest of the scene's grains as they started (positions, velocities, radii, masses,
+        replicas) and its step: what a checkpoint of this scene must have been taken from."""
+        import hashlib
+
+        sc = self.scene
+        h = hashlib.sha256()
+        for a in (sc.positions, sc.velocities, sc.angular_velocities, sc.radii, sc.masses):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+        h.update(np.ascontiguousarray(sc.replica, np.int64).tobytes())
+        h.update(np.float64(self.dt).tobytes())
+        return h.hexdigest()[:16]
+
     def restore_state(self, state: dict):
         """Write a checkpoint_state() back (this Simulation must hold the same scene, precision and device kind);
         the next step() goes on as the saved Simulation's would have, bitwise. ParameterError when
@@ -741,9 +754,8 @@ class Simulation:
             raise ParameterError("checkpoint", f"{int(s['n'])} grains in {int(s['n_replicas'])} replicas, "
                                  f"{s['precision']}", f"this batch has {self.n} grains in {self.n_replicas} "
                                  f"replicas, {self.precision}")
-        if (s["masses"].tobytes() != np.asarray(self.scene.masses, float).tobytes()
-                or s["radii"].tobytes() != np.asarray(self.scene.radii, float).tobytes()):
-            raise ParameterError("checkpoint", "its grains", "are not this scene's (other seeds or grains)")
+        if str(s["scene_key"]) != self._scene_key():
+            raise ParameterError("checkpoint", "its grains", "are not this scene's (other seeds, grains or time step)")
         step, host_rebuilds, sunk, nb_cur, nb_cap, cell_cap, n_work = (int(x) for x in s["host"])
         cl, q = self.cl, self.queue
         self.finish()
