@@ -275,8 +275,8 @@ def cmd_run(args):
             finished_wall += [r.wall_s / len(batch) for r in results]
             report(results)
             named.report()
-        if ckpt is not None:
-            ckpt.remove()  # every batch committed
+    if ckpt is not None:
+        ckpt.remove()  # every batch committed, and the store closed
     if args.out and not args.quiet:
         print(f"wrote {args.out} (the runs; `pyclog analyze {args.out}` for the statistics)", file=sys.stderr)
     return 1 if failures else 0

@@ -252,20 +252,22 @@ def run_reference(tmp_path_factory):
 
 
 def test_pyclog_run_killed_at_random_moments_resumes_bitwise(run_reference, tmp_path):
-    """kill -9 of `pyclog run` at random moments, some while OUT.checkpoint.tmp is being written, then
-    reruns with the same arguments: every run once, bitwise the uninterrupted runs, nothing left over."""
+    """kill -9 of `pyclog run` at random moments, some while OUT.checkpoint.tmp is being written, and
+    reruns with the same arguments until one ends: every run once, bitwise the uninterrupted runs,
+    nothing left over; the same command once more is then refused (its seeds are stored)."""
     scene = scene_file(tmp_path, 0.0005)  # 30 ms: a checkpoint about every poll
     out = tmp_path / "runs.h5"
     tmp = ck.tmp_of(ck.run_file(out))
     rng = np.random.default_rng(3)
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     kills = during_write = resumed = 0
-    for attempt in range(6):
+    for attempt in range(12):
         proc = subprocess.Popen(run_cmd(scene, out), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + rng.uniform(4.0, 9.0)
+        # a run starts after about 3 s (imports, the estimate's measurement); the last attempts are not killed
+        deadline = time.monotonic() + (rng.uniform(3.0, 7.0) if attempt < 8 else 600)
         caught = False
         while time.monotonic() < deadline and proc.poll() is None:
-            if attempt % 2 and tmp.exists():  # every other attempt: kill inside a checkpoint write
+            if attempt % 2 and attempt < 8 and tmp.exists():  # every other attempt: kill inside a checkpoint write
                 caught = True
                 break
             time.sleep(0.0002)
@@ -281,14 +283,15 @@ def test_pyclog_run_killed_at_random_moments_resumes_bitwise(run_reference, tmp_
         assert proc.returncode == -signal.SIGKILL, err
         if ck.run_file(out).exists():
             ck.read(ck.run_file(out))  # whole, even when the kill hit a write
-    final = subprocess.run(run_cmd(scene, out), env=env, capture_output=True, text=True, timeout=600)
-    assert final.returncode == 0, final.stderr
-    resumed += "from checkpoint at t = " in final.stderr
+    assert proc.returncode == 0
+    print(f"kills {kills} ({during_write} during a checkpoint write), resumed from a checkpoint {resumed} times, "
+          f"{attempt + 1} starts")
     assert kills >= 2 and resumed >= 1 and during_write >= 1, (kills, resumed, during_write)
-    got = rows(out)
     assert len(read_runs(out)) == 4  # none doubled
-    same_rows(got, run_reference)
+    same_rows(rows(out), run_reference)
     assert sorted(os.listdir(tmp_path)) == ["runs.h5", "tiny.toml"]  # no checkpoint, tmp, journal or lock left
+    again = subprocess.run(run_cmd(scene, out), env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 2 and "already holds seed(s) 1, 2, 3, 4" in again.stderr, again.stderr
 
 
 def test_pyclog_run_refuses_the_checkpoint_of_another_command_before_any_work(tmp_path, capsys):
