@@ -30,17 +30,20 @@ batch = 2
 """
 
 
-def write_campaign(folder: Path, seeds=4, outlets='"3 d", "2.5 d"', name="campaign.toml") -> Path:
+def write_campaign(folder: Path, seeds=4, outlets='"3 d", "2.5 d"', name="campaign.toml", checkpoint_minutes=None) -> Path:
     (folder / "tiny.toml").write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
     path = folder / name
-    path.write_text(CAMPAIGN.format(seeds=seeds, outlets=outlets))
+    text = CAMPAIGN.format(seeds=seeds, outlets=outlets)
+    if checkpoint_minutes is not None:  # not part of the run ids: the runs are those of the reference
+        text += f'[campaign.set]\n"output.checkpoint_minutes" = {checkpoint_minutes}\n'
+    path.write_text(text)
     return path
 
 
-def same_run(a, b):
-    """Every column but the provenance of the process that ran it: bitwise equal."""
+def same_run(a, b, skip=()):
+    """Every column but the provenance of the process that ran it (and skip): bitwise equal."""
     for k in a:
-        if k in ("wall_s", "worker", "git_commit", "config"):
+        if k in ("wall_s", "worker", "git_commit", "config", *skip):
             continue
         if k == "exit_times_s":
             assert a[k].tobytes() == b[k].tobytes(), k
@@ -120,34 +123,54 @@ def test_a_campaign_grows_by_seeds_and_grid_points_running_only_the_new_runs(ref
     assert run_campaign(grown, store, InProcess(device))["runs_written"] == 0
 
 
-def test_kill_minus_9_and_resume(reference, tmp_path):
-    """Kill the campaign command at several moments; rerunning ends with every run exactly once and
-    the same results as the uninterrupted campaign (runs are deterministic)."""
-    _, ref_store, _ = reference
-    path = write_campaign(tmp_path)
+def test_a_stale_task_checkpoint_is_removed_with_a_message(reference, tmp_path, device):
+    """A checkpoint no task of this run resumes from (its runs are stored): removed, and said so."""
+    import shutil
+
+    campaign, ref_store, _ = reference
     store = tmp_path / "store.h5"
-    cmd = [sys.executable, "-m", "pyclog.cli", "campaign", str(path), "--out", str(store), "--quiet"]
+    shutil.copy(ref_store, store)
+    folder = tmp_path / "store.h5.checkpoints"
+    folder.mkdir()
+    (folder / "0123456789ab-seed00000001-2-00000000.ckpt").write_bytes(b"old")
+    said = []
+    assert run_campaign(campaign, store, InProcess(device), log=said.append)["runs_written"] == 0
+    assert any(m.startswith("removed checkpoint ") and "no task of this campaign run resumes from it" in m for m in said)
+    assert not folder.exists()
+
+
+def test_kill_minus_9_and_resume(reference, tmp_path):
+    """Kill the campaign command at several moments, with a checkpoint of the running task about
+    every poll (some kills land in a checkpoint write); rerunning ends with every run exactly once
+    and the same results, bitwise, as the uninterrupted campaign (which made no checkpoints)."""
+    _, ref_store, _ = reference
+    path = write_campaign(tmp_path, checkpoint_minutes=0.0005)
+    store = tmp_path / "store.h5"
+    cmd = [sys.executable, "-m", "pyclog.cli", "campaign", str(path), "--out", str(store), "--progress", "none"]
     env = dict(os.environ, PYTHONWARNINGS="ignore")
-    kills = 0
-    for delay in (2.5, 4.0, 1.0, 5.0, 3.0):
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    kills = resumed = 0
+    for delay in (4.5, 6.0, 3.5, 7.0, 5.0):
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         time.sleep(delay)
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
             kills += 1
+            resumed += "from checkpoint at t = " in proc.stderr.read()
         else:
-            assert proc.returncode == 0, proc.stderr.read().decode()
+            assert proc.returncode == 0, proc.stderr.read()
             break
     final = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert final.returncode == 0, final.stderr
-    assert kills >= 1
+    resumed += "from checkpoint at t = " in final.stderr
+    assert kills >= 1 and resumed >= 1, (kills, resumed)
     got, want = by_id(store), by_id(ref_store)
     assert sorted(got) == sorted(want)
     assert len(read_campaign(store)) == 8  # none counted twice
-    for rid in want:
-        same_run(got[rid], want[rid])  # bitwise as the uninterrupted campaign
-    assert sorted(os.listdir(tmp_path)) == ["campaign.toml", "store.h5", "tiny.toml"]  # no tmp, journal or lock left
+    for rid in want:  # bitwise as the uninterrupted campaign (the stored scene text names its checkpoint interval)
+        same_run(got[rid], want[rid], skip=("scene_toml", "scene.output.checkpoint_minutes"))
+    # no tmp, journal, lock or checkpoint left
+    assert sorted(os.listdir(tmp_path)) == ["campaign.toml", "store.h5", "tiny.toml"]
 
 
 dask = pytest.importorskip("distributed")
