@@ -44,7 +44,8 @@ versions (formats "pyclog-runs-1" and "pyclog-campaign-1", no checksums) are rea
 rewritten in this layout, atomically, at their first new commit (Writer.migrated says so).
 
 Run ids: "<configuration digest>-seed<seed, 8 digits>" (the digest: 12 hex digits of SHA-256 of the
-scene text, without the keys that never change a result: config.scene_digest_text), with ".<k>" appended to the k-th copy of a run kept beside an earlier one (keep-both).
+scene text, without the keys that never change a result: config.scene_digest_text), with ".<k>"
+appended to the k-th copy of a run kept beside an earlier one (keep-both).
 """
 
 from __future__ import annotations
