@@ -187,7 +187,7 @@ class BatchCheckpoint:
 
     def remove(self):
         for p in (self.path, tmp_of(self.path)):
-            with contextlib.suppress(FileNotFoundError):
+            with contextlib.suppress(OSError):  # gone already, or not a file of ours
                 p.unlink()
 
 
@@ -247,10 +247,17 @@ class RunCheckpoint:
                                log=self.log)
 
     def _write(self, start: int, pending=None):
+        """A failure (disk full, permissions) never stops the command: the checkpoint is removed
+        instead, so that no stale one points at a batch already committed, and a rerun after a kill
+        then starts over (its stored seeds refused as usual)."""
         meta = {"tag": self.tag(), "command": self.command, "batch_start": start}
         if pending is not None:
             meta["pending"] = pending
-        write(self.path, meta, {})
+        try:
+            write(self.path, meta, {})
+        except OSError as exc:
+            self.remove()
+            self.log(f"cannot write checkpoint {self.path} ({exc.strerror or exc}); going on without it")
 
     def before_commit(self, start: int, rows: list[dict]):
         self._write(start, [{**r, "exit_times_s": [float(x) for x in r["exit_times_s"]]} for r in rows])
@@ -260,7 +267,7 @@ class RunCheckpoint:
 
     def remove(self):
         for p in (self.path, tmp_of(self.path)):
-            with contextlib.suppress(FileNotFoundError):
+            with contextlib.suppress(OSError):  # gone already, or not a file of ours
                 p.unlink()
 
 

@@ -349,3 +349,14 @@ def test_pyclog_run_resumes_a_batch_that_ended_before_its_commit(run_reference, 
         rid for rid in run_reference if rid.endswith(("seed00000003", "seed00000004")))])
     same_rows({k: v for k, v in got.items() if not k.endswith(".2")}, run_reference)
     assert not ck.run_file(out).exists()
+
+
+def test_pyclog_run_goes_on_when_its_checkpoint_cannot_be_written(tmp_path, capsys):
+    scene = scene_file(tmp_path, 5)
+    out = tmp_path / "runs.h5"
+    ck.tmp_of(ck.run_file(out)).mkdir()  # in the way of every write
+    assert main(["run", str(scene), "--runs", "2", "--out", str(out), "--progress", "none"]) == 0
+    err = capsys.readouterr().err
+    assert f"cannot write checkpoint {ck.run_file(out)}" in err and "going on without it" in err
+    assert "Traceback" not in err
+    assert sorted(r["seed"] for r in read_runs(out)) == [1, 2] and not ck.run_file(out).exists()
