@@ -209,6 +209,10 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
 
         tag = make_tag(config_digest(cfg), seeds, sim.precision, device_label(sim.device))
         saved = checkpoint.load(tag)
+        if saved is not None and saved[0]["protocol"].get("criteria") != [repr(c) for c in criteria]:
+            checkpoint.log(f"checkpoint {checkpoint.path} followed other clog criteria; ignored: the batch starts "
+                           "from the beginning")
+            saved = None
         if saved is not None:
             try:
                 sim.restore_state(saved[1])  # checks the grains before it writes anything
@@ -289,7 +293,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             host = {"phase": phase, "open_step": open_step, "settled": settled, "snapshot_step": steps_done_at_last_snap,
                     "results": [None if res is None else _result_state(res) for res in results],
                     "watches": [[_watch_state(w) for w in ws] for ws in watches],
-                    "wall_s": time.perf_counter() - wall0}
+                    "criteria": [repr(c) for c in criteria], "wall_s": time.perf_counter() - wall0}
             checkpoint.save(tag, host, sim.checkpoint_state())
     progress.close()
     return results

@@ -21,6 +21,7 @@ from tiny_hopper import TINY, tiny
 
 from pyclog import checkpoint as ck
 from pyclog.cli import main
+from pyclog.clog_criteria import Criterion
 from pyclog.engine import Simulation
 from pyclog.errors import ParameterError
 from pyclog.hopper import build_scene
@@ -148,6 +149,14 @@ def test_a_foreign_or_damaged_checkpoint_is_ignored_with_a_message(uninterrupted
                     f"{cfg['numerics']['precision']} on another device, pyclog {meta['tag']['version']}, not of this "
                     "batch (other device); ignored: the batch starts from the beginning"]
     assert_same_results(got, want)
+    with pytest.raises(Interrupted):  # the same batch, followed by another clog criterion too
+        run_batch(cfg, SEEDS, device=device, progress=StopAtPoll(5), checkpoint=ck.BatchCheckpoint(path, 1e-9))
+    said.clear()
+    other = {"global": Criterion.from_config(cfg, name="global")}
+    with pytest.raises(Interrupted):
+        run_batch(cfg, SEEDS, device=device, watch=other, progress=StopAtPoll(1),
+                  checkpoint=ck.BatchCheckpoint(path, 0, log=said.append))
+    assert said == [f"checkpoint {path} followed other clog criteria; ignored: the batch starts from the beginning"]
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])  # truncated
     said.clear()
