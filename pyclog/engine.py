@@ -10,9 +10,10 @@ result as if the capacity had been large enough). Everything else stays on the d
 
 Beside this module: the kernels' shared constants (constants.py), the argument table the kernels are
 bound by name to (kernel_args.py), the cell grid (cell_grid.py), the read-back methods Simulation
-inherits (readback.py) and the diagnosis of an unstable run (diagnostics.py). Still ~490 lines, above
-the ~400 of the other modules: the block loop, the neighbour-list builds (two sets alternating by step
-parity) and the overflow recovery are one state machine over the flags buffer, and read best together.
+inherits (readback.py), the checkpoint state (engine_state.py) and the diagnosis of an unstable run
+(diagnostics.py). Still ~490 lines, above the ~400 of the other modules: the block loop, the
+neighbour-list builds (two sets alternating by step parity) and the overflow recovery are one state
+machine over the flags buffer, and read best together.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from .constants import (
 )
 from .constants import STATUS_UNSTABLE as UNSTABLE
 from .diagnostics import instability_error
+from .engine_state import EngineState
 from .errors import PrecisionWarning
 from .features import Features, check_build
 from .kernel_args import ArgumentTable
@@ -81,7 +83,7 @@ class ReplicaSummary:
     over_hole: np.ndarray  # how many active, not exited grains have their axis distance < hole_radius - R
 
 
-class Simulation(ReadBack):
+class Simulation(ReadBack, EngineState):
     """A scene living on an OpenCL device.
 
     >>> sim = Simulation(scene)          # default device, float64 where supported

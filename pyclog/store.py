@@ -46,7 +46,8 @@ versions (formats "pyclog-runs-1" and "pyclog-campaign-1", no checksums) are rea
 rewritten in this layout, atomically, at their first new commit (Writer.migrated says so).
 
 Run ids: "<configuration digest>-seed<seed, 8 digits>" (the digest: 12 hex digits of SHA-256 of the
-scene text), with ".<k>" appended to the k-th copy of a run kept beside an earlier one (keep-both).
+scene text, without the keys that never change a result: config.scene_digest_text), with ".<k>"
+appended to the k-th copy of a run kept beside an earlier one (keep-both).
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ import h5py
 import numpy as np
 
 from .arch import ARCH_AXES, ARCH_FIELDS, arch_sizes, as_arch
-from .config import HopperConfig
+from .config import HopperConfig, scene_digest_text
 from .errors import PyclogError
 
 FORMAT = "pyclog-store-2"
@@ -176,8 +177,7 @@ def scalar_columns() -> list[str]:
 
 # ---- run ids ---------------------------------------------------------------------------------------
 def scene_text_digest(scene_toml: str) -> str:
-    text = scene_toml.split("\n", 1)[1]  # without the provenance comment
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
+    return hashlib.sha256(scene_digest_text(scene_toml).encode()).hexdigest()[:12]
 
 
 def config_digest(cfg: HopperConfig) -> str:
@@ -893,6 +893,14 @@ def result_row(res, rid: str, config: int, worker: str = "") -> dict:
 
 def add_runs(writer: Writer, cfg: HopperConfig, results, on_existing: str = "refuse", worker: str = "") -> list[str]:
     """Commit the results of one scene to an open run-store writer; returns their run ids."""
+    rows, entry = run_rows(writer, cfg, results, on_existing, worker)
+    writer.commit(rows, [entry])
+    return [r["run_id"] for r in rows]
+
+
+def run_rows(writer: Writer, cfg: HopperConfig, results, on_existing: str = "refuse",
+             worker: str = "") -> tuple[list[dict], Config]:
+    """The rows (run ids chosen by on_existing) and the configuration entry that add_runs commits."""
     entry = config_entry(cfg)
     if on_existing == "refuse" and any(getattr(res, "model", "") for res in results):
         from .model_id import RUN_OPTIONS, check_models  # records made by hand (no model) claim no law
@@ -910,8 +918,7 @@ def add_runs(writer: Writer, cfg: HopperConfig, results, on_existing: str = "ref
             if on_existing == "keep-both":
                 rid = free_run_id(writer.runs, rid)
         rows.append(result_row(res, rid, k, worker))
-    writer.commit(rows, [entry])
-    return [r["run_id"] for r in rows]
+    return rows, entry
 
 
 def write_runs(path: str | Path, cfg: HopperConfig, results, on_existing: str = "refuse") -> list[str]:
