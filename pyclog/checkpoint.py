@@ -223,7 +223,7 @@ class RunCheckpoint:
         None); (0, None) with no checkpoint, or an unreadable one (with a message). CheckpointError
         when the checkpoint is another command's."""
         try:
-            meta, _ = read(self.path)
+            meta, arrays = read(self.path)
         except FileNotFoundError:
             return 0, None
         except CheckpointError as exc:
@@ -239,14 +239,17 @@ class RunCheckpoint:
                 f"{saved.get('batch')}, {saved.get('precision')} on {saved.get('device')}, pyclog {saved.get('version')}) "
                 f"that this command does not match (other {', '.join(diff)}); rerun that command to resume it, or "
                 "delete the file to discard its batch in progress")
-        return int(meta["batch_start"]), meta.get("pending")
+        pending = meta.get("pending")
+        if pending is not None:
+            pending = rows_from_checkpoint(pending, arrays)
+        return int(meta["batch_start"]), pending
 
     def batch(self, start: int) -> BatchCheckpoint:
         """The BatchCheckpoint of the batch that starts at seeds[start]."""
         return BatchCheckpoint(self.path, self.minutes, extra={"command": self.command, "batch_start": start},
                                log=self.log)
 
-    def _write(self, start: int, pending=None):
+    def _write(self, start: int, pending=None, arrays=None):
         """A failure (disk full, permissions) never stops the command: the checkpoint is removed
         instead, so that no stale one points at a batch already committed, and a rerun after a kill
         then starts over (its stored seeds refused as usual)."""
@@ -254,13 +257,17 @@ class RunCheckpoint:
         if pending is not None:
             meta["pending"] = pending
         try:
-            write(self.path, meta, {})
+            write(self.path, meta, arrays or {})
         except OSError as exc:
             self.remove()
             self.log(f"cannot write checkpoint {self.path} ({exc.strerror or exc}); going on without it")
 
     def before_commit(self, start: int, rows: list[dict]):
-        self._write(start, [{**r, "exit_times_s": [float(x) for x in r["exit_times_s"]]} for r in rows])
+        """The rows as JSON, their arrays (exit times exactly as floats; arch records) beside them."""
+        arrays = {f"{ROW_ARCH}{k}.{name}": v for k, r in enumerate(rows) if r.get("arch") is not None
+                  for name, v in r["arch"].items()}
+        self._write(start, [{**r, "exit_times_s": [float(x) for x in r["exit_times_s"]], "arch": r.get("arch") is not None}
+                            for r in rows], arrays)
 
     def after_commit(self, next_start: int):
         self._write(next_start)
@@ -271,5 +278,14 @@ class RunCheckpoint:
                 p.unlink()
 
 
-def rows_from_json(rows: list[dict]) -> list[dict]:
-    return [{**r, "exit_times_s": np.asarray(r["exit_times_s"], np.float64)} for r in rows]
+ROW_ARCH = "row-arch-"  # + row + "." + field: a pending row's arch record
+
+
+def rows_from_checkpoint(rows: list[dict], arrays: dict) -> list[dict]:
+    """The pending rows of a `pyclog run` checkpoint, their exit times and arch records as arrays."""
+    out = []
+    for k, r in enumerate(rows):
+        prefix = f"{ROW_ARCH}{k}."
+        arch = {n[len(prefix):]: v for n, v in arrays.items() if n.startswith(prefix)} if r.get("arch") else None
+        out.append({**r, "exit_times_s": np.asarray(r["exit_times_s"], np.float64), "arch": arch})
+    return out

@@ -183,7 +183,7 @@ def _check_device(spec):
 
 
 def cmd_run(args):
-    from .checkpoint import rows_from_json, seed_span
+    from .checkpoint import seed_span
     from .estimate import describe, measure, plural
     from .model_id import RUN_OPTIONS, check_models
     from .protocol import Hooks, Progress, run_batch
@@ -252,7 +252,7 @@ def cmd_run(args):
 
     with Writer(args.out, "runs", log) if args.out else contextlib.nullcontext() as store:
         if pending:  # the batch ended before the kill, its commit may not have: committed (again) by run id
-            rows = rows_from_json(pending)
+            rows = pending
             store.commit(rows, [config_entry(cfg, digest=digest)])
             ckpt.after_commit(start0 + args.batch)
             if log:

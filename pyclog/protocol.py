@@ -145,7 +145,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     checkpoint: a pyclog.checkpoint.BatchCheckpoint: the batch resumes from the state saved there
     (when its tag is this batch's) and saves its state there every checkpoint.interval_s of wall
     time, at the end of a poll; the results are bitwise those of an uninterrupted batch (wall_s
-    counts the time before the checkpoint too; a replica that ended before it keeps no arch record).
+    counts the time before the checkpoint too).
     """
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
@@ -229,7 +229,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             meta = saved[0]
             host = meta["protocol"]
             phase[:], open_step[:], settled[:] = host["phase"], host["open_step"], host["settled"]
-            results[:] = [None if d is None else _result_from(d) for d in host["results"]]
+            results[:] = [None if d is None else _result_from(d, saved[1], r) for r, d in enumerate(host["results"])]
             watches = [[_watch_from(criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
             steps_done_at_last_snap = host["snapshot_step"]
             wall0 = time.perf_counter() - host["wall_s"]
@@ -299,23 +299,34 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                     "results": [None if res is None else _result_state(res) for res in results],
                     "watches": [[_watch_state(w) for w in ws] for ws in watches],
                     "criteria": [repr(c) for c in criteria], "wall_s": time.perf_counter() - wall0}
-            checkpoint.save(tag, host, sim.checkpoint_state())
+            arrays = sim.checkpoint_state()
+            for r, res in enumerate(results):  # the arch of a finished replica: arrays beside the engine's
+                if res is not None and res.arch is not None:
+                    arrays.update({f"{ARCH_KEY}{r}.{k}": v for k, v in res.arch.items()})
+            checkpoint.save(tag, host, arrays)
     progress.close()
     return results
 
 
 # ---- the protocol's state in a checkpoint (JSON: Python floats round-trip exactly) ----------------------
+ARCH_KEY = "result-arch-"  # + replica + "." + field: a finished replica's arch record in the arrays
+
+
 def _result_state(res: RunResult) -> dict:
     d = res.as_dict()
+    d["arch"] = res.arch is not None  # the record itself goes with the arrays (ARCH_KEY)
     d["watched"] = None if res.watched is None else {k: asdict(v) for k, v in res.watched.items()}
     return d
 
 
-def _result_from(d: dict) -> RunResult:
+def _result_from(d: dict, arrays: dict, replica: int) -> RunResult:
     from .clog_criteria import Decision
 
     d = dict(d)
     watched = d.pop("watched")
+    if d.pop("arch", False):
+        prefix = f"{ARCH_KEY}{replica}."
+        d["arch"] = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
     res = RunResult(**d)
     res.watched = None if watched is None else {k: Decision(**v) for k, v in watched.items()}
     return res

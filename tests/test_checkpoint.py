@@ -20,6 +20,7 @@ import pytest
 from tiny_hopper import TINY, tiny
 
 from pyclog import checkpoint as ck
+from pyclog.arch import same_arch
 from pyclog.cli import main
 from pyclog.clog_criteria import Criterion
 from pyclog.engine import Simulation
@@ -55,13 +56,15 @@ class StopAtPoll:
 
 
 def assert_same_results(got, want):
-    """Every RunResult field bitwise (floats by their repr, which is exact), and the watched decisions."""
+    """Every RunResult field bitwise (floats by their repr, which is exact; the arch records array by
+    array, dtypes included), and the watched decisions."""
     assert len(got) == len(want)
     for a, b in zip(got, want, strict=True):
         da, db = a.as_dict(), b.as_dict()
         for k in da:
-            if k not in PROVENANCE:
+            if k not in PROVENANCE and k != "arch":
                 assert repr(da[k]) == repr(db[k]), (a.seed, k, da[k], db[k])
+        assert same_arch(a.arch, b.arch), a.seed
         assert repr(a.watched) == repr(b.watched)
 
 
@@ -88,6 +91,8 @@ def test_a_batch_resumed_from_a_checkpoint_is_bitwise_the_uninterrupted_one(unin
     assert f"step {(poll - 1) * cfg['numerics']['poll_steps']:,}" in said[0]
     assert resumed.saves == 0
     assert_same_results(got, want)
+    if poll == 150 and cfg["numerics"]["precision"] == "float64":
+        assert want[1].arch is not None  # seed 12 clogged before the checkpoint: its arch went through the file
 
 
 def _fresh(scene, device):
