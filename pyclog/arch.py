@@ -70,29 +70,3 @@ def outlet_arch(sim, replica: int, outlet_diameter: float, grain_diameter: float
             "contact_grain": c.grain, "contact_other": c.other, "contact_wall": c.wall, "contact_point": c.point,
             "contact_force": c.force, "contact_normal_force": f_n, "contact_slides": c.slides,
             "load_grains": load}
-
-
-def write_arch_vtp(path, arch: dict, time_s: float | None = None):
-    """The arch as one VTK PolyData file: the region grains as vertices (radius, role, id) and their
-    contacts as lines (grain centre to partner centre or to the wall contact point) with the force."""
-    from .snapshots import write_vtp
-
-    ids, pos = arch["grain_id"], arch["position"]
-    n, cg, co = len(ids), arch["contact_grain"], arch["contact_other"]
-    where = {int(g): k for k, g in enumerate(ids)}
-    wall_pts = arch["contact_point"][co < 0]
-    points = np.concatenate([pos.reshape(-1, 3), wall_pts.reshape(-1, 3)])
-    start = np.array([where[int(g)] for g in cg], np.int64)
-    end = np.empty(len(cg), np.int64)
-    end[co >= 0] = [where[int(g)] for g in co[co >= 0]]
-    end[co < 0] = n + np.arange(int((co < 0).sum()))
-    m = len(cg)
-    radius = np.concatenate([arch["radius"], np.zeros(len(wall_pts))])
-    role = np.concatenate([arch["role"], np.full(len(wall_pts), -1)]).astype(np.int32)
-    grain = np.concatenate([ids, np.full(len(wall_pts), -1)]).astype(np.int32)
-    force = np.concatenate([np.zeros((n, 3)), arch["contact_force"].reshape(-1, 3)])
-    return write_vtp(path, points, point_data={"radius": radius, "role": role, "id": grain},
-                     lines=np.column_stack([start, end]), verts=np.arange(n),
-                     cell_data={"force": force, "force_normal": np.concatenate([np.zeros(n), arch["contact_normal_force"]]),
-                                "is_contact": np.concatenate([np.zeros(n), np.ones(m)]).astype(np.int32)},
-                     time_s=time_s)

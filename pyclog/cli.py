@@ -7,33 +7,15 @@ import contextlib
 import json
 import os
 import sys
-import tomllib
 from pathlib import Path
 
 from . import __version__
+from .config import parse_set
 from .errors import ParameterError, PyclogError
 from .progress import DEFAULT_EVERY_S, MODES
 
 DEFAULT_CONFIRM_ABOVE = "1 h"  # work estimated over this asks for --yes (or a 'y' on a terminal)
 LARGE_SCENE = 20_000  # grains from which the measurement itself is announced
-
-
-def _parse_value(text: str):
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def parse_set(items) -> dict:
-    """{"section.key": value} from `--set section.key=value` arguments (values read as TOML, else text)."""
-    changes = {}
-    for item in items or []:
-        if "=" not in item:
-            raise PyclogError(f"--set expects section.key=value, got {item!r}")
-        k, v = item.split("=", 1)
-        changes[k.strip()] = _parse_value(v.strip())
-    return changes
 
 
 def _load_config(args):

@@ -229,7 +229,7 @@ def _floats(text, name):
 
 
 def main(argv=None) -> int:
-    from .cli import parse_set
+    from .config import parse_set
 
     ap = argparse.ArgumentParser(prog="pyclog clogstudy", description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", nargs="?", help="scene file (TOML); default: the embedded default scene")

@@ -15,7 +15,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from .errors import ParameterError
+from .errors import ParameterError, PyclogError
+from .hopper import fill_region, hopper_dt
+from .precision import REST_SPEED
 
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "cm": 1e-2}
 LENGTH_MAX = 1e3  # m: the bound of every length without its own (beyond it the fill volume overflows floats)
@@ -67,7 +69,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                lo_open=True),
         "clog_time": Field("time", 0.1, 0.0, None, "no grain exits for this long (and the rest test of clog_criterion "
                            "holds): a clog", lo_open=True),
-        "rest_speed": Field("float", 0.01, 0.0, None, "clog_criterion = 'local': grains within one outlet diameter of "
+        "rest_speed": Field("float", REST_SPEED, 0.0, None, "clog_criterion = 'local': grains within one outlet diameter of "
                             "the outlet must be slower than this for a clog", lo_open=True, unit="m/s"),
         "clog_criterion": Field("str", "local", choices=("local", "global"),
                                 doc="the rest test of a clog (docs/clog-criteria.md): 'local', the grains within one outlet "
@@ -325,8 +327,6 @@ def _cross_checks(cfg: HopperConfig):
         raise ParameterError("protocol.sink_depth", p["sink_depth"], f"must be deeper than exit_depth = {p['exit_depth']:g} m")
     if p["max_fill_time"] < p["min_fill_time"]:
         raise ParameterError("protocol.max_fill_time", p["max_fill_time"], f"must be >= min_fill_time = {p['min_fill_time']:g} s")
-    from .hopper import fill_region, hopper_dt  # late import: hopper needs config
-
     fill_region(cfg)  # raises when the grains do not fit
     hopper_dt(cfg)  # raises when dt is beyond the stability limit
 
@@ -367,3 +367,22 @@ def default_scene_text() -> str:
 def default_scene() -> HopperConfig:
     cfg = load(default_scene_text(), is_text=True)
     return HopperConfig(cfg.values, "embedded default scene")
+
+
+# ---- changes given on the command line --------------------------------------------------------
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_set(items) -> dict:
+    """{"section.key": value} from `--set section.key=value` arguments (values read as TOML, else text)."""
+    changes = {}
+    for item in items or []:
+        if "=" not in item:
+            raise PyclogError(f"--set expects section.key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        changes[k.strip()] = _parse_value(v.strip())
+    return changes

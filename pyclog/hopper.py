@@ -10,15 +10,18 @@ plate is gone. The bottom/cylinder junction is a concave corner (edges off there
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from . import materials as mat
-from .config import HopperConfig
 from .errors import ParameterError
 from .scene import MAX_DT_RAYLEIGH_FRACTION, Scene
 from .walls import Annulus, Cone, Cylinder
+
+if TYPE_CHECKING:  # annotations only: config calls fill_region and hopper_dt, so hopper must not import it
+    from .config import HopperConfig
 
 PLATE, BOTTOM, CYLINDER = 0, 1, 2
 

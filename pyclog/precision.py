@@ -22,10 +22,11 @@ import math
 import numpy as np
 
 from . import materials as mat
-from .config import SCHEMA
 
 MAX_OVERLAP_ULPS = 0.1  # ulp / delta above which a resting overlap is wrong by more than a few %
-REST_SPEED = SCHEMA["protocol"]["rest_speed"].default  # m/s: slower motion must still be integrated
+# m/s: the slowest motion a run must still integrate. The hopper protocol takes its default
+# protocol.rest_speed from here (pyclog.config), so the engine does not depend on the TOML schema.
+REST_SPEED = 0.01
 
 
 def float32_problems(scene) -> list[str]:

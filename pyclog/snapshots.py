@@ -249,10 +249,32 @@ class OutputFiles:
         if self.at_events:
             self._both(sim, r, res.seed, f"at_end_{res.end_reason}")
             if getattr(res, "arch", None):
-                from .arch import write_arch_vtp
-
                 write_arch_vtp(self.dir / f"seed{res.seed}" / "arch.vtp", res.arch, sim.time)
         if self.picture:
             h = self.cfg["hopper"]
             arch_picture(sim, self.dir / f"seed{res.seed}" / "outlet.png", h["outlet"], h["diameter"],
                          self.cone_height, r, title=f"seed {res.seed}: s = {res.avalanche_size}, {res.end_reason}")
+
+def write_arch_vtp(path, arch: dict, time_s: float | None = None):
+    """The arch as one VTK PolyData file: the region grains as vertices (radius, role, id) and their
+    contacts as lines (grain centre to partner centre or to the wall contact point) with the force
+    (the record of pyclog.arch.outlet_arch)."""
+    ids, pos = arch["grain_id"], arch["position"]
+    n, cg, co = len(ids), arch["contact_grain"], arch["contact_other"]
+    where = {int(g): k for k, g in enumerate(ids)}
+    wall_pts = arch["contact_point"][co < 0]
+    points = np.concatenate([pos.reshape(-1, 3), wall_pts.reshape(-1, 3)])
+    start = np.array([where[int(g)] for g in cg], np.int64)
+    end = np.empty(len(cg), np.int64)
+    end[co >= 0] = [where[int(g)] for g in co[co >= 0]]
+    end[co < 0] = n + np.arange(int((co < 0).sum()))
+    m = len(cg)
+    radius = np.concatenate([arch["radius"], np.zeros(len(wall_pts))])
+    role = np.concatenate([arch["role"], np.full(len(wall_pts), -1)]).astype(np.int32)
+    grain = np.concatenate([ids, np.full(len(wall_pts), -1)]).astype(np.int32)
+    force = np.concatenate([np.zeros((n, 3)), arch["contact_force"].reshape(-1, 3)])
+    return write_vtp(path, points, point_data={"radius": radius, "role": role, "id": grain},
+                     lines=np.column_stack([start, end]), verts=np.arange(n),
+                     cell_data={"force": force, "force_normal": np.concatenate([np.zeros(n), arch["contact_normal_force"]]),
+                                "is_contact": np.concatenate([np.zeros(n), np.ones(m)]).astype(np.int32)},
+                     time_s=time_s)

@@ -18,7 +18,7 @@ import tomllib
 
 import numpy as np
 
-from .store import Config, State, _py, scalar_columns, scene_text_digest
+from .store_schema import Config, State, _py, scalar_columns, scene_text_digest
 
 
 def read_legacy(f, fmt: str, state: State):
