@@ -1,0 +1,114 @@
+"""What every check of `pyclog validate` shares: the check record, the run context, the stored YADE
+references (data/yade/), the paper's glass, and small numerical helpers."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..datafiles import find
+from ..materials import Material
+
+REPO = Path(__file__).resolve().parent.parent.parent  # the clone (pyclog/validation/ is two below)
+DATA = find("data", "yade", "normal_force.json").parent  # shipped with pyclog (wheel or clone)
+YADE_SCRIPTS = REPO / "validation" / "yade"  # in the clone only (--regenerate)
+DEFAULT_REPORT = Path("pyclog-validation")  # in the working folder, never into the package
+HOPPER_TOML = REPO / "validation" / "hopper_small.toml"
+HOPPER_JSON = "hopper_small.json"
+HOPPER_SEEDS = (1, 501)  # python range: seeds 1..500 (two YADE jobs of 250, ~1 h each on one core)
+EPS64 = float(np.finfo(np.float64).eps)
+EPS32 = float(np.finfo(np.float32).eps)
+ZPAIR = 2e-3  # m: sphere-sphere pairs sit this high, clear of the plane at z = 0 (R = 0.5 mm)
+HEAVY = 1e30  # kg: grains this heavy keep their imposed velocities (the overlap stays as imposed)
+YADE_HERTZ_FAC = 1e8  # YADE's hertzian wall/facet is a sphere of radius 1e8 R (Ig2_Facet_Sphere_ScGeom.hpp)
+
+
+# ---- checks -----------------------------------------------------------------------------------
+@dataclass
+class Check:
+    """One comparison. tol None: informational (an expected, explained difference; never fails)."""
+
+    group: str
+    name: str
+    value: float  # the measured discrepancy (max over the points of the check)
+    tol: float | None
+    why: str  # where the tolerance (or the expected difference) comes from
+    points: int = 0
+    unit: str = "rel"
+
+    at_least: bool = False  # the check passes when value >= tol (p-values)
+
+    @property
+    def passed(self) -> bool:
+        if self.tol is None:
+            return True
+        if not math.isfinite(self.value):
+            return False
+        return self.value >= self.tol if self.at_least else self.value <= self.tol
+
+    @property
+    def status(self) -> str:
+        if self.tol is None:
+            return "info"
+        return "pass" if self.passed else "**FAIL**"
+
+
+@dataclass
+class Context:
+    device: object = None
+    quick: bool = False
+    report: Path = DEFAULT_REPORT
+    checks: list = field(default_factory=list)
+    sections: list = field(default_factory=list)  # (title, markdown)
+    timings: dict = field(default_factory=dict)
+    float32: bool = True
+    hopper_runs: dict = field(default_factory=dict)
+
+    def add(self, *args, **kw) -> Check:
+        c = Check(*args, **kw)
+        c.value, c.points = float(c.value), int(c.points)
+        c.tol = None if c.tol is None else float(c.tol)
+        self.checks.append(c)
+        return c
+
+
+def load_json(name: str) -> dict:
+    path = DATA / name
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing: make it with `python -m pyclog.validate --regenerate` "
+                                "(needs YADE 2023.02a on PATH) or restore it from git")
+    return json.loads(path.read_text())
+
+
+def rows_of(table: dict) -> list[dict]:
+    return [dict(zip(table["columns"], r, strict=True)) for r in table["data"]]
+
+
+def rel_err(a, b, floor=0.0):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    scale = np.maximum(np.abs(b), floor)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(scale > 0, np.abs(a - b) / np.where(scale > 0, scale, 1.0), np.abs(a - b))
+    return float(np.max(r)) if r.size else 0.0
+
+
+def _simulation(scene, ctx, precision=None):
+    from ..engine import Simulation
+
+    return Simulation(scene, device=ctx.device, precision=precision)
+
+
+def glass(e=0.8, mu=0.2) -> Material:
+    """The paper's material (docs/model.md Table 1), the one of data/yade/normal_force.json and restitution.json."""
+    return Material("glass", density=2500.0, young=70e9, poisson=0.25, restitution=e, friction=mu)
+
+
+def impacts_on(ctx: Context, impacts, dt, normal_force, damping_map, precision=None, **kw) -> list[dict]:
+    """pyclog.impact.run_impacts on the context's device (grains up to 1e3 m/s: impacts at 5 m/s and more)."""
+    from ..impact import run_impacts
+
+    return run_impacts(impacts, dt, normal_force, damping_map, device=ctx.device, precision=precision, max_speed=1e3, **kw)

@@ -1,0 +1,46 @@
+"""Regenerating the stored YADE references (data/yade/) with the scripts of validation/yade/
+(`pyclog validate --regenerate`; needs YADE on PATH and the clone, not the wheel)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import time
+
+from .common import DATA, HOPPER_JSON, HOPPER_SEEDS, HOPPER_TOML, REPO, YADE_SCRIPTS
+
+
+# ---- regenerating the YADE references ----------------------------------------------------------------------
+def yade_jobs(quick: bool):
+    jobs = [("normal_force.json", ["normal_force.py"]), ("restitution.json", ["restitution.py"])]
+    if not quick:
+        jobs.append(("oblique_impact.json", ["oblique_impact.py"]))
+        jobs.append((HOPPER_JSON, ["hopper.py", str(HOPPER_TOML.relative_to(REPO))],
+                     ["--seeds", f"{HOPPER_SEEDS[0]}:{HOPPER_SEEDS[1]}"]))
+    return jobs
+
+
+def regenerate(quick: bool, log=print) -> dict:
+    """Rerun the YADE scripts (headless, one thread) and refresh data/yade/ in place. Needs `yade` on PATH.
+    The hopper script rewrites its file after every run (an interrupted job keeps its finished runs;
+    `validation/yade/hopper.py ... --resume` continues it)."""
+    yade = shutil.which("yade")
+    if yade is None:
+        raise RuntimeError("--regenerate needs YADE 2023.02a on PATH (`yade`, e.g. Debian's `apt-get install yade`); "
+                           "the stored references in data/yade/ are used otherwise")
+    times = {}
+    for job in yade_jobs(quick):
+        name, script = job[0], job[1]
+        extra = job[2] if len(job) > 2 else []
+        target = DATA / name
+        cmd = [yade, "-n", "-j1", "-x", str((YADE_SCRIPTS / script[0]).relative_to(REPO)), *script[1:],
+               str(target.relative_to(REPO)), *extra]
+        log("regenerating " + name + ": " + " ".join(["yade", *cmd[1:]]))
+        t0 = time.perf_counter()
+        before = target.stat().st_mtime if target.exists() else None
+        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+        if proc.returncode != 0 or not target.exists() or target.stat().st_mtime == before:
+            raise RuntimeError(f"YADE failed on {script[0]} (exit {proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+        times[name] = time.perf_counter() - t0
+        log(f"  {name}: {times[name]:.1f} s")
+    return times
