@@ -57,9 +57,6 @@ class Features:
         }
         return {k: int(bool(v)) for k, v in d.items()}
 
-    def build_options(self) -> list[str]:
-        return [f"-D{k}={v}" for k, v in sorted(self.defines().items())]
-
     @classmethod
     def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap") -> Features:
         """Every optional feature on (attractive and sliding are physics, not options: match the scene's)."""

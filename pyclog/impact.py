@@ -2,13 +2,15 @@
 what they measure (restitution, peak force, peak overlap, contact duration, rebound spin).
 
 A backend is an OpenCL device (pyopencl.Device, or None for the default one) with a precision, or
-REFERENCE, the float64 NumPy reference (pyclog.reference.ReferenceSimulation: the same law, walls
-and integrator written plainly). `pyclog validate`, `pyclog tradeoff` and the tests set up their
+REFERENCE, the float64 NumPy reference (pyclog.backends: the same law, walls and integrator
+written plainly). `pyclog validate`, `pyclog tradeoff` and the tests set up their
 impacts here, so an impact means the same thing, and is measured the same way, in all three.
 
 Geometry, no gravity:
-  "ss"  two spheres head-on along the axis `axis` (0 x, 2 z): grain 0 of radius R at `origin`,
-        grain 1 of radius R * radius_ratio beyond it, both at zero total momentum;
+  "ss"  two spheres head-on along the axis `axis` (0 x, 2 z), grain 0 of radius R, grain 1 of radius
+        R * radius_ratio beyond it, at zero total momentum. Placed as YADE's restitution script does
+        (centre None: grain 0 at the origin) or about the point `centre` midway across the initial gap
+        (the trade-off study's layout, where float32 coordinates are those of a grain in a hopper);
   "sw"  one sphere falling onto the plane z = 0 with normal speed v_n and tangential speed v_t (x).
 The initial surface gap is (2 + phase) v_n dt (as in validation/yade/restitution.py): first touch
 within about three steps, at a fraction `phase` of a step that the caller can vary.
@@ -22,12 +24,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import materials as mat
+from .backends import REFERENCE, ReferenceRun
 from .errors import InstabilityError
 from .materials import Material
 from .scene import Scene
 from .walls import Plane
-
-REFERENCE = "reference"  # the backend name of the float64 NumPy reference
 
 
 @dataclass
@@ -45,7 +46,7 @@ class Impact:
     tag: dict = field(default_factory=dict)
     radius_ratio: float = 1.0  # "ss": radius of grain 1 / radius of grain 0
     axis: int = 0  # "ss": 0 (x) or 2 (z)
-    origin: tuple = (0.0, 0.0, 0.0)  # "ss": the centre of grain 0, m
+    centre: tuple | None = None  # "ss": the point midway across the initial gap, m (None: grain 0 at the origin)
 
     def masses(self):
         """(m_0, m_1) of the two bodies, kg (m_1 = inf for the wall)."""
@@ -72,40 +73,9 @@ class Impact:
         return t, d, 4 / 3 * y * math.sqrt(r) * d**1.5
 
 
-class _Reference:
-    """ReferenceSimulation with the accessors of engine.Simulation that the harness reads."""
-
-    def __init__(self, scene):
-        from .reference import ReferenceSimulation
-
-        self.ref = ReferenceSimulation(scene)
-
-    def set_wall(self, k, enabled, replicas):
-        self.ref.wall_on[np.atleast_1d(replicas), k] = bool(enabled)
-
-    def step(self, n=1):
-        self.ref.step(n)
-
-    @property
-    def step_count(self):
-        return self.ref.step_count
-
-    def positions(self):
-        return self.ref.x.copy()
-
-    def velocities(self):
-        return self.ref.v.copy()
-
-    def angular_velocities(self):
-        return self.ref.w.copy()
-
-    def forces(self):
-        return self.ref.f.copy()
-
-
 def run_impacts(impacts, dt, normal_force="clamped", damping_map="calibrated", *, device=None, precision=None,
                 max_factor=50.0, max_steps=None, every=1, record=False, sliding="elastic_cap", read_forces=True,
-                spare_plane=True, **scene_options) -> list[dict]:
+                spare_plane=True, refuse=True, **scene_options) -> list[dict]:
     """Integrate every impact (one replica each) until all have separated; one dict per impact.
 
     device: an OpenCL device (None: the default) or REFERENCE. The run stops when every contact has
@@ -119,7 +89,8 @@ def run_impacts(impacts, dt, normal_force="clamped", damping_map="calibrated", *
     Hertz values; record=True adds the trace (step, overlap, F_n, F_x on grain 0) of each contact.
 
     An impact the engine refuses (an InstabilityError) is taken out and the others are run again; its
-    dict then holds "refused" (the engine's reason) and NaN measurements. spare_plane keeps a
+    dict then holds "refused" (the engine's reason) and NaN measurements (refuse=False: the error is
+    raised, with .replica naming the impacts). spare_plane keeps a
     switched-off plane in an all-"ss" scene, so that every impact scene builds the same program.
     """
     todo = list(range(len(impacts)))
@@ -132,7 +103,7 @@ def run_impacts(impacts, dt, normal_force="clamped", damping_map="calibrated", *
             break
         except InstabilityError as exc:
             bad = {int(r) for r in exc.replica} if getattr(exc, "replica", None) else set()
-            if not bad:
+            if not bad or not refuse:
                 raise
             for b in bad:
                 refused[todo[b]] = exc.reason
@@ -172,18 +143,21 @@ def _scene(impacts, dt, normal_force, damping_map, precision, sliding, spare_pla
         first.append(len(pos))
         if im.geom == "ss":
             R1 = R * im.radius_ratio
-            a = np.zeros(3)
-            a[im.axis] = 1.0
-            x0 = [float(c) for c in im.origin]
-            x1 = list(x0)
-            x1[im.axis] = x0[im.axis] + (R + R1 + g0)
-            if im.radius_ratio == 1.0:
+            if im.centre is None:  # grain 0 at the origin, +-v/2 for equal grains
+                x0 = [0.0, 0.0, 0.0]
+                x1 = list(x0)
+                x1[im.axis] = R + R + g0 if im.radius_ratio == 1.0 else R + R1 + g0
+            else:
+                x0, x1 = [float(c) for c in im.centre], [float(c) for c in im.centre]
+                x0[im.axis] = x0[im.axis] - R - 0.5 * g0
+                x1[im.axis] = x1[im.axis] + R1 + 0.5 * g0
+            m0, m1 = im.masses()
+            if im.radius_ratio == 1.0 and im.centre is None:
                 v0, v1 = 0.5 * im.v_n, -0.5 * im.v_n
             else:
-                m0, m1 = im.masses()
                 v0, v1 = im.v_n * m1 / (m0 + m1), -im.v_n * m0 / (m0 + m1)
             pos += [x0, x1]
-            vel += [list(v0 * a), list(v1 * a)]
+            vel += [[v0 if c == im.axis else 0.0 for c in range(3)], [v1 if c == im.axis else 0.0 for c in range(3)]]
             rad += [R, R1]
             midx += [mats.index(im.grain)] * 2
             rep += [k, k]
@@ -203,8 +177,8 @@ def _run_once(impacts, dt, normal_force, damping_map, *, device, precision, max_
               sliding, read_forces, spare_plane, **scene_options):
     scene, wall_mats, first = _scene(impacts, dt, normal_force, damping_map, precision, sliding, spare_plane,
                                      scene_options)
-    if device == REFERENCE:
-        sim = _Reference(scene)
+    if isinstance(device, str) and device == REFERENCE:
+        sim = ReferenceRun(scene)
     else:
         from .engine import Simulation
 
@@ -233,8 +207,13 @@ def _run_once(impacts, dt, normal_force, damping_map, *, device, precision, max_
     if max_steps is None:
         max_steps = int(max(max_factor * im.hertz()[0] / dt for im in impacts)) + 20
 
+    # the overlap as each layout's caller has always computed it (the same number to rounding): R0 + R1 - |r|,
+    # or the negative of the gap |r| - R0 - R1 for the centre layout
+    gap_form = np.array([im.geom == "ss" and im.centre is not None for im in impacts])
+
     def overlaps(x):
-        return np.where(is_ss, R0 + R1 - np.linalg.norm(x[i1] - x[i0], axis=1), R0 - x[i0, 2])
+        dist = np.linalg.norm(x[i1] - x[i0], axis=1)
+        return np.where(is_ss, np.where(gap_form, -(dist - R0 - R1), R0 + R1 - dist), R0 - x[i0, 2])
 
     d_prev = overlaps(sim.positions())
     traces = [[] for _ in impacts] if record else None
@@ -246,6 +225,7 @@ def _run_once(impacts, dt, normal_force, damping_map, *, device, precision, max_
         if read_forces:
             f = sim.forces()
             fn = np.where(is_ss, f[i1, axis], f[i0, 2])
+            fn = np.where(gap_form, np.linalg.norm(f[i0], axis=1), fn)  # head-on: |F| on grain 0 is F_n
         else:
             f, fn = None, np.zeros(n)
         touching = delta > 0

@@ -333,7 +333,11 @@ def test_analyze_writes_report_and_figures(tmp_path):
     text = (tmp_path / "report.md").read_text()
     assert json.loads((tmp_path / "analysis.json").read_text())["input"]["n_used"] == res["input"]["n_used"]
     div = res["mean_size_vs_D"]["comparison"]["divergent"]
-    assert f"{div['D_c']:.4g}" in text and "123.8" in text and "4.75" in text and "77" in text
+    # the report states the fit it computed (analysis.json's numbers), not only the paper's
+    from pyclog.analysis.report import _f
+
+    assert f"A = {_f(div['A'], 4)}" in text and f"D_c = {_f(div['D_c'], 4)}" in text
+    assert f"gamma = {_f(div['gamma'], 3)}" in text
     assert res["input"]["n_configurations"] == 12  # the float D ratios grouped
     # critical angle of the angle series: truth 77 deg
     fit = res["angle"][0]["logistic"]

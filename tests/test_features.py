@@ -83,7 +83,6 @@ def test_defines_are_plain_switches():
                 "PYCLOG_WALL_PLANE", "PYCLOG_WALL_ANNULUS", "PYCLOG_WALL_CYLINDER", "PYCLOG_WALL_CONE"} <= set(defines)
         assert all(k.isidentifier() and k.startswith("PYCLOG_") for k in defines)
         assert all(type(v) is int and v in (0, 1) for v in defines.values())
-        assert f.build_options() == [f"-D{k}={v}" for k, v in sorted(defines.items())]
 
 
 @pytest.mark.parametrize("what", ["mu=0", "e=1"])

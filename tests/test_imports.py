@@ -27,7 +27,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "pyclog"
 
 LAYERS: dict[str, tuple[str, ...]] = {
     "core": ("__init__", "errors", "datafiles", "materials", "walls", "features", "scene", "device",
-             "precision", "reference", "contacts", "engine", "diagnostics", "constants", "impact"),
+             "precision", "reference", "contacts", "engine", "diagnostics", "constants", "backends", "impact"),
     "hopper": ("config", "hopper", "protocol", "presets", "clog_criteria", "arch", "estimate", "snapshots", "progress"),
     "results": ("store_schema", "store", "store_legacy", "store_bench", "campaign", "campaign_store", "executors"),
     "above": ("analysis", "validation", "validate", "tradeoff", "clogstudy", "bench", "cli", "__main__"),

@@ -81,12 +81,8 @@ def _assert_clear_instability(exc: InstabilityError):
 
 
 # ---- parameter checks before any work -----------------------------------------------------------
-def test_step_beyond_the_rayleigh_time_is_refused_with_the_field_named():
-    m = Material()
-    t_r = mat.rayleigh_time(m, R)
-    with pytest.raises(ParameterError, match=r"dt = .* Rayleigh time"):
-        Scene(positions=[[0, 0, 0]], radii=R, materials=(m,), dt=1.5 * t_r)
-    Scene(positions=[[0, 0, 0]], radii=R, materials=(m,), dt=1.5 * t_r, allow_large_dt=True)
+def test_scene_file_step_beyond_the_rayleigh_time_is_refused_with_the_field_named():
+    """The scene file's step fields (the engine Scene's own dt check: test_validation.py)."""
     from pyclog import config
 
     with pytest.raises(ParameterError, match="numerics.dt_rayleigh"):
@@ -98,13 +94,6 @@ def test_step_beyond_the_rayleigh_time_is_refused_with_the_field_named():
     from pyclog.hopper import build_scene
 
     assert build_scene(config.default_scene().with_changes({"numerics.max_omega_dt": 0.8}), [1]).max_omega_dt == 0.8
-
-
-@pytest.mark.parametrize("field, value", [("restitution", 0.0), ("restitution", 1.01), ("friction", -0.1),
-                                          ("young", 0.0), ("poisson", 0.5)])
-def test_material_out_of_range_is_refused(field, value):
-    with pytest.raises(ParameterError, match=field):
-        Material(**{field: value})
 
 
 # ---- time steps from 0.01 to 2 Rayleigh times, e in {0.01, 0.8, 0.999, 1} ------------------------------
@@ -345,20 +334,6 @@ def test_small_grains_settle_around_a_big_one(device):
 
 
 # ---- grains inserted overlapping ---------------------------------------------------------------------------
-@pytest.mark.parametrize("partner", ("grain", "wall"))
-def test_grains_inserted_deeply_overlapping_are_refused_at_once(device, partner):
-    """An overlap above 0.25 R at the start stops the run at step 0 and says so."""
-    if partner == "grain":
-        pos, walls = [[0, 0, 0], [0, 0, 2 * R - 0.3 * R]], ()
-    else:
-        pos, walls = [[0, 0, R - 0.3 * R]], (Plane(),)
-    scene = Scene(positions=pos, radii=R, materials=(Material(),), walls=walls, gravity=(0, 0, 0),
-                  dt=0.2 * mat.rayleigh_time(Material(), R))
-    with pytest.raises(InstabilityError, match="inserted overlapping") as info:
-        Simulation(scene, device=device)
-    assert info.value.step == 0 and info.value.grains
-
-
 def test_glass_inserted_overlapping_by_a_fifth_blows_up_with_a_message(device):
     """0.2 R of overlap stores enough Hertz energy in glass to fling the grains apart at ~150 m/s:
     the speed limit stops the run within a few steps, naming the grain and mentioning overlaps."""

@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import materials as mat
 from ..engine import Simulation
+from ..impact import Impact, run_impacts
 from ..materials import Material
 from ..scene import Scene
 from ..walls import Plane
@@ -55,67 +56,29 @@ def impacts(material, speeds, dt_rayleigh: float, precision: str, radius: float 
     t_r = mat.rayleigh_time(base, min(ra, rb))
     dt = dt_rayleigh * t_r
     cases = [(k, v) for k in range(len(materials)) for v in speeds]
-    pos, vel, mat_idx = [], [], []
-    ox, oy, oz = offset
-    for k, v in cases:
-        gap = 2.5 * v * dt  # first touch within ~3 steps
-        # momentum zero: a moves up with v m_b/(m_a+m_b), b down with v m_a/(m_a+m_b)
-        pos += [[ox, oy, oz - ra - 0.5 * gap], [ox, oy, oz + rb + 0.5 * gap]]
-        vel += [[0, 0, v * m_b / (m_a + m_b)], [0, 0, -v * m_a / (m_a + m_b)]]
-        mat_idx += [k, k]
-    n_rep = len(cases)
-    scene = Scene(positions=pos, radii=np.tile([ra, rb], n_rep), velocities=vel, materials=tuple(materials),
-                  material=mat_idx, replica=np.repeat(np.arange(n_rep), 2), gravity=(0, 0, 0), dt=dt,
-                  allow_large_dt=True, normal_force=normal_force, damping_map=damping_map)
+    # a rises into b along z with zero total momentum, first touch within ~3 steps (gap 2.5 v dt)
+    ims = [Impact("ss", materials[k], ra, v, radius_ratio=radius_ratio, axis=2, phase=0.5, centre=offset)
+           for k, v in cases]
     refs = [impact_reference(materials[k], r_eff, m_eff, v, normal_force, damping_map) for k, v in cases]
-    sim = Simulation(scene, device=device, precision=precision)
-    t0 = time.perf_counter()
     shortest = min(r.duration for r in refs)
     every = max(int(shortest / dt / 40), 1) if sample_every is None else int(sample_every)
     max_steps = int(max_contact_factor * max(r.duration for r in refs) / dt) + 50
-    ia, ib = np.arange(n_rep) * 2, np.arange(n_rep) * 2 + 1
-    min_gap = np.full(n_rep, np.inf)
-    peak_f = np.zeros(n_rep)
-    started = np.zeros(n_rep, bool)
-    done = np.zeros(n_rep, bool)
-    x = sim.positions()
-    g_prev = np.linalg.norm(x[ib] - x[ia], axis=1) - ra - rb
-    t_in = np.full(n_rep, np.nan)
-    t_out = np.full(n_rep, np.nan)
-    while not done.all() and sim.step_count < max_steps:
-        sim.step(every)
-        h = every * dt
-        x = sim.positions()
-        g_now = np.linalg.norm(x[ib] - x[ia], axis=1) - ra - rb
-        if peak_force:
-            f_mag = np.linalg.norm(sim.forces()[ia], axis=1)
-        for k in range(n_rep):
-            if done[k]:
-                continue
-            min_gap[k] = min(min_gap[k], g_now[k])
-            if peak_force:
-                peak_f[k] = max(peak_f[k], float(f_mag[k]))
-            if not started[k] and g_now[k] < 0:
-                started[k] = True
-                t_in[k] = sim.time - h * (-g_now[k]) / (g_prev[k] - g_now[k])
-            elif started[k] and g_now[k] >= 0:
-                done[k] = True
-                t_out[k] = sim.time - h * g_now[k] / (g_now[k] - g_prev[k]) if g_now[k] > g_prev[k] else sim.time
-        g_prev = g_now
-    sim.step(2)  # free flight (no gravity): velocities are final, even if a kernel saw the contact a step longer
-    v_end = sim.velocities()
+    t0 = time.perf_counter()
+    res = run_impacts(ims, dt, normal_force, damping_map, device=device, precision=precision, max_steps=max_steps,
+                      every=every, read_forces=peak_force, spare_plane=False, refuse=False, allow_large_dt=True)
     wall = time.perf_counter() - t0
     out = []
     for j, (k, v) in enumerate(cases):
-        ref = refs[j]
-        e = float((v_end[ib[j], 2] - v_end[ia[j], 2]) / v) if done[j] else float("nan")
-        dur = float(t_out[j] - t_in[j]) if done[j] else float("nan")
-        overlap = float(-min_gap[j]) if np.isfinite(min_gap[j]) else float("nan")
-        pf = float(peak_f[j]) if peak_force else float("nan")
+        ref, r = refs[j], res[j]
+        done = r["ended"]
+        e = r["e_measured"] if done else float("nan")
+        dur = r["duration"] if done else float("nan")
+        overlap = r["peak_overlap"]
+        pf = r["peak_force"] if peak_force else float("nan")
         out.append({
             "speed": v, "dt": dt, "dt_rayleigh": dt_rayleigh, "precision": precision, "young": base.young,
             "restitution_target": materials[k].restitution, "restitution": e, "peak_force": pf,
-            "duration": dur, "peak_overlap": overlap, "separated": bool(done[j]),
+            "duration": dur, "peak_overlap": overlap, "separated": bool(done),
             "steps_per_contact": ref.duration / dt, "sample_every": every,
             "ref_restitution": ref.restitution, "ref_peak_force": ref.peak_force, "ref_duration": ref.duration,
             "ref_peak_overlap": ref.peak_overlap,
@@ -123,7 +86,7 @@ def impacts(material, speeds, dt_rayleigh: float, precision: str, radius: float 
             "err_peak_force": abs(pf - ref.peak_force) / ref.peak_force,
             "err_duration": abs(dur - ref.duration) / ref.duration,
             "err_peak_overlap": abs(overlap - ref.peak_overlap) / ref.peak_overlap,
-            "wall_s": wall, "steps": sim.step_count,
+            "wall_s": wall, "steps": r["steps"],
         })
     return out
 

@@ -10,7 +10,8 @@ import math
 import numpy as np
 
 from .. import materials as mat
-from ..impact import REFERENCE, Impact, run_impacts
+from ..backends import REFERENCE
+from ..impact import Impact, run_impacts
 from ..materials import Material
 from .common import Context, impacts_on, load_json, rows_of
 
