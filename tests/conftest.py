@@ -5,6 +5,11 @@ Fixtures
 device        the OpenCL device of the session (pyclog.device.select_device(); PYCLOG_DEVICE narrows it)
 precision     "float64", "float32" and "mixed" (float64 positions, walls and overlaps, float32 contact
               arithmetic); float64 and mixed are skipped on a device without fp64
+backend       every backend a law test runs on: the float64 NumPy reference (pyclog.reference), then
+              every OpenCL device that builds kernels x float64, mixed, float32 (PYCLOG_DEVICE narrows
+              to that device; float64 and mixed are skipped without fp64). A pyclog.backends.Backend:
+              .simulation(scene), .precision, .eps (unit roundoff of its contact arithmetic), .device
+              (a pyopencl.Device, or "reference" for the impact harness)
 dense_cluster a generator of dense, polydisperse, overlapping grain clusters (many contacts)
 state_errors  the relative differences between a Simulation and a ReferenceSimulation
 measurements  numbers worth quoting, printed as tables in the terminal summary
@@ -19,11 +24,13 @@ where its tolerance comes from.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
 
 from pyclog import device as devmod
+from pyclog.backends import REFERENCE, Backend
 from pyclog.reference import wall_contact
 from pyclog.walls import Plane, pack_walls
 
@@ -52,6 +59,28 @@ def device():
 def precision(request, device):
     if request.param in ("float64", "mixed") and not device.double_fp_config:
         pytest.skip(f"{devmod.device_label(device)} has no fp64")
+    return request.param
+
+
+def _backend_params():
+    """The reference, then each usable OpenCL device x precision (ids "reference", "cl0-float64", ...)."""
+    params = [pytest.param(Backend(REFERENCE), id="reference")]
+    devices = devmod._all_devices()
+    if os.environ.get("PYCLOG_DEVICE", "").strip():
+        chosen = devmod.select_device()
+        indices = [k for k, d in enumerate(devices) if d == chosen]
+    else:
+        indices = [info.index for info in devmod.usable_devices()]
+    for k in indices:
+        dev = devices[k]
+        for p in ("float64", "mixed", "float32"):
+            marks = () if p == "float32" or dev.double_fp_config else (pytest.mark.skip(reason="no fp64"),)
+            params.append(pytest.param(Backend(dev, p), id=f"cl{k}-{p}", marks=marks))
+    return params
+
+
+@pytest.fixture(params=_backend_params())
+def backend(request):
     return request.param
 
 

@@ -30,7 +30,8 @@ OVERLAPS = {"float64": [1e-9, 1e-7, 1e-5, 1e-3, 1e-1], "float32": [1e-6, 1e-5, 1
 # |r_ij| = sqrt(d^2) = d exactly, and R_i + R_j - d (or R - z for a plane) is exact by Sterbenz's lemma.
 # The expected force is computed from the same device-precision inputs, so the only error is the
 # rounding of the ~10 operations of the force (and of Y*, R* in the pair table): 40 ulps is ample
-# ("mixed": the float32 ulps of delta, R* and the force).
+# ("mixed": the float32 ulps of delta, R* and the force). The reference runs float64: its tolerance is
+# float64's.
 STATIC_RTOL = {p: 40 * e for p, e in EPS.items()}
 
 
@@ -40,14 +41,15 @@ def as_device(precision, value):
 
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
-def test_static_hertz_sphere_sphere(device, precision, hertz_force, axis):
+def test_static_hertz_sphere_sphere(backend, hertz_force, axis):
+    """On every backend (the NumPy reference, each device x precision): F = 4/3 Y* sqrt(R*) delta^3/2."""
+    precision = backend.precision
     young_eff = effective_young(GLASS, GLASS)
     for frac in OVERLAPS[precision]:
         d = as_device(precision, 2 * R - frac * R)
         pos = np.zeros((2, 3))
         pos[1, axis] = d
-        sim = Simulation(Scene(positions=pos, radii=R, gravity=(0, 0, 0), dt=1e-8), device=device,
-                         precision=precision)
+        sim = backend.simulation(Scene(positions=pos, radii=R, gravity=(0, 0, 0), dt=1e-8))
         r = as_device(precision, R)
         delta = 2 * r - d  # exact: both are device-precision numbers within a factor 2
         expected = hertz_force(young_eff, r / 2, delta)
@@ -60,14 +62,15 @@ def test_static_hertz_sphere_sphere(device, precision, hertz_force, axis):
 
 
 @pytest.mark.parametrize("normal", [(0, 0, 1), (0, 0, -1), (1, 0, 0), (0, -1, 0)])
-def test_static_hertz_sphere_plane(device, precision, hertz_force, normal):
-    """A wall is a sphere of infinite radius and mass: R* = R, Y* of grain and wall material."""
+def test_static_hertz_sphere_plane(backend, hertz_force, normal):
+    """A wall is a sphere of infinite radius and mass: R* = R, Y* of grain and wall material (every backend)."""
+    precision = backend.precision
     young_eff = effective_young(GLASS, GLASS)
     nvec = np.array(normal, float)
     for frac in OVERLAPS[precision]:
         h = as_device(precision, R - frac * R)
-        sim = Simulation(Scene(positions=[nvec * h], radii=R, walls=(Plane(normal=normal),),
-                               gravity=(0, 0, 0), dt=1e-8), device=device, precision=precision)
+        sim = backend.simulation(Scene(positions=[nvec * h], radii=R, walls=(Plane(normal=normal),),
+                                       gravity=(0, 0, 0), dt=1e-8))
         delta = as_device(precision, R) - h  # exact (Sterbenz)
         expected = hertz_force(young_eff, as_device(precision, R), delta) * nvec
         f = sim.forces()[0]

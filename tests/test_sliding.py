@@ -15,6 +15,7 @@ import pytest
 
 from pyclog import Material, Plane, Scene, Simulation
 from pyclog import materials as mat
+from pyclog.impact import Impact, run_impacts
 from pyclog.reference import ReferenceSimulation
 
 R = 0.5e-3
@@ -234,3 +235,27 @@ def test_bad_sliding_setting_is_refused_naming_the_field():
     # the default stays out of a stored scene, so that earlier scenes keep their digests
     assert "sliding" not in config.load("", is_text=True).to_toml()
     assert 'sliding = "yade"' in config.load("[numerics]\nsliding = \"yade\"\n", is_text=True).to_toml()
+
+
+@pytest.mark.parametrize("angle", [60, 85])
+def test_gross_sliding_rebound_is_the_rigid_body_solution(backend, angle):
+    """On every backend (the NumPy reference, each device x precision): a glass sphere hitting a plane at
+    3.9 m/s beyond the gross-sliding angle slides throughout, |F_t| = mu F_n at every step, so with
+    the measured e_n the tangential restitution is the rigid-body one, e_t = 1 - mu (1 + e_n) v_n/v_t,
+    to rounding (float64 1e-12; float32 arithmetic 2e-5: ~500 float32 force roundings accumulated in
+    the velocity, measured <= 1e-6), and the spin is omega = 5 mu (1 + e_n) v_n / (2R) less the lever
+    arm's share: the torque arm is R - delta/2, so the spin falls short by between 0 and
+    delta_peak / (2R) relative (measured 1.5e-3 of 1.8e-3 at 60 deg)."""
+    assert angle > gross_sliding_angle(0.8)
+    glass = Material(restitution=0.8, friction=MU)
+    a = math.radians(angle)
+    v_n, v_t = SPEED * math.cos(a), SPEED * math.sin(a)
+    im = Impact("sw", glass, R, v_n, wall=glass, v_t=v_t)
+    r = run_impacts([im], im.hertz()[0] / 500, "clamped", "calibrated", device=backend.device,
+                    precision=backend.precision, refuse=False, allow_large_dt=True)[0]
+    e_n = r["e_measured"]
+    tol = 1e-12 if backend.precision == "float64" else 2e-5
+    assert r["v_t_after"] / v_t == pytest.approx(1.0 - MU * (1.0 + e_n) * v_n / v_t, abs=tol)
+    omega_rigid = 2.5 * MU * (1.0 + e_n) * v_n / R
+    shortfall = (omega_rigid - r["omega_after"]) / omega_rigid
+    assert -tol <= shortfall <= r["peak_overlap"] / (2 * R) + tol, shortfall
