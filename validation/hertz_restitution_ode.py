@@ -1,25 +1,34 @@
-"""Independent (non-YADE) reference: restitution coefficient of the damped Hertz
-contact of docs/model.md, integrated with RK4 at a very fine step.  Plain python, no deps.
+"""Independent (non-YADE) reference: restitution coefficient of the damped Hertz contact of
+docs/model.md, integrated with RK4 at a very fine step (not scipy's DOP853, which
+pyclog.materials.restitution_of_beta uses: an independent check of that solver, on the same law).
 
-    python3 validation/hertz_restitution_ode.py
+    .venv/bin/python validation/hertz_restitution_ode.py
 
-Dimensionless form (m* = kno = v0 = 1; e depends on the damping ratio only):
+Dimensionless form (m* = 1, 4/3 Y* sqrt(R*) = 1, v0 = 1; e depends on the damping ratio only):
     x'' = -F(x, x'),  F = x^1.5 + 2 b sqrt(1.5 sqrt(x)) x'   (x = overlap, x' = approach speed)
-which is docs/model.md's law with b = -sqrt(5/6) beta (b is YADE's `betan`).
+which is docs/model.md's law with b = -sqrt(5/6) beta (b is YADE's `betan`). The force is the one
+statement of the law, pyclog.reference.normal_force, at Y* = 3/4, R* = 1, m* = 1.
 "attractive": F used as is (paper); "clamped": F = max(F, 0) (YADE).
 The contact ends when x < 0; e = -x'(end) / x'(0).
 """
 import math
 
+import numpy as np
+
+from pyclog.reference import normal_force
+
+NORMAL = np.array([1.0, 0.0, 0.0])
+SQRT_5_6 = math.sqrt(5.0 / 6.0)
+
 
 def restitution(b, clamp, n=40000):
+    pair = (0.75, 0.0, -b / SQRT_5_6, 0.0)  # (Y*, G*, beta, mu): 4/3 Y* sqrt(R*) = 1
+
     def acc(x, v):
         if x <= 0.0:
             return 0.0
-        f = x ** 1.5 + 2.0 * b * math.sqrt(1.5 * math.sqrt(x)) * v
-        if clamp and f < 0.0:
-            f = 0.0
-        return -f
+        # the approach speed x' is -v_n (v_n = v_ij . n < 0 while approaching)
+        return -normal_force(NORMAL, x, 1.0, 1.0, np.array([-v, 0.0, 0.0]), pair, attractive=not clamp)[0]
 
     x, v, dt, t = 0.0, 1.0, 3.3 / n, 0.0
     while True:
