@@ -1,5 +1,5 @@
 """pyclog against the stored YADE 2023.02a references (data/yade/; no YADE needed): the quick checks of
-`pyclog validate` (contact forces, restitution), each with the tolerance stated in pyclog/validate.py.
+`pyclog validate` (contact forces, restitution), each with the tolerance stated in pyclog/validation/.
 
 Every check is run once (module fixture, ~10 s of CPU on PoCL); each test asserts one group.
 validation/README.md explains every difference between the two laws that a tolerance cites.
@@ -14,19 +14,19 @@ import numpy as np
 import pytest
 
 from pyclog import materials as mat
-from pyclog import validate as V
+from pyclog.backends import REFERENCE
+from pyclog.impact import Impact, run_impacts
+from pyclog.validation import common, forces, hopper, restitution
 
-KNOWN_BUG = "pyclog clamped+calibrated can represent every e of the reference"
+CALIBRATION_CHECK = "pyclog clamped+calibrated can represent every e of the reference"
 
 
 @pytest.fixture(scope="module")
 def quick(device):
     if not device.double_fp_config:
         pytest.skip("the YADE comparison is made in float64; this device has no fp64")
-    ctx = V.Context(device=device)
-    forces = V.check_contact_forces(ctx)
-    restitution = V.check_restitution(ctx)
-    return ctx, forces, restitution
+    ctx = common.Context(device=device)
+    return ctx, forces.check_contact_forces(ctx), restitution.check_restitution(ctx)
 
 
 def _failures(ctx, group, skip=()):
@@ -47,7 +47,7 @@ def test_float64_forces_agree_to_rounding_where_the_laws_coincide(quick):
     el = forces["elastic"]
     rel = np.abs(np.array(el["ss_pyclog"]) / np.array(el["ss_yade"]) - 1)
     assert rel.max() < 1e-12  # the same positions, the same arithmetic up to ordering
-    hz = math.sqrt(V.YADE_HERTZ_FAC / (1 + V.YADE_HERTZ_FAC))
+    hz = math.sqrt(common.YADE_HERTZ_FAC / (1 + common.YADE_HERTZ_FAC))
     assert np.abs(np.array(el["sw_pyclog"]) * hz / np.array(el["sw_yade"]) - 1).max() < 1e-12
 
 
@@ -71,9 +71,9 @@ def test_restitution_matches_yade(quick):
 
 
 def test_clamped_calibration_covers_every_reference_e(quick):
-    """e = 0.1 needs beta = -1.243 with the clamped force (pyclog up to 7c0e5cf stopped its root bracket at -1)."""
+    """e = 0.1 needs beta < -1 with the clamped force (beta = -1.243): the root bracket must reach it."""
     ctx, _, _ = quick
-    check = next(c for c in ctx.checks if KNOWN_BUG in c.name)
+    check = next(c for c in ctx.checks if CALIBRATION_CHECK in c.name)
     assert check.passed, check.why
 
 
@@ -85,11 +85,34 @@ def test_paper_map_is_exact_only_with_the_attractive_force(quick):
     assert clamped[0.1] > 0.25 and clamped[0.8] > 0.805  # the clamp keeps energy that the pull would take
 
 
-def test_continuous_impact_matches_pyclog_restitution_of_beta():
-    for e in (0.3, 0.8):
-        for clamped in (False, True):
-            beta = mat.beta_calibrated(e, clamped)
-            assert V.continuous_impact(beta, clamped)[0] == pytest.approx(mat.restitution_of_beta(beta, clamped), abs=1e-9)
+def test_continuous_impact_elastic_limit_is_analytic_hertz():
+    """beta = 0: e = 1, peak overlap (5/4)^(2/5) delta_0 and duration 2.94328 delta_max / v_0 (Hertz),
+    in units of delta_0 = (m* v0^2 / K)^(2/5) and t_0 = delta_0 / v0; the ODE is solved to rtol 1e-11."""
+    hertz_time = 2 * 0.4 * math.gamma(0.4) * math.gamma(0.5) / math.gamma(0.9)
+    for clamped in (False, True):
+        e, duration, peak = restitution.continuous_impact(0.0, clamped)
+        assert e == pytest.approx(1.0, abs=1e-9)
+        assert peak == pytest.approx(1.25**0.4, rel=1e-9)
+        assert duration == pytest.approx(hertz_time * 1.25**0.4, rel=1e-8)
+
+
+@pytest.mark.parametrize("e_target, clamped", [(0.3, False), (0.8, False), (0.3, True), (0.8, True)])
+def test_continuous_impact_is_the_limit_of_the_reference_integrator(e_target, clamped):
+    """The continuous solution (scipy's DOP853 on the scaled ODE) against the float64 NumPy reference
+    (velocity Verlet, pyclog.reference, through the impact harness) at t_H/2000 and t_H/4000: the
+    reference's e error is first order in dt (the damping uses the predicted velocity), so it at least
+    halves with the step, and at t_H/4000 it is below 2e-4 relative (measured 1.2e-6 to 1.4e-5, largest for e = 0.3 attractive; 2.4-3.3 per halving)."""
+    glass = common.glass(e_target, 0.0)
+    beta = mat.beta_calibrated(e_target, clamped) if clamped else mat.beta_paper(e_target)
+    e_cont = restitution.continuous_impact(beta, clamped)[0]
+    im = Impact("sw", glass, 0.5e-3, 1.0, wall=glass)
+    errors = []
+    for steps in (2000, 4000):
+        r = run_impacts([im], im.hertz()[0] / steps, "clamped" if clamped else "attractive",
+                        "calibrated" if clamped else "paper", device=REFERENCE, allow_large_dt=True)[0]
+        errors.append(abs(r["e_measured"] - e_cont) / e_cont)
+    assert errors[1] < 2e-4, errors
+    assert errors[1] < errors[0] / 1.8, errors  # at least first order
 
 
 def test_stored_hopper_reference_is_the_validation_scene():
@@ -97,15 +120,15 @@ def test_stored_hopper_reference_is_the_validation_scene():
     from pyclog import config
     from pyclog.hopper import random_fill
 
-    path = V.DATA / V.HOPPER_JSON
+    path = common.DATA / common.HOPPER_JSON
     if not path.exists():
         pytest.skip("no stored YADE hopper runs")
     data = json.loads(path.read_text())
-    cfg = config.load(V.HOPPER_TOML)
-    assert V.scene_key(data["scene_toml"]) == V.scene_key(cfg.to_toml())
+    cfg = config.load(common.HOPPER_TOML)
+    assert hopper.scene_key(data["scene_toml"]) == hopper.scene_key(cfg.to_toml())
     assert len(data["runs"]) >= 200
     seeds = [r["seed"] for r in data["runs"]]
-    assert seeds == list(range(V.HOPPER_SEEDS[0], V.HOPPER_SEEDS[1]))  # each seed once (the file joins two jobs)
+    assert seeds == list(range(common.HOPPER_SEEDS[0], common.HOPPER_SEEDS[1]))  # each seed once (the file joins two jobs)
     for run in data["runs"][:3] + data["runs"][-3:]:
         pos, diam, vel = random_fill(cfg, run["seed"])
         assert [pos.sum(), vel.sum(), diam.sum()] == pytest.approx(run["fill_checksum"], rel=1e-9)
@@ -115,10 +138,10 @@ def test_hopper_statistics_on_identical_and_shifted_samples():
     rng = np.random.default_rng(3)
     runs = [{"avalanche_size": int(s), "clogged": True, "end_reason": "clogged", "open_time_s": 0.1, "clog_time_s": 0.1}
             for s in rng.geometric(0.08, 300)]
-    same = V.hopper_statistics(runs, runs)
+    same = hopper.hopper_statistics(runs, runs)
     assert same["ks"]["p"] > 0.99 and same["chi2"]["p"] > 0.99
     shifted = [dict(r, avalanche_size=2 * r["avalanche_size"]) for r in runs]
-    diff = V.hopper_statistics(runs, shifted)
+    diff = hopper.hopper_statistics(runs, shifted)
     assert diff["ks"]["p"] < 1e-3 and diff["chi2"]["p"] < 1e-3
 
 
@@ -129,12 +152,12 @@ def test_hopper_statistics_compare_the_tail():
     rng = np.random.default_rng(3)
     runs = [{"avalanche_size": int(s), "clogged": True, "end_reason": "clogged", "open_time_s": 0.1, "clog_time_s": 0.1}
             for s in rng.geometric(0.15, 300)]
-    same = V.hopper_statistics(runs, runs, n_grains=300, tail_threshold=40)
+    same = hopper.hopper_statistics(runs, runs, n_grains=300, tail_threshold=40)
     assert [t["threshold"] for t in same["tail_fractions"]] == [100, 40]
     assert all(t["fisher_p"] == 1.0 for t in same["tail_fractions"])
     drained = [dict(r, avalanche_size=150, clogged=False, end_reason="drained") if k % 20 == 0 else r
                for k, r in enumerate(runs)]
-    diff = V.hopper_statistics(runs, drained, n_grains=300, tail_threshold=40)
+    diff = hopper.hopper_statistics(runs, drained, n_grains=300, tail_threshold=40)
     assert diff["ks"]["p"] > 0.05
     t100 = diff["tail_fractions"][0]
     assert (t100["a"]["k"], t100["b"]["k"]) == (0, 15) and t100["fisher_p"] < 1e-3
