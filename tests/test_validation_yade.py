@@ -101,7 +101,8 @@ def test_continuous_impact_is_the_limit_of_the_reference_integrator(e_target, cl
     """The continuous solution (scipy's DOP853 on the scaled ODE) against the float64 NumPy reference
     (velocity Verlet, pyclog.reference, through the impact harness) at t_H/2000 and t_H/4000: the
     reference's e error is first order in dt (the damping uses the predicted velocity), so it at least
-    halves with the step, and at t_H/4000 it is below 2e-4 relative (measured 1.2e-6 to 1.4e-5, largest for e = 0.3 attractive; 2.4-3.3 per halving)."""
+    halves with the step, and at t_H/4000 it is below 2e-4 relative (measured 1.2e-6 to 1.4e-5, largest
+    for e = 0.3 attractive; 2.4-3.3 per halving)."""
     glass = common.glass(e_target, 0.0)
     beta = mat.beta_calibrated(e_target, clamped) if clamped else mat.beta_paper(e_target)
     e_cont = restitution.continuous_impact(beta, clamped)[0]
