@@ -14,6 +14,9 @@ dense_cluster a generator of dense, polydisperse, overlapping grain clusters (ma
 state_errors  the relative differences between a Simulation and a ReferenceSimulation
 measurements  numbers worth quoting, printed as tables in the terminal summary
 
+Markers: `slow` (the YADE comparisons and the long physics runs) are skipped unless --runslow is
+given (everything) or -m selects them (`-m slow`: only those). The default suite takes a few minutes.
+
 Tolerance conventions used throughout the tests: float64 rounding is ~1e-16 per operation, so results
 that go through a few hundred operations agree to ~1e-13; float32 rounding is ~6e-8 per operation, but
 the overlap delta = R_i + R_j - |r_ij| is a difference of two numbers of size |x| and loses the
@@ -88,6 +91,21 @@ def backend(request):
 def measurements():
     """measurements.add(section, line): printed at the end of the run (pytest's terminal summary)."""
     return MEASUREMENTS
+
+
+def pytest_addoption(parser):
+    parser.addoption("--runslow", action="store_true", default=False,
+                     help="also run the tests marked slow (the YADE comparisons and the long physics runs)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked slow run with --runslow, or when -m names the marker (`-m slow`: only those)."""
+    if config.getoption("--runslow") or "slow" in (config.getoption("-m") or ""):
+        return
+    skip = pytest.mark.skip(reason="slow: run with --runslow (or -m slow)")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):

@@ -32,9 +32,9 @@ def main(argv=None) -> int:
     ap.add_argument("--hopper-from", type=Path, default=None,
                     help="take pyclog's hopper runs from this JSON (a report's hopper_pyclog.json) instead of running them")
     ap.add_argument("--hopper-batch", type=int, default=50, help="replicas per pyclog hopper batch (default 50)")
-    ap.add_argument("--hopper-compare", type=Path, action="append", default=[], metavar="JSON",
-                    help="another pyclog sample of the hopper scene (a report's hopper_pyclog.json, e.g. from an earlier "
-                         "build) to compare with YADE and with this run, for information; repeatable")
+    ap.add_argument("--hopper-compare", type=Path, nargs="+", action="extend", default=[], metavar="JSON",
+                    help="other pyclog samples of the hopper scene (a report's hopper_pyclog.json, e.g. from an earlier "
+                         "build, as in validation/hopper_samples/) to compare with YADE and with this run, for information")
     ap.add_argument("--tail-threshold", type=int, default=TAIL_THRESHOLD,
                     help=f"avalanche size (grains) of the tail compared beside s >= N/3 (default {TAIL_THRESHOLD})")
     args = ap.parse_args(argv)

@@ -59,7 +59,8 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
     L = ["# pyclog against YADE 2023.02a: validation report", ""]
     L += ["Made by these commands, from the repository root (the first one makes this report):", "", "```bash",
           ". .venv/bin/activate",
-          "python -m pyclog.validate --report validation/report            # checks 1-4 (`pyclog validate`)",
+          "python -m pyclog.validate --report validation/report \\",
+          "    --hopper-compare validation/hopper_samples/*.json            # checks 1-4 (`pyclog validate`)",
           "python -m pyclog.validate --quick --report quick-report         # checks 1-2 only, well under a minute",
           "python -m pyclog.validate --regenerate                          # first reruns the YADE scripts (needs yade)",
           "```", "",
