@@ -120,6 +120,7 @@ def test_a_campaign_grows_by_seeds_and_grid_points_running_only_the_new_runs(ref
     assert run_campaign(grown, store, InProcess(device))["runs_written"] == 0
 
 
+@pytest.mark.slow
 def test_kill_minus_9_and_resume(reference, tmp_path):
     """Kill the campaign command at several moments; rerunning ends with every run exactly once and
     the same results as the uninterrupted campaign (runs are deterministic)."""

@@ -76,6 +76,7 @@ def _compile(job):
 
 @pytest.mark.skipif(shutil.which(CLANG) is None,
                     reason=f"{CLANG} is not installed (apt-get install clang-15): the GPU cross-compile check cannot run")
+@pytest.mark.slow
 def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
     combos = every_combination()
     n_switches = len(dataclasses.fields(Features)) - 1 - len(OTHER_VALUES)

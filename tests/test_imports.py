@@ -19,6 +19,7 @@ imports under ``if TYPE_CHECKING:`` (annotations only) never run and do not coun
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -74,8 +75,10 @@ def _imports(tree: ast.AST):
         stack.extend(ast.iter_child_nodes(node))
 
 
+@cache
 def import_graph(root: Path = PACKAGE) -> dict[str, set[str]]:
-    """{module: the pyclog modules it imports}, from the source (nothing is imported)."""
+    """{module: the pyclog modules it imports}, from the source (nothing is imported); callers must not
+    change the result (it is cached: both checks read the same graph)."""
     modules = module_names(root)
     graph: dict[str, set[str]] = {m: set() for m in modules}
     for name, path in modules.items():

@@ -34,6 +34,7 @@ def _failures(ctx, group, skip=()):
             if c.group == group and not c.passed and not any(s in c.name for s in skip)]
 
 
+@pytest.mark.slow
 def test_contact_forces_match_yade(quick):
     """Normal force over four decades, damping at +-0.01..5 m/s, tangential path past Coulomb, lever arms."""
     ctx, _, _ = quick
@@ -42,6 +43,7 @@ def test_contact_forces_match_yade(quick):
     assert len(names) >= 14
 
 
+@pytest.mark.slow
 def test_float64_forces_agree_to_rounding_where_the_laws_coincide(quick):
     ctx, forces, _ = quick
     el = forces["elastic"]
@@ -51,6 +53,7 @@ def test_float64_forces_agree_to_rounding_where_the_laws_coincide(quick):
     assert np.abs(np.array(el["sw_pyclog"]) * hz / np.array(el["sw_yade"]) - 1).max() < 1e-12
 
 
+@pytest.mark.slow
 def test_known_law_differences_show_up_as_documented(quick):
     """YADE's incremental spring keeps F_t when only the overlap changes; pyclog's total spring scales it
     with sqrt(delta) (README item 5); YADE's wall arm is R - delta, pyclog's R - delta/2 (item 8)."""
@@ -64,12 +67,14 @@ def test_known_law_differences_show_up_as_documented(quick):
         assert la["yade"]["sphere_wall"][k] == pytest.approx(1 - d, rel=1e-8)
 
 
+@pytest.mark.slow
 def test_restitution_matches_yade(quick):
     """e, contact duration and peak overlap at t_H/200 and at 5e-7 s, clamped (like YADE) and attractive."""
     ctx, _, _ = quick
     assert not _failures(ctx, "2 restitution")
 
 
+@pytest.mark.slow
 def test_clamped_calibration_covers_every_reference_e(quick):
     """e = 0.1 needs beta < -1 with the clamped force (beta = -1.243): the root bracket must reach it."""
     ctx, _, _ = quick
@@ -77,6 +82,7 @@ def test_clamped_calibration_covers_every_reference_e(quick):
     assert check.passed, check.why
 
 
+@pytest.mark.slow
 def test_paper_map_is_exact_only_with_the_attractive_force(quick):
     _, _, res = quick
     for y, p in res["py"]["attractive+paper|fine"]:
