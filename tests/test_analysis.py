@@ -323,7 +323,6 @@ def test_logistic_separated_data_gives_a_bracket_not_a_number():
 # ---- the whole analysis ---------------------------------------------------------------------------
 
 
-@pytest.mark.slow
 def test_analyze_writes_report_and_figures(tmp_path):
     rng = np.random.default_rng(11)
     res = analyze(paper_like_records(rng), tmp_path, n_boot=200)
@@ -349,7 +348,6 @@ def test_analyze_writes_report_and_figures(tmp_path):
     assert ref["mean_size"]["ci"][0] < m_true < ref["mean_size"]["ci"][1]
 
 
-@pytest.mark.slow
 def test_degenerate_inputs_do_not_crash(tmp_path):
     # nothing at all
     res = analyze([], tmp_path / "empty", n_boot=50)
@@ -390,7 +388,6 @@ def test_main_reads_a_results_file(tmp_path, capsys):
     assert group_runs(results)[0][next(iter(group_runs(results)[0]))].n_runs == 30
 
 
-@pytest.mark.slow
 def test_analyze_compares_two_result_sets_on_the_tail(tmp_path):
     """--compare: the same configuration in two sets, one with 5% near-draining runs (s >= N/3, drained);
     the report has the tail fractions, the comparison rows (Fisher p small) and the survival figures."""

@@ -81,7 +81,6 @@ def test_peer_data_file_and_mesh(tmp_path):
 
 @pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
                     reason="liggghts and mpirun are not installed (apt-get install liggghts openmpi-bin)")
-@pytest.mark.slow
 def test_peer_benchmark_quick_chain_runs(tmp_path):
     out = tmp_path / "peers.json"
     proc = subprocess.run([sys.executable, str(ROOT / "bench" / "peers" / "liggghts_vs_pyclog.py"), "--quick",
@@ -94,7 +93,6 @@ def test_peer_benchmark_quick_chain_runs(tmp_path):
     assert all(r["s_per_step"] > 0 for r in rows)
 
 
-@pytest.mark.slow
 def test_device_check_quick_runs_every_section(tmp_path):
     """The GPU script is run rarely and by others: its --quick mode must keep working on a CPU."""
     out = tmp_path / "dc.json"
