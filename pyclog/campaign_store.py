@@ -20,8 +20,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .errors import PyclogError
-from .model_id import CAMPAIGN_OPTIONS, check_models, stale_runs
-from .store import Config, State, StoreMismatch, Writer, config_entry, read_runs, read_state, result_row, scalar_columns
+from .model_check import CAMPAIGN_OPTIONS, stale_runs
+from .store import Config, State, StoreMismatch, Writer, check_models, config_entry, read_runs, read_state, result_row, scalar_columns
 
 __all__ = ["CampaignStore", "StoreMismatch", "read_campaign", "scalar_columns"]
 

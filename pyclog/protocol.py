@@ -210,7 +210,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     tag = None
     if checkpoint is not None:
         from .checkpoint import make_tag, seed_span
-        from .store import config_digest
+        from .config import config_digest
 
         tag = make_tag(config_digest(cfg), seeds, sim.precision, device_label(sim.device))
         saved = checkpoint.load(tag)

@@ -143,6 +143,7 @@ def test_a_stale_task_checkpoint_is_removed_with_a_message(reference, tmp_path, 
     assert not folder.exists()
 
 
+@pytest.mark.slow
 def test_kill_minus_9_and_resume(reference, tmp_path):
     """Kill the campaign command at several moments, with a checkpoint of the running task about
     every poll (some kills land in a checkpoint write); rerunning ends with every run exactly once

@@ -18,7 +18,8 @@ from tiny_hopper import TINY, tiny
 from pyclog import cli
 from pyclog.campaign import load
 from pyclog.campaign_store import CampaignStore
-from pyclog.model_id import LAW_VERSION, model_identity, stale_runs
+from pyclog.model_check import stale_runs
+from pyclog.model_id import LAW_VERSION, model_identity
 from pyclog.store import StoreMismatch, read_runs, read_state, write_runs
 
 REPO = Path(__file__).resolve().parents[1]
