@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pyclog import checkpoint as ck
-from pyclog import presets
-from pyclog.device import device_label
-from pyclog.engine import Simulation
-from pyclog.hopper import build_scene
+from pyclog.core.device import device_label
+from pyclog.core.engine import Simulation
+from pyclog.hopper import checkpoint as ck
+from pyclog.hopper import presets
+from pyclog.hopper.fill import build_scene
 
 
 def main():

@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from pyclog import presets
 from pyclog.bench import machine
-from pyclog.hopper import random_fill, random_fill_one_by_one
+from pyclog.hopper import presets
+from pyclog.hopper.fill import random_fill, random_fill_one_by_one
 
 
 def main():

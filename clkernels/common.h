@@ -1,7 +1,7 @@
 /* common.h: the `real` type and small vector helpers shared by every pyclog kernel.
  *
  * The host prepends the feature defines (PYCLOG_DOUBLE, PYCLOG_FRICTION, ...; each 0 or 1) and the
- * constants shared with Python (pyclog/constants.py).
+ * constants shared with Python (pyclog/core/constants.py).
  * Vectors are real4 with w used for a scalar (pos.w = radius) or 0, so that one load brings a
  * whole grain and the OpenCL geometric built-ins (dot, cross, length) apply.
  * Units are SI throughout.
@@ -37,7 +37,7 @@ typedef float4 preal4;
 /* Grain states (GRAIN_*), the slots of the flags buffer (FLAG_*), the status bits
  * (STATUS_*), the Coulomb modes (SHEAR_*, STUCK_STEPS), the wall kinds, edge bits and table widths
  * (WALL_KIND_*, EDGE_*, *_PER_WALL) and the physical constants (SPHERE_INERTIA, SQRT_5_6) are not typed here: the host generates their
- * `#define`s from pyclog/constants.py (where each is explained) into the prelude of the program. */
+ * `#define`s from pyclog/core/constants.py (where each is explained) into the prelude of the program. */
 
 /* The step loop stays on the device: the host enqueues a block of steps (kick_drift, bin_grains,
  * build_neighbours, forces_and_kick each) and reads the flags once at its end. Each kernel decides

@@ -14,7 +14,7 @@
  */
 
 /* The arguments every contact sum needs, shared by grain_contacts and both force kernels (the host
- * binds kernel arguments by name, pyclog/kernel_args.py: their order is free) */
+ * binds kernel arguments by name, pyclog/core/kernel_args.py: their order is free) */
 #define CONTACT_PARAMS __global const real *mass, __global const int *material, __global const int *replica, \
     __global const real4 *pair_table, const int n_materials, const int n_walls, __global const preal *wall_real, \
     __global const int *wall_int, __global const int *wall_enabled, __global real4 *wall_shear, \

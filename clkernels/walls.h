@@ -1,11 +1,11 @@
-/* walls.h: closest points on the analytic walls (see pyclog/walls.py for the shapes and edge rules).
+/* walls.h: closest points on the analytic walls (see pyclog/core/walls.py for the shapes and edge rules).
  *
  * Each wall has REALS_PER_WALL = 8 reals and INTS_PER_WALL = 4 ints (kind, edge flags, material, guard). A function returns 1 and the
  * closest point c when the grain centre x has a valid closest point on the wall (inside the face, or
  * on an edge that is switched on), else 0. The contact is then the usual one with n = (x - c)/|x - c|
  * and delta = R - |x - c|; a plane gives n and the signed distance directly.
  */
-/* WALL_KIND_*, EDGE_*, REALS_PER_WALL and INTS_PER_WALL come from pyclog/constants.py (the prelude). */
+/* WALL_KIND_*, EDGE_*, REALS_PER_WALL and INTS_PER_WALL come from pyclog/core/constants.py (the prelude). */
 
 /* parameter t of the closest point along an edge-bounded coordinate, or -1 when the edge is off */
 inline int clamp_with_edges(preal *t, preal lo, preal hi, int low_edge_on, int high_edge_on) {

@@ -5,11 +5,11 @@ SI units inside. See README.md and docs/model.md for the model.
 
 __version__ = "0.1.0"
 
-from .engine import Simulation  # noqa: E402
-from .errors import DeviceError, InstabilityError, ParameterError, PrecisionWarning, PyclogError  # noqa: E402
-from .materials import Material  # noqa: E402
-from .scene import Scene  # noqa: E402
-from .walls import Annulus, Cone, Cylinder, Plane  # noqa: E402
+from pyclog.core.engine import Simulation  # noqa: E402
+from pyclog.core.materials import Material  # noqa: E402
+from pyclog.core.scene import Scene  # noqa: E402
+from pyclog.core.walls import Annulus, Cone, Cylinder, Plane  # noqa: E402
+from pyclog.errors import DeviceError, InstabilityError, ParameterError, PrecisionWarning, PyclogError  # noqa: E402
 
 __all__ = ["Simulation", "Scene", "Material", "Plane", "Annulus", "Cylinder", "Cone",
            "PyclogError", "ParameterError", "InstabilityError", "DeviceError", "PrecisionWarning", "__version__"]

@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 
-from .engine import Simulation
-from .materials import Material
-from .scene import Scene
-from .walls import Plane
+from pyclog.core.engine import Simulation
+from pyclog.core.materials import Material
+from pyclog.core.scene import Scene
+from pyclog.core.walls import Plane
 
 
 def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None = None,
@@ -41,7 +41,7 @@ def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None
         Plane(name="y0", point=(0, 0, 0), normal=(0, 1, 0)),
         Plane(name="y1", point=(0, ny * d, 0), normal=(0, -1, 0)),
     )
-    from .materials import rayleigh_time
+    from pyclog.core.materials import rayleigh_time
 
     return Scene(positions=np.tile(pos, (replicas, 1)), radii=0.5 * d, materials=(material,), walls=box,
                  dt=dt_rayleigh * rayleigh_time(material, 0.5 * d),
@@ -69,7 +69,7 @@ def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 
     sim.finish()
     t2 = time.perf_counter()
     s_per_step = (t2 - t1) / steps
-    from .device import device_label
+    from pyclog.core.device import device_label
 
     grains = n * replicas
     return {"device": device_label(sim.device), "precision": precision, "n": n, "replicas": replicas,
@@ -89,9 +89,9 @@ def bench_replicas(preset: str, replicas: int, steps: int = 200, device=None, pr
                    warmup: int = 50) -> dict:
     """Particle-steps per second and runs per hour of a batch of R replicas of a hopper preset,
     timed during the fill (every grain moving, the costly phase)."""
-    from . import presets
-    from .device import device_label
-    from .hopper import build_scene
+    from pyclog.core.device import device_label
+    from pyclog.hopper import presets
+    from pyclog.hopper.fill import build_scene
 
     cfg = presets.get(preset)
     if precision:

@@ -9,17 +9,17 @@ import os
 import sys
 from pathlib import Path
 
-from . import __version__
-from .config import parse_set
-from .errors import ParameterError, PyclogError
-from .progress import DEFAULT_EVERY_S, MODES
+from pyclog import __version__
+from pyclog.errors import ParameterError, PyclogError
+from pyclog.hopper.config import parse_set
+from pyclog.hopper.progress import DEFAULT_EVERY_S, MODES
 
 DEFAULT_CONFIRM_ABOVE = "1 h"  # work estimated over this asks for --yes (or a 'y' on a terminal)
 LARGE_SCENE = 20_000  # grains from which the measurement itself is announced
 
 
 def _load_config(args):
-    from . import config, presets
+    from pyclog.hopper import config, presets
 
     if args.scene and args.preset:
         raise PyclogError("give a scene file or --preset, not both")
@@ -38,11 +38,11 @@ def _load_config(args):
 
 
 def cmd_devices(args):
-    from .device import list_devices
+    from pyclog.core.device import list_devices
 
     devs = list_devices()
     if not devs:
-        from .device import NO_DEVICE_HELP
+        from pyclog.core.device import NO_DEVICE_HELP
 
         print(NO_DEVICE_HELP)
         return 1
@@ -52,7 +52,7 @@ def cmd_devices(args):
 
 
 def cmd_presets(args):
-    from . import presets
+    from pyclog.hopper import presets
 
     print(f"{'name':<20} {'grains':>7} {'steps':>10} {'particle-steps':>15}  description")
     for name in presets.names():
@@ -67,7 +67,7 @@ def cmd_presets(args):
 
 
 def _confirm_above(args) -> float:
-    from .estimate import parse_duration
+    from pyclog.hopper.estimate import parse_duration
 
     text = args.confirm_above or os.environ.get("PYCLOG_CONFIRM_ABOVE") or DEFAULT_CONFIRM_ABOVE
     try:
@@ -78,7 +78,7 @@ def _confirm_above(args) -> float:
 
 def _ask_to_go_on(what: str, seconds: float, args) -> None:
     """Work estimated over --confirm-above goes on with --yes, with a 'y' on a terminal, or not at all."""
-    from .estimate import duration
+    from pyclog.hopper.estimate import duration
 
     limit = _confirm_above(args)
     if seconds <= limit or args.yes:
@@ -149,7 +149,7 @@ def _check_run_options(args, cfg) -> list[int]:
 def _check_output_folder(option: str, folder) -> None:
     from pathlib import Path
 
-    from .store import check_writable_folder
+    from pyclog.results.store import check_writable_folder
 
     path = Path(folder)
     if path.exists() and not path.is_dir():
@@ -159,18 +159,18 @@ def _check_output_folder(option: str, folder) -> None:
 
 def _check_device(spec):
     """The OpenCL device is found (and builds kernels) before any work; DeviceError otherwise."""
-    from .device import select_device
+    from pyclog.core.device import select_device
 
     return select_device(spec)
 
 
 def cmd_run(args):
-    from .checkpoint import seed_span
-    from .estimate import describe, measure, plural
-    from .model_check import RUN_OPTIONS
-    from .protocol import Hooks, Progress, run_batch
-    from .snapshots import OutputFiles
-    from .store import Writer, bytes_for_runs, check_models, check_target, config_digest, config_entry, make_run_id, run_rows
+    from pyclog.hopper.checkpoint import seed_span
+    from pyclog.hopper.estimate import describe, measure, plural
+    from pyclog.hopper.protocol import Hooks, Progress, run_batch
+    from pyclog.hopper.snapshots import OutputFiles
+    from pyclog.results.model_check import RUN_OPTIONS
+    from pyclog.results.store import Writer, bytes_for_runs, check_models, check_target, config_digest, config_entry, make_run_id, run_rows
 
     cfg = _load_config(args)
     seeds = _check_run_options(args, cfg)
@@ -269,9 +269,9 @@ def cmd_run(args):
 
 def _run_checkpoint(args, cfg, digest, seeds, on_existing, device):
     """The checkpoint of this `pyclog run` command (CheckpointError: the file there is another command's)."""
-    from . import __version__
-    from .checkpoint import RunCheckpoint
-    from .device import device_label
+    from pyclog import __version__
+    from pyclog.core.device import device_label
+    from pyclog.hopper.checkpoint import RunCheckpoint
 
     command = {"scene": digest, "seeds": seeds, "batch": args.batch, "on_existing": on_existing,
                "precision": cfg["numerics"]["precision"], "device": device_label(device), "version": __version__}
@@ -283,7 +283,7 @@ def _result_of_row(row: dict):
     """The run record of a store row (for the lines `pyclog run` prints)."""
     import dataclasses
 
-    from .protocol import RunResult
+    from pyclog.hopper.protocol import RunResult
 
     names = {f.name for f in dataclasses.fields(RunResult)}
     values = {k: v for k, v in row.items() if k in names}
@@ -292,7 +292,7 @@ def _result_of_row(row: dict):
 
 
 def cmd_schema(args):
-    from .config import schema_rows, schema_table
+    from pyclog.hopper.config import schema_rows, schema_table
 
     if args.json:
         print(json.dumps(schema_rows(), indent=1))
@@ -307,8 +307,8 @@ def cmd_schema(args):
 
 
 def cmd_bench(args):
-    from .bench import bench
-    from .device import default_precision, select_device
+    from pyclog.bench import bench
+    from pyclog.core.device import default_precision, select_device
 
     dev = select_device(args.device)
     precisions = {"both": ["float32", "float64"], "all": ["float32", "mixed", "float64"]}.get(
@@ -319,7 +319,7 @@ def cmd_bench(args):
     if args.scaling:
         return _bench_scaling(args, dev, precisions)
     if args.replicas:
-        from .bench import bench_replicas
+        from pyclog.bench import bench_replicas
 
         for scene in args.scene or ["default", "paper-flat-D3"]:
             for r in args.replicas:
@@ -341,7 +341,7 @@ def _bench_scaling(args, dev, precisions):
     """`pyclog bench --scaling`: cost per particle-step over packed beds of N grains and R replicas."""
     from pathlib import Path
 
-    from .bench import SCALING_N, SCALING_REPLICAS, machine, scaling_figure, scaling_rows
+    from pyclog.bench import SCALING_N, SCALING_REPLICAS, machine, scaling_figure, scaling_rows
 
     sizes = args.n or ([1000, 10_000] if args.quick else list(SCALING_N))
     replicas = args.replicas or ([1, 4] if args.quick else list(SCALING_REPLICAS))
@@ -380,7 +380,7 @@ def _print_row(row: dict, as_json: bool, text: str):
 def _campaign_estimate(campaign, done, device):
     """Seconds for the campaign's missing runs on this device, one worker: the seconds per particle-step
     measured on the first configuration, the typical steps of each configuration from its model."""
-    from .estimate import measure, run_model
+    from pyclog.hopper.estimate import measure, run_model
 
     first = measure(campaign.configs[0], device)
     per_particle_step = first.s_per_step / campaign.configs[0]["grains"]["count"]
@@ -392,11 +392,11 @@ def _campaign_estimate(campaign, done, device):
 
 
 def cmd_campaign(args):
-    from .campaign import CampaignProgress, campaign_presets, load, run_campaign
-    from .campaign_store import check_matches, done_runs
-    from .estimate import duration, plural
-    from .executors import make_executor
-    from .store import bytes_for_runs, check_target
+    from pyclog.hopper.estimate import duration, plural
+    from pyclog.results.campaign import CampaignProgress, campaign_presets, load, run_campaign
+    from pyclog.results.campaign_store import check_matches, done_runs
+    from pyclog.results.executors import make_executor
+    from pyclog.results.store import bytes_for_runs, check_target
 
     if args.list:
         for name, path in campaign_presets().items():
@@ -454,25 +454,25 @@ def cmd_campaign(args):
 
 
 def cmd_analyze(args):
-    from .analysis import main as analyze_main
+    from pyclog.analysis import main as analyze_main
 
     return analyze_main(args.rest)
 
 
 def cmd_tradeoff(args):
-    from .tradeoff import main as tradeoff_main
+    from pyclog.tradeoff import main as tradeoff_main
 
     return tradeoff_main(args.rest)
 
 
 def cmd_clogstudy(args):
-    from .clogstudy import main as clogstudy_main
+    from pyclog.clogstudy import main as clogstudy_main
 
     return clogstudy_main(args.rest)
 
 
 def cmd_validate(args):
-    from .validate import main as validate_main
+    from pyclog.validate import main as validate_main
 
     return validate_main(args.rest)
 

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .clog_criteria import Criterion
-from .errors import ParameterError, PyclogError
+from pyclog.errors import ParameterError, PyclogError
+from pyclog.hopper.clog_criteria import Criterion
 
 CLOG_TIMES = (0.05, 0.1, 0.2)
 REST_SPEEDS = (0.003, 0.01, 0.03)  # m/s: a decade around the default 0.01
@@ -54,7 +54,7 @@ def _decision_row(d, t_open):
 def run_study(cfg, seeds, crits: dict[str, Criterion], batch: int, device=None, done: dict | None = None,
               log=None, save=None) -> dict:
     """Runs every seed not in done (seed -> {setting: row}); returns seed -> {setting: row}."""
-    from .protocol import run_batch
+    from pyclog.hopper.protocol import run_batch
 
     runs = dict(done or {})
     todo = [s for s in seeds if s not in runs]
@@ -77,8 +77,8 @@ def summarize(runs: dict, names, n_grains: int, user_threshold: int | None, refe
     """Per setting: tail fractions, drained fraction, mean clogged s and the tests against the reference."""
     from scipy import stats
 
-    from .analysis.distributions import proportion
-    from .analysis.tails import clopper_pearson, compare_samples, default_thresholds
+    from pyclog.analysis.distributions import proportion
+    from pyclog.analysis.tails import clopper_pearson, compare_samples, default_thresholds
 
     seeds = sorted(runs)
     thresholds = default_thresholds(n_grains, user_threshold)
@@ -122,7 +122,7 @@ def _fmt_frac(x):
 
 def render(summary: dict, meta: dict) -> str:
     """clogstudy.md: settings, the tail table and which choices move the tail."""
-    from .analysis.tails import clopper_pearson
+    from pyclog.analysis.tails import clopper_pearson
 
     th = summary["thresholds"]
     ci5 = clopper_pearson(round(0.05 * summary["n_runs"]), summary["n_runs"])
@@ -186,7 +186,7 @@ def draw(summary: dict, runs: dict, out: Path, reference_label: str) -> list[str
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .analysis.tails import survival_figure
+    from pyclog.analysis.tails import survival_figure
 
     files = []
     names = list(summary["settings"])
@@ -229,7 +229,7 @@ def _floats(text, name):
 
 
 def main(argv=None) -> int:
-    from .config import parse_set
+    from pyclog.hopper.config import parse_set
 
     ap = argparse.ArgumentParser(prog="pyclog clogstudy", description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", nargs="?", help="scene file (TOML); default: the embedded default scene")
@@ -250,7 +250,7 @@ def main(argv=None) -> int:
     ap.add_argument("--device", help="OpenCL device index or name")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    from . import config, presets
+    from pyclog.hopper import config, presets
 
     if args.runs < 1:
         raise ParameterError("--runs", args.runs, "at least 1")
@@ -300,7 +300,7 @@ def main(argv=None) -> int:
     runs = run_study(cfg, seeds, crits, args.batch, args.device, done, log, save)
     save(runs)
     runs = {k: runs[k] for k in seeds if k in runs}
-    from .device import device_label, select_device
+    from pyclog.core.device import device_label, select_device
 
     dev = select_device(args.device)
     load_end = " ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -36,4 +36,4 @@ class DeviceError(PyclogError):
 
 
 class PrecisionWarning(UserWarning):
-    """The chosen floating-point precision cannot resolve part of the scene's physics (see pyclog.precision)."""
+    """The chosen floating-point precision cannot resolve part of the scene's physics (see pyclog.core.precision)."""

@@ -1,7 +1,7 @@
 """`pyclog validate` as a module: ``python -m pyclog.validate [options]`` runs pyclog.validation.cli.main
 (the checks and the report live in the package pyclog/validation/)."""
 
-from .validation.cli import main
+from pyclog.validation.cli import main
 
 __all__ = ["main"]
 

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pyclog import presets
-from pyclog.arch import arch_sizes
-from pyclog.protocol import run_batch
-from pyclog.store import write_runs
+from pyclog.hopper import presets
+from pyclog.hopper.arch import arch_sizes
+from pyclog.hopper.protocol import run_batch
+from pyclog.results.store import write_runs
 
 
 def main(argv=None):

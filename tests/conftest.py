@@ -2,12 +2,12 @@
 
 Fixtures
 --------
-device        the OpenCL device of the session (pyclog.device.select_device(); PYCLOG_DEVICE narrows it)
+device        the OpenCL device of the session (pyclog.core.device.select_device(); PYCLOG_DEVICE narrows it)
 precision     "float64", "float32" and "mixed" (float64 positions, walls and overlaps, float32 contact
               arithmetic); float64 and mixed are skipped on a device without fp64
-backend       every backend a law test runs on: the float64 NumPy reference (pyclog.reference), then
+backend       every backend a law test runs on: the float64 NumPy reference (pyclog.core.reference), then
               every OpenCL device that builds kernels x float64, mixed, float32 (PYCLOG_DEVICE narrows
-              to that device; float64 and mixed are skipped without fp64). A pyclog.backends.Backend:
+              to that device; float64 and mixed are skipped without fp64). A pyclog.core.backends.Backend:
               .simulation(scene), .precision, .eps (unit roundoff of its contact arithmetic), .device
               (a pyopencl.Device, or "reference" for the impact harness)
 dense_cluster a generator of dense, polydisperse, overlapping grain clusters (many contacts)
@@ -32,10 +32,10 @@ import os
 import numpy as np
 import pytest
 
-from pyclog import device as devmod
-from pyclog.backends import REFERENCE, Backend
-from pyclog.reference import wall_contact
-from pyclog.walls import Plane, pack_walls
+from pyclog.core import device as devmod
+from pyclog.core.backends import REFERENCE, Backend
+from pyclog.core.reference import wall_contact
+from pyclog.core.walls import Plane, pack_walls
 
 
 class Measurements:

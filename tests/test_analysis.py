@@ -30,9 +30,9 @@ from pyclog.analysis import (
 from pyclog.analysis.distributions import bootstrap_summaries, peak_size, percentile_interval, size_histogram
 from pyclog.analysis.fits import information_criteria, p_from_mean
 from pyclog.analysis.summary import mean_size_series, summarize_sample
-from pyclog.constants import PAPER_DIVERGENCE
-from pyclog.protocol import RunResult
-from pyclog.store import write_runs
+from pyclog.core.constants import PAPER_DIVERGENCE
+from pyclog.hopper.protocol import RunResult
+from pyclog.results.store import write_runs
 
 PAPER = PAPER_DIVERGENCE  # A, D_c, gamma of the paper's fit
 

@@ -2,7 +2,7 @@
 included), a flipped byte reported, stores without arches read as "no arch", the reader and the
 analysis reading the stored arrays.
 
-No OpenCL here: the arch records are made up with the layout of pyclog.arch (the store keeps whatever
+No OpenCL here: the arch records are made up with the layout of pyclog.hopper.arch (the store keeps whatever
 it is given, bitwise). tests/test_snapshots.py stores the arches of real clogged runs.
 """
 
@@ -12,9 +12,9 @@ import pytest
 from test_store import _flip, result
 from tiny_hopper import tiny
 
-from pyclog import store as store_mod
-from pyclog.arch import ARCH_FIELDS, ROLE_LOAD_CARRIER, as_arch, same_arch
-from pyclog.store import StoreCorrupt, StoreMismatch, Writer, read_arches, read_runs, read_state, write_runs
+from pyclog.hopper.arch import ARCH_FIELDS, ROLE_LOAD_CARRIER, as_arch, same_arch
+from pyclog.results import store as store_mod
+from pyclog.results.store import StoreCorrupt, StoreMismatch, Writer, read_arches, read_runs, read_state, write_runs
 
 
 def made_up_arch(seed, n_grains=7, n_contacts=11, n_load=2):

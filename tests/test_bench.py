@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from pyclog import cli
-from pyclog.hopper import PLATE, scene_of_grains
+from pyclog.hopper.fill import scene_of_grains
+from pyclog.hopper.geometry import PLATE
 
 ROOT = Path(__file__).resolve().parent.parent
 

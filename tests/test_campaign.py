@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 from tiny_hopper import TINY
 
-from pyclog.arch import same_arch
-from pyclog.campaign import load, run_campaign
-from pyclog.campaign_store import CampaignStore, StoreMismatch, read_campaign
 from pyclog.errors import PyclogError
-from pyclog.executors import Dask, InProcess
+from pyclog.hopper.arch import same_arch
+from pyclog.results.campaign import load, run_campaign
+from pyclog.results.campaign_store import CampaignStore, StoreMismatch, read_campaign
+from pyclog.results.executors import Dask, InProcess
 
 CAMPAIGN = """
 [campaign]
@@ -86,7 +86,7 @@ def test_rerun_resumes_with_nothing_to_do(reference, device):
 
 
 def test_results_match_a_direct_run(reference, device):
-    from pyclog.protocol import run_batch
+    from pyclog.hopper.protocol import run_batch
 
     campaign, store, _ = reference
     direct = run_batch(campaign.configs[1], [3], device=device)[0]
@@ -266,7 +266,7 @@ def test_a_committed_legacy_store_grows_and_is_migrated_keeping_every_run_bitwis
 
     from test_store import result
 
-    from pyclog.campaign import campaign_presets, load_dict
+    from pyclog.results.campaign import campaign_presets, load_dict
 
     store = Path(__file__).resolve().parents[1] / "data" / "campaigns" / "results" / "small-fig6.h5"
     if not store.exists():

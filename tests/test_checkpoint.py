@@ -1,4 +1,4 @@
-"""Checkpoints of a batch in progress (pyclog.checkpoint): a batch restored from one goes on bitwise as
+"""Checkpoints of a batch in progress (pyclog.hopper.checkpoint): a batch restored from one goes on bitwise as
 the uninterrupted batch; the file survives a kill during its write; a damaged or foreign checkpoint
 is handled with a message; `pyclog run` killed with kill -9 at random moments resumes with every run
 once and bitwise the same results.
@@ -19,15 +19,15 @@ import numpy as np
 import pytest
 from tiny_hopper import TINY, tiny
 
-from pyclog import checkpoint as ck
-from pyclog.arch import same_arch
 from pyclog.cli import main
-from pyclog.clog_criteria import Criterion
-from pyclog.engine import Simulation
+from pyclog.core.engine import Simulation
 from pyclog.errors import ParameterError
-from pyclog.hopper import build_scene
-from pyclog.protocol import run_batch
-from pyclog.store import config_digest, read_runs, scalar_columns
+from pyclog.hopper import checkpoint as ck
+from pyclog.hopper.arch import same_arch
+from pyclog.hopper.clog_criteria import Criterion
+from pyclog.hopper.fill import build_scene
+from pyclog.hopper.protocol import run_batch
+from pyclog.results.store import config_digest, read_runs, scalar_columns
 
 SEEDS = [11, 12]
 PROVENANCE = ("wall_s", "git_commit")  # the process that ran it, not the result
@@ -345,7 +345,7 @@ def test_pyclog_run_resumes_a_batch_that_ended_before_its_commit(run_reference, 
     first = rows(out)
     capsys.readouterr()
     from pyclog import __version__
-    from pyclog.device import device_label, select_device
+    from pyclog.core.device import device_label, select_device
 
     cfg = tiny(discharge=0.3, **{"output.checkpoint_minutes": 5})
     command = {"scene": config_digest(cfg), "seeds": [1, 2, 3, 4], "batch": 2, "on_existing": "keep-both",

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from tiny_hopper import TINY
 
-from pyclog import campaign
 from pyclog.datafiles import find
-from pyclog.estimate import duration, parse_duration, plural, run_model
-from pyclog.progress import Progress
-from pyclog.store import read_runs
+from pyclog.hopper.estimate import duration, parse_duration, plural, run_model
+from pyclog.hopper.progress import Progress
+from pyclog.results import campaign
+from pyclog.results.store import read_runs
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -1,4 +1,4 @@
-"""The clog, drain and censoring criteria (pyclog.clog_criteria) on constructed states, and in run_batch.
+"""The clog, drain and censoring criteria (pyclog.hopper.clog_criteria) on constructed states, and in run_batch.
 
 The states are built as arrays: 1 mm grains (R = 0.5 mm, m = 1.309e-6 kg at 2500 kg/m^3), outlet
 D = 3 mm at the origin. Speeds are chosen a factor 5 or more away from the thresholds, so that no
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from tiny_hopper import tiny
 
-from pyclog import config
-from pyclog.clog_criteria import ClogWatch, Criterion, Grains, classify, mean_kinetic_energy
-from pyclog.constants import GRAVITY
+from pyclog.core.constants import GRAVITY
 from pyclog.errors import ParameterError
-from pyclog.protocol import run_batch
+from pyclog.hopper import config
+from pyclog.hopper.clog_criteria import ClogWatch, Criterion, Grains, classify, mean_kinetic_energy
+from pyclog.hopper.protocol import run_batch
 
 D_GRAIN, R = 1e-3, 0.5e-3
 MASS = 2500 * math.pi / 6 * D_GRAIN**3

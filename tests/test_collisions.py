@@ -3,7 +3,7 @@ every backend (the NumPy reference and each OpenCL device x precision: the `back
 
 Head-on collisions without gravity (gravity would change the speed during a 0.01 m/s contact by
 ~1%), sphere-sphere (equal grains, velocities +-v/2) and sphere-wall (a Plane), set up and measured
-by the impact harness (pyclog.impact, as `pyclog validate` and `pyclog tradeoff` do). The restitution
+by the impact harness (pyclog.core.impact, as `pyclog validate` and `pyclog tradeoff` do). The restitution
 is the ratio of the normal relative speeds after and before the contact.
 
 Materials: float64 (and the reference) use the paper's glass (70 GPa). float32 uses soft grains
@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 
 from pyclog import Material
-from pyclog.backends import Backend
+from pyclog.core.backends import Backend
+from pyclog.core.impact import Impact, run_impacts
 from pyclog.errors import InstabilityError
-from pyclog.impact import Impact, run_impacts
 
 R = 0.5e-3
 SPEEDS = (0.01, 0.1, 1.0, 5.0)
@@ -40,7 +40,7 @@ RESULTS: dict = {}
 
 
 def collide(backend, young, geometry, mode, e, speed, dt=None, friction=0.0):
-    """One head-on collision on a backend (pyclog.impact); returns the harness's result dict."""
+    """One head-on collision on a backend (pyclog.core.impact); returns the harness's result dict."""
     material = Material(young=young, restitution=e, friction=friction)
     geom = "sw" if geometry == "sphere-wall" else "ss"
     im = Impact(geom, material, R, speed, wall=material if geom == "sw" else None, axis=2)

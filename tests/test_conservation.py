@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from pyclog import Material, Scene, Simulation
-from pyclog.constants import SPHERE_INERTIA
+from pyclog.core.constants import SPHERE_INERTIA
 
 R = 0.5e-3
 

@@ -1,4 +1,4 @@
-"""One copy of each constant the kernels share with Python: pyclog.constants, generated into the
+"""One copy of each constant the kernels share with Python: pyclog.core.constants, generated into the
 program prelude (device.program_source), with no second copy typed in clkernels/."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import re
 
 import numpy as np
 
-from pyclog import constants
-from pyclog import device as devmod
-from pyclog.features import Features
+from pyclog.core import constants
+from pyclog.core import device as devmod
+from pyclog.core.features import Features
 
 
 def _code(source: str) -> str:

@@ -1,5 +1,5 @@
 """The Hertz-Mindlin contact law of the kernels: static Hertz forces, exact antisymmetry, and agreement
-with the float64 NumPy reference (pyclog.reference) on dense random configurations with every wall kind.
+with the float64 NumPy reference (pyclog.core.reference) on dense random configurations with every wall kind.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
-from pyclog.materials import effective_young
-from pyclog.reference import ReferenceSimulation, wall_contact
-from pyclog.walls import pack_walls
+from pyclog.core.materials import effective_young
+from pyclog.core.reference import ReferenceSimulation, wall_contact
+from pyclog.core.walls import pack_walls
 
 R = 0.5e-3
 GLASS = Material()

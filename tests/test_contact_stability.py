@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from pyclog import InstabilityError, Material, Scene, Simulation
-from pyclog.constants import FLAG_OMEGA_DT, FLAG_STATUS, STATUS_DAMPING, STATUS_UNRESOLVED
-from pyclog.reference import ReferenceSimulation, contact_stability
+from pyclog.core.constants import FLAG_OMEGA_DT, FLAG_STATUS, STATUS_DAMPING, STATUS_UNRESOLVED
+from pyclog.core.reference import ReferenceSimulation, contact_stability
 
 R = 0.5e-3
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from pyclog import Plane, Scene, Simulation
+from pyclog.core.reference import ReferenceSimulation
 from pyclog.errors import ParameterError
-from pyclog.reference import ReferenceSimulation
 
 R = 0.5e-3
 

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import pytest
 
-from pyclog import constants
-from pyclog import device as devmod
-from pyclog.features import Features
-from pyclog.scene import PRECISIONS
+from pyclog.core import constants
+from pyclog.core import device as devmod
+from pyclog.core.features import Features
+from pyclog.core.scene import PRECISIONS
 
 CLANG = "clang-15"
 COMMON = ["-cl-std=CL1.2", "-Xclang", "-finclude-default-header", "-O2", "-S", "-Werror"]
@@ -103,7 +103,7 @@ def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
 
 def test_the_source_compiled_is_the_source_built():
     """The cross-compiled text is the engine's build text: the defines of the features, the constants
-    shared with Python (pyclog.constants), then the kernels."""
+    shared with Python (pyclog.core.constants), then the kernels."""
     f = Features(precision="mixed", friction=False, cone=True)
     src = devmod.program_source(f)
     assert src.endswith(devmod.kernel_source())

@@ -34,7 +34,7 @@ def test_installed_files_are_found_although_resources_gives_a_multiplexed_path(i
     assert "MultiplexedPath" in text  # not a path: Path(text) / "common.h" does not exist
     assert datafiles.find("clkernels", "common.h") == installed_layout / "clkernels" / "common.h"
     assert datafiles.find("data", "yade", "normal_force.json") == installed_layout / "data" / "yade" / "normal_force.json"
-    from pyclog.device import kernel_dir
+    from pyclog.core.device import kernel_dir
 
     assert kernel_dir() == installed_layout / "clkernels"
 

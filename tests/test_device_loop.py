@@ -9,10 +9,11 @@ import pytest
 from tiny_hopper import tiny
 
 from pyclog import InstabilityError, Material, Scene, Simulation
-from pyclog import materials as mat
-from pyclog.constants import GRAVITY
+from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY
 from pyclog.errors import ParameterError
-from pyclog.hopper import PLATE, build_scene
+from pyclog.hopper.fill import build_scene
+from pyclog.hopper.geometry import PLATE
 
 R = 0.5e-3
 

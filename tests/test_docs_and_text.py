@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from pyclog import cli, config
+from pyclog import cli
+from pyclog.hopper import config
 
 REPO = Path(__file__).resolve().parent.parent
 # 'issue 4', 'issue #4', '../shared', machine paths: none of these belongs in what a user reads

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from pyclog import Material, Scene, Simulation
-from pyclog.constants import GRAVITY
-from pyclog.reference import ReferenceSimulation
+from pyclog.core.constants import GRAVITY
+from pyclog.core.reference import ReferenceSimulation
 
 R = 0.5e-3
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
-from pyclog.features import Features
-from pyclog.reference import ReferenceSimulation
+from pyclog.core.features import Features
+from pyclog.core.reference import ReferenceSimulation
 
 R = 0.5e-3
 WALLS = (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),

@@ -1,6 +1,6 @@
 """The fast random fill is the one-by-one fill (fill version 1), bit for bit.
 
-`hopper.random_fill` computes the sequential rule of `hopper.random_fill_one_by_one` (attempt by
+`fill.random_fill` computes the sequential rule of `fill.random_fill_one_by_one` (attempt by
 attempt, each kept if it overlaps no grain kept before) in numpy batches for equal grains and in a tight
 loop for unequal ones. Stored references (the YADE hopper runs) carry checksums of version 1 fills, and
 runs are compared seed by seed, so the fills must be identical, not merely alike: every array is
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from tiny_hopper import tiny
 
-from pyclog import presets
 from pyclog.errors import ParameterError
-from pyclog.hopper import random_fill, random_fill_one_by_one
+from pyclog.hopper import presets
+from pyclog.hopper.fill import random_fill, random_fill_one_by_one
 
 CASES = {
     # the paper's bed (equal grains, many rejections late in the fill)
@@ -53,11 +53,11 @@ def test_fill_without_overlap_in_region():
 
 def test_an_impossible_fill_is_refused_naming_the_field(monkeypatch):
     """Too few attempts to place every grain: the same error as the one-by-one fill, same count placed."""
-    import pyclog.hopper as hopper
+    import pyclog.hopper.fill as fill_module
 
     cfg = _config("dense-equal")
     n = cfg["grains"]["count"]
-    monkeypatch.setattr(hopper, "_attempt_limit", lambda n: n // 2)
+    monkeypatch.setattr(fill_module, "_attempt_limit", lambda n: n // 2)
     messages = []
     for fill in (random_fill, random_fill_one_by_one):
         with pytest.raises(ParameterError, match="grains.count") as err:

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from tiny_hopper import tiny
 
-from pyclog import presets
-from pyclog.arch import same_arch
 from pyclog.errors import ParameterError
-from pyclog.hopper import PLATE, build_scene, fill_region, walls
-from pyclog.protocol import run_batch
+from pyclog.hopper import presets
+from pyclog.hopper.arch import same_arch
+from pyclog.hopper.fill import build_scene
+from pyclog.hopper.geometry import PLATE, fill_region, walls
+from pyclog.hopper.protocol import run_batch
 
 
 @pytest.fixture(scope="module")

@@ -2,17 +2,19 @@
 
 The layers, lowest first (a module may import from its own layer and the layers below):
 
-    core        the engine: the scene, materials, walls, features, the OpenCL device and program,
-                the NumPy reference, precision checks, errors, the data files shipped with pyclog,
-                and the impact harness (one or two bodies on a backend)
-    hopper      the hopper experiment: the TOML schema, geometry and fill, the protocol, presets,
-                clog criteria, arches, estimates, snapshots, and the progress line of a run
-    results     what runs leave: the store (its record schema, the legacy reader), campaigns, executors
+    core        pyclog/core/: the engine: the scene, materials, walls, features, the OpenCL device and
+                program, the NumPy reference, precision checks, the impact harness (one or two bodies
+                on a backend), the model identity; with pyclog/errors.py and pyclog/datafiles.py
+    hopper      pyclog/hopper/: the hopper experiment: the TOML schema, geometry and fill, the
+                protocol, checkpoints of a batch, presets, clog criteria, arches, estimates,
+                snapshots, and the progress line of a run
+    results     pyclog/results/: what runs leave: the store (its record schema, the legacy reader,
+                the model check), campaigns, executors
     above       what reads results or drives the rest: analysis, validation, tradeoff, clogstudy,
                 bench and the command line
 
 A module is named by its path under pyclog/ without ".py"; a package's modules take the layer of its
-folder (every module of pyclog/analysis/ is "analysis"). Imports inside functions count (they run);
+folder (every module of pyclog/core/ is "core", of pyclog/analysis/ "analysis"). Imports inside functions count (they run);
 imports under ``if TYPE_CHECKING:`` (annotations only) never run and do not count.
 """
 
@@ -26,14 +28,10 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "pyclog"
 
-LAYERS: dict[str, tuple[str, ...]] = {
-    "core": ("__init__", "errors", "datafiles", "materials", "walls", "features", "scene", "device",
-             "precision", "reference", "contacts", "engine", "diagnostics", "constants", "backends", "impact",
-             "kernel_args", "cell_grid", "readback", "engine_state", "model_id"),
-    "hopper": ("config", "hopper", "protocol", "presets", "clog_criteria", "arch", "estimate", "snapshots", "progress",
-               "checkpoint"),
-    "results": ("store_schema", "store", "store_legacy", "store_bench", "campaign", "campaign_store", "executors",
-                "model_check"),
+LAYERS: dict[str, tuple[str, ...]] = {  # the folders of pyclog/ (and the few modules at its top)
+    "core": ("__init__", "errors", "datafiles", "core"),
+    "hopper": ("hopper",),
+    "results": ("results",),
     "above": ("analysis", "validation", "validate", "tradeoff", "clogstudy", "bench", "cli", "__main__"),
 }
 ORDER = tuple(LAYERS)
@@ -199,7 +197,8 @@ def test_checker_ignores_type_checking_imports_and_sees_subpackages(tmp_path):
     assert find_cycles(g) == []
 
 
-@pytest.mark.parametrize("src, dst, upward", [("engine", "store", True), ("store", "engine", False),
-                                              ("hopper", "cli", True), ("analysis.report", "config", False)])
+@pytest.mark.parametrize("src, dst, upward", [("core.engine", "results.store", True), ("results.store", "core.engine", False),
+                                              ("hopper.protocol", "cli", True), ("analysis.report", "hopper.config", False),
+                                              ("errors", "hopper.config", True), ("core.walls", "errors", False)])
 def test_checker_flags_upward_imports(tmp_path, src, dst, upward):
     assert bool(upward_imports({src: {dst}, dst: set()})) is upward

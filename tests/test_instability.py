@@ -90,7 +90,7 @@ def test_a_contact_too_stiff_for_the_step_names_its_grains_and_a_step_that_works
     check). Two replicas share the same space, only replica 1 has the impact: the error names its two
     grains only, and the dt it suggests (omega dt = 0.5) runs the same impact without error and with e
     within 3% (the first-order step error of the damping at 8 steps per contact: measured 2%)."""
-    from pyclog import materials as mat
+    from pyclog.core import materials as mat
 
     m = Material(young=70e6, friction=0.0)
     tr = mat.rayleigh_time(m, R)

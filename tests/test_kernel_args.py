@@ -1,4 +1,4 @@
-"""Kernel arguments bound by name (pyclog.kernel_args): one table of the Simulation states what each
+"""Kernel arguments bound by name (pyclog.core.kernel_args): one table of the Simulation states what each
 argument name holds; every kernel of the program takes its arguments from it by its own names."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pyclog import Material, Plane, Scene, Simulation
-from pyclog.kernel_args import ArgumentTable, arg_names
+from pyclog.core.kernel_args import ArgumentTable, arg_names
 
 R = 0.5e-3
 # the arguments a kernel gets per launch or per instance, not from the table

@@ -12,8 +12,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from pyclog import Material, Scene
-from pyclog import materials as mat
-from pyclog.constants import SQRT_5_6
+from pyclog.core import materials as mat
+from pyclog.core.constants import SQRT_5_6
 
 GLASS = Material()  # the paper's Table 1: 2500 kg/m^3, 70 GPa, nu = 0.25, e = 0.8, mu = 0.2
 R = 0.5e-3  # d = 1 mm

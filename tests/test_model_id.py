@@ -16,17 +16,17 @@ from test_store import _legacy_run_store, result
 from tiny_hopper import TINY, tiny
 
 from pyclog import cli
-from pyclog.campaign import load
-from pyclog.campaign_store import CampaignStore
-from pyclog.model_check import stale_runs
-from pyclog.model_id import LAW_VERSION, model_identity
-from pyclog.store import StoreMismatch, read_runs, read_state, write_runs
+from pyclog.core.model_id import LAW_VERSION, model_identity
+from pyclog.results.campaign import load
+from pyclog.results.campaign_store import CampaignStore
+from pyclog.results.model_check import stale_runs
+from pyclog.results.store import StoreMismatch, read_runs, read_state, write_runs
 
 REPO = Path(__file__).resolve().parents[1]
 CURRENT = f"hertz-mindlin-{LAW_VERSION}/elastic_cap"
 PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous sliding rule would say
 # sha256 of the contact-law source. When this test fails, the force law changed: if results change
-# (not a bitwise-neutral rewrite), bump pyclog.model_id.LAW_VERSION (and say what it was in the
+# (not a bitwise-neutral rewrite), bump pyclog.core.model_id.LAW_VERSION (and say what it was in the
 # module's docstring); in either case record the new digest here.
 # (8ccf31f...: the law split into hertz_normal / mindlin_tangential / contact_stability, bitwise the same results)
 LAW_SOURCES = {"clkernels/hertz_mindlin.h": "8ccf31f25041b82ff3db563fdc6cb69b32c0bb55b054d9b2cb96f5700b30a4ec"}
@@ -35,7 +35,7 @@ LAW_SOURCES = {"clkernels/hertz_mindlin.h": "8ccf31f25041b82ff3db563fdc6cb69b32c
 def test_the_law_sources_are_those_of_the_law_version():
     for path, digest in LAW_SOURCES.items():
         assert hashlib.sha256((REPO / path).read_bytes()).hexdigest() == digest, (
-            f"{path} changed: decide whether pyclog.model_id.LAW_VERSION ({LAW_VERSION}) must be bumped")
+            f"{path} changed: decide whether pyclog.core.model_id.LAW_VERSION ({LAW_VERSION}) must be bumped")
 
 
 def test_the_identity_names_the_law_version_and_the_sliding_rule():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
-from pyclog.reference import ReferenceSimulation
+from pyclog.core.reference import ReferenceSimulation
 
 R = 0.5e-3
 SOFT = Material(young=70e6, restitution=0.5, friction=0.4)

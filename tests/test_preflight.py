@@ -12,7 +12,7 @@ from test_store import result, small_disk  # noqa: F401 - small_disk: a 2 MB tmp
 from tiny_hopper import TINY, tiny
 
 from pyclog import cli
-from pyclog.store import write_runs
+from pyclog.results.store import write_runs
 
 
 @pytest.fixture
@@ -158,7 +158,7 @@ def test_a_stale_tmp_does_not_block_pyclog_run(folder, capsys, device):
     assert cli.main([*run(folder), "--seed", "4"]) == 0
     assert sorted(os.listdir(folder)) == ["runs.h5", "tiny.toml"]
     assert cli.main([*run(folder), "--seed", "4", "--keep-both", "--json"]) == 0
-    from pyclog.store import read_runs
+    from pyclog.results.store import read_runs
 
     a, b = sorted(read_runs(folder / "runs.h5"), key=lambda r: r["run_id"])
     assert b["run_id"] == a["run_id"] + ".2" and a["exit_times_s"].tobytes() == b["exit_times_s"].tobytes()
@@ -183,7 +183,7 @@ def test_an_immutable_store_is_refused(folder, capsys):
 
 
 def test_a_second_campaign_on_one_store_is_refused_at_once(folder, capsys):
-    hold = ("import sys, time\nfrom pyclog.campaign import load\nfrom pyclog.campaign_store import CampaignStore\n"
+    hold = ("import sys, time\nfrom pyclog.results.campaign import load\nfrom pyclog.results.campaign_store import CampaignStore\n"
             "w = CampaignStore(sys.argv[1]).writer(load('small-fig5')).__enter__()\nprint('held', flush=True)\n"
             "time.sleep(120)\n")
     store = folder / "c.h5"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pyclog import Material, Plane, Scene, Simulation
-from pyclog import materials as mat
-from pyclog.constants import GRAVITY as G
+from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY as G
 
 R = 0.5e-3
 

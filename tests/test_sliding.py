@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from pyclog import Material, Plane, Scene, Simulation
-from pyclog import materials as mat
-from pyclog.constants import GRAVITY as G
-from pyclog.impact import Impact, run_impacts
-from pyclog.reference import ReferenceSimulation
+from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY as G
+from pyclog.core.impact import Impact, run_impacts
+from pyclog.core.reference import ReferenceSimulation
 
 R = 0.5e-3
 MU = 0.2
@@ -225,8 +225,8 @@ def test_sliding_down_an_incline(device, precision, young):
 
 
 def test_bad_sliding_setting_is_refused_naming_the_field():
-    from pyclog import config
     from pyclog.errors import ParameterError
+    from pyclog.hopper import config
 
     with pytest.raises(ParameterError, match="sliding"):
         Scene(positions=[[0, 0, 0]], radii=R, sliding="coulomb")

@@ -1,5 +1,5 @@
 """VTK output read back: grains with spins, the contact network, walls, the .pvd time series with the
-simulated time, and the arch at a clog (pyclog.arch), with its count stored per run."""
+simulated time, and the arch at a clog (pyclog.hopper.arch), with its count stored per run."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import pytest
 from tiny_hopper import TINY, tiny
 
 from pyclog import Plane, Scene, Simulation, cli
-from pyclog.arch import ROLE_LOAD_CARRIER, ROLE_OVER_HOLE, outlet_arch, same_arch
-from pyclog.constants import GRAVITY
-from pyclog.protocol import run_batch
-from pyclog.snapshots import OutputFiles, contacts_vtp, grains_vtp, walls_vtp
-from pyclog.store import read_arches, read_runs, write_runs
+from pyclog.core.constants import GRAVITY
+from pyclog.hopper.arch import ROLE_LOAD_CARRIER, ROLE_OVER_HOLE, outlet_arch, same_arch
+from pyclog.hopper.protocol import run_batch
+from pyclog.hopper.snapshots import OutputFiles, contacts_vtp, grains_vtp, walls_vtp
+from pyclog.results.store import read_arches, read_runs, write_runs
 
 R = 0.5e-3
 
@@ -75,7 +75,7 @@ def test_grains_and_contacts_files_read_back(device, tmp_path):
 
 def test_walls_are_triangulated_on_their_surfaces(tmp_path):
     cfg = tiny(angle=30.0)
-    from pyclog.hopper import walls
+    from pyclog.hopper.geometry import walls
 
     w = walls(cfg)
     f = read_vtp(walls_vtp(tmp_path / "w.vtp", w, 0.01, segments=32))
@@ -161,7 +161,7 @@ def test_analyze_reports_the_arch_distribution(clogged_run, tmp_path):
 def test_arch_of_a_hand_built_arch(device):
     """Three grains bridging a 1.2 d hole in a flat bottom: two feet resting on the bottom 0.3 d from the
     rim and a keystone over the hole resting on both. The two feet carry the keystone onto the rim."""
-    from pyclog.walls import Annulus
+    from pyclog.core.walls import Annulus
 
     d = 2 * R
     D = 1.2 * d

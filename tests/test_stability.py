@@ -27,7 +27,7 @@ What the engine does at the edges (each found by this file, then built):
   tangential spring acting on 2/7 m* once it has been loaded above the limit for 20 steps in a row (mu = 10
   at 2 Rayleigh times rolled at 0.77 v0 instead of 5/7);
 - float32 positions that cannot resolve resting overlaps (or slow motion) at the scene's coordinates
-  give a PrecisionWarning naming float32 and the fix (pyclog.precision);
+  give a PrecisionWarning naming float32 and the fix (pyclog.core.precision);
 - an overlap beyond the limit at a step that resolves the contact is the model's own (grains too
   soft for the impact): the advice says stiffer grains or slower impacts, with the speed at which
   the overlap limit is reached.
@@ -42,8 +42,8 @@ import numpy as np
 import pytest
 
 from pyclog import InstabilityError, Material, ParameterError, Plane, PrecisionWarning, Scene, Simulation
-from pyclog import materials as mat
-from pyclog.constants import GRAVITY
+from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY
 from pyclog.tradeoff.hertz import column_overlaps, hertz_energy, impact_reference
 from pyclog.tradeoff.measures import impacts, slide_to_roll, static_column
 
@@ -84,7 +84,7 @@ def _assert_clear_instability(exc: InstabilityError):
 # ---- parameter checks before any work -----------------------------------------------------------
 def test_scene_file_step_beyond_the_rayleigh_time_is_refused_with_the_field_named():
     """The scene file's step fields (the engine Scene's own dt check: test_validation.py)."""
-    from pyclog import config
+    from pyclog.hopper import config
 
     with pytest.raises(ParameterError, match="numerics.dt_rayleigh"):
         config.default_scene().with_changes({"numerics.dt_rayleigh": 1.5})
@@ -92,7 +92,7 @@ def test_scene_file_step_beyond_the_rayleigh_time_is_refused_with_the_field_name
         config.default_scene().with_changes({"numerics.dt_rayleigh": 2.5})  # beyond the schema's range
     with pytest.raises(ParameterError, match="numerics.max_omega_dt"):
         config.default_scene().with_changes({"numerics.max_omega_dt": 2.5})
-    from pyclog.hopper import build_scene
+    from pyclog.hopper.fill import build_scene
 
     assert build_scene(config.default_scene().with_changes({"numerics.max_omega_dt": 0.8}), [1]).max_omega_dt == 0.8
 
@@ -408,12 +408,12 @@ def test_reference_solutions():
 
 
 def test_float32_resolution_check_of_the_hopper_scenes():
-    """pyclog.precision on the shipped scenes, before any device work: the default scene (70 MPa,
+    """pyclog.core.precision on the shipped scenes, before any device work: the default scene (70 MPa,
     0.2 T_R) is resolved in float32 (resting overlap / ulp ~ 30 at its coordinates); the paper's glass
     at 5e-7 s is not (a resting overlap is ~0.2 of a float32 ulp at the top of its hopper)."""
-    from pyclog import config
-    from pyclog.hopper import build_scene
-    from pyclog.precision import float32_problems
+    from pyclog.core.precision import float32_problems
+    from pyclog.hopper import config
+    from pyclog.hopper.fill import build_scene
 
     assert float32_problems(build_scene(config.default_scene(), [1])) == []
     paper = config.default_scene().with_changes({"material.young": 70e9, "numerics.dt": 5e-7, "numerics.precision": "float32"})

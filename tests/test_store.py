@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 from tiny_hopper import tiny
 
-from pyclog import store as store_mod
-from pyclog.model_id import model_identity
-from pyclog.protocol import RunResult
-from pyclog.store import (
+from pyclog.core.model_id import model_identity
+from pyclog.hopper.protocol import RunResult
+from pyclog.results import store as store_mod
+from pyclog.results.store import (
     DiskFull,
     StoreCorrupt,
     StoreError,
@@ -165,7 +165,7 @@ def test_a_torn_last_record_is_not_a_commit_and_is_cut_off(tmp_path):
 # ---- one writer at a time -----------------------------------------------------------------------------
 HOLD = """
 import sys, time
-from pyclog.store import Writer
+from pyclog.results.store import Writer
 w = Writer(sys.argv[1], "runs").__enter__()
 print("held", flush=True)
 time.sleep(120)
@@ -201,7 +201,7 @@ import sys, time
 sys.path.insert(0, sys.argv[3])
 from test_store import result
 from tiny_hopper import tiny
-from pyclog.store import StoreLocked, write_runs
+from pyclog.results.store import StoreLocked, write_runs
 first = int(sys.argv[2])
 for seed in range(first, first + 20):
     while True:
@@ -228,7 +228,7 @@ import sys
 sys.path.insert(0, sys.argv[2])
 from test_store import result
 from tiny_hopper import tiny
-from pyclog.store import Writer, add_runs
+from pyclog.results.store import Writer, add_runs
 seed = int(sys.argv[3])
 while True:  # a commit, then (every 5) a compaction: kills land in both
     with Writer(sys.argv[1], "runs") as w:

@@ -9,9 +9,9 @@ import pytest
 from tiny_hopper import TINY, tiny
 
 from pyclog import cli
-from pyclog.model_id import model_identity
-from pyclog.protocol import RunResult
-from pyclog.store import read_runs, write_runs
+from pyclog.core.model_id import model_identity
+from pyclog.hopper.protocol import RunResult
+from pyclog.results.store import read_runs, write_runs
 
 
 def _result(seed, s=3):

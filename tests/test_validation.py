@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pyclog import Annulus, Cone, Cylinder, DeviceError, Material, ParameterError, Plane, Scene, Simulation
-from pyclog import device as devmod
+from pyclog.core import device as devmod
 
 R = 0.5e-3
 POS = [[0.0, 0.0, 0.0], [0.0, 0.0, 1.5e-3]]

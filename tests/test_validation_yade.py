@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from pyclog import materials as mat
-from pyclog.backends import REFERENCE
-from pyclog.impact import Impact, run_impacts
+from pyclog.core import materials as mat
+from pyclog.core.backends import REFERENCE
+from pyclog.core.impact import Impact, run_impacts
 from pyclog.validation import common, forces, hopper, restitution
 
 CALIBRATION_CHECK = "pyclog clamped+calibrated can represent every e of the reference"
@@ -105,7 +105,7 @@ def test_continuous_impact_elastic_limit_is_analytic_hertz():
 @pytest.mark.parametrize("e_target, clamped", [(0.3, False), (0.8, False), (0.3, True), (0.8, True)])
 def test_continuous_impact_is_the_limit_of_the_reference_integrator(e_target, clamped):
     """The continuous solution (scipy's DOP853 on the scaled ODE) against the float64 NumPy reference
-    (velocity Verlet, pyclog.reference, through the impact harness) at t_H/2000 and t_H/4000: the
+    (velocity Verlet, pyclog.core.reference, through the impact harness) at t_H/2000 and t_H/4000: the
     reference's e error is first order in dt (the damping uses the predicted velocity), so it at least
     halves with the step, and at t_H/4000 it is below 2e-4 relative (measured 1.2e-6 to 1.4e-5, largest
     for e = 0.3 attractive; 2.4-3.3 per halving)."""
@@ -124,8 +124,8 @@ def test_continuous_impact_is_the_limit_of_the_reference_integrator(e_target, cl
 
 def test_stored_hopper_reference_is_the_validation_scene():
     """data/yade/hopper_small.json was made from validation/hopper_small.toml, every run from pyclog's fill."""
-    from pyclog import config
-    from pyclog.hopper import random_fill
+    from pyclog.hopper import config
+    from pyclog.hopper.fill import random_fill
 
     path = common.DATA / common.HOPPER_JSON
     if not path.exists():

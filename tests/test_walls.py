@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
-from pyclog.materials import effective_young
+from pyclog.core.materials import effective_young
 
 R = 0.5e-3
 GLASS = Material()

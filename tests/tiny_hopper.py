@@ -1,6 +1,6 @@
 """A tiny soft hopper scene shared by the hopper and CLI tests: 150 grains of 7 MPa in 6 d."""
 
-from pyclog import config
+from pyclog.hopper import config
 
 TINY = """
 [grains]

@@ -1,13 +1,13 @@
 """Independent (non-YADE) reference: restitution coefficient of the damped Hertz contact of
 docs/model.md, integrated with RK4 at a very fine step (not scipy's DOP853, which
-pyclog.materials.restitution_of_beta uses: an independent check of that solver, on the same law).
+pyclog.core.materials.restitution_of_beta uses: an independent check of that solver, on the same law).
 
     .venv/bin/python validation/hertz_restitution_ode.py
 
 Dimensionless form (m* = 1, 4/3 Y* sqrt(R*) = 1, v0 = 1; e depends on the damping ratio only):
     x'' = -F(x, x'),  F = x^1.5 + 2 b sqrt(1.5 sqrt(x)) x'   (x = overlap, x' = approach speed)
 which is docs/model.md's law with b = -sqrt(5/6) beta (b is YADE's `betan`). The force is the one
-statement of the law, pyclog.reference.normal_force, at Y* = 3/4, R* = 1, m* = 1.
+statement of the law, pyclog.core.reference.normal_force, at Y* = 3/4, R* = 1, m* = 1.
 "attractive": F used as is (paper); "clamped": F = max(F, 0) (YADE).
 The contact ends when x < 0; e = -x'(end) / x'(0).
 """
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pyclog.reference import normal_force
+from pyclog.core.reference import normal_force
 
 NORMAL = np.array([1.0, 0.0, 0.0])
 SQRT_5_6 = math.sqrt(5.0 / 6.0)

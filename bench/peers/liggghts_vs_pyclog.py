@@ -38,11 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pyclog import presets
 from pyclog.bench import machine
-from pyclog.constants import GRAVITY
-from pyclog.engine import Simulation
-from pyclog.hopper import PLATE, scene_of_grains
+from pyclog.core.constants import GRAVITY
+from pyclog.core.engine import Simulation
+from pyclog.hopper import presets
+from pyclog.hopper.fill import scene_of_grains
+from pyclog.hopper.geometry import PLATE
 
 GET_PEERS = ("LIGGGHTS and MPI are not installed. On Debian/Ubuntu: `sudo apt-get install liggghts openmpi-bin` "
              "(LIGGGHTS 3.8, MPI-enabled); elsewhere build LIGGGHTS-PUBLIC from https://github.com/CFDEMproject/LIGGGHTS-PUBLIC. "
@@ -217,7 +218,7 @@ def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int
         sim.step(steps)
         sim.finish()
         s = min(s, (time.perf_counter() - t1) / steps)
-    from pyclog.device import device_label
+    from pyclog.core.device import device_label
 
     return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(sim.device), "grains": sim.n}
 

@@ -1,6 +1,6 @@
 """The arches at the clogs: per configuration, the distribution of the number of grains that carry the
-arch's load onto the outlet rim (definition in pyclog.arch), and, where the runs were stored with their
-arch record (pyclog.store: /runs/arch), the arch's size: the grains of the outlet region, their
+arch's load onto the outlet rim (definition in pyclog.hopper.arch), and, where the runs were stored with their
+arch record (pyclog.results.store: /runs/arch), the arch's size: the grains of the outlet region, their
 contacts, and the share of those contacts that slide."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from collections import Counter
 
 import numpy as np
 
-from .records import Configuration, _as_dict, _normalize
+from pyclog.analysis.records import Configuration, _as_dict, _normalize
 
 
 def _arch_of(rec: dict) -> tuple[int | None, dict | None]:

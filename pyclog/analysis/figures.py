@@ -16,7 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import FixedLocator, LogLocator, NullFormatter, ScalarFormatter
 
-from ..constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK
+from pyclog.core.constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK
 
 MEAN = r"$\langle s\rangle$"  # <s> in the labels
 

@@ -32,7 +32,7 @@ from scipy.optimize import brentq, minimize, minimize_scalar
 from scipy.special import expit, log_expit, logsumexp
 from scipy.stats import chi2 as chi2_dist
 
-from .distributions import LEVEL
+from pyclog.analysis.distributions import LEVEL
 
 
 def _half_chi2(level: float) -> float:
@@ -322,7 +322,7 @@ def bootstrap_mean_size_fits(outlet_d, mean_boot, sigma_log, level: float = LEVE
     mean_boot: array (n_boot, n_points) of bootstrap <s> at each D; replicas with an infinite or
     missing <s> (no clog resampled at some D) are dropped. The weights stay those of the data.
     """
-    from .distributions import percentile_interval
+    from pyclog.analysis.distributions import percentile_interval
 
     d = np.asarray(outlet_d, float)
     m = np.asarray(mean_boot, float)

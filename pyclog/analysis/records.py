@@ -1,6 +1,6 @@
 """Run records to samples: the avalanche sizes of the runs of each hopper configuration.
 
-A run record is a dict as returned by pyclog.store.read_runs (or pyclog.campaign_store.read_campaign,
+A run record is a dict as returned by pyclog.results.store.read_runs (or pyclog.results.campaign_store.read_campaign,
 or a RunResult): avalanche_size s (grains that exited from the opening of the plate to the end of the
 run), clogged / censored (a censored run ended without a clog, so s is a lower bound on the avalanche
 size), end_reason, outlet_d (outlet diameter D in grain diameters d), theta_deg (cone angle in
@@ -146,12 +146,12 @@ def group_runs(records) -> tuple[dict[Configuration, Sample], dict[str, int], in
 def load_records(paths) -> list[dict]:
     """Run records from one or more results files.
 
-    A pyclog-runs file (pyclog run --out) is read with pyclog.store.read_runs; a campaign store (HDF5
-    attribute format = "pyclog-campaign-*") with pyclog.campaign_store.read_campaign where that exists.
+    A pyclog-runs file (pyclog run --out) is read with pyclog.results.store.read_runs; a campaign store (HDF5
+    attribute format = "pyclog-campaign-*") with pyclog.results.campaign_store.read_campaign where that exists.
     """
     import h5py
 
-    from ..store import read_runs
+    from pyclog.results.store import read_runs
 
     if isinstance(paths, str | Path):
         paths = [paths]
@@ -161,7 +161,7 @@ def load_records(paths) -> list[dict]:
             fmt = f.attrs.get("format", "")
         fmt = fmt.decode() if isinstance(fmt, bytes) else str(fmt)
         if fmt.startswith("pyclog-campaign"):
-            from ..campaign_store import read_campaign
+            from pyclog.results.campaign_store import read_campaign
 
             records.extend(read_campaign(path))
         else:

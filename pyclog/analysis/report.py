@@ -16,15 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK, PAPER_SECOND_PEAK
-from ..datafiles import is_packaged, stored_campaigns
-from ..estimate import plural
-from . import figures
-from .arches import arch_distributions, arch_section
-from .distributions import LEVEL, size_histogram
-from .records import Configuration, _as_dict, group_runs, load_records
-from .summary import RARE_ABOVE, angle_series, collapse_consistency, mean_size_series, summarize_sample
-from .tails import compare_groups, render_tails, survival_figure, tail_summaries
+from pyclog.analysis import figures
+from pyclog.analysis.arches import arch_distributions, arch_section
+from pyclog.analysis.distributions import LEVEL, size_histogram
+from pyclog.analysis.records import Configuration, _as_dict, group_runs, load_records
+from pyclog.analysis.summary import RARE_ABOVE, angle_series, collapse_consistency, mean_size_series, summarize_sample
+from pyclog.analysis.tails import compare_groups, render_tails, survival_figure, tail_summaries
+from pyclog.core.constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK, PAPER_SECOND_PEAK
+from pyclog.datafiles import is_packaged, stored_campaigns
+from pyclog.hopper.estimate import plural
 
 PAPER = {"peak": PAPER_PEAK, **PAPER_DIVERGENCE, "theta_c": PAPER_CRITICAL_ANGLE, "second_peak": PAPER_SECOND_PEAK}
 REFERENCE_D = 3.0
@@ -94,7 +94,7 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
             compare_records=None, labels=("A", "B")) -> dict:
     """Analyse run records; write the figures, report.md and analysis.json into out_dir.
 
-    records: run dicts as from pyclog.store.read_runs (or objects with as_dict()). n_boot: bootstrap
+    records: run dicts as from pyclog.results.store.read_runs (or objects with as_dict()). n_boot: bootstrap
     replicas per configuration; seed: of the bootstrap streams; level: confidence of every interval;
     angle_threshold: with it, a clog after more than this many grains also counts as "no clog" in the
     critical-angle fit. tail_threshold: a tail size T (grains) reported beside N/3 (tails.py).
@@ -179,7 +179,7 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
 
 
 def model_counts(records) -> dict[str, int]:
-    """{contact model identity: runs} of the records (pyclog.model_id); "unknown" for runs stored
+    """{contact model identity: runs} of the records (pyclog.core.model_id); "unknown" for runs stored
     before the model was recorded."""
     out: dict[str, int] = {}
     for record in records:

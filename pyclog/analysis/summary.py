@@ -12,7 +12,7 @@ import zlib
 
 import numpy as np
 
-from .distributions import (
+from pyclog.analysis.distributions import (
     LEVEL,
     bootstrap_summaries,
     default_bin_width,
@@ -23,9 +23,16 @@ from .distributions import (
     proportion,
     size_histogram,
 )
-from .fits import bootstrap_mean_size_fits, compare_mean_size_models, geometric_fit, logistic_threshold_fit, p_from_mean, power_law_fit
-from .records import Configuration, Sample
-from .survival import kaplan_meier, km_median
+from pyclog.analysis.fits import (
+    bootstrap_mean_size_fits,
+    compare_mean_size_models,
+    geometric_fit,
+    logistic_threshold_fit,
+    p_from_mean,
+    power_law_fit,
+)
+from pyclog.analysis.records import Configuration, Sample
+from pyclog.analysis.survival import kaplan_meier, km_median
 
 NO_FLOW_BELOW = 3  # s < 3: the hopper clogged without flowing (arches formed during filling), as in the paper
 RARE_ABOVE = 40  # "s > 40 is very rare" at D = 3 d

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distributions import LEVEL, z_value
+from pyclog.analysis.distributions import LEVEL, z_value
 
 
 @dataclass

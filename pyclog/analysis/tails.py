@@ -22,7 +22,7 @@ import warnings
 import numpy as np
 from scipy import stats
 
-from .distributions import LEVEL
+from pyclog.analysis.distributions import LEVEL
 
 
 def clopper_pearson(k: int, n: int, level: float = LEVEL) -> list:
@@ -94,7 +94,7 @@ def compare_samples(a_sizes, a_clogged, b_sizes, b_clogged, thresholds, level: f
 
 def survival_curve(sizes, clogged):
     """(s, S) steps of the Kaplan-Meier survival S(s) = P(S > s) for plotting, s >= 1 (log axes)."""
-    from .survival import kaplan_meier
+    from pyclog.analysis.survival import kaplan_meier
 
     km = kaplan_meier(sizes, clogged)
     s = np.concatenate([[0], km.sizes])

@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reference", default=None, help="campaign store with the reference P(s) runs "
                     "(default: the small-fig5 store shipped with pyclog)")
     args = ap.parse_args(argv)
-    from . import report, sweep
+    from pyclog.tradeoff import report, sweep
 
     out = Path(args.out)
     if args.report_only:

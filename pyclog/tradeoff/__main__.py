@@ -1,5 +1,5 @@
 import sys
 
-from . import main
+from pyclog.tradeoff import main
 
 sys.exit(main())

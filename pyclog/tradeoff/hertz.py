@@ -1,7 +1,7 @@
 """Reference solutions the trade-off measures are compared with (exact for the model, float64).
 
 - the head-on impact of two spheres (or a sphere and a wall) under the Hertz law with the paper's
-  viscous damping, solved as the dimensionless ODE of pyclog.materials.restitution_of_beta to 1e-10:
+  viscous damping, solved as the dimensionless ODE of pyclog.core.materials.restitution_of_beta to 1e-10:
   restitution, peak force and contact duration at any speed, size and stiffness;
 - the static overlaps of a vertical column of equal spheres resting on a floor under gravity.
 """
@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .. import materials as mat
-from ..constants import GRAVITY
+from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY
 
 
 @dataclass(frozen=True)

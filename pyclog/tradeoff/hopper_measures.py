@@ -2,7 +2,7 @@
 
 They need whole hopper runs, so they use the soft CPU-sized scenes (the 'small' preset: 600 grains
 of 7 MPa; the Beverloo hopper is the same material in a wider hopper), several replicas per batch
-(pyclog.protocol.run_batch), and say how many runs stand behind each number. A 70 GPa hopper is
+(pyclog.hopper.protocol.run_batch), and say how many runs stand behind each number. A 70 GPa hopper is
 about 30x (dt) x 3 (grains) more work per run than these and is not run here.
 """
 
@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from ..config import HopperConfig
-from ..constants import GRAVITY as G
-from ..protocol import Hooks, run_batch
+from pyclog.core.constants import GRAVITY as G
+from pyclog.hopper.config import HopperConfig
+from pyclog.hopper.protocol import Hooks, run_batch
 
 
 def packing_stats(x: np.ndarray, radii: np.ndarray, cfg: HopperConfig) -> dict:

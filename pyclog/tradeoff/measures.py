@@ -14,14 +14,14 @@ import time
 
 import numpy as np
 
-from .. import materials as mat
-from ..constants import GRAVITY as G
-from ..engine import Simulation
-from ..impact import Impact, run_impacts
-from ..materials import Material
-from ..scene import Scene
-from ..walls import Plane
-from .hertz import column_overlaps, hertz_energy, impact_reference
+from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY as G
+from pyclog.core.engine import Simulation
+from pyclog.core.impact import Impact, run_impacts
+from pyclog.core.materials import Material
+from pyclog.core.scene import Scene
+from pyclog.core.walls import Plane
+from pyclog.tradeoff.hertz import column_overlaps, hertz_energy, impact_reference
 
 
 def material_with(base: Material, **changes) -> Material:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import cost_of, scene_model
+from pyclog.tradeoff.sweep import cost_of, scene_model
 
 MARKERS = {70e9: "o", 7e9: "s", 7e8: "^", 7e7: "D", 7e6: "v"}
 COLORS = {"float64": "tab:blue", "mixed": "tab:green", "float32": "tab:red"}

@@ -23,10 +23,10 @@ import sys
 import tempfile
 import time
 
-from ..bench import packed_bed
-from ..engine import Simulation
-from ..features import Features
-from ..materials import Material
+from pyclog.bench import packed_bed
+from pyclog.core.engine import Simulation
+from pyclog.core.features import Features
+from pyclog.core.materials import Material
 
 
 def _timed_steps(sim, steps):
@@ -66,8 +66,8 @@ def _describe(f: Features) -> str:
 
 def settled_hopper_scene(cfg, seed: int = 1, device=None):
     """A settled packing of the hopper of cfg (plate closed) as a Scene, from one fill-only run."""
-    from ..hopper import build_scene
-    from ..protocol import Hooks, run_batch
+    from pyclog.hopper.fill import build_scene
+    from pyclog.hopper.protocol import Hooks, run_batch
 
     class Keep(Hooks):
         def opened(self, sim, replica, seed_):
@@ -108,10 +108,10 @@ _BUILD_SCRIPT = r"""
 import json, sys, time
 t0 = time.perf_counter()
 from pyclog import device as devmod
-from pyclog.engine import Simulation
-from pyclog.features import Features
-from pyclog.presets import get
-from pyclog.hopper import build_scene
+from pyclog.core.engine import Simulation
+from pyclog.core.features import Features
+from pyclog.hopper.presets import get
+from pyclog.hopper.fill import build_scene
 t_import = time.perf_counter() - t0
 which = sys.argv[1]
 scene = build_scene(get("default"), [1])

@@ -20,18 +20,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from .. import materials as mat
-from ..bench import packed_bed
-from ..constants import GRAVITY
-from ..datafiles import find
-from ..device import device_label, select_device
-from ..engine import Simulation
-from ..errors import InstabilityError
-from ..hopper import material_of
-from ..presets import get as get_preset
-from . import hopper_measures as hm
-from . import measures as ms
+from pyclog import __version__
+from pyclog.bench import packed_bed
+from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY
+from pyclog.core.device import device_label, select_device
+from pyclog.core.engine import Simulation
+from pyclog.datafiles import find
+from pyclog.errors import InstabilityError
+from pyclog.hopper.geometry import material_of
+from pyclog.hopper.presets import get as get_preset
+from pyclog.tradeoff import hopper_measures as hm
+from pyclog.tradeoff import measures as ms
 
 PRECISIONS = ("float64", "mixed", "float32")
 YOUNGS = (70e9, 7e9, 7e8, 7e7)
@@ -195,7 +195,7 @@ def run_grid(plan: Plan, model: dict, log: Log, device=None) -> list[dict]:
 
 def reference_sizes(path: str, cfg) -> dict:
     """Avalanche sizes of the stored campaign runs with exactly this scene (float64, same step)."""
-    from ..store import read_runs
+    from pyclog.results.store import read_runs
 
     p = Path(path)
     if not p.exists():
@@ -338,7 +338,7 @@ def _settled_summary(stats: dict) -> dict:
 
 
 def run(plan: Plan, out: Path, device=None, log: Log | None = None, sections=("cost", "grid", "hopper", "specialization")) -> dict:
-    from . import specialization as sp
+    from pyclog.tradeoff import specialization as sp
 
     log = log or Log()
     dev = select_device(device) if device is None or isinstance(device, str | int) else device
@@ -350,7 +350,7 @@ def run(plan: Plan, out: Path, device=None, log: Log | None = None, sections=("c
                         "column_n": model["column_n"], "plan": {k: v for k, v in plan.__dict__.items()}},
                "timings": {}}
     try:
-        from ..protocol import git_commit
+        from pyclog.hopper.protocol import git_commit
 
         results["meta"]["git_commit"] = git_commit()
     except Exception:  # noqa: BLE001 - provenance only

@@ -23,6 +23,6 @@ difference between YADE's Hertz-Mindlin law and docs/model.md that the tolerance
 
 Modules: common (the check record, the context, the stored references), forces (1), restitution (2),
 chung_ooi (3), hopper (4), plots, report (report.md and checks.json), yade (--regenerate), cli (the
-command). The impacts of checks 2 and 3 are set up and measured by pyclog.impact, the harness the
+command). The impacts of checks 2 and 3 are set up and measured by pyclog.core.impact, the harness the
 trade-off study and the tests use too.
 """

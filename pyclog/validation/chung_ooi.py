@@ -9,12 +9,12 @@ import math
 
 import numpy as np
 
-from .. import materials as mat
-from ..backends import REFERENCE
-from ..constants import SPHERE_INERTIA, SQRT_5_6
-from ..impact import Impact, run_impacts
-from ..materials import Material
-from .common import Context, impacts_on, load_json, rows_of
+from pyclog.core import materials as mat
+from pyclog.core.backends import REFERENCE
+from pyclog.core.constants import SPHERE_INERTIA, SQRT_5_6
+from pyclog.core.impact import Impact, run_impacts
+from pyclog.core.materials import Material
+from pyclog.validation.common import Context, impacts_on, load_json, rows_of
 
 # ---- 3. Chung & Ooi (2011) impact benchmarks ----------------------------------------------------------
 # Materials of Chung & Ooi, Granular Matter 13, 643-656 (2011), tests 1-4 (as used by YADE's benchmark
@@ -48,7 +48,7 @@ def hertz_exact(im: Impact):
 
 def total_spring_reference(grain: Material, wall: Material, R, v_n, v_t, dt):
     """A sphere hitting a plane obliquely under docs/model.md's law (total spring, clamped normal force,
-    calibrated damping), integrated by the float64 NumPy reference (pyclog.reference, through the impact
+    calibrated damping), integrated by the float64 NumPy reference (pyclog.core.reference, through the impact
     harness) at the step dt. All spheres start at the height R + v_max dt / 2 above the plane.
     Returns arrays (e_n, e_t, omega, v_cp) after the impact."""
     v_n, v_t = np.asarray(v_n, float), np.asarray(v_t, float)
@@ -218,7 +218,7 @@ def check_chung_ooi(ctx: Context):
     ctx.add("3 Chung & Ooi", "test 4 oblique: pyclog (t_H/500) vs the continuous total-spring law (t_H/10000)",
             worst["pyclog_vs_total"], 2e-2, "the step error at t_H/500, first order in dt (largest on the spin after the most grazing "
             "impacts, whose "
-            "omega R/v_t0 is the smallest); the reference, pyclog.reference through pyclog.impact, runs at t_H/10000; "
+            "omega R/v_t0 is the smallest); the reference, pyclog.core.reference through pyclog.core.impact, runs at t_H/10000; "
             "absolute", 2 * 20, "abs")
     ctx.add("3 Chung & Ooi", "test 4 oblique: YADE (hertzian facet, t_H/500) vs the continuous incremental-spring law",
             worst["yade_vs_incremental"], 2e-2, "YADE's law (README items 5, 9: incremental spring, no viscous part while "

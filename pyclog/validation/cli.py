@@ -8,13 +8,13 @@ import sys
 import time
 from pathlib import Path
 
-from .chung_ooi import check_chung_ooi
-from .common import DEFAULT_REPORT, Context
-from .forces import check_contact_forces
-from .hopper import TAIL_THRESHOLD, check_hopper
-from .report import _fmt, hopper_discussion, write_report
-from .restitution import check_restitution
-from .yade import regenerate
+from pyclog.validation.chung_ooi import check_chung_ooi
+from pyclog.validation.common import DEFAULT_REPORT, Context
+from pyclog.validation.forces import check_contact_forces
+from pyclog.validation.hopper import TAIL_THRESHOLD, check_hopper
+from pyclog.validation.report import _fmt, hopper_discussion, write_report
+from pyclog.validation.restitution import check_restitution
+from pyclog.validation.yade import regenerate
 
 DESCRIPTION = "`pyclog validate`: pyclog against stored YADE 2023.02a references."
 
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.tail_threshold < 1:
         ap.error(f"--tail-threshold {args.tail_threshold}: must be a size of at least 1 grain")
-    from ..device import select_device
+    from pyclog.core.device import select_device
 
     t_all = time.perf_counter()
     try:

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..datafiles import find
-from ..materials import Material
+from pyclog.core.materials import Material
+from pyclog.datafiles import find
 
 REPO = Path(__file__).resolve().parent.parent.parent  # the clone (pyclog/validation/ is two below)
 DATA = find("data", "yade", "normal_force.json").parent  # shipped with pyclog (wheel or clone)
@@ -97,7 +97,7 @@ def rel_err(a, b, floor=0.0):
 
 
 def _simulation(scene, ctx, precision=None):
-    from ..engine import Simulation
+    from pyclog.core.engine import Simulation
 
     return Simulation(scene, device=ctx.device, precision=precision)
 
@@ -108,7 +108,7 @@ def glass(e=0.8, mu=0.2) -> Material:
 
 
 def impacts_on(ctx: Context, impacts, dt, normal_force, damping_map, precision=None, **kw) -> list[dict]:
-    """pyclog.impact.run_impacts on the context's device (grains up to 1e3 m/s: impacts at 5 m/s and more)."""
-    from ..impact import run_impacts
+    """pyclog.core.impact.run_impacts on the context's device (grains up to 1e3 m/s: impacts at 5 m/s and more)."""
+    from pyclog.core.impact import run_impacts
 
     return run_impacts(impacts, dt, normal_force, damping_map, device=ctx.device, precision=precision, max_speed=1e3, **kw)

@@ -9,10 +9,10 @@ import math
 
 import numpy as np
 
-from .. import materials as mat
-from ..scene import Scene
-from ..walls import Plane
-from .common import EPS32, EPS64, HEAVY, YADE_HERTZ_FAC, ZPAIR, Context, _simulation, glass, load_json, rel_err, rows_of
+from pyclog.core import materials as mat
+from pyclog.core.scene import Scene
+from pyclog.core.walls import Plane
+from pyclog.validation.common import EPS32, EPS64, HEAVY, YADE_HERTZ_FAC, ZPAIR, Context, _simulation, glass, load_json, rel_err, rows_of
 
 
 # ---- 1. contact forces ----------------------------------------------------------------------------

@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import HOPPER_JSON, HOPPER_TOML, REPO, Context, load_json, rel_err
+from pyclog.validation.common import HOPPER_JSON, HOPPER_TOML, REPO, Context, load_json, rel_err
 
 
 # ---- 4. avalanche histograms of the small hopper --------------------------------------------------------
 def run_pyclog_hopper(ctx, seeds, batch=50, progress=None):
     """pyclog's runs of validation/hopper_small.toml, one per seed, by run_batch in batches of replicas."""
-    from .. import config
-    from ..protocol import run_batch
+    from pyclog.hopper import config
+    from pyclog.hopper.protocol import run_batch
 
     cfg = config.load(HOPPER_TOML)
     runs = []
@@ -83,7 +83,7 @@ def hopper_statistics(yade_runs, py_runs, poll_interval=None, n_grains=None, tai
     (fractions of runs with s >= N/3 and s >= tail_threshold, exact intervals, Fisher's exact test)."""
     from scipy import stats
 
-    from ..analysis.tails import compare_samples, default_thresholds
+    from pyclog.analysis.tails import compare_samples, default_thresholds
 
     def split(runs):
         s = np.array([r["avalanche_size"] for r in runs])
@@ -160,15 +160,15 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
     """Check 4. hopper_from: take pyclog's runs from this JSON instead of running them; compare_with: other
     pyclog samples of the same scene (JSON files as hopper_pyclog.json), compared for information."""
     yd = load_json(HOPPER_JSON)
-    from .. import config
+    from pyclog.hopper import config
 
     cfg = config.load(HOPPER_TOML)
     if scene_key(yd["scene_toml"]) != scene_key(cfg.to_toml()):
         raise RuntimeError(f"data/yade/{HOPPER_JSON} was made from another scene than {HOPPER_TOML}: regenerate it")
     yruns = yd["runs"]
     seeds = [r["seed"] for r in yruns]
-    # the fills are the same in both codes (pyclog.hopper.random_fill): check the stored checksums
-    from ..hopper import random_fill
+    # the fills are the same in both codes (pyclog.hopper.fill.random_fill): check the stored checksums
+    from pyclog.hopper.fill import random_fill
 
     bad = 0
     for r in yruns[:: max(1, len(yruns) // 10)]:
@@ -213,7 +213,7 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
     st["fill_checksum_mismatches"] = bad
     st["yade_parameters"] = yd["parameters"]
     st["yade_runtime_s"] = sum(r["wall_s"] for r in yruns)
-    ctx.add("4 hopper", "same initial fills in both codes (stored YADE checksums vs pyclog.hopper.random_fill)", float(bad), 0.0,
+    ctx.add("4 hopper", "same initial fills in both codes (stored YADE checksums vs pyclog.hopper.fill.random_fill)", float(bad), 0.0,
             "every run starts from pyclog's fill for its seed; checked on every tenth seed", len(yruns[:: max(1, len(yruns) // 10)]),
             "count")
     alpha = 0.01

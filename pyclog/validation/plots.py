@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import EPS32, EPS64, YADE_HERTZ_FAC
+from pyclog.validation.common import EPS32, EPS64, YADE_HERTZ_FAC
 
 
 # ---- plots ------------------------------------------------------------------------------------------------
@@ -289,7 +289,7 @@ def plot_hopper(st, yruns, pruns, d: Path):
     ax[0].set_ylabel("P(s)")
     ax[2].set_ylabel("fraction of clogged runs with size <= s")
     files = [_save(plt, fig, d, "hopper_histograms.png")]
-    from ..analysis.tails import survival_figure
+    from pyclog.analysis.tails import survival_figure
 
     split = {lab: ([r["avalanche_size"] for r in runs], [r["clogged"] for r in runs])
              for lab, runs in (("YADE", yruns), ("pyclog", pruns))}

@@ -8,9 +8,9 @@ import json
 import math
 import platform
 
-from .chung_ooi import RIGID
-from .common import HOPPER_JSON, Context, load_json
-from .plots import _pairs, plot_chung_ooi, plot_forces, plot_hopper, plot_restitution
+from pyclog.validation.chung_ooi import RIGID
+from pyclog.validation.common import HOPPER_JSON, Context, load_json
+from pyclog.validation.plots import _pairs, plot_chung_ooi, plot_forces, plot_hopper, plot_restitution
 
 
 # ---- the report ------------------------------------------------------------------------------------------------
@@ -32,7 +32,7 @@ def _table(header, rows):
 
 def _commit():
     try:
-        from ..protocol import git_commit
+        from pyclog.hopper.protocol import git_commit
 
         return git_commit()
     except Exception:  # noqa: BLE001 - the report must not fail on a missing git
@@ -40,7 +40,7 @@ def _commit():
 
 
 def write_report(ctx: Context, res: dict, argv, total_s: float):
-    from ..device import device_label
+    from pyclog.core.device import device_label
 
     d = ctx.report
     d.mkdir(parents=True, exist_ok=True)
@@ -210,7 +210,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
               "tangential compliance (Maw, Barber & Fawcett 1976) the tangential spring stores and returns energy at small "
               "angles (e_t > 5/7" + (f", contact-point velocity reversed from {min(rev):g} to {max(rev):g} deg" if rev else "")
               + "). The continuous curves are the laws integrated at t_H/10000: docs/model.md's total spring (pyclog's, by "
-              "the NumPy reference `pyclog.reference` through `pyclog.impact`) and YADE's incremental spring "
+              "the NumPy reference `pyclog.core.reference` through `pyclog.core.impact`) and YADE's incremental spring "
               "(`pyclog.validation.chung_ooi.yade_law_reference`).", ""]
         t = c["test4"]["aluminium_oxide"]
         rows = []
@@ -229,7 +229,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
         L += ["## 4. Avalanche-size histograms of a small flat hopper", "",
               f"Scene `validation/hopper_small.toml`: {yp['n_grains']} grains of d = 1 mm, E = 2 MPa, hopper D0 = 6 d, "
               f"outlet D = 3 d, flat bottom, mu = 0.2, e = 0.8 (clamped + calibrated), dt = {yp['dt']:.3g} s, the protocol of "
-              "`pyclog.protocol` (fill, settle, open, first clog; checks every 100 steps). YADE: "
+              "`pyclog.hopper.protocol` (fill, settle, open, first clog; checks every 100 steps). YADE: "
               "`validation/yade/hopper.py` builds the floor (an annulus with the outlet hole), the plate and the cylinder "
               f"from {yp['segments']}-sided polygons of facets (areas equal to the circles'), loads the same TOML and starts "
               "every seed from pyclog's fill, then applies the same protocol rules. pyclog: `run_batch`, "

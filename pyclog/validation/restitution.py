@@ -10,10 +10,10 @@ import math
 
 import numpy as np
 
-from .. import materials as mat
-from ..constants import SQRT_5_6
-from ..impact import Impact
-from .common import EPS32, Context, glass, impacts_on, load_json, rows_of
+from pyclog.core import materials as mat
+from pyclog.core.constants import SQRT_5_6
+from pyclog.core.impact import Impact
+from pyclog.validation.common import EPS32, Context, glass, impacts_on, load_json, rows_of
 
 # ---- 2. restitution ----------------------------------------------------------------------------------
 GEOM_CODE = {"sphere_sphere": "ss", "sphere_wall": "sw"}
@@ -41,7 +41,7 @@ def check_restitution(ctx: Context):
         c["betan_pyclog"] = b_py
     ctx.add("2 restitution", "pyclog clamped+calibrated can represent every e of the reference (0.1 ... 0.95)",
             float(len(unsupported)), 0.0,
-            "count of e values for which pyclog.materials.beta_calibrated(e, clamped=True) raises: "
+            "count of e values for which pyclog.core.materials.beta_calibrated(e, clamped=True) raises: "
             + ("; ".join(f"e = {e}: {m}" for e, m in unsupported) if unsupported else "none")
             + f". Below e = exp(-2) = {math.exp(-2):.4f} the clamped law needs beta < -1 (YADE's bisected betan at "
             f"e = {calib[0]['e']:g} is {calib[0]['betan']:.4g}, beta = {-calib[0]['betan'] / SQRT_5_6:.4g}); an e "
@@ -214,7 +214,7 @@ def check_restitution(ctx: Context):
 def continuous_impact(beta: float, clamped: bool):
     """The head-on impact of docs/model.md's law in the continuous limit, scaled by delta_0 = (m* v0^2/K)^(2/5)
     and t_0 = delta_0/v0 (K = 4/3 Y* sqrt(R*)): x'' = -(x^(3/2) + sqrt(5)|beta| x^(1/4) x'), as in
-    pyclog.materials.restitution_of_beta. Returns (e, duration, peak overlap), the duration measured as
+    pyclog.core.materials.restitution_of_beta. Returns (e, duration, peak overlap), the duration measured as
     the YADE script does (from first touch to the zero of the post-impact free-flight gap, so a clamped
     contact's force-free tail counts), in units of t_0 and delta_0."""
     sol = mat.scaled_hertz_impact(float(beta), bool(clamped))

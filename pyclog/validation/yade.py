@@ -7,7 +7,7 @@ import shutil
 import subprocess
 import time
 
-from .common import DATA, HOPPER_JSON, HOPPER_SEEDS, HOPPER_TOML, REPO, YADE_SCRIPTS
+from pyclog.validation.common import DATA, HOPPER_JSON, HOPPER_SEEDS, HOPPER_TOML, REPO, YADE_SCRIPTS
 
 
 # ---- regenerating the YADE references ----------------------------------------------------------------------

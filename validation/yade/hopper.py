@@ -7,11 +7,11 @@ Run (headless, one core, under YADE's python), from the repository root:
 (the stored file was made as two jobs, --seeds 1:251 and then 251:501 into another file, merged;
 --seeds 1:501 --resume on the first file gives the same runs.)
 
-The scene is read from the same TOML file that pyclog runs (pyclog.config.load; YADE's python 3.11
+The scene is read from the same TOML file that pyclog runs (pyclog.hopper.config.load; YADE's python 3.11
 can import pyclog's pure-python modules, config/hopper/materials, without OpenCL), and every run
-starts from exactly pyclog's fill for its seed (pyclog.hopper.random_fill: the same positions,
+starts from exactly pyclog's fill for its seed (pyclog.hopper.fill.random_fill: the same positions,
 diameters and velocities, drawn with numpy's PCG64; the fill checksum of every run is stored so
-that the comparison can check it). The protocol is pyclog.protocol.run_batch's, checked every
+that the comparison can check it). The protocol is pyclog.hopper.protocol.run_batch's, checked every
 numerics.poll_steps steps on the host, as pyclog does:
 
 * filling, plate closed: ends when t >= min_fill_time and the mean kinetic energy per grain
@@ -20,7 +20,7 @@ numerics.poll_steps steps on the host, as pyclog does:
 * a grain has exited when its centre is exit_depth below the outlet plane (counted at the poll,
   so exit times have the poll resolution), and is erased below sink_depth;
 * first clog: the scene's protocol.clog_criterion with its parameters (clog_time, rest_speed,
-  clog_energy, confirm_time), decided by pyclog's own code (pyclog.clog_criteria.ClogWatch, fed
+  clog_energy, confirm_time), decided by pyclog's own code (pyclog.hopper.clog_criteria.ClogWatch, fed
   with YADE's grain states at each check): "local", no exit for clog_time and every remaining grain
   within one outlet diameter of the outlet centre slower than rest_speed; "global", no exit for
   clog_time and the mean kinetic energy per remaining grain below clog_energy x m g d; either way
@@ -41,7 +41,7 @@ edge shared by two coplanar facets a contact with each of them (pyclog has one s
 Contact law: validation/README.md's best match to pyclog's `normal_force = "clamped"`:
 Ig2_Sphere_Sphere_ScGeom(avoidGranularRatcheting=False), Ig2_Facet_Sphere_ScGeom(hertzian=True)
 (R* = R, lever arms R - delta/2 as pyclog's walls), Ip2_FrictMat_FrictMat_MindlinPhys(betan=betas=
-sqrt(5/6)|beta|) with beta from pyclog's damping map of the scene (pyclog.materials.beta_calibrated
+sqrt(5/6)|beta|) with beta from pyclog's damping map of the scene (pyclog.core.materials.beta_calibrated
 for "calibrated"), Law2_ScGeom_MindlinPhys_Mindlin (clamped), NewtonIntegrator(damping=0).
 Remaining law differences: YADE's incremental tangential spring, its uncapped viscous shear,
 the twist of the shear force, the leapfrog half-step velocity (validation/README.md items 5-10).
@@ -78,12 +78,13 @@ from yade.wrapper import (  # noqa: E402
     NewtonIntegrator,
 )
 
-from pyclog import clog_criteria as pcrit  # noqa: E402  (numpy only)
-from pyclog import config as pconfig  # noqa: E402  (pure python; no OpenCL needed)
-from pyclog import hopper as phopper  # noqa: E402
-from pyclog import materials as pmat  # noqa: E402
-from pyclog.constants import GRAVITY as G  # noqa: E402
-from pyclog.constants import SQRT_5_6  # noqa: E402
+from pyclog.core import materials as pmat  # noqa: E402
+from pyclog.core.constants import GRAVITY as G  # noqa: E402
+from pyclog.core.constants import SQRT_5_6  # noqa: E402
+from pyclog.hopper import clog_criteria as pcrit  # noqa: E402  (numpy only)
+from pyclog.hopper import config as pconfig  # noqa: E402  (pure python; no OpenCL needed)
+from pyclog.hopper import fill as pfill  # noqa: E402
+from pyclog.hopper import geometry as phopper  # noqa: E402
 
 p = argparse.ArgumentParser()
 p.add_argument("scene", help="pyclog TOML scene")
@@ -177,7 +178,7 @@ def build(seed):
         cyl.append(utils.facet([lo0, lo1, hi1], fixed=True, material="grain"))
         cyl.append(utils.facet([lo0, hi1, hi0], fixed=True, material="grain"))
     O.bodies.append(cyl)
-    pos, diam, vel = phopper.random_fill(cfg, seed)
+    pos, diam, vel = pfill.random_fill(cfg, seed)
     sph = []
     for k in range(n_grains):
         b = utils.sphere(tuple(float(x) for x in pos[k]), 0.5 * float(diam[k]), material="grain")
@@ -264,7 +265,7 @@ def one_run(seed):
 
 
 def grains_in_hopper(alive, exited):
-    """The remaining (not exited) grains as pyclog.clog_criteria.Grains, outlet centre at the origin."""
+    """The remaining (not exited) grains as pyclog.hopper.clog_criteria.Grains, outlet centre at the origin."""
     ids = [i for i in alive if i not in exited]
     st = [O.bodies[i].state for i in ids]
     return pcrit.Grains(np.array([tuple(s.pos) for s in st], float).reshape(-1, 3),

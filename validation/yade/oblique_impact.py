@@ -11,7 +11,7 @@ a Young's modulus --rigid (1e6) times larger (pyclog's side uses the same wall m
 
 Contact law: as in validation/README.md, the best match to pyclog's normal_force = "clamped" with
 damping_map = "calibrated": Ip2_FrictMat_FrictMat_MindlinPhys(betan = betas = sqrt(5/6)|beta|)
-with beta = pyclog.materials.beta_calibrated(e, clamped=True) (imported from the repository; it is
+with beta = pyclog.core.materials.beta_calibrated(e, clamped=True) (imported from the repository; it is
 pure python + scipy), Law2_ScGeom_MindlinPhys_Mindlin, NewtonIntegrator(damping=0), no gravity.
 Two obstacles:
   facet  utils.facet + Ig2_Facet_Sphere_ScGeom(hertzian=True): R* = R(1 - 1e-8), contact point at
@@ -51,7 +51,7 @@ from yade.wrapper import (  # noqa: E402
     NewtonIntegrator,
 )
 
-from pyclog import materials as pmat  # noqa: E402
+from pyclog.core import materials as pmat  # noqa: E402
 
 MATERIALS = {
     "aluminium_oxide": {"E": 3.8e11, "nu": 0.23, "rho": 4000.0},

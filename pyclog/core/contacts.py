@@ -1,0 +1,162 @@
+"""The contacts of a Simulation as a user reads them: one row per touching pair (grain-grain or
+grain-wall) with its overlap, normal and tangential force, contact point and whether it slides.
+
+The forces are rebuilt on the host, in float64, from what the last force evaluation of the device
+used: the positions, the predicted velocities and spins (velocity Verlet's half-step estimate that
+the contact law saw), and the tangential displacement u_t it stored with its Coulomb mode
+(hertz_mindlin.h keeps "sticks" or "slides" in the w slot of u_t). With u_t the only history, the
+law is then a closed formula (docs/model-sliding.md):
+
+    sliding:  F_t = -k_t u_t                       (the spring already sits at mu |F_n|)
+    sticking: F_t = -k_t u_t - s gamma_t v_t,      s = 1, or below 1 so that |F_t| = mu |F_n| ("elastic_cap")
+
+so the rows reproduce the device's forces to its rounding, and sum to Simulation.forces().
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pyclog.core.constants import SHEAR_SLIDES, SQRT_5_6
+from pyclog.core.reference import normal_force, saturated_shear, wall_contact
+from pyclog.core.walls import pack_walls
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """Every contact of the selected replicas; arrays of length C (vectors: (C, 3)), SI units.
+
+    grain: the grain i the force acts on; other: the partner grain j, or -1 for a wall; wall: the
+    wall index k, or -1 for a grain pair (each grain pair appears once, with i < j); replica;
+    overlap: delta, m; normal: unit n from the partner to i; point: the contact point
+    x_i - (R_i - delta/2) n, m; normal_force, tangential_force: on grain i, N (the partner feels the
+    opposite); slides: True where Coulomb caps the tangential force (|F_t| = mu |F_n|);
+    slip: the tangential velocity of the contact point of i relative to the partner that the law saw,
+    m/s; shear: the tangential displacement u_t, m.
+    """
+
+    grain: np.ndarray
+    other: np.ndarray
+    wall: np.ndarray
+    replica: np.ndarray
+    overlap: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+    normal_force: np.ndarray
+    tangential_force: np.ndarray
+    slides: np.ndarray
+    slip: np.ndarray
+    shear: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.grain)
+
+    @property
+    def force(self) -> np.ndarray:
+        """Total contact force on grain i, N."""
+        return self.normal_force + self.tangential_force
+
+    def select(self, keep) -> Contacts:
+        keep = np.asarray(keep)
+        return Contacts(**{k: getattr(self, k)[keep] for k in self.__dataclass_fields__})
+
+
+def contact_force(n, delta, radius_eff, mass_eff, v_ij, spin, pair, u, sliding_now, attractive, sliding_rule):
+    """(F_n vector, F_t vector, slip v_t) on grain i of one contact from its stored u_t and mode."""
+    pair = tuple(float(x) for x in pair)
+    _young_eff, shear_eff, beta, mu = pair
+    f_n, sqrt_rd, v_n = normal_force(n, delta, radius_eff, mass_eff, v_ij, pair, attractive)
+    v_t = v_ij - v_n * n - np.cross(spin, n)
+    if mu <= 0:
+        return f_n * n, np.zeros(3), v_t
+    k_t = 8.0 * shear_eff * sqrt_rd
+    f_t = -k_t * u
+    if not sliding_now:
+        f_d = 2.0 * SQRT_5_6 * beta * math.sqrt(k_t * mass_eff) * v_t  # -gamma_t v_t
+        cap = mu * abs(f_n)
+        if sliding_rule != "yade" and float(np.linalg.norm(f_t + f_d)) > cap:
+            f_t = saturated_shear(f_t, f_d, cap)
+        else:
+            f_t = f_t + f_d
+    return f_n * n, f_t, v_t
+
+
+def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
+    """The contacts of one replica (or of all, replica=None) of a Simulation, between steps; grains: an
+    optional (N,) mask, keeping only the contacts whose both grains (or whose grain, for a wall) are in it."""
+    sc = sim.scene
+    x = sim.positions()
+    v = sim._read4(sim.vel_pred)
+    w = sim._read4(sim.omega_pred) if sim.features.friction else np.zeros((sim.n, 3))
+    on = sim.active()
+    if replica is not None:
+        if not 0 <= int(replica) < sim.n_replicas:
+            from pyclog.errors import ParameterError
+
+            raise ParameterError("replica", replica, f"must lie in 0..{sim.n_replicas - 1}")
+        on &= sc.replica == int(replica)
+    if grains is not None:
+        on &= np.asarray(grains, bool)
+    r, m, mat = sc.radii, sc.masses, sc.material
+    table = sc.pair_table()
+    attractive, rule = sc.normal_force == "attractive", sc.sliding
+    nb = sim._nb[sim._nb_cur]
+    cap = nb["cap"]
+    count = sim._read(nb["count"], (sim.n,), np.int32)
+    index = sim._read(nb["index"], (sim.n, cap), np.int32)
+    shear = sim._read(nb["shear"], (sim.n, cap, 4), sim.real).astype(float)
+    rows = []
+    for i in np.flatnonzero(on):
+        for k in range(count[i]):
+            j = int(index[i, k])
+            if j <= i or not on[j]:
+                continue
+            d = x[i] - x[j]
+            dist = float(np.linalg.norm(d))
+            delta = r[i] + r[j] - dist
+            if delta <= 0:
+                continue
+            n = d / dist
+            a_i, a_j = r[i] - 0.5 * delta, r[j] - 0.5 * delta
+            u, mode = shear[i, k, :3], shear[i, k, 3]
+            f_n, f_t, v_t = contact_force(n, delta, r[i] * r[j] / (r[i] + r[j]), m[i] * m[j] / (m[i] + m[j]),
+                                          v[i] - v[j], a_i * w[i] + a_j * w[j], table[mat[i], mat[j]], u,
+                                          _slides(mode), attractive, rule)
+            rows.append((i, j, -1, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u))
+    if sim.n_walls:
+        reals, ints = pack_walls(list(sc.walls), len(sc.materials))
+        wall_shear = sim._read(sim.wall_shear, (sim.n, max(sim.n_walls, 1), 4), sim.real).astype(float)
+        for i in np.flatnonzero(on):
+            wall_on = sim.wall_enabled_for(int(sc.replica[i]))
+            for k in range(sim.n_walls):
+                hit = wall_contact(reals[k], ints[k], wall_on, x[i], r[i]) if wall_on[k] else None
+                if hit is None:
+                    continue
+                n, delta = hit
+                a_i = r[i] - 0.5 * delta
+                u, mode = wall_shear[i, k, :3], wall_shear[i, k, 3]
+                f_n, f_t, v_t = contact_force(n, delta, r[i], m[i], v[i], a_i * w[i], table[mat[i], ints[k][2]], u,
+                                              _slides(mode), attractive, rule)
+                rows.append((i, -1, k, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u))
+    return _pack(rows, sc.replica)
+
+
+def _slides(mode_slot: float) -> bool:
+    """The Coulomb mode kept in u_t's w slot: 4 x (steps stuck above the omega dt limit) + mode."""
+    return int(round(mode_slot)) % 4 == SHEAR_SLIDES
+
+
+def _pack(rows, replica_of) -> Contacts:
+    if not rows:
+        z3, zi = np.zeros((0, 3)), np.zeros(0, np.int64)
+        return Contacts(zi, zi, zi, zi, np.zeros(0), z3, z3, z3, z3, np.zeros(0, bool), z3, z3)
+    cols = list(zip(*rows, strict=True))
+    grain = np.array(cols[0], np.int64)
+    return Contacts(grain=grain, other=np.array(cols[1], np.int64), wall=np.array(cols[2], np.int64),
+                    replica=np.asarray(replica_of)[grain].astype(np.int64), overlap=np.array(cols[3], float),
+                    normal=np.array(cols[4], float), point=np.array(cols[5], float),
+                    normal_force=np.array(cols[6], float), tangential_force=np.array(cols[7], float),
+                    slides=np.array(cols[8], bool), slip=np.array(cols[9], float), shear=np.array(cols[10], float))

@@ -1,0 +1,81 @@
+"""What a scene needs compiled in: the build-time switches of the OpenCL program.
+
+Only booleans and small integers derived from validated data ever reach the compiler, never scene
+text, so no scene value can inject code into the build.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pyclog.core.walls import ANNULUS, CONE, CYLINDER, PLANE
+
+
+@dataclass(frozen=True)
+class Features:
+    precision: str = "float64"  # "float64", "float32", or "mixed" (float64 positions, float32 contacts)
+    friction: bool = True  # tangential Mindlin spring, its history, torques and rotation
+    damping: bool = True  # viscous normal and tangential damping (off when every e = 1)
+    attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
+    sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
+    plane: bool = False
+    annulus: bool = False
+    cylinder: bool = False
+    cone: bool = False
+
+    @classmethod
+    def of(cls, scene, precision: str | None = None) -> Features:
+        table = scene.pair_table()
+        kinds = {w.kind for w in scene.walls}
+        return cls(
+            precision=precision or scene.precision or "float64",
+            friction=bool((table[:, :, 3] > 0).any()),
+            damping=bool((table[:, :, 2] != 0).any()),
+            attractive=scene.normal_force == "attractive",
+            sliding=scene.sliding,
+            plane=PLANE in kinds, annulus=ANNULUS in kinds, cylinder=CYLINDER in kinds, cone=CONE in kinds,
+        )
+
+    @property
+    def has_walls(self) -> bool:
+        return self.plane or self.annulus or self.cylinder or self.cone
+
+    def defines(self) -> dict[str, int]:
+        """Preprocessor defines, each 0 or 1."""
+        d = {
+            "PYCLOG_DOUBLE": self.precision == "float64",
+            "PYCLOG_MIXED": self.precision == "mixed",
+            "PYCLOG_FRICTION": self.friction,
+            "PYCLOG_DAMPING": self.damping,
+            "PYCLOG_ATTRACTIVE": self.attractive,
+            "PYCLOG_SLIDING_YADE": self.sliding == "yade",
+            "PYCLOG_WALLS": self.has_walls,
+            "PYCLOG_WALL_PLANE": self.plane,
+            "PYCLOG_WALL_ANNULUS": self.annulus,
+            "PYCLOG_WALL_CYLINDER": self.cylinder,
+            "PYCLOG_WALL_CONE": self.cone,
+        }
+        return {k: int(bool(v)) for k, v in d.items()}
+
+    @classmethod
+    def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap") -> Features:
+        """Every optional feature on (attractive and sliding are physics, not options: match the scene's)."""
+        return cls(precision=precision, friction=True, damping=True, attractive=attractive, sliding=sliding,
+                   plane=True, annulus=True, cylinder=True, cone=True)
+
+
+def check_build(given: Features, needed: Features):
+    """A build may have more features than the scene needs, never fewer, and the same physics."""
+    missing = [name for name in ("friction", "damping", "plane", "annulus", "cylinder", "cone")
+               if getattr(needed, name) and not getattr(given, name)]
+    if missing:
+        from pyclog.errors import ParameterError
+
+        raise ParameterError("features", given, f"the scene needs {', '.join(missing)} compiled in")
+    if (given.attractive != needed.attractive or given.precision != needed.precision
+            or given.sliding != needed.sliding):
+        from pyclog.errors import ParameterError
+
+        raise ParameterError("features", given, f"must have attractive = {needed.attractive}, sliding = "
+                             f"{needed.sliding!r} and precision = {needed.precision!r} as the scene does (they "
+                             "change the physics, not just the build)")

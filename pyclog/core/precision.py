@@ -1,0 +1,55 @@
+"""What float32 positions can resolve in a scene, checked before a float32 run starts.
+
+A float32 coordinate x is known to one ulp, about 1.2e-7 |x|: 1e-9 m at 1 cm. Two things a granular
+run needs can fall below that (docs/tradeoff/tradeoff.md):
+
+* resting contacts: a grain of mass m under its own weight overlaps its neighbour by the Hertz
+  delta = (3 m g / (4 Y* sqrt(R*)))^(2/3) (R* = R / 2), 6e-10 m for 1 mm glass. The overlap is a
+  difference of two coordinates, so it is wrong by about ulp / delta; measured in a resting column
+  at 1-2 cm: 1% for 70 MPa grains (ulp / delta = 0.03), 125% for glass (ulp / delta = 3).
+* slow motion: a grain slower than ulp / dt does not move at all (v dt rounds away). Above the
+  hopper protocol's rest speed (0.01 m/s by default) the engine cannot tell slow flow from rest, and
+  slow impacts are integrated with displacements of a few ulps (measured: e = 0.754 for 0.8 at
+  0.1 m/s, 1 TPa grains, v dt = 3 ulp).
+
+The mixed precision (float64 positions and walls, float32 contact arithmetic) resolves both.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pyclog.core import materials as mat
+
+MAX_OVERLAP_ULPS = 0.1  # ulp / delta above which a resting overlap is wrong by more than a few %
+# m/s: the slowest motion a run must still integrate. The hopper protocol takes its default
+# protocol.rest_speed from here (pyclog.hopper.config), so the engine does not depend on the TOML schema.
+REST_SPEED = 0.01
+
+
+def float32_problems(scene) -> list[str]:
+    """Why float32 positions cannot resolve this scene; empty when they can."""
+    coords = [np.abs(scene.positions).max()]
+    if scene.domain is not None:
+        coords.append(np.abs(np.asarray(scene.domain, float)).max())
+    size = float(max(coords))
+    ulp = float(np.spacing(np.float32(size)))
+    problems = []
+    g = math.sqrt(sum(x * x for x in scene.gravity))
+    if g > 0:
+        k = int(np.argmin(scene.masses))
+        m = scene.materials[scene.material[k]]
+        weight, r_eff = scene.masses[k] * g, 0.5 * scene.radii[k]
+        delta = (3 * weight / (4 * mat.effective_young(m, m) * math.sqrt(r_eff))) ** (2 / 3)
+        if ulp / delta > MAX_OVERLAP_ULPS:
+            problems.append(f"a grain resting under its own weight overlaps its neighbour by {delta:.2g} m, "
+                            f"{ulp / delta:.2g} ulp of a float32 coordinate at {size:.2g} m ({ulp:.2g} m): static "
+                            f"overlaps and forces will be wrong by up to ~{min(ulp / delta, 10):.0%}")
+    v_min = ulp / scene.dt
+    if v_min > REST_SPEED:
+        problems.append(f"a grain slower than {v_min:.2g} m/s does not move (v dt is below a float32 ulp, "
+                        f"{ulp:.2g} m at {size:.2g} m, for dt = {scene.dt:.3g} s), above the rest speed "
+                        f"{REST_SPEED} m/s: slow flow freezes and slow impacts are integrated in steps of a few ulps")
+    return problems

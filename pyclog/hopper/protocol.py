@@ -1,0 +1,349 @@
+"""The experiment, per replica: fill -> settle -> open -> flow -> first clog (or censored).
+
+The host checks the protocol every numerics.poll_steps steps (the device runs freely between):
+
+- filling: the plate is closed; it ends when t >= min_fill_time and the mean kinetic energy per grain
+  is below settle_energy x m g d, or at max_fill_time (then ``settled`` is False). The plate is then
+  removed at once, for that replica only.
+- flowing: grains whose centre falls exit_depth below the outlet are counted, once, with their step
+  (on the device); sink_depth below the outlet they leave the simulation.
+- first clog (pyclog.hopper.clog_criteria, protocol.clog_criterion): no grain has exited for clog_time and
+  the criterion's rest test holds: "local" (the default), every grain within one outlet diameter of
+  the outlet centre is slower than rest_speed; "global", the mean kinetic energy per grain of the
+  replica is below clog_energy x m g d. The avalanche size s is the number of grains that exited.
+  s = 0 happens when an arch formed during filling holds as soon as the plate goes.
+  A clog also needs a grain over the hole (its centre more than a grain radius inside the rim, at
+  any height: an arch or dome may stand well above the outlet): a hopper whose flow stopped with
+  the outlet open has *drained* (what remains rests on
+  the bottom beside the outlet, as in any flat hopper), which is censored, not a clog.
+  With confirm_time > 0 a detected stop is confirmed only when no grain exits for confirm_time
+  after it; an exit is a restart (counted in RunResult.restarts) and the run goes on.
+- censored: still flowing after max_discharge_time, drained, or emptied; s is then a lower bound.
+- with open_plate = false the plate stays, and the run ends censored after max_discharge_time.
+
+A replica that has ended stops costing work: its grains are removed from the simulation.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from pyclog import __version__
+from pyclog.core.constants import GRAVITY as G
+from pyclog.core.device import device_label
+from pyclog.core.engine import Simulation
+from pyclog.core.model_id import model_identity
+from pyclog.errors import ParameterError
+from pyclog.hopper.arch import outlet_arch
+from pyclog.hopper.clog_criteria import ClogWatch, Criterion, Grains
+from pyclog.hopper.config import HopperConfig
+from pyclog.hopper.fill import build_scene
+from pyclog.hopper.geometry import PLATE, material_of
+from pyclog.hopper.progress import Progress  # the status line of run_batch (importable from here too)
+
+
+@dataclass
+class RunResult:
+    """One run's outcome. Times in s, measured from the opening of the plate unless named otherwise."""
+
+    seed: int
+    avalanche_size: int
+    clogged: bool
+    censored: bool
+    end_reason: str  # "clogged", "max_discharge_time", "drained", "emptied", "plate_closed"
+    clog_time_s: float | None  # time of the last exit before the clog (0 when s = 0); None if censored
+    open_time_s: float  # simulated time at which the plate was removed (the filling time)
+    settled: bool  # False when the fill hit max_fill_time before settling
+    end_time_s: float  # simulated time (from t = 0) at which the run ended
+    exit_times_s: list = field(default_factory=list)
+    n_grains: int = 0
+    exited: int = 0
+    remaining: int = 0
+    conservation_ok: bool = True
+    outlet_d: float = 0.0  # outlet diameter in grain diameters
+    theta_deg: float = 0.0
+    precision: str = ""
+    device: str = ""
+    steps: int = 0
+    wall_s: float = 0.0
+    # at a clog (None otherwise): the grains that carry the arch's load onto the outlet rim (pyclog.hopper.arch)
+    arch_load_grains: int | None = None
+    restarts: int = 0  # confirm_time > 0: detected stops after which the flow restarted
+    version: str = __version__
+    git_commit: str = ""
+    # the contact law that computed the run (pyclog.core.model_id; "" for runs stored before it was recorded)
+    model: str = ""
+    # the arch record at a clog (None otherwise): the outlet region's grains and contacts, arrays in SI
+    # units (pyclog.hopper.arch.outlet_arch), stored with the run and written as arch.vtp with the snapshots.
+    # Left out of ==: the arrays are a function of the scalars' trajectory (same seed, device and
+    # precision: the same arch, bitwise; tests compare them with pyclog.hopper.arch.same_arch), and dataclass
+    # equality cannot compare numpy arrays.
+    arch: dict | None = field(default=None, compare=False, repr=False)
+
+    def summary(self) -> dict:
+        """The JSON line of `pyclog run --json`."""
+        return {"seed": self.seed, "avalanche_size": self.avalanche_size, "clogged": self.clogged,
+                "censored": self.censored, "clog_time_s": self.clog_time_s, "n_grains": self.n_grains,
+                "outlet_d": self.outlet_d, "theta_deg": self.theta_deg, "precision": self.precision,
+                "device": self.device, "wall_s": round(self.wall_s, 3), "end_reason": self.end_reason,
+                "open_time_s": self.open_time_s, "steps": self.steps, "conservation_ok": self.conservation_ok,
+                "arch_load_grains": self.arch_load_grains}
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    # run_batch(watch=...): {name: Decision} of the extra criteria that followed this run's trajectory.
+    # A plain class attribute, deliberately not annotated (so not a dataclass field): as_dict() and the
+    # stores keep the scene's own outcome only.
+    watched = None
+
+
+@lru_cache(maxsize=1)
+def git_commit() -> str:
+    """The commit of the code this process loaded (read once, at the first run)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                   cwd=Path(__file__).resolve().parent, capture_output=True, text=True, timeout=5)
+            return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return "unknown"
+
+
+class Hooks:
+    """Optional observers: snapshots and pictures. Override what you need."""
+
+    def every(self, sim, step, seeds):  # called every output.snapshot_every steps (when > 0)
+        pass
+
+    def opened(self, sim, replica, seed):
+        pass
+
+    def ended(self, sim, replica, result):
+        pass
+
+
+def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
+              hooks: Hooks | None = None, snapshot_every: int | None = None,
+              watch: dict[str, Criterion] | None = None, checkpoint=None) -> list[RunResult]:
+    """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
+
+    snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
+    watch: extra criteria {name: Criterion} that follow the same trajectories (a criterion only ends a
+    run, it never changes the motion); a replica then runs until its own and every watched criterion
+    have decided, each result is the scene criterion's outcome at its decision, and result.watched
+    holds the extra decisions (clog_criteria.Decision).
+    checkpoint: a pyclog.hopper.checkpoint.BatchCheckpoint: the batch resumes from the state saved there
+    (when its tag is this batch's) and saves its state there every checkpoint.interval_s of wall
+    time, at the end of a poll; the results are bitwise those of an uninterrupted batch (wall_s
+    counts the time before the checkpoint too).
+    """
+    seeds = [int(s) for s in seeds]
+    hooks = hooks or Hooks()
+    progress = progress or Progress(False)
+    wall0 = time.perf_counter()
+    scene = build_scene(cfg, seeds)
+    sim = Simulation(scene, device=device)
+    n, n_rep = cfg["grains"]["count"], len(seeds)
+    p = cfg["protocol"]
+    grain = material_of(cfg)
+    m_grain = grain.density * math.pi / 6 * cfg.d**3
+    settle_threshold = p["settle_energy"] * m_grain * G * cfg.d
+    outlet_reach = cfg["hopper"]["outlet"]
+    criteria = [Criterion.from_config(cfg), *(watch or {}).values()]
+    watches: list[list[ClogWatch]] = [[] for _ in range(n_rep)]
+    poll = cfg["numerics"]["poll_steps"]
+    snap_every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
+    replica_of = scene.replica
+    commit = git_commit()
+    model = model_identity(cfg)
+
+    phase = ["filling"] * n_rep
+    open_step = [None] * n_rep
+    settled = [False] * n_rep
+    results: list[RunResult | None] = [None] * n_rep
+    steps_done_at_last_snap = 0
+
+    def record(r, reason, restarts=0):
+        exit_steps = sim.exit_steps()[replica_of == r]
+        state_on = sim.active()[replica_of == r]
+        exited = int((exit_steps >= 0).sum())
+        remaining = int((state_on & (exit_steps < 0)).sum())
+        o = open_step[r]
+        times = np.sort((exit_steps[exit_steps >= 0] - (o or 0)) * scene.dt)
+        clogged = reason == "clogged"
+        arch = outlet_arch(sim, r, cfg["hopper"]["outlet"], cfg.d) if clogged else None
+        res = RunResult(
+            seed=seeds[r], avalanche_size=exited, clogged=clogged, censored=not clogged, end_reason=reason,
+            clog_time_s=(float(times[-1]) if exited else 0.0) if clogged else None,
+            open_time_s=(o or 0) * scene.dt if o is not None else float("nan"), settled=settled[r],
+            end_time_s=sim.time, exit_times_s=times.tolist(), n_grains=n, exited=exited, remaining=remaining,
+            conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
+            theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_label(sim.device),
+            steps=sim.step_count, wall_s=time.perf_counter() - wall0, restarts=restarts, git_commit=commit,
+            arch_load_grains=None if arch is None else len(arch["load_grains"]), model=model, arch=arch)
+        results[r] = res
+        hooks.ended(sim, r, res)
+
+    def finish(r, reason, restarts=0):
+        if results[r] is None:
+            record(r, reason, restarts)
+        if watch:
+            results[r].watched = dict(zip(watch, (w.decision for w in watches[r][1:]), strict=True))
+        phase[r] = "done"
+        sim.remove_grains(replica_of == r)
+
+    def replica_grains(r, state):
+        x, v, w, on = state
+        mine = on & (replica_of == r)
+        return Grains(x[mine], v[mine], scene.radii[mine], scene.masses[mine], w[mine])
+
+    tag = None
+    if checkpoint is not None:
+        from pyclog.hopper.checkpoint import make_tag, seed_span
+        from pyclog.hopper.config import config_digest
+
+        tag = make_tag(config_digest(cfg), seeds, sim.precision, device_label(sim.device))
+        saved = checkpoint.load(tag)
+        if saved is not None and saved[0]["protocol"].get("criteria") != [repr(c) for c in criteria]:
+            checkpoint.log(f"checkpoint {checkpoint.path} followed other clog criteria; ignored: the batch starts "
+                           "from the beginning")
+            saved = None
+        if saved is not None:
+            try:
+                sim.restore_state(saved[1])  # checks the grains before it writes anything
+            except (ParameterError, KeyError, ValueError) as exc:
+                checkpoint.log(f"checkpoint {checkpoint.path} does not fit this batch ({exc}); ignored: the batch "
+                               "starts from the beginning")
+                saved = None
+        if saved is not None:
+            meta = saved[0]
+            host = meta["protocol"]
+            phase[:], open_step[:], settled[:] = host["phase"], host["open_step"], host["settled"]
+            results[:] = [None if d is None else _result_from(d, saved[1], r) for r, d in enumerate(host["results"])]
+            watches = [[_watch_from(criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
+            steps_done_at_last_snap = host["snapshot_step"]
+            wall0 = time.perf_counter() - host["wall_s"]
+            checkpoint.log(f"resuming seeds {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
+                           f"{sim.step_count:,} ({checkpoint.path})")
+
+    while any(ph != "done" for ph in phase):
+        sim.step(poll)
+        t = sim.time
+        if snap_every and sim.step_count - steps_done_at_last_snap >= snap_every:
+            steps_done_at_last_snap = sim.step_count
+            hooks.every(sim, sim.step_count, seeds)
+        # one small read per poll: exits and kinetic energy of every replica (the grains themselves are
+        # read at most once per poll, and only when a clog test is due)
+        summary = sim.replica_summary(outlet_reach, 0.5 * outlet_reach)
+        counts = summary.exits
+        ke = summary.kinetic_energy / n
+        state = None
+        for r in range(n_rep):
+            if phase[r] == "filling":
+                calm = t >= p["min_fill_time"] and ke[r] < settle_threshold
+                if calm or t >= p["max_fill_time"]:
+                    settled[r] = bool(calm)
+                    open_step[r] = sim.step_count
+                    watches[r] = [ClogWatch(c, t) for c in criteria]
+                    if p["open_plate"]:
+                        sim.set_wall(PLATE, False, replicas=[r])
+                        phase[r] = "flowing"
+                    else:
+                        phase[r] = "closed"
+                    hooks.opened(sim, r, seeds[r])
+            elif phase[r] == "closed":
+                if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
+                    finish(r, "plate_closed")
+            elif phase[r] == "flowing":
+                ws = watches[r]
+                for w in ws:
+                    w.exits(t, counts[r])
+                if counts[r] >= n:
+                    for w in ws:
+                        w.end(t, "emptied")
+                else:
+                    if state is None and any(w.needs_grains(t) for w in ws):
+                        state = (sim.positions(), sim.velocities(), sim.angular_velocities(),
+                                 sim.active() & (sim.exit_steps() < 0))
+                    grains = None
+                    for w in ws:
+                        if w.needs_grains(t) and grains is None:
+                            grains = replica_grains(r, state)
+                        w.poll(t, grains if w.needs_grains(t) else None)
+                    if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
+                        for w in ws:
+                            if not w.confirming:
+                                w.end(t, "max_discharge_time")
+                main = ws[0].decision
+                if main is not None and results[r] is None:
+                    record(r, main.reason, main.restarts)
+                if all(w.decision is not None for w in ws):
+                    finish(r, main.reason, main.restarts)
+        states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
+        rate = sim.step_count / max(time.perf_counter() - wall0, 1e-9)
+        progress.update(f"t = {t:.3f} s | filling {states['filling']}, flowing {states['flowing']}, "
+                        f"done {states['done']}/{n_rep} | exited {int(counts.sum())} | {rate:,.0f} steps/s")
+        # at the end of a poll the host and the device agree: the batch can be saved whole here
+        if checkpoint is not None and checkpoint.due() and states["done"] < n_rep:
+            host = {"phase": phase, "open_step": open_step, "settled": settled, "snapshot_step": steps_done_at_last_snap,
+                    "results": [None if res is None else _result_state(res) for res in results],
+                    "watches": [[_watch_state(w) for w in ws] for ws in watches],
+                    "criteria": [repr(c) for c in criteria], "wall_s": time.perf_counter() - wall0}
+            arrays = sim.checkpoint_state()
+            for r, res in enumerate(results):  # the arch of a finished replica: arrays beside the engine's
+                if res is not None and res.arch is not None:
+                    arrays.update({f"{ARCH_KEY}{r}.{k}": v for k, v in res.arch.items()})
+            checkpoint.save(tag, host, arrays)
+    progress.close()
+    return results
+
+
+# ---- the protocol's state in a checkpoint (JSON: Python floats round-trip exactly) ----------------------
+ARCH_KEY = "result-arch-"  # + replica + "." + field: a finished replica's arch record in the arrays
+
+
+def _result_state(res: RunResult) -> dict:
+    d = res.as_dict()
+    d["arch"] = res.arch is not None  # the record itself goes with the arrays (ARCH_KEY)
+    d["watched"] = None if res.watched is None else {k: asdict(v) for k, v in res.watched.items()}
+    return d
+
+
+def _result_from(d: dict, arrays: dict, replica: int) -> RunResult:
+    from pyclog.hopper.clog_criteria import Decision
+
+    d = dict(d)
+    watched = d.pop("watched")
+    if d.pop("arch", False):
+        prefix = f"{ARCH_KEY}{replica}."
+        d["arch"] = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    res = RunResult(**d)
+    res.watched = None if watched is None else {k: Decision(**v) for k, v in watched.items()}
+    return res
+
+
+def _watch_state(w: ClogWatch) -> dict:
+    return {"last_exit_t": w.last_exit_t, "count": w.count, "candidate": w.candidate, "restarts": w.restarts,
+            "decision": None if w.decision is None else asdict(w.decision)}
+
+
+def _watch_from(criterion: Criterion, d: dict) -> ClogWatch:
+    from pyclog.hopper.clog_criteria import Decision
+
+    w = ClogWatch(criterion, d["last_exit_t"])
+    w.count, w.restarts = d["count"], d["restarts"]
+    w.candidate = None if d["candidate"] is None else (d["candidate"][0], d["candidate"][1])
+    w.decision = None if d["decision"] is None else Decision(**d["decision"])
+    return w
+

@@ -1,0 +1,305 @@
+"""Campaigns: a grid of scene configurations times a number of seeds, run in batches, resumable.
+
+A campaign file (TOML):
+
+    [campaign]
+    name = "small-fig5"
+    scene = "default"          # "default", "preset:NAME", or a scene file (relative to this file)
+    seeds = 300                # seeds per configuration: first_seed .. first_seed + seeds - 1
+    first_seed = 1
+    batch = 16                 # replicas per task (one set of device buffers)
+    [campaign.set]             # changes to the scene for every configuration
+    "numerics.precision" = "float64"
+    [campaign.grid]            # the cartesian product of these values
+    "hopper.outlet" = ["2.5 d", "3 d", "3.5 d", "4 d"]
+    [executor]                 # how tasks are run: see pyclog/results/executors.py
+    kind = "local"
+
+A task is a batch of seeds of one configuration. The driver (run_campaign) is the only writer of the
+store (it holds the store's lock); it writes each task's runs as the task finishes, in any order, and
+a restart skips every run the store holds, so a killed campaign resumes with no run lost and none
+counted twice. Raising `seeds` or adding grid values to a campaign with a store runs only the new
+runs (see pyclog.results.campaign_store for what counts as growth).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import itertools
+import json
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pyclog.errors import ParameterError
+from pyclog.hopper import config as config_mod
+from pyclog.hopper import presets
+from pyclog.hopper.estimate import duration, plural
+from pyclog.hopper.progress import DEFAULT_EVERY_S, Progress
+from pyclog.results.campaign_store import CampaignStore
+from pyclog.results.store import config_digest, make_run_id
+
+CAMPAIGN_KEYS = {"name", "scene", "seeds", "first_seed", "batch", "set", "grid"}
+EXECUTOR_KINDS = ("local", "dask-local", "dask", "jobqueue")
+
+
+@dataclass(frozen=True)
+class Task:
+    config: int
+    seeds: tuple[int, ...]
+
+
+@dataclass
+class Campaign:
+    name: str
+    text: str
+    configs: list
+    grid_values: list
+    seeds: tuple[int, ...]
+    batch: int
+    executor: dict = field(default_factory=dict)
+    digests: list[str] | None = None  # config_digest of each configuration, computed once
+
+    @property
+    def config_digests(self) -> list[str]:
+        if self.digests is None:  # a SHA-256 of the scene text each: once per campaign, not per run id
+            self.digests = [config_digest(c) for c in self.configs]
+        return self.digests
+
+    @property
+    def digest(self) -> str:
+        """What the store must match: the configurations (their full scenes) and the seeds."""
+        key = json.dumps({"configs": self.config_digests, "seeds": [self.seeds[0], len(self.seeds)]})
+        return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+    @property
+    def total_runs(self) -> int:
+        return len(self.configs) * len(self.seeds)
+
+    def run_id(self, config: int, seed: int) -> str:
+        return make_run_id(self.config_digests[config], seed)
+
+    def tasks(self, done: set[str]) -> list[Task]:
+        """Batches of the seeds not yet in the store, configuration by configuration."""
+        out = []
+        for k in range(len(self.configs)):
+            todo = [s for s in self.seeds if self.run_id(k, s) not in done]
+            for i in range(0, len(todo), self.batch):
+                out.append(Task(k, tuple(todo[i:i + self.batch])))
+        return out
+
+
+def _scene_for(spec: str, base_dir: Path):
+    if spec == "default":
+        return config_mod.default_scene()
+    if spec.startswith("preset:"):
+        return presets.get(spec.split(":", 1)[1])
+    path = Path(spec)
+    if not path.is_absolute():
+        path = base_dir / path
+    return config_mod.load(path)
+
+
+def load_dict(raw: dict, text: str, base_dir: Path = Path(".")) -> Campaign:
+    if "campaign" not in raw:
+        raise ParameterError("campaign", None, "a campaign file needs a [campaign] section")
+    for key in raw:
+        if key not in ("campaign", "executor"):
+            raise ParameterError(key, "[section]", "unknown section; allowed: [campaign], [executor]")
+    c = raw["campaign"]
+    for key in c:
+        if key not in CAMPAIGN_KEYS:
+            raise ParameterError(f"campaign.{key}", c[key], f"unknown key; allowed: {sorted(CAMPAIGN_KEYS)}")
+    seeds = c.get("seeds", 100)
+    first = c.get("first_seed", 1)
+    batch = c.get("batch", 8)
+    for name, v, lo in (("seeds", seeds, 1), ("first_seed", first, 0), ("batch", batch, 1)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ParameterError(f"campaign.{name}", v, f"must be an integer >= {lo}")
+    base = _scene_for(c.get("scene", "default"), base_dir)
+    if c.get("set"):
+        base = base.with_changes(dict(c["set"]))
+    grid = c.get("grid", {})
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ParameterError(f"campaign.grid.{key}", values, "must be a non-empty list of values")
+    keys = list(grid)
+    configs, grid_values = [], []
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        changes = dict(zip(keys, combo, strict=True))
+        cfg = base.with_changes(changes) if changes else base
+        configs.append(config_mod.HopperConfig(cfg.values, f"{c.get('name', 'campaign')} {changes}"))
+        grid_values.append(changes)
+    digests = [config_digest(x) for x in configs]
+    if len(set(digests)) != len(digests):
+        raise ParameterError("campaign.grid", grid, "two grid points give the same scene")
+    executor = dict(raw.get("executor", {}))
+    kind = executor.get("kind", "local")
+    if kind not in EXECUTOR_KINDS:
+        raise ParameterError("executor.kind", kind, f"must be one of {list(EXECUTOR_KINDS)}")
+    return Campaign(name=c.get("name", "campaign"), text=text, configs=configs, grid_values=grid_values,
+                    seeds=tuple(range(first, first + seeds)), batch=batch, executor=executor, digests=digests)
+
+
+def load(path_or_name: str | Path) -> Campaign:
+    """A campaign file, or a named campaign preset (`pyclog campaign --list`)."""
+    p = Path(path_or_name)
+    if not p.exists() and str(path_or_name) in campaign_presets():
+        p = campaign_presets()[str(path_or_name)]
+        text = p.read_text()
+    elif not p.exists():
+        raise ParameterError("campaign", str(path_or_name),
+                             f"no such file, and not a campaign preset ({', '.join(campaign_presets())})")
+    else:
+        text = p.read_text()
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError("campaign", str(path_or_name), f"is not valid TOML: {exc}") from exc
+    return load_dict(raw, text, p.parent)
+
+
+def campaign_presets() -> dict[str, Path]:
+    from pyclog.datafiles import find
+
+    d = find("data", "campaigns")
+    return {p.stem: p for p in sorted(d.glob("*.toml"))}
+
+
+class CampaignProgress:
+    """Runs done / total, runs per hour, ETA and runs per worker, and the running task's own status
+    (in-process executor); a bar on a terminal, whole lines every `every` seconds in a log."""
+
+    def __init__(self, total: int, done: int, stream=None, enabled: bool | None = None, mode: str | None = None,
+                 every: float = DEFAULT_EVERY_S, estimate_s: float | None = None):
+        self.status = Progress(enabled, stream=stream, mode=mode, every=every)
+        self.enabled = self.status.enabled
+        self.total, self.done0, self.done = total, done, done
+        self.t0 = time.perf_counter()
+        self.per_worker: dict[str, int] = {}
+        self.estimate_s = estimate_s  # the whole campaign's estimate, until runs finish
+        self.task = ""
+
+    def add(self, n: int, worker: str):
+        self.done += n
+        self.per_worker[worker] = self.per_worker.get(worker, 0) + n
+        self.task = ""
+        self.status.update(self.line(), force=True)
+
+    def task_status(self, text: str):
+        """The running task's status line (from run_batch): shown after the campaign's counts."""
+        self.task = text
+        self.status.update(self.line())
+
+    def line(self) -> str:
+        elapsed = time.perf_counter() - self.t0
+        new = self.done - self.done0
+        rate = new / elapsed * 3600 if elapsed > 0 and new else 0.0
+        if rate:
+            eta = (self.total - self.done) / rate * 3600
+        elif self.estimate_s is not None:
+            eta = max(self.estimate_s - elapsed, 0.0) or float("inf")
+        else:
+            eta = float("inf")
+        workers = ", ".join(f"{w}: {n}" for w, n in sorted(self.per_worker.items()))
+        parts = [f"runs {self.done}/{self.total} ({100 * self.done / max(self.total, 1):.0f}%)",
+                 f"{rate:,.0f} runs/h" if rate else "", f"ETA {duration(eta)}", workers,
+                 f"task: {self.task}" if self.task else ""]
+        return " | ".join(p for p in parts if p)
+
+    def task_progress(self):
+        """A progress object for run_batch that feeds task_status()."""
+        return _TaskStatus(self)
+
+    def close(self):
+        self.status.close()
+
+
+class _TaskStatus:
+    enabled = True
+
+    def __init__(self, campaign_progress: CampaignProgress):
+        self.cp = campaign_progress
+
+    def update(self, text: str, force=False):
+        self.cp.task_status(text)
+
+    def close(self):
+        pass
+
+
+def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: CampaignProgress | None = None,
+                 log=None, on_stale: str = "refuse") -> dict:
+    """Run every missing run of the campaign and write it to the store at out. Returns a summary.
+
+    Before any work: the store's lock is taken (StoreLocked if another process writes it) and the store
+    checked against the campaign (StoreMismatch), its stored runs included: runs computed under another
+    contact model (pyclog.core.model_id) are refused when there are runs to add, run again (on_stale=
+    "replace", each replacing its stored run), or kept (on_stale="keep-both", the new runs beside
+    them). The executor is then started (its devices, or its scheduler, checked). Nothing is created
+    until the first task's runs are committed."""
+    from pyclog.results.executors import make_executor
+
+    with CampaignStore(out, log).writer(campaign, on_stale) as store:
+        done = store.done
+        tasks = campaign.tasks(done)
+        progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)
+        if log:
+            log(f"campaign {campaign.name}: {plural(len(campaign.configs), 'configuration')} x "
+                f"{plural(len(campaign.seeds), 'seed')} = {plural(campaign.total_runs, 'run')}; {len(done)} already in "
+                f"{out}; {plural(len(tasks), 'task')} to run")
+        written = 0
+        folder = checkpoint_folder(out)
+        _drop_stale_checkpoints(campaign, tasks, folder, log)
+        if tasks:
+            executor = executor or make_executor(campaign.executor)
+            with executor:
+                if log and getattr(executor, "dashboard_link", None):
+                    log(f"Dask dashboard: {executor.dashboard_link}")
+                if hasattr(executor, "progress"):
+                    executor.progress = progress.task_progress() if progress.enabled else None
+                if hasattr(executor, "checkpoints"):
+                    executor.checkpoints = str(folder)
+                if hasattr(executor, "log"):
+                    executor.log = log
+                for task, results, worker in executor.run(campaign, tasks):
+                    rows = [store.row(task, r, worker) for r in results]
+                    written += store.append(rows)
+                    _remove_checkpoint(campaign, task, folder)  # its runs are committed
+                    progress.add(len(rows), worker)
+        with contextlib.suppress(OSError):
+            folder.rmdir()  # gone once no task has a checkpoint left in it
+        progress.close()
+    return {"runs_written": written, "runs_in_store": len(done), "total": campaign.total_runs}  # done grows with each commit
+
+
+def checkpoint_folder(out: str | Path) -> Path:
+    """OUT.checkpoints: where the running tasks of the campaign with store OUT keep their checkpoints."""
+    out = Path(out)
+    return out.with_name(out.name + ".checkpoints")
+
+
+def _remove_checkpoint(campaign: Campaign, task: Task, folder: Path):
+    from pyclog.hopper.checkpoint import task_file, tmp_of
+
+    path = task_file(folder, campaign.config_digests[task.config], task.seeds)
+    for p in (path, tmp_of(path)):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+
+
+def _drop_stale_checkpoints(campaign: Campaign, tasks: list[Task], folder: Path, log=None):
+    """Remove the checkpoints of tasks this run will not run (their runs are stored, or the campaign
+    changed so that its tasks are other batches): they could never be resumed."""
+    from pyclog.hopper.checkpoint import task_file
+
+    if not folder.is_dir():
+        return
+    wanted = {task_file(folder, campaign.config_digests[t.config], t.seeds).name for t in tasks}
+    for p in sorted(folder.iterdir()):
+        if p.name not in wanted and p.is_file():
+            p.unlink()
+            if log and not p.name.endswith(".tmp"):
+                log(f"removed checkpoint {p}: no task of this campaign run resumes from it")

@@ -1,0 +1,207 @@
+"""Executors: how campaign tasks (batches of seeds of one configuration) get run.
+
+- InProcess (kind "local", the default): one device in this process, no Dask needed.
+- Dask (kinds "dask-local", "dask", "jobqueue"): a distributed.Client on a LocalCluster with one worker
+  process per OpenCL device on this machine, on an existing scheduler (executor.scheduler or
+  --scheduler tcp://...), or on a dask-jobqueue cluster (SLURM, PBS, ...) described in the campaign
+  file. Each worker owns one OpenCL device: $PYCLOG_DEVICE on the worker if set, else device
+  (worker number mod number of devices); it builds its kernels once (the program cache is per
+  process) and runs tasks with run_task. A worker that dies mid-task: Dask reruns the task elsewhere;
+  the driver writes by run id, so a repeated result is never stored twice.
+
+Every executor yields (task, results, worker name) as tasks finish, in any order.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+
+from pyclog.errors import DeviceError, PyclogError
+
+
+def run_task(scene_toml: str, seeds, device=None, progress=None, checkpoint: str | None = None,
+             log=None) -> tuple[list[dict], str]:
+    """Run one task on this process's device; returns (the runs as dicts, worker label).
+    progress: a protocol.Progress-like object for the task's status line (None: silent).
+    checkpoint: the task's checkpoint file (pyclog.hopper.checkpoint.task_file): the task resumes from it
+    and saves to it every output.checkpoint_minutes (None: no checkpoints); log: its messages."""
+    from pyclog.hopper.checkpoint import BatchCheckpoint
+    from pyclog.hopper.config import load
+    from pyclog.hopper.protocol import run_batch
+
+    cfg = load(scene_toml, is_text=True)
+    minutes = cfg["output"]["checkpoint_minutes"]
+    ckpt = BatchCheckpoint(checkpoint, minutes, log=log) if checkpoint and minutes > 0 else None
+    results = run_batch(cfg, list(seeds), device=device, progress=progress, checkpoint=ckpt)
+    return [r.as_dict() for r in results], _worker_label()
+
+
+def _to_stderr(message: str):
+    print(message, file=sys.stderr, flush=True)
+
+
+def checkpoint_of(campaign, task, folder) -> str | None:
+    """The checkpoint file of a task in the campaign's checkpoint folder (None: no folder)."""
+    if folder is None:
+        return None
+    from pyclog.hopper.checkpoint import task_file
+
+    return str(task_file(folder, campaign.config_digests[task.config], task.seeds))
+
+
+def _worker_label() -> str:
+    try:
+        from distributed import get_worker
+
+        return f"dask-worker-{get_worker().name}"
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _worker_device(name=None):
+    """The device of a Dask worker: $PYCLOG_DEVICE, else the usable devices (GPUs first) dealt out
+    by worker number (all workers share the one device of a CPU-only machine)."""
+    if os.environ.get("PYCLOG_DEVICE"):
+        return os.environ["PYCLOG_DEVICE"]
+    from pyclog.core.device import usable_devices
+
+    usable = usable_devices()
+    if not usable:
+        raise DeviceError(f"the Dask worker on {socket.gethostname()} has no OpenCL device that builds kernels; "
+                          "install a driver there (see README, 'OpenCL drivers')")
+    if name is None:
+        from distributed import get_worker
+
+        name = get_worker().name
+    k = int(name) if isinstance(name, int) or str(name).isdigit() else 0
+    return usable[k % len(usable)].index
+
+
+def dask_task(scene_toml: str, seeds, checkpoint: str | None = None):
+    # the checkpoint folder is the driver's: a worker that cannot write there says so and goes on without
+    return run_task(scene_toml, seeds, device=_worker_device(), checkpoint=checkpoint, log=_to_stderr)
+
+
+def check_worker(dask_worker=None):
+    """Run on each worker (client.run) before any task: it must have a device that builds kernels."""
+    from pyclog.core.device import device_label, select_device
+
+    return device_label(select_device(_worker_device(dask_worker.name if dask_worker else None)))
+
+
+class InProcess:
+    def __init__(self, device=None):
+        self.device = device
+        self.progress = None  # set by run_campaign: the running task's status goes there
+        self.checkpoints = None  # set by run_campaign: the folder of the tasks' checkpoints
+        self.log = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def run(self, campaign, tasks):
+        for task in tasks:
+            results, worker = run_task(campaign.configs[task.config].to_toml(), task.seeds, self.device, self.progress,
+                                       checkpoint_of(campaign, task, self.checkpoints), self.log)
+            yield task, results, "local"
+
+
+class Dask:
+    """Tasks on a Dask cluster; the caller's process stays the only writer of the store."""
+
+    def __init__(self, kind: str, workers: int | None = None, scheduler: str | None = None,
+                 dashboard: str = "127.0.0.1:8787", jobqueue: dict | None = None, client=None):
+        self.kind, self.workers, self.scheduler = kind, workers, scheduler
+        self.dashboard, self.jobqueue = dashboard, jobqueue or {}
+        self.client, self._own = client, client is None
+        self.cluster = None
+        self.checkpoints = None  # set by run_campaign: the folder of the tasks' checkpoints
+
+    def __enter__(self):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:
+            raise PyclogError("Dask executors need `pip install pyclog-dem[dask]` (distributed)") from exc
+        if self.client is None:
+            if self.kind == "dask-local":
+                from pyclog.core.device import list_devices
+
+                n = self.workers or max(len([d for d in list_devices() if d.kind == "GPU"]), 1)
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                            dashboard_address=self.dashboard, host="127.0.0.1")
+                self.client = Client(self.cluster)
+            elif self.kind == "dask":
+                if not self.scheduler:
+                    raise PyclogError("executor kind 'dask' needs a scheduler address (--scheduler tcp://host:8786)")
+                try:
+                    self.client = Client(self.scheduler, timeout="10s")
+                except (OSError, TimeoutError) as exc:
+                    raise PyclogError(f"cannot reach the Dask scheduler at {self.scheduler}: {exc}") from exc
+            elif self.kind == "jobqueue":
+                self.cluster = _jobqueue_cluster(self.jobqueue)
+                self.client = Client(self.cluster)
+        # every worker must have a device before any work starts
+        try:
+            labels = self.client.run(check_worker)
+        except Exception as exc:  # noqa: BLE001 - the worker's error is the message
+            raise DeviceError(f"a Dask worker cannot run pyclog: {exc}") from exc
+        self.worker_devices = labels
+        return self
+
+    @property
+    def dashboard_link(self) -> str | None:
+        """The Dask dashboard's address (None when the scheduler has none)."""
+        try:
+            return self.client.dashboard_link if self.client is not None else None
+        except (AttributeError, KeyError):
+            return None
+
+    def __exit__(self, *exc):
+        if self._own and self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+        return False
+
+    def run(self, campaign, tasks):
+        from distributed import as_completed
+
+        futures = {}
+        for task in tasks:
+            fut = self.client.submit(dask_task, campaign.configs[task.config].to_toml(), task.seeds,
+                                     checkpoint_of(campaign, task, self.checkpoints), pure=False, retries=3,
+                                     key=f"pyclog-{campaign.digest}-{task.config}-{task.seeds[0]}")
+            futures[fut] = task
+        for fut in as_completed(futures):
+            results, worker = fut.result()
+            yield futures[fut], results, worker
+
+
+def _jobqueue_cluster(spec: dict):
+    try:
+        import dask_jobqueue
+    except ImportError as exc:
+        raise PyclogError("executor kind 'jobqueue' needs `pip install dask-jobqueue`") from exc
+    spec = dict(spec)
+    system = spec.pop("system", "slurm").lower()
+    jobs = int(spec.pop("jobs", 1))
+    classes = {"slurm": "SLURMCluster", "pbs": "PBSCluster", "sge": "SGECluster", "lsf": "LSFCluster",
+               "htcondor": "HTCondorCluster"}
+    if system not in classes:
+        raise PyclogError(f"executor.jobqueue.system = {system!r}: must be one of {list(classes)}")
+    cluster = getattr(dask_jobqueue, classes[system])(**spec)
+    cluster.scale(jobs=jobs)
+    return cluster
+
+
+def make_executor(spec: dict, device=None):
+    kind = spec.get("kind", "local")
+    if kind == "local":
+        return InProcess(device)
+    return Dask(kind, workers=spec.get("workers"), scheduler=spec.get("scheduler"),
+                dashboard=spec.get("dashboard", "127.0.0.1:8787"), jobqueue=spec.get("jobqueue"))
