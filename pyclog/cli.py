@@ -1,4 +1,9 @@
-"""The `pyclog` command: devices, presets, schema, run, campaign, analyze, validate, tradeoff, bench."""
+"""The `pyclog` command: devices, presets, schema, run, campaign, analyze, validate, tradeoff, bench.
+
+Over 600 lines on purpose: every subcommand's options and their checks before any work (exit 2 with
+a message naming the option) read together here, so one option means the same in every command; the
+work itself lives in the layers below, which never parse arguments.
+"""
 
 from __future__ import annotations
 

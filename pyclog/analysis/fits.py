@@ -1,4 +1,5 @@
 """Fits: the geometric tail, the power law left of the peak, <s>(D), and the critical cone angle.
+(Just over 400 lines: four fits, each with its likelihood, interval and the reasons it can refuse.)
 
 Every fit returns a plain dict: the estimate, its interval at confidence `level` (default 0.95), the
 numbers of runs or points behind it, and a "status" that is "ok" or says why there is no estimate.

@@ -4,6 +4,10 @@ analyze(records, out_dir) groups the runs by configuration (D, theta, N), comput
 numbers (summary.summarize_sample), the <s>(D) fits of the flat series, the collapse, the cone-angle
 series and the critical angle, draws the figures, writes report.md (each number beside the paper's) and
 analysis.json, and returns the same numbers as a JSON-ready dict (non-finite values as None).
+
+Over 600 lines: the report's sections (one per figure of the paper) each compute, state and compare
+their numbers in one function, in the order the report reads; the statistics themselves are in
+summary, fits, distributions, tails and survival, the drawing in figures.
 """
 
 from __future__ import annotations

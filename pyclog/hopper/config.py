@@ -3,7 +3,8 @@
 Lengths may be written as a number in metres, or as a string with a unit: "3 d" (grain diameters),
 "1.5 mm", "0.002 m". Times are in seconds, angles in degrees. Every key is checked against the
 schema below; an unknown key, a wrong unit or a value out of range is an error that names the field,
-raised before any work is done.
+raised before any work is done. (Just over 400 lines: the schema, every key with its unit, range
+and description, is the file's bulk and reads best in one table.)
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
 """The results store: one layout for `pyclog run` files and campaign stores, safe against anything.
+(Over 800 lines on purpose: the journal, the base, the lock and the writer are one commit protocol
+whose crash safety is argued below as a whole; the record's columns are in store_schema, stores of
+earlier formats in store_legacy, the model check in model_check.)
 
 A store at PATH (say runs.h5) is up to three files side by side:
 
