@@ -174,7 +174,7 @@ def test_a_foreign_or_damaged_checkpoint_is_ignored_with_a_message(uninterrupted
 WRITER = """
 import sys
 import numpy as np
-from pyclog import checkpoint as ck
+from pyclog.hopper import checkpoint as ck
 path, k = sys.argv[1], 0
 while True:  # versions k of a 4 MB checkpoint, one after the other: kills land inside writes
     k += 1

@@ -107,7 +107,7 @@ def step_cost_table(hopper_cfg, n_bed: int = 2000, steps: int = 300, repeats: in
 _BUILD_SCRIPT = r"""
 import json, sys, time
 t0 = time.perf_counter()
-from pyclog import device as devmod
+from pyclog.core import device as devmod
 from pyclog.core.engine import Simulation
 from pyclog.core.features import Features
 from pyclog.hopper.presets import get
