@@ -294,10 +294,12 @@ def test_pyclog_run_killed_at_random_moments_resumes_bitwise(run_reference, tmp_
         resumed += "from checkpoint at t = " in err
         if proc.returncode == 0:
             break
+        if proc.returncode == 2 and kills and "already holds seed(s) 1, 2, 3, 4" in err:
+            break  # the last kill came after the last commit and the checkpoint's removal: all was done
         assert proc.returncode == -signal.SIGKILL, err
         if ck.run_file(out).exists():
             ck.read(ck.run_file(out))  # whole, even when the kill hit a write
-    assert proc.returncode == 0
+    assert proc.returncode in (0, 2), err
     print(f"kills {kills} ({during_write} during a checkpoint write), resumed from a checkpoint {resumed} times, "
           f"{attempt + 1} starts")
     assert kills >= 2 and resumed >= 1 and during_write >= 1, (kills, resumed, during_write)
