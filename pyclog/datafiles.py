@@ -36,6 +36,18 @@ def find(top: str, *parts: str) -> Path:
     return places[0] / rel
 
 
+def shown(path: str | Path) -> str:
+    """A path as reports record it: relative to the clone or to the installed package when it lies in
+    one (data/campaigns/results/small-fig5.h5), so that a report names no machine's folders."""
+    p = Path(path).resolve()
+    for root in (CLONE, Path(__file__).resolve().parent):
+        try:
+            return str(p.relative_to(root))
+        except ValueError:
+            continue
+    return str(path)
+
+
 def is_packaged(path: Path) -> bool:
     """Whether path lies inside the installed package (site-packages: not a place to write into)."""
     try:

@@ -26,7 +26,7 @@ from pyclog.core import materials as mat
 from pyclog.core.constants import GRAVITY
 from pyclog.core.device import device_label, select_device
 from pyclog.core.engine import Simulation
-from pyclog.datafiles import find
+from pyclog.datafiles import find, shown
 from pyclog.errors import InstabilityError
 from pyclog.hopper.geometry import material_of
 from pyclog.hopper.presets import get as get_preset
@@ -199,7 +199,7 @@ def reference_sizes(path: str, cfg) -> dict:
 
     p = Path(path)
     if not p.exists():
-        return {"sizes": [], "n_censored": 0, "source": f"{p} (missing)"}
+        return {"sizes": [], "n_censored": 0, "source": f"{shown(p)} (missing)"}
     rows = read_runs(p)
     want = cfg.flat()
     keys = ("hopper.outlet", "hopper.diameter", "grains.count", "material.young", "numerics.dt_rayleigh",
@@ -210,7 +210,7 @@ def reference_sizes(path: str, cfg) -> dict:
 
     match = [r for r in rows if same(r)]
     return {"sizes": [int(r["avalanche_size"]) for r in match if r["clogged"]],
-            "n_censored": sum(1 for r in match if not r["clogged"]), "source": str(p),
+            "n_censored": sum(1 for r in match if not r["clogged"]), "source": shown(p),
             "models": sorted({r.get("model") or "unknown" for r in match}),  # the contact law of the reference
             "seeds": sorted(int(r["seed"]) for r in match)}
 
