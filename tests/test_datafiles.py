@@ -45,3 +45,22 @@ def test_the_clone_is_the_fallback_and_packaged_paths_are_recognised(installed_l
     assert datafiles.is_packaged(pyclog.__path__[0] + "/data/x.h5")
     assert not datafiles.is_packaged(datafiles.CLONE / "data" / "campaigns")
     assert set(datafiles.stored_campaigns()) >= {"small-fig5", "small-fig6"}
+
+
+def test_reports_record_shipped_files_relative_to_the_clone_or_package(tmp_path):
+    """A report (the tradeoff's reference store, ...) names no machine's folders: a shipped file is
+    shown relative to where pyclog lies; a file elsewhere keeps the path it was given."""
+    store = datafiles.find("data", "campaigns", "results", "small-fig5.h5")
+    assert datafiles.shown(store) == "data/campaigns/results/small-fig5.h5"
+    assert datafiles.shown(datafiles.find("clkernels", "common.h")) == "clkernels/common.h"
+    elsewhere = tmp_path / "mine.h5"
+    assert datafiles.shown(elsewhere) == str(elsewhere)
+
+
+def test_the_tradeoff_reference_names_its_store_relative(tmp_path):
+    from pyclog.hopper import presets
+    from pyclog.tradeoff.sweep import REFERENCE_STORE, reference_sizes
+
+    ref = reference_sizes(str(REFERENCE_STORE), presets.get("small"))
+    assert ref["source"] == "data/campaigns/results/small-fig5.h5"
+    assert reference_sizes(str(tmp_path / "gone.h5"), presets.get("small"))["source"] == f"{tmp_path / 'gone.h5'} (missing)"
