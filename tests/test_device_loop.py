@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_exits import free_fall_scene
 from tiny_hopper import tiny
 
 from pyclog import InstabilityError, Material, Scene, Simulation
 from pyclog.core import materials as mat
-from pyclog.core.constants import GRAVITY
 from pyclog.errors import ParameterError
 from pyclog.hopper.fill import build_scene
 from pyclog.hopper.geometry import PLATE
@@ -118,14 +118,7 @@ def test_an_instability_inside_a_block_names_its_step_and_grains(device, block_s
 def test_exit_steps_stay_right_across_blocks(device):
     """Free fall past exit_z and sink_z in blocks of 16 steps (test_exits' scene): each grain's exit is
     counted at the step after its crossing, whatever block it falls in."""
-    g, dt = GRAVITY, 1e-4
-    exit_z, sink_z = -1e-3, -1.2e-3
-    n = 12
-    k_exit = 5 + 2 * np.arange(n)
-    z0 = exit_z + 0.5 * g * ((k_exit + 0.5) * dt) ** 2
-    x = np.column_stack([3 * R * np.arange(n), np.zeros(n), z0])
-    scene = Scene(positions=x, radii=R, materials=(Material(young=70e6),), replica=np.arange(n) % 2, dt=dt,
-                  exit_z=exit_z, sink_z=sink_z, allow_large_dt=True)
+    scene, k_exit = free_fall_scene()
     sim = Simulation(scene, device=device, block_steps=16)
     sim.step(100)
     assert np.array_equal(sim.exit_steps(), k_exit + 1)
