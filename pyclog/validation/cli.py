@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 
 from pyclog.validation.chung_ooi import check_chung_ooi
-from pyclog.validation.common import DEFAULT_REPORT, Context
+from pyclog.validation.common import DEFAULT_REPORT, HOPPER_SCENES, Context
 from pyclog.validation.forces import check_contact_forces
-from pyclog.validation.hopper import TAIL_THRESHOLD, check_hopper
+from pyclog.validation.hopper import TAIL_THRESHOLD, check_hopper, scene_of
 from pyclog.validation.report import _fmt, hopper_discussion, write_report
 from pyclog.validation.restitution import check_restitution
 from pyclog.validation.yade import regenerate
@@ -25,21 +25,40 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="contact-force and restitution checks only (well under a minute)")
     ap.add_argument("--report", type=Path, default=DEFAULT_REPORT, help="report folder (default ./pyclog-validation)")
     ap.add_argument("--regenerate", action="store_true",
-                    help="first rerun the YADE scripts and refresh data/yade/ (needs yade on PATH; the hopper alone, "
-                         "500 seeds, takes 1-2 h on one core)")
+                    help="first rerun the YADE scripts and refresh data/yade/ (needs yade on PATH; the two hoppers, "
+                         "500 and 300 seeds, take 2-4 h on one core)")
     ap.add_argument("--device", default=None, help="OpenCL device (index or name); default $PYCLOG_DEVICE, else the default")
     ap.add_argument("--no-float32", action="store_true", help="skip the float32 checks")
-    ap.add_argument("--hopper-from", type=Path, default=None,
-                    help="take pyclog's hopper runs from this JSON (a report's hopper_pyclog.json) instead of running them")
+    keys = [sc.key for sc in HOPPER_SCENES]
+    ap.add_argument("--hopper-scenes", default=",".join(keys), metavar="LIST",
+                    help=f"the hopper comparisons of a full run, comma-separated, of {', '.join(keys)} (default: all); "
+                         "small: validation/hopper_small.toml, 500 seeds; tail: validation/hopper_tail.toml, 300 seeds")
+    ap.add_argument("--hopper-from", type=Path, nargs="+", action="extend", default=[], metavar="JSON",
+                    help="take pyclog's hopper runs from these JSON files (a report's hopper_pyclog.json, "
+                         "hopper_tail_pyclog.json) instead of running them; each is matched to its scene")
     ap.add_argument("--hopper-batch", type=int, default=50, help="replicas per pyclog hopper batch (default 50)")
     ap.add_argument("--hopper-compare", type=Path, nargs="+", action="extend", default=[], metavar="JSON",
-                    help="other pyclog samples of the hopper scene (a report's hopper_pyclog.json, e.g. from an earlier "
+                    help="other pyclog samples of a hopper scene (a report's hopper_pyclog.json, e.g. from an earlier "
                          "build, as in validation/hopper_samples/) to compare with YADE and with this run, for information")
-    ap.add_argument("--tail-threshold", type=int, default=TAIL_THRESHOLD,
+    ap.add_argument("--tail-threshold", type=int, default=None,
                     help=f"avalanche size (grains) of the tail compared beside s >= N/3 (default {TAIL_THRESHOLD})")
     args = ap.parse_args(argv)
-    if args.tail_threshold < 1:
+    if args.tail_threshold is not None and args.tail_threshold < 1:
         ap.error(f"--tail-threshold {args.tail_threshold}: must be a size of at least 1 grain")
+    chosen = [k.strip() for k in args.hopper_scenes.split(",") if k.strip()]
+    unknown = [k for k in chosen if k not in keys]
+    if unknown:
+        ap.error(f"--hopper-scenes {args.hopper_scenes}: unknown {', '.join(unknown)} (allowed: {', '.join(keys)})")
+    scenes = [sc for sc in HOPPER_SCENES if sc.key in chosen]
+    try:
+        samples = _samples_by_scene(args.hopper_from, "--hopper-from", scenes)
+        compare = _samples_by_scene(args.hopper_compare, "--hopper-compare", scenes)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"pyclog validate: {exc}", file=sys.stderr)
+        return 2
+    for sc in scenes:
+        if len(samples.get(sc.name, [])) > 1:
+            ap.error(f"--hopper-from: {len(samples[sc.name])} samples of {sc.toml.name}; give one per scene")
     from pyclog.core.device import select_device
 
     t_all = time.perf_counter()
@@ -52,18 +71,20 @@ def main(argv=None) -> int:
         res = {}
         steps = [("forces", check_contact_forces), ("restitution", check_restitution)]
         if not args.quick:
-            steps += [("chung_ooi", check_chung_ooi),
-                      ("hopper", lambda c: check_hopper(c, args.hopper_from, args.hopper_batch,
-                                                        progress=lambda m: print(m, file=sys.stderr, flush=True),
-                                                        tail_threshold=args.tail_threshold,
-                                                        compare_with=args.hopper_compare))]
+            steps += [("chung_ooi", check_chung_ooi)]
+            for sc in scenes:
+                steps.append((sc.name, lambda c, sc=sc: check_hopper(
+                    c, (samples.get(sc.name) or [None])[0], args.hopper_batch,
+                    progress=lambda m: print(m, file=sys.stderr, flush=True), tail_threshold=args.tail_threshold,
+                    compare_with=compare.get(sc.name, []), scene=sc)))
         for name, fn in steps:
             t0 = time.perf_counter()
             print(f"pyclog validate: {name} ...", file=sys.stderr, flush=True)
             res[name] = fn(ctx)
             ctx.timings[name] = time.perf_counter() - t0
-        if "hopper" in res:
-            res["hopper_discussion"] = hopper_discussion(res["hopper"])
+        for sc in scenes:
+            if sc.name in res:
+                res[f"{sc.name}_discussion"] = hopper_discussion(res[sc.name])
         report = write_report(ctx, res, argv, time.perf_counter() - t_all)
     except (FileNotFoundError, RuntimeError) as exc:
         print(f"pyclog validate: {exc}", file=sys.stderr)
@@ -74,6 +95,20 @@ def main(argv=None) -> int:
     print(f"{len(ctx.checks) - len(failed)}/{len(ctx.checks)} checks pass; report: {report} "
           f"({time.perf_counter() - t_all:.0f} s)")
     return 1 if failed else 0
+
+
+def _samples_by_scene(paths, option, scenes) -> dict:
+    """pyclog samples (JSON files) grouped by the validated scene each was made from (HopperScene.name)."""
+    import json
+
+    out = {}
+    for path in paths:
+        sc = scene_of(json.loads(Path(path).read_text())["scene_toml"], scenes)
+        if sc is None:
+            raise ValueError(f"{option} {path}: made from none of the chosen hopper scenes "
+                             f"({', '.join(str(s.toml.name) for s in scenes)})")
+        out.setdefault(sc.name, []).append(path)
+    return out
 
 
 if __name__ == "__main__":

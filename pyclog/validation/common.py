@@ -17,9 +17,37 @@ REPO = Path(__file__).resolve().parent.parent.parent  # the clone (pyclog/valida
 DATA = find("data", "yade", "normal_force.json").parent  # shipped with pyclog (wheel or clone)
 YADE_SCRIPTS = REPO / "validation" / "yade"  # in the clone only (--regenerate)
 DEFAULT_REPORT = Path("pyclog-validation")  # in the working folder, never into the package
-HOPPER_TOML = REPO / "validation" / "hopper_small.toml"
-HOPPER_JSON = "hopper_small.json"
-HOPPER_SEEDS = (1, 501)  # python range: seeds 1..500 (two YADE jobs of 250, ~1 h each on one core)
+
+
+@dataclass(frozen=True)
+class HopperScene:
+    """One hopper comparison of `pyclog validate`: the scene file both codes load, YADE's stored runs of
+    it (a file in data/yade/), their seeds, and the names the report and the figures use."""
+
+    key: str  # "small", "tail": the --hopper-scenes name
+    number: int  # the check's number in the report
+    toml: Path
+    yade_json: str
+    seeds: tuple[int, int]  # python range
+    title: str
+    tail_threshold: int = 40  # grains: the tail compared beside s >= N/3
+
+    @property
+    def name(self) -> str:
+        """The result key and the prefix of the figures and of pyclog's sample (hopper_pyclog.json, ...)."""
+        return "hopper" if self.key == "small" else f"hopper_{self.key}"
+
+    @property
+    def group(self) -> str:
+        return f"{self.number} {self.name.replace('_', ' ')}"
+
+
+HOPPER_SMALL = HopperScene("small", 4, REPO / "validation" / "hopper_small.toml", "hopper_small.json", (1, 501),
+                           "a small flat hopper")  # two YADE jobs of 250 seeds, ~1 h each on one core
+HOPPER_TAIL = HopperScene("tail", 5, REPO / "validation" / "hopper_tail.toml", "hopper_tail.json", (1, 301),
+                          "a flat hopper whose bed can nearly drain")
+HOPPER_SCENES = (HOPPER_SMALL, HOPPER_TAIL)
+HOPPER_TOML, HOPPER_JSON, HOPPER_SEEDS = HOPPER_SMALL.toml, HOPPER_SMALL.yade_json, HOPPER_SMALL.seeds
 EPS64 = float(np.finfo(np.float64).eps)
 EPS32 = float(np.finfo(np.float32).eps)
 ZPAIR = 2e-3  # m: sphere-sphere pairs sit this high, clear of the plane at z = 0 (R = 0.5 mm)
@@ -66,7 +94,7 @@ class Context:
     sections: list = field(default_factory=list)  # (title, markdown)
     timings: dict = field(default_factory=dict)
     float32: bool = True
-    hopper_runs: dict = field(default_factory=dict)
+    hopper_runs: dict = field(default_factory=dict)  # pyclog's sample of each hopper scene, by HopperScene.name
 
     def add(self, *args, **kw) -> Check:
         c = Check(*args, **kw)

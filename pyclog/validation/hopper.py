@@ -1,7 +1,7 @@
-"""Check 4 of `pyclog validate` (full run only): avalanche-size distributions of the small flat
-hopper (validation/hopper_small.toml), YADE's stored runs (data/yade/hopper_small.json) against
-pyclog's, 500 seeds each: the same fills, then the body (KS, Anderson-Darling, chi-square) and the
-tail (fractions with Fisher's exact test) of P(s)."""
+"""Checks 4 and 5 of `pyclog validate` (full run only): avalanche-size distributions of two flat hoppers
+(common.HOPPER_SCENES: the small one of validation/hopper_small.toml and the one of validation/hopper_tail.toml,
+whose bed can nearly drain), YADE's stored runs (data/yade/) against pyclog's, the same fills for each seed,
+then the body (KS, Anderson-Darling, chi-square) and the tail (fractions with Fisher's exact test) of P(s)."""
 
 from __future__ import annotations
 
@@ -12,16 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-from pyclog.validation.common import HOPPER_JSON, HOPPER_TOML, REPO, Context, load_json, rel_err
+from pyclog.validation.common import HOPPER_SMALL, REPO, Context, HopperScene, load_json, rel_err
 
 
-# ---- 4. avalanche histograms of the small hopper --------------------------------------------------------
-def run_pyclog_hopper(ctx, seeds, batch=50, progress=None):
-    """pyclog's runs of validation/hopper_small.toml, one per seed, by run_batch in batches of replicas."""
+# ---- 4 and 5. avalanche histograms of the flat hoppers ------------------------------------------------------
+def run_pyclog_hopper(ctx, seeds, batch=50, progress=None, scene: HopperScene = HOPPER_SMALL):
+    """pyclog's runs of the scene, one per seed, by run_batch in batches of replicas."""
     from pyclog.hopper import config
     from pyclog.hopper.protocol import run_batch
 
-    cfg = config.load(HOPPER_TOML)
+    cfg = config.load(scene.toml)
     runs = []
     t0 = time.perf_counter()
     for k in range(0, len(seeds), batch):
@@ -32,8 +32,8 @@ def run_pyclog_hopper(ctx, seeds, batch=50, progress=None):
                                                  "open_time_s", "settled", "end_time_s", "exit_times_s", "steps",
                                                  "remaining", "precision", "device", "git_commit")})
         if progress:
-            progress(f"pyclog hopper: {len(runs)}/{len(seeds)} runs, {time.perf_counter() - t0:.0f} s")
-    return {"scene_file": str(HOPPER_TOML.relative_to(REPO)), "scene_toml": cfg.to_toml(), "runs": runs,
+            progress(f"pyclog {scene.name.replace('_', ' ')}: {len(runs)}/{len(seeds)} runs, {time.perf_counter() - t0:.0f} s")
+    return {"scene_file": str(scene.toml.relative_to(REPO)), "scene_toml": cfg.to_toml(), "runs": runs,
             "wall_s": time.perf_counter() - t0, "batch": batch}
 
 
@@ -146,6 +146,12 @@ def hopper_statistics(yade_runs, py_runs, poll_interval=None, n_grains=None, tai
     out["tail_fractions"] = compare_samples(ys, yc_, ps, pc, thresholds)["tails"]
     out["flow_rate"] = {"yade": _mean_ci(ry, rng), "pyclog": _mean_ci(rp, rng), "ks_p": float(stats.ks_2samp(ry, rp).pvalue),
                         "what": "s / (time of the last exit), clogged runs with s >= 5, grains/s"}
+    # a drained run's s is the bed above the ledge around the hole: it measures the stagnant zone
+    dy = np.array([r["avalanche_size"] for r in yade_runs if r["end_reason"] == "drained"])
+    dp = np.array([r["avalanche_size"] for r in py_runs if r["end_reason"] == "drained"])
+    if len(dy) >= 5 and len(dp) >= 5:
+        out["drained"] = {"yade": _mean_ci(dy, rng), "pyclog": _mean_ci(dp, rng), "ks_p": float(stats.ks_2samp(dy, dp).pvalue),
+                          "what": "avalanche size of the drained runs (censored), grains"}
     return out
 
 
@@ -156,15 +162,30 @@ def _count(items):
     return c
 
 
-def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_threshold=TAIL_THRESHOLD, compare_with=()):
-    """Check 4. hopper_from: take pyclog's runs from this JSON instead of running them; compare_with: other
-    pyclog samples of the same scene (JSON files as hopper_pyclog.json), compared for information."""
-    yd = load_json(HOPPER_JSON)
+def scene_of(toml_text: str, scenes) -> HopperScene | None:
+    """The validated scene (of `scenes`) that a sample or a YADE file was made from, or None."""
     from pyclog.hopper import config
 
-    cfg = config.load(HOPPER_TOML)
+    key = scene_key(toml_text)
+    for sc in scenes:
+        if scene_key(config.load(sc.toml).to_toml()) == key:
+            return sc
+    return None
+
+
+def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_threshold=None, compare_with=(),
+                 scene: HopperScene = HOPPER_SMALL):
+    """Check 4 (the small hopper) or 5 (the hopper with a tail). hopper_from: take pyclog's runs from this JSON
+    instead of running them; compare_with: other pyclog samples of the same scene (JSON files as
+    hopper_pyclog.json), compared for information."""
+    yd = load_json(scene.yade_json)
+    from pyclog.hopper import config
+
+    toml_rel = scene.toml.relative_to(REPO)
+    cfg = config.load(scene.toml)
     if scene_key(yd["scene_toml"]) != scene_key(cfg.to_toml()):
-        raise RuntimeError(f"data/yade/{HOPPER_JSON} was made from another scene than {HOPPER_TOML}: regenerate it")
+        raise RuntimeError(f"data/yade/{scene.yade_json} was made from another scene than {toml_rel}: regenerate it")
+    tail_threshold = scene.tail_threshold if tail_threshold is None else tail_threshold
     yruns = yd["runs"]
     seeds = [r["seed"] for r in yruns]
     # the fills are the same in both codes (pyclog.hopper.fill.random_fill): check the stored checksums
@@ -177,21 +198,28 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
     if hopper_from:
         py = json.loads(Path(hopper_from).read_text())
         if scene_key(py["scene_toml"]) != scene_key(cfg.to_toml()):
-            raise RuntimeError(f"{hopper_from} was made from another scene than {HOPPER_TOML}")
+            raise RuntimeError(f"{hopper_from} was made from another scene than {toml_rel}")
+        missing = sorted(set(seeds) - {r["seed"] for r in py["runs"]})
+        if missing:
+            raise RuntimeError(f"{hopper_from} lacks {len(missing)} of YADE's seeds (first {missing[:5]}): "
+                               "rerun without --hopper-from")
+        py = dict(py, runs=[r for r in py["runs"] if r["seed"] in set(seeds)])
     else:
-        py = run_pyclog_hopper(ctx, seeds, batch, progress)
-    ctx.hopper_runs = py
+        py = run_pyclog_hopper(ctx, seeds, batch, progress, scene)
+    ctx.hopper_runs[scene.name] = py
     n_grains = cfg["grains"]["count"]
-    st = hopper_statistics(yruns, py["runs"], yd["parameters"]["exit_time_resolution_s"], n_grains, tail_threshold)
+    poll_s = yd["parameters"]["exit_time_resolution_s"]
+    st = hopper_statistics(yruns, py["runs"], poll_s, n_grains, tail_threshold)
+    st["scene"] = {"key": scene.key, "number": scene.number, "file": str(toml_rel), "title": scene.title}
     # other pyclog samples of the same scene (e.g. from an earlier engine build), given as arguments:
     # compared with YADE and with this run's sample, for information
     st["other_samples"] = []
     for extra in map(Path, compare_with):
         other = json.loads(extra.read_text())
         if scene_key(other["scene_toml"]) != scene_key(cfg.to_toml()):
-            raise RuntimeError(f"{extra} was made from another scene than {HOPPER_TOML}")
-        vs_y = hopper_statistics(yruns, other["runs"], yd["parameters"]["exit_time_resolution_s"])
-        vs_p = hopper_statistics(other["runs"], py["runs"], yd["parameters"]["exit_time_resolution_s"])
+            raise RuntimeError(f"{extra} was made from another scene than {toml_rel}")
+        vs_y = hopper_statistics(yruns, other["runs"], poll_s)
+        vs_p = hopper_statistics(other["runs"], py["runs"], poll_s)
         st["other_samples"].append({
             "file": extra.name, "commit": other["runs"][0].get("git_commit", "?"), "n": len(other["runs"]),
             "seeds": [min(r["seed"] for r in other["runs"]), max(r["seed"] for r in other["runs"])],
@@ -205,7 +233,7 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
         st.setdefault("_pool", list(py["runs"])).extend(other["runs"])
     if "_pool" in st:
         pool = st.pop("_pool")
-        ps = hopper_statistics(yruns, pool, yd["parameters"]["exit_time_resolution_s"])
+        ps = hopper_statistics(yruns, pool, poll_s)
         st["pooled"] = {"n": len(pool), "clogged_mean": ps["clogged_mean"]["pyclog"], "tail": ps["tail"]["pyclog"],
                         "clogged": ps["clogged_mean"]["pyclog"]["n"],
                         "vs_yade": {k: ps[k]["p"] for k in ("ks", "anderson_darling", "chi2", "mann_whitney", "welch_t",
@@ -213,20 +241,27 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
     st["fill_checksum_mismatches"] = bad
     st["yade_parameters"] = yd["parameters"]
     st["yade_runtime_s"] = sum(r["wall_s"] for r in yruns)
-    ctx.add("4 hopper", "same initial fills in both codes (stored YADE checksums vs pyclog.hopper.fill.random_fill)", float(bad), 0.0,
+    g = scene.group
+    ctx.add(g, "same initial fills in both codes (stored YADE checksums vs pyclog.hopper.fill.random_fill)", float(bad), 0.0,
             "every run starts from pyclog's fill for its seed; checked on every tenth seed", len(yruns[:: max(1, len(yruns) // 10)]),
             "count")
     alpha = 0.01
     for key, label in (("ks", "Kolmogorov-Smirnov"), ("anderson_darling", "Anderson-Darling (k-sample)"),
                        ("chi2", "chi-square on binned P(s)")):
-        ctx.add("4 hopper", f"avalanche sizes of clogged runs, YADE vs pyclog: {label} p-value", st[key]["p"], alpha,
+        ctx.add(g, f"avalanche sizes of clogged runs, YADE vs pyclog: {label} p-value", st[key]["p"], alpha,
                 f"same distribution at the 1% level (each test alone; {len(yruns)} YADE and {len(py['runs'])} pyclog runs)", 1,
                 "p", at_least=True)
-    ctx.add("4 hopper", "fraction of censored runs (drained / not clogged), Fisher exact p-value", st["censored_fisher"]["p"], alpha,
+    ctx.add(g, "fraction of censored runs (drained / not clogged), Fisher exact p-value", st["censored_fisher"]["p"], alpha,
             "same censoring probability at the 1% level", 1, "p", at_least=True)
     for tf in st["tail_fractions"]:
-        ctx.add("4 hopper", f"fraction of runs with s >= {tf['threshold']} (the tail), Fisher exact p-value",
+        ctx.add(g, f"fraction of runs with s >= {tf['threshold']} (the tail), Fisher exact p-value",
                 tf["fisher_p"], alpha, f"same tail fraction at the 1% level (YADE {tf['a']['k']}/{tf['a']['n']}, "
                 f"pyclog {tf['b']['k']}/{tf['b']['n']}; censored runs with s >= {tf['threshold']} count as in it)", 1, "p",
                 at_least=True)
+    if st.get("drained"):
+        dr = st["drained"]
+        ctx.add(g, "grains out of a drained bed (censored s of the drained runs), YADE vs pyclog: KS p-value",
+                dr["ks_p"], None, f"informational: how much of the bed a drain leaves on the ledge around the hole "
+                f"(YADE {dr['yade']['n']} drained runs, mean {dr['yade']['mean']:.1f}; pyclog {dr['pyclog']['n']}, "
+                f"mean {dr['pyclog']['mean']:.1f}); the checks above compare how often a bed drains", 1, "p")
     return st

@@ -261,7 +261,8 @@ def plot_chung_ooi(res, d: Path):
     return files
 
 
-def plot_hopper(st, yruns, pruns, d: Path):
+def plot_hopper(st, yruns, pruns, d: Path, name="hopper", title="small hopper"):
+    """The histograms, the CDF and the survival of one hopper comparison, as NAME_histograms.png and NAME_survival.png."""
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.9))
     ys = np.array([r["avalanche_size"] for r in yruns if r["clogged"]])
@@ -288,12 +289,13 @@ def plot_hopper(st, yruns, pruns, d: Path):
         a.legend()
     ax[0].set_ylabel("P(s)")
     ax[2].set_ylabel("fraction of clogged runs with size <= s")
-    files = [_save(plt, fig, d, "hopper_histograms.png")]
+    fig.suptitle(f"{title[:1].upper() + title[1:]}: avalanche sizes of the clogged runs, YADE and pyclog", fontsize=10)
+    files = [_save(plt, fig, d, f"{name}_histograms.png", rect=(0, 0, 1, 0.95))]
     from pyclog.analysis.tails import survival_figure
 
     split = {lab: ([r["avalanche_size"] for r in runs], [r["clogged"] for r in runs])
              for lab, runs in (("YADE", yruns), ("pyclog", pruns))}
     thresholds = [tf["threshold"] for tf in st.get("tail_fractions", [])]
-    files.append(survival_figure(split, d / "hopper_survival.png", thresholds,
-                                 "small hopper: survival of the flow, all runs (censored as lower bounds)"))
+    files.append(survival_figure(split, d / f"{name}_survival.png", thresholds,
+                                 f"{title[:1].upper() + title[1:]}: survival of the flow, all runs (censored as lower bounds)"))
     return files

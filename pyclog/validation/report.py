@@ -9,7 +9,7 @@ import math
 import platform
 
 from pyclog.validation.chung_ooi import RIGID
-from pyclog.validation.common import HOPPER_JSON, Context, load_json
+from pyclog.validation.common import HOPPER_SCENES, Context, load_json
 from pyclog.validation.plots import _pairs, plot_chung_ooi, plot_forces, plot_hopper, plot_restitution
 
 
@@ -51,16 +51,18 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
         figs["restitution"] = plot_restitution(res["restitution"], d)
     if "chung_ooi" in res:
         figs["chung_ooi"] = plot_chung_ooi(res["chung_ooi"], d)
-    if "hopper" in res:
-        figs["hopper"] = plot_hopper(res["hopper"], load_json(HOPPER_JSON)["runs"], ctx.hopper_runs["runs"], d)
-        (d / "hopper_pyclog.json").write_text(json.dumps(ctx.hopper_runs, indent=0) + "\n")
+    for sc in HOPPER_SCENES:
+        if sc.name in res:
+            figs[sc.name] = plot_hopper(res[sc.name], load_json(sc.yade_json)["runs"], ctx.hopper_runs[sc.name]["runs"], d,
+                                        sc.name, sc.title)
+            (d / f"{sc.name}_pyclog.json").write_text(json.dumps(ctx.hopper_runs[sc.name], indent=0) + "\n")
     yade_info = load_json("normal_force.json")["yade"]
     failed = [c for c in ctx.checks if not c.passed]
     L = ["# pyclog against YADE 2023.02a: validation report", ""]
     L += ["Made by these commands, from the repository root (the first one makes this report):", "", "```bash",
           ". .venv/bin/activate",
           "python -m pyclog.validate --report validation/report \\",
-          "    --hopper-compare validation/hopper_samples/*.json            # checks 1-4 (`pyclog validate`)",
+          "    --hopper-compare validation/hopper_samples/*.json            # checks 1-5 (`pyclog validate`)",
           "python -m pyclog.validate --quick --report quick-report         # checks 1-2 only, well under a minute",
           "python -m pyclog.validate --regenerate                          # first reruns the YADE scripts (needs yade)",
           "```", "",
@@ -223,20 +225,29 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
               _table(["angle (deg)", "e_t pyclog", "e_t total-spring law", "e_t YADE facet", "e_t incremental law",
                       "e_t YADE wall", "e_t rigid sliding", "omega R/v_t pyclog", "omega R/v_t YADE facet"], rows), ""]
         L += img("chung_ooi") + why("3 Chung & Ooi")
-    if "hopper" in res:
-        st = res["hopper"]
+    for sc in HOPPER_SCENES:
+        if sc.name not in res:
+            continue
+        st = res[sc.name]
         yp = st["yade_parameters"]
-        L += ["## 4. Avalanche-size histograms of a small flat hopper", "",
-              f"Scene `validation/hopper_small.toml`: {yp['n_grains']} grains of d = 1 mm, E = 2 MPa, hopper D0 = 6 d, "
-              f"outlet D = 3 d, flat bottom, mu = 0.2, e = 0.8 (clamped + calibrated), dt = {yp['dt']:.3g} s, the protocol of "
+        from pyclog.hopper import config
+
+        cfg = config.load(sc.toml)
+        dd = yp["d"]
+        ledge = 0.5 * (yp["hopper_diameter"] - yp["outlet_diameter"]) / dd
+        L += [f"## {sc.number}. Avalanche-size histograms of {sc.title}", "",
+              f"Scene `{st['scene']['file']}`: {yp['n_grains']} grains of d = {dd * 1e3:g} mm, "
+              f"E = {cfg['material']['young'] / 1e6:g} MPa, hopper D0 = {yp['hopper_diameter'] / dd:g} d, "
+              f"outlet D = {yp['outlet_diameter'] / dd:g} d, flat bottom, mu = {cfg['material']['friction']:g}, "
+              f"e = {cfg['material']['restitution']:g} (clamped + calibrated), dt = {yp['dt']:.3g} s, the protocol of "
               "`pyclog.hopper.protocol` (fill, settle, open, first clog; checks every 100 steps). YADE: "
               "`validation/yade/hopper.py` builds the floor (an annulus with the outlet hole), the plate and the cylinder "
               f"from {yp['segments']}-sided polygons of facets (areas equal to the circles'), loads the same TOML and starts "
               "every seed from pyclog's fill, then applies the same protocol rules. pyclog: `run_batch`, "
-              f"{ctx.hopper_runs['batch']} replicas per "
+              f"{ctx.hopper_runs[sc.name]['batch']} replicas per "
               f"batch. Seeds {st['seeds'][0]}-{st['seeds'][1]} in both codes (a seed's fill is the same in both; the "
               "runs then diverge, so the samples are compared as distributions, not pairwise). The avalanche size s is "
-              "compared over the clogged runs; censored runs (\"drained\": a stable rathole on the 1.5 d ledge, nothing "
+              f"compared over the clogged runs; censored runs (\"drained\": a stable rathole on the {ledge:g} d ledge, nothing "
               "over the hole) are compared as a fraction.", ""]
         rows = []
         for code in ("yade", "pyclog"):
@@ -265,9 +276,15 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
                      [[tf["threshold"]] + [f"{x['k']}/{x['n']} = {_fmt(x['value'])} [{_fmt(x['ci'][0])}, {_fmt(x['ci'][1])}]"
                                            for x in (tf["a"], tf["b"])] + [_fmt(tf["fisher_p"])]
                       for tf in st.get("tail_fractions", [])]), "",
+              *([f"Drained runs (censored; s is then the bed above the ledge, a measure of the stagnant zone): YADE "
+                 f"{st['drained']['yade']['n']} with <s> = {st['drained']['yade']['mean']:.1f} "
+                 f"[{st['drained']['yade']['boot95'][0]:.1f}, {st['drained']['yade']['boot95'][1]:.1f}], pyclog "
+                 f"{st['drained']['pyclog']['n']} with <s> = {st['drained']['pyclog']['mean']:.1f} "
+                 f"[{st['drained']['pyclog']['boot95'][0]:.1f}, {st['drained']['pyclog']['boot95'][1]:.1f}]; KS p = "
+                 f"{_fmt(st['drained']['ks_p'])}.", ""] if st.get("drained") else []),
               "Binned counts of the chi-square test: YADE " + str(st["chi2"]["yade"]) + ", pyclog " + str(st["chi2"]["pyclog"])
               + ".", "", f"YADE's {st['n_runs']['yade']} runs took {st['yade_runtime_s'] / 60:.0f} min of wall time on one "
-              f"(shared) core; pyclog's took {ctx.hopper_runs['wall_s'] / 60:.1f} min.", ""]
+              f"(shared) core; pyclog's took {ctx.hopper_runs[sc.name]['wall_s'] / 60:.1f} min.", ""]
         if st.get("other_samples"):
             L += ["Other pyclog samples of the same scene (`--hopper-compare`, informational):", "",
                   _table(["file", "pyclog commit", "runs", "<s> clogged [95% CI]", "vs YADE: KS / chi2 / Welch p",
@@ -285,7 +302,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
                       f"s >= {st['tail']['s']}) against YADE's: "
                       + ", ".join(f"{k.replace('_', ' ')} p = {v:.3f}" for k, v in pl["vs_yade"].items())
                       + ".", ""]
-        L += img("hopper") + [res.get("hopper_discussion", ""), ""] + why("4 hopper")
+        L += img(sc.name) + [res.get(f"{sc.name}_discussion", ""), ""] + why(sc.group)
     (d / "report.md").write_text("\n".join(L))
     (d / "checks.json").write_text(json.dumps([c.__dict__ | {"passed": bool(c.passed)} for c in ctx.checks], indent=1) + "\n")
     return d / "report.md"

@@ -7,7 +7,7 @@ import shutil
 import subprocess
 import time
 
-from pyclog.validation.common import DATA, HOPPER_JSON, HOPPER_SEEDS, HOPPER_TOML, REPO, YADE_SCRIPTS
+from pyclog.validation.common import DATA, HOPPER_SCENES, REPO, YADE_SCRIPTS
 
 
 # ---- regenerating the YADE references ----------------------------------------------------------------------
@@ -15,8 +15,9 @@ def yade_jobs(quick: bool):
     jobs = [("normal_force.json", ["normal_force.py"]), ("restitution.json", ["restitution.py"])]
     if not quick:
         jobs.append(("oblique_impact.json", ["oblique_impact.py"]))
-        jobs.append((HOPPER_JSON, ["hopper.py", str(HOPPER_TOML.relative_to(REPO))],
-                     ["--seeds", f"{HOPPER_SEEDS[0]}:{HOPPER_SEEDS[1]}"]))
+        for sc in HOPPER_SCENES:
+            jobs.append((sc.yade_json, ["hopper.py", str(sc.toml.relative_to(REPO))],
+                         ["--seeds", f"{sc.seeds[0]}:{sc.seeds[1]}"]))
     return jobs
 
 
