@@ -14,7 +14,9 @@ YADE reference files in data/yade/ and compares, check by check, each with a sta
    "attractive" one;
 3. (full run only) the Chung & Ooi (2011) impact benchmarks: elastic normal impacts (analytic
    Hertz), normal wall impacts at several e, oblique wall impacts (YADE and analytic limits);
-4. (full run only) avalanche-size histograms of a small flat hopper, both codes, 500 seeds each.
+4. (full run only) avalanche-size histograms of a small flat hopper, both codes, 500 seeds each;
+5. (full run only) the same for a flat hopper whose bed can nearly drain (a tail of P(s)), 300 seeds
+   each (--hopper-scenes chooses among 4 and 5).
 
 --quick runs checks 1 and 2 only. The report (report.md and PNG plots) goes to --report
 (default ./pyclog-validation/, in the working folder; the clone's committed report is
@@ -22,7 +24,7 @@ validation/report/). The exit status is 1 when any check fails. validation/READM
 difference between YADE's Hertz-Mindlin law and docs/model.md that the tolerances cite.
 
 Modules: common (the check record, the context, the stored references), forces (1), restitution (2),
-chung_ooi (3), hopper (4), plots, report (report.md and checks.json), yade (--regenerate), cli (the
+chung_ooi (3), hopper (4 and 5, over common.HOPPER_SCENES), plots, report (report.md and checks.json), yade (--regenerate), cli (the
 command). The impacts of checks 2 and 3 are set up and measured by pyclog.core.impact, the harness the
 trade-off study and the tests use too.
 """

@@ -1,8 +1,10 @@
-"""YADE reference for the avalanche histogram: the same small flat hopper as pyclog, many seeds.
+"""YADE reference for the avalanche histogram: a flat hopper of pyclog's (a scene file), many seeds.
 
 Run (headless, one core, under YADE's python), from the repository root:
     yade -n -j1 -x validation/yade/hopper.py validation/hopper_small.toml data/yade/hopper_small.json \
         --seeds 1:501
+    yade -n -j1 -x validation/yade/hopper.py validation/hopper_tail.toml data/yade/hopper_tail.json \
+        --seeds 1:301
 
 (the stored file was made as two jobs, --seeds 1:251 and then 251:501 into another file, merged;
 --seeds 1:501 --resume on the first file gives the same runs.)
@@ -284,9 +286,10 @@ t_start = time.time()
 
 
 def save():
+    scene_file = os.path.relpath(os.path.abspath(args.scene), REPO)
     out = {
-        "what": "YADE avalanche sizes of the small flat hopper (first clog after opening), one run per seed",
-        "scene_file": os.path.relpath(os.path.abspath(args.scene), REPO),
+        "what": f"YADE avalanche sizes of the flat hopper of {scene_file} (first clog after opening), one run per seed",
+        "scene_file": scene_file,
         "scene_toml": cfg.to_toml(),
         "parameters": {
             "n_grains": n_grains, "d": d, "hopper_diameter": 2 * r0, "outlet_diameter": 2 * r_out,
