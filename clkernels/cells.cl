@@ -51,7 +51,8 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
                                __global real4 *shear_0, const int cap_0,
                                __global int *count_1, __global int *index_1,
                                __global real4 *shear_1, const int cap_1,
-                               __global preal4 *pos_at_build, __global int *flags, const int parity) {
+                               __global preal4 *pos_at_build, __global const int *grain_id,
+                               __global int *flags, const int parity) {
     if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[rebuild_slot(parity)]) return;
     const int to_1 = !flags[FLAG_NB_CUR];
     __global const int *old_count = to_1 ? count_0 : count_1;
@@ -90,20 +91,21 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
             }
     atomic_max(&flags[FLAG_NB_NEEDED], count);
     if (count > nb_cap) { flag_overflow(flags, STATUS_NB_OVERFLOW); count = nb_cap; }
-    /* insertion sort by neighbour index: a fixed order for the force sum */
+    /* insertion sort by neighbour id: a fixed order for the force sum, whatever the memory order */
     for (int a = 1; a < count; ++a) {
-        const int v = list[a];
+        const int v = list[a], id_v = grain_id[v];
         int b = a - 1;
-        while (b >= 0 && list[b] > v) { list[b + 1] = list[b]; --b; }
+        while (b >= 0 && grain_id[list[b]] > id_v) { list[b + 1] = list[b]; --b; }
         list[b + 1] = v;
     }
-    /* carry each surviving pair's tangential displacement; new pairs start from zero */
+    /* carry each surviving pair's tangential displacement; new pairs start from zero (the old list
+     * is sorted by id too, its slots in the current memory order: a reorder remaps them) */
     const int n_old = old_count[i];
     __global const int *old = old_index + (size_t)i * old_cap;
     int p = 0;
     for (int a = 0; a < count; ++a) {
-        const int j = list[a];
-        while (p < n_old && old[p] < j) ++p;
+        const int j = list[a], id_j = grain_id[j];
+        while (p < n_old && grain_id[old[p]] < id_j) ++p;
         new_shear[(size_t)i * nb_cap + a] =
             (p < n_old && old[p] == j) ? old_shear[(size_t)i * old_cap + p] : (real4)(0);
     }

@@ -68,6 +68,7 @@ inline real4 cross3(real4 a, real4 b) {
     return vec3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
 
+/* grain: the grain's id (not its memory slot), so the smallest id flagged is the same in any memory order */
 inline void flag_instability(__global int *flags, int status, int grain) {
     atomic_or(&flags[FLAG_STATUS], status);
     atomic_min(&flags[FLAG_GRAIN], grain);

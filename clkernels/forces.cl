@@ -1,7 +1,7 @@
 /* forces.cl: total contact force and torque on each grain, one work-item per grain.
  *
- * Each grain sums over its own (full, sorted) neighbour list and then over the walls in index
- * order, so no floating-point atomics are needed and the sum order is fixed. Both grains of a pair
+ * Each grain sums over its own (full, sorted by neighbour id) neighbour list and then over the walls
+ * in index order, so no floating-point atomics are needed and the sum order is fixed. Both grains of a pair
  * evaluate it and keep their own copy of u_t; hertz_mindlin() makes the two exactly opposite.
  * Beside the law, contact_stability() watches each contact: the grain's worst one raises the flags.
  * dt_shear advances u_t (0 when forces are only evaluated, e.g. at start-up).
@@ -15,12 +15,12 @@
 
 /* The arguments every contact sum needs, shared by grain_contacts and both force kernels (the host
  * binds kernel arguments by name, pyclog/core/kernel_args.py: their order is free) */
-#define CONTACT_PARAMS __global const real *mass, __global const int *material, __global const int *replica, \
+#define CONTACT_PARAMS __global const int *grain_id, __global const real *mass, __global const int *material, __global const int *replica, \
     __global const real4 *pair_table, const int n_materials, const int n_walls, __global const preal *wall_real, \
     __global const int *wall_int, __global const int *wall_enabled, __global real4 *wall_shear, \
     const real max_overlap_fraction, const real max_omega_dt, __global real4 *force, __global real4 *torque, \
     __global int *flags
-#define CONTACT_ARGS mass, material, replica, pair_table, n_materials, n_walls, wall_real, wall_int, wall_enabled, \
+#define CONTACT_ARGS grain_id, mass, material, replica, pair_table, n_materials, n_walls, wall_real, wall_int, wall_enabled, \
     wall_shear, max_overlap_fraction, max_omega_dt, force, torque, flags
 
 /* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned),
@@ -33,7 +33,7 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
     const preal4 xi = pos[i];
     const real4 vi = vel[i];
     const real Ri = (real)xi.w, mi = mass[i];
-    const int mat_i = material[i];
+    const int mat_i = material[i], id_i = grain_id[i];
 #if PYCLOG_FRICTION
     const real4 wi = omega[i];
 #else
@@ -61,10 +61,10 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
         const real4 n_ij = TO_REAL4(r / dist);
         const real a_i = Ri - (real)0.5 * delta, a_j = Rj - (real)0.5 * delta;
 #if PYCLOG_FRICTION
-        /* a_i w_i + a_j w_j summed in grain-index order: with FMA contraction the two orders can
+        /* a_i w_i + a_j w_j summed in grain-id order: with FMA contraction the two orders can
          * differ in the last bit, and both sides of the pair must see the same spin */
         const real4 wj = omega[j];
-        const real4 spin = (i < j) ? a_i * wi + a_j * wj : a_j * wj + a_i * wi;
+        const real4 spin = (id_i < grain_id[j]) ? a_i * wi + a_j * wj : a_j * wj + a_i * wi;
 #else
         const real4 spin = (real4)(0);
 #endif
@@ -105,14 +105,14 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
         wall_shear[slot] = kept_shear(c, s);
     }
 #endif
-    if (unstable) flag_instability(flags, STATUS_OVERLAP, i);
+    if (unstable) flag_instability(flags, STATUS_OVERLAP, id_i);
     /* explicit damping is stable only while gamma dt / m* stays below ~2; stop well before */
-    if (damping_rate * dt_shear > (real)1) flag_instability(flags, STATUS_DAMPING, i);
+    if (damping_rate * dt_shear > (real)1) flag_instability(flags, STATUS_DAMPING, id_i);
     /* velocity Verlet follows an oscillation of angular frequency omega only while omega dt is well
      * below 2: a contact resolved by fewer steps returns any restitution, above 1 too (measured:
      * the tangential spring of a sticking contact already drifts above omega dt ~ 1.25) */
     if (omega2 * dt_shear * dt_shear > max_omega_dt * max_omega_dt) {
-        flag_instability(flags, STATUS_UNRESOLVED, i);
+        flag_instability(flags, STATUS_UNRESOLVED, id_i);
         atomic_max(&flags[FLAG_OMEGA_DT], (int)fmin(sqrt(omega2) * dt_shear * (real)1e4, (real)2e9));
     }
     force[i] = f;
@@ -160,6 +160,6 @@ __kernel void forces_and_kick(const int n_work, __global const int *work, const 
     real4 f, t;
     grain_contacts(i, dt, pos, vel_pred, omega_pred, state, set_1 ? count_1 : count_0, set_1 ? index_1 : index_0,
                    set_1 ? shear_1 : shear_0, set_1 ? cap_1 : cap_0, CONTACT_ARGS, &f, &t);
-    closing_kick(i, flags[FLAG_STEP], dt, gx, gy, gz, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
+    closing_kick(i, grain_id[i], flags[FLAG_STEP], dt, gx, gy, gz, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
                  exit_step, exit_count, max_speed, flags);
 }

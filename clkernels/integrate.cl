@@ -61,8 +61,9 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
     if (NORM2_3(moved) > half_skin * half_skin) flags[rebuild_slot(parity)] = 1;
 }
 
-/* The closing half kick of grain i with its new force f and torque t, the exit count and the checks. */
-inline void closing_kick(const int i, const int step, const real dt, const real gx, const real gy, const real gz,
+/* The closing half kick of the grain in slot i (grain id id_i) with its new force f and torque t, the
+ * exit count and the checks. */
+inline void closing_kick(const int i, const int id_i, const int step, const real dt, const real gx, const real gy, const real gz,
                          const preal4 x, const real4 f, const real4 t, __global real4 *vel,
                          __global real4 *omega, __global const real *mass, __global const int *replica,
                          __global int *state, const preal exit_z, const preal sink_z,
@@ -75,14 +76,14 @@ inline void closing_kick(const int i, const int step, const real dt, const real 
 #if PYCLOG_FRICTION
     const real4 w = omega[i] + half_dt * t / ((real)SPHERE_INERTIA * m * R * R);
     omega[i] = w;
-    if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, i);
+    if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, id_i);
 #endif
     if (!(isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && isfinite(v.x) && isfinite(v.y) &&
           isfinite(v.z))) {
-        flag_instability(flags, STATUS_NAN, i);
+        flag_instability(flags, STATUS_NAN, id_i);
         return;
     }
-    if (dot3(v, v) > max_speed * max_speed) flag_instability(flags, STATUS_SPEED, i);
+    if (dot3(v, v) > max_speed * max_speed) flag_instability(flags, STATUS_SPEED, id_i);
     if (x.z < exit_z && exit_step[i] < 0) {
         exit_step[i] = step;
         atomic_inc(&exit_count[replica[i]]);

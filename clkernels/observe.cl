@@ -1,8 +1,8 @@
 /* observe.cl: the per-replica summary the protocol polls, reduced on the device so that a poll reads
  * O(replicas) bytes instead of every grain's state.
  *
- * One work-item per replica sums over its grains in grain-id order (rep_grains lists them, ascending,
- * between rep_start[r] and rep_start[r + 1]), with the host's expressions in the host's order and
+ * One work-item per replica sums over its grains in grain-id order (rep_grains lists their memory
+ * slots in ascending grain id, between rep_start[r] and rep_start[r + 1]), with the host's expressions in the host's order and
  * without FMA contraction, so that in float64 and mixed builds every value equals the NumPy one
  * bitwise (Simulation.kinetic_energy, the protocol's outlet tests). float32 builds sum in float32.
  *

@@ -103,11 +103,7 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
     r, m, mat = sc.radii, sc.masses, sc.material
     table = sc.pair_table()
     attractive, rule = sc.normal_force == "attractive", sc.sliding
-    nb = sim._nb[sim._nb_cur]
-    cap = nb["cap"]
-    count = sim._read(nb["count"], (sim.n,), np.int32)
-    index = sim._read(nb["index"], (sim.n, cap), np.int32)
-    shear = sim._read(nb["shear"], (sim.n, cap, 4), sim.real).astype(float)
+    count, index, shear = sim._lists_by_id()
     rows = []
     for i in np.flatnonzero(on):
         for k in range(count[i]):
@@ -128,7 +124,7 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
             rows.append((i, j, -1, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u))
     if sim.n_walls:
         reals, ints = pack_walls(list(sc.walls), len(sc.materials))
-        wall_shear = sim._read(sim.wall_shear, (sim.n, max(sim.n_walls, 1), 4), sim.real).astype(float)
+        wall_shear = sim._wall_shear_by_id()
         for i in np.flatnonzero(on):
             wall_on = sim.wall_enabled_for(int(sc.replica[i]))
             for k in range(sim.n_walls):

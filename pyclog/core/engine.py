@@ -52,6 +52,7 @@ from pyclog.core.diagnostics import instability_error
 from pyclog.core.engine_state import EngineState
 from pyclog.core.features import Features, check_build
 from pyclog.core.kernel_args import ArgumentTable
+from pyclog.core.memory_order import REORDER_EVERY, MemoryOrder
 from pyclog.core.precision import float32_problems
 from pyclog.core.readback import ReadBack
 from pyclog.core.walls import pack_walls
@@ -83,7 +84,7 @@ class ReplicaSummary:
     over_hole: np.ndarray  # how many active, not exited grains have their axis distance < hole_radius - R
 
 
-class Simulation(ReadBack, EngineState):
+class Simulation(ReadBack, EngineState, MemoryOrder):
     """A scene living on an OpenCL device.
 
     >>> sim = Simulation(scene)          # default device, float64 where supported
@@ -92,10 +93,13 @@ class Simulation(ReadBack, EngineState):
     """
 
     def __init__(self, scene, device=None, precision: str | None = None, features: Features | None = None,
-                 block_steps: int | None = None):
+                 block_steps: int | None = None, reorder_every: int | None = None):
         """block_steps: steps enqueued between two reads of the flags (default BLOCK_STEPS). Any value
         gives the same trajectory, bitwise; larger ones cost fewer host round trips, and an
-        instability stops the block where it happens, so they cost nothing when a run fails."""
+        instability stops the block where it happens, so they cost nothing when a run fails.
+        reorder_every: neighbour-list builds between two reorderings of the grains in memory by cell
+        (pyclog.core.memory_order; default REORDER_EVERY, 0 never). Any value gives the same
+        trajectory, bitwise; it only changes how well the caches hold neighbours."""
         import pyopencl as cl
 
         from pyclog.errors import ParameterError
@@ -104,6 +108,12 @@ class Simulation(ReadBack, EngineState):
         if isinstance(block_steps, bool) or not isinstance(block_steps, int | np.integer) or not 1 <= block_steps <= 1_000_000:
             raise ParameterError("block_steps", block_steps, "an integer from 1 to 1,000,000 (steps per read of the flags)")
         self.block_steps = int(block_steps)
+        reorder_every = REORDER_EVERY if reorder_every is None else reorder_every
+        if isinstance(reorder_every, bool) or not isinstance(reorder_every, int | np.integer) or \
+                not 0 <= reorder_every <= 1_000_000:
+            raise ParameterError("reorder_every", reorder_every,
+                                 "an integer from 0 (never) to 1,000,000 (neighbour-list builds between reorderings)")
+        self.reorder_every = int(reorder_every)
 
         self.cl = cl
         self.scene = scene
@@ -196,11 +206,12 @@ class Simulation(ReadBack, EngineState):
         self.sreal = np.float32 if self.precision == "float32" else np.float64
         replica = np.asarray(s.replica)
         order = np.argsort(replica, kind="stable").astype(np.int32)
-        self.rep_grains = self._buf(order)
+        self.rep_grains = self._buf(order)  # slots in id order (slot = id until a reorder)
         self.rep_start = self._buf(np.searchsorted(replica[order], np.arange(self.n_replicas + 1)).astype(np.int32))
         self.mass_s = self._buf(np.asarray(s.masses, float).astype(self.sreal))
         self.radius_s = self._buf(np.asarray(s.radii, float).astype(self.sreal))
         self.summary = self._empty(4 * self.sreal().itemsize * self.n_replicas)
+        self._init_order()
 
     def _setup_cells(self, s):
         cell, lo, dims = cell_grid(s)
@@ -233,7 +244,7 @@ class Simulation(ReadBack, EngineState):
             "pos": self.pos, "vel": self.vel, "omega": self.omega, "vel_pred": self.vel_pred,
             "omega_pred": self.omega_pred, "force": self.force, "torque": self.torque, "mass": self.mass,
             "material": self.material, "replica": self.replica, "state": self.state, "flags": self.flags,
-            "pos_at_build": self.pos_at_build, "half_skin": P(0.5 * sc.skin), "skin": P(sc.skin),
+            "pos_at_build": self.pos_at_build, "grain_id": self.grain_id, "half_skin": P(0.5 * sc.skin), "skin": P(sc.skin),
             **self._cell_args(), "cell_count": self.cell_count, "cell_grains": self.cell_grains,
             "cell_cap": i32(self.cell_cap), **self._nb_args(),
             "pair_table": self.pair_table, "n_materials": i32(self.n_materials), "n_walls": i32(self.n_walls),
@@ -271,7 +282,7 @@ class Simulation(ReadBack, EngineState):
         self._global = (max(int(math.ceil(self.n_work / GROUP)), 1) * GROUP,)
 
     def _refresh_work(self):
-        """Visit only the active grains from now on (the work list holds their ids, ascending)."""
+        """Visit only the active grains from now on (the work list holds their slots, ascending)."""
         self._sunk_at_refresh = int(self._flags[FLAG_SUNK])
         state = self._read(self.state, (self.n,), np.int32)
         if (state == GRAIN_LEAVING).any():  # nobody visits them again to finish their removal
@@ -380,6 +391,8 @@ class Simulation(ReadBack, EngineState):
         target = self.step_count + int(n_steps)
         kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_step)] for parity in (0, 1)]
         while self.step_count < target:
+            if self._reorder_due():
+                self.reorder()
             for s in range(self.step_count + 1, min(self.step_count + self.block_steps, target) + 1):
                 for kernel in kernels[s % 2]:
                     cl.enqueue_nd_range_kernel(q, kernel, self._global, None)
@@ -434,7 +447,7 @@ class Simulation(ReadBack, EngineState):
         """Take grains out of the simulation (they keep their last position and cost nothing)."""
         state = self.grain_state()
         state[np.asarray(mask, bool)] = GRAIN_REMOVED
-        self.cl.enqueue_copy(self.queue, self.state, state)
+        self.cl.enqueue_copy(self.queue, self.state, np.ascontiguousarray(self._by_slot(state)))
         self._refresh_work()
         self.finish()
 
@@ -458,7 +471,7 @@ class Simulation(ReadBack, EngineState):
             if name == "angular_velocities" and not self.features.friction and np.any(a):
                 raise ParameterError(name, "non-zero spins", "rotation is compiled out of this build (mu = 0): spins must be 0")
             for buf in bufs:
-                self.cl.enqueue_copy(self.queue, buf, self._vec4(a))
+                self.cl.enqueue_copy(self.queue, buf, self._vec4(self._by_slot(a)))
         self.finish()
 
     def finish(self):

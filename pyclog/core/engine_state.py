@@ -33,41 +33,45 @@ class EngineState:
         in use (each grain's listed slots and their tangential history; the other set is written
         whole by the next build before anything reads it) and the cells that hold grains (none
         between builds). Host: the capacities, the work size, the rebuild counts. The scene itself
-        (masses, materials, walls, replicas) is not saved: restore() checks that it is the same."""
+        (masses, materials, walls, replicas) is not saved: restore() checks that it is the same.
+        Every per-grain array is in grain-id order and lists name grain ids, whatever the memory
+        order of the grains (pyclog.core.memory_order), so a checkpoint restores in any order."""
         self.finish()
-        real4 = (self.n, 4)
         nb = self._nb[self._nb_cur]
-        count = self._read(nb["count"], (self.n,), np.int32)
+        rows = self._read_rows
+        count = rows(nb["count"], (), np.int32)
         listed = (np.arange(nb["cap"])[None, :] < np.clip(count, 0, nb["cap"])[:, None])
-        listed &= (self._read(self.state, (self.n,), np.int32) == GRAIN_ACTIVE)[:, None]
-        index = self._read(nb["index"], (self.n, nb["cap"]), np.int32)
-        shear = self._read(nb["shear"], (self.n, nb["cap"], 4), self.real)
+        listed &= (rows(self.state, (), np.int32) == GRAIN_ACTIVE)[:, None]
+        index = self.grain_of[rows(nb["index"], (nb["cap"],), np.int32)[listed]]  # the listed slots' ids
+        shear = rows(nb["shear"], (nb["cap"], 4), self.real)
         cells = self._read(self.cell_count, (self.n_cells,), np.int32)
         full = np.flatnonzero(cells)
         grains_in = self._read(self.cell_grains, (self.n_cells, self.cell_cap), np.int32)[full] if full.size else \
             np.zeros((0, self.cell_cap), np.int32)
+        held = np.arange(self.cell_cap)[None, :] < np.minimum(cells[full], self.cell_cap)[:, None]
+        grains_in = np.where(held, self.grain_of[np.where(held, grains_in, 0)], 0).astype(np.int32)
+        work = self._read(self.work, (self.n,), np.int32)[: self.n_work]
         return {
             "n": np.int64(self.n), "n_replicas": np.int64(self.n_replicas), "precision": np.array(self.precision),
             "scene_key": np.array(self._scene_key()),
-            "pos": self._read(self.pos, real4, self.preal), "vel": self._read(self.vel, real4, self.real),
-            "omega": self._read(self.omega, real4, self.real), "vel_pred": self._read(self.vel_pred, real4, self.real),
-            "omega_pred": self._read(self.omega_pred, real4, self.real),
-            "force": self._read(self.force, real4, self.real), "torque": self._read(self.torque, real4, self.real),
-            "pos_at_build": self._read(self.pos_at_build, real4, self.preal),
-            "grain_state": self._read(self.state, (self.n,), np.int32),
-            "work": self._read(self.work, (self.n,), np.int32)[: self.n_work].copy(),
-            "exit_step": self._read(self.exit_step, (self.n,), np.int32),
+            "pos": rows(self.pos, (4,), self.preal), "vel": rows(self.vel, (4,), self.real),
+            "omega": rows(self.omega, (4,), self.real), "vel_pred": rows(self.vel_pred, (4,), self.real),
+            "omega_pred": rows(self.omega_pred, (4,), self.real),
+            "force": rows(self.force, (4,), self.real), "torque": rows(self.torque, (4,), self.real),
+            "pos_at_build": rows(self.pos_at_build, (4,), self.preal),
+            "grain_state": rows(self.state, (), np.int32),
+            "work": np.sort(self.grain_of[work]).astype(np.int32),
+            "exit_step": rows(self.exit_step, (), np.int32),
             "exit_count": self._read(self.exit_count, (self.n_replicas,), np.int32),
             "wall_on": self._wall_on.copy(),
-            "wall_shear": self._read(self.wall_shear, (self.n * max(self.n_walls, 1), 4), self.real),
+            "wall_shear": rows(self.wall_shear, (max(self.n_walls, 1), 4), self.real).reshape(-1, 4),
             "flags": self._flags.copy(),
-            "nb_count": count, "nb_listed": listed, "nb_index": index[listed], "nb_shear": shear[listed],
+            "nb_count": count, "nb_listed": listed, "nb_index": index, "nb_shear": shear[listed],
             "nb_caps": np.array([s["cap"] for s in self._nb], np.int64),
             "cells_full": full.astype(np.int64), "cells_count": cells[full], "cells_grains": grains_in,
             "host": np.array([self.step_count, self._host_rebuilds, self._sunk_at_refresh, self._nb_cur, self.nb_cap,
                               self.cell_cap, self.n_work], np.int64),
         }
-
     def _scene_key(self) -> str:
         """A digest of the scene's grains as they started (positions, velocities, radii, masses,
         replicas) and its step: what a checkpoint of this scene must have been taken from."""
@@ -79,43 +83,54 @@ class EngineState:
         h.update(np.float64(self.dt).tobytes())
         return h.hexdigest()[:16]
 
-    def restore_state(self, state: dict):
+    def restore_state(self, state: dict, grain_of=None, check_scene: bool = True):
         """Write a checkpoint_state() back (this Simulation must hold the same scene, precision and device kind);
         the next step() goes on as the saved Simulation's would have, bitwise. ParameterError when
-        the state is of another scene or precision."""
+        the state is of another scene or precision. grain_of: the memory order to write it in (slot k
+        holds grain grain_of[k]; default the scene's order); check_scene=False skips the digest of the
+        scene (a reorder writes back what it has just read)."""
         s = state
         if (int(s["n"]), int(s["n_replicas"]), str(s["precision"])) != (self.n, self.n_replicas, self.precision):
             raise ParameterError("checkpoint", f"{int(s['n'])} grains in {int(s['n_replicas'])} replicas, "
                                  f"{s['precision']}", f"this batch has {self.n} grains in {self.n_replicas} "
                                  f"replicas, {self.precision}")
-        if str(s["scene_key"]) != self._scene_key():
+        if check_scene and str(s["scene_key"]) != self._scene_key():
             raise ParameterError("checkpoint", "its grains", "are not this scene's (other seeds, grains or time step)")
         step, host_rebuilds, sunk, nb_cur, nb_cap, cell_cap, n_work = (int(x) for x in s["host"])
         cl, q = self.cl, self.queue
         self.finish()
+        self._set_order(np.arange(self.n, dtype=np.int32) if grain_of is None else grain_of)
+        slots = self._by_slot  # id-ordered rows -> the memory order
+        w = max(self.n_walls, 1)
         for buf, name in ((self.pos, "pos"), (self.vel, "vel"), (self.omega, "omega"), (self.vel_pred, "vel_pred"),
                           (self.omega_pred, "omega_pred"), (self.force, "force"), (self.torque, "torque"),
                           (self.pos_at_build, "pos_at_build"), (self.state, "grain_state"),
-                          (self.exit_step, "exit_step"), (self.exit_count, "exit_count"),
-                          (self.wall_shear, "wall_shear")):
-            cl.enqueue_copy(q, buf, np.ascontiguousarray(s[name]))
+                          (self.exit_step, "exit_step")):
+            cl.enqueue_copy(q, buf, np.ascontiguousarray(slots(np.asarray(s[name]))))
+        cl.enqueue_copy(q, self.exit_count, np.ascontiguousarray(s["exit_count"]))
+        wall_shear = np.asarray(s["wall_shear"]).reshape(self.n, w, 4)
+        cl.enqueue_copy(q, self.wall_shear, np.ascontiguousarray(slots(wall_shear)))
         self._wall_on = np.array(s["wall_on"], np.int32)
         cl.enqueue_copy(q, self.wall_enabled, self._wall_on)
         if n_work:
-            cl.enqueue_copy(q, self.work, np.ascontiguousarray(s["work"], np.int32))
+            work = np.sort(self.slot_of[np.asarray(s["work"], np.int64)]).astype(np.int32)
+            cl.enqueue_copy(q, self.work, work)
         self._set_work_size(n_work)
         self.kernel_args.update(n_work=np.int32(self.n_work))
-        # the neighbour-list sets at their saved capacities, the one in use written back
+        # the neighbour-list sets at their saved capacities (buffers kept where they fit), the one in use
+        # written back
         self.nb_cap = nb_cap
-        self._nb = [self._nb_buffers(int(c)) for c in s["nb_caps"]]
+        self._nb = [nb if nb["cap"] == int(c) else self._nb_buffers(int(c)) for nb, c in zip(self._nb, s["nb_caps"],
+                                                                                           strict=True)]
         nb = self._nb[nb_cur]
         index = np.zeros((self.n, nb["cap"]), np.int32)
         shear = np.zeros((self.n, nb["cap"], 4), self.real)
         listed = np.asarray(s["nb_listed"], bool)
-        index[listed], shear[listed] = s["nb_index"], s["nb_shear"]
-        cl.enqueue_copy(q, nb["count"], np.ascontiguousarray(s["nb_count"], np.int32))
-        cl.enqueue_copy(q, nb["index"], index)
-        cl.enqueue_copy(q, nb["shear"], shear)
+        index[listed] = self.slot_of[np.asarray(s["nb_index"], np.int64)]  # ids -> their slots
+        shear[listed] = s["nb_shear"]
+        cl.enqueue_copy(q, nb["count"], np.ascontiguousarray(slots(np.asarray(s["nb_count"], np.int32))))
+        cl.enqueue_copy(q, nb["index"], np.ascontiguousarray(slots(index)))
+        cl.enqueue_copy(q, nb["shear"], np.ascontiguousarray(slots(shear)))
         zero = np.zeros(self.n, np.int32)
         cl.enqueue_copy(q, self._nb[1 - nb_cur]["count"], zero)
         # the cells at the saved capacity (empty between builds; any listed grains written back)
@@ -129,7 +144,9 @@ class EngineState:
         cl.enqueue_copy(q, self.cell_count, counts)
         if len(s["cells_full"]):
             grains = np.zeros((self.n_cells, self.cell_cap), np.int32)
-            grains[s["cells_full"]] = s["cells_grains"]
+            held = np.arange(self.cell_cap)[None, :] < np.minimum(np.asarray(s["cells_count"]), self.cell_cap)[:, None]
+            ids = np.asarray(s["cells_grains"], np.int64)
+            grains[s["cells_full"]] = np.where(held, self.slot_of[np.where(held, ids, 0)], 0)
             cl.enqueue_copy(q, self.cell_grains, grains)
         self._flags = np.array(s["flags"], np.int32)
         cl.enqueue_copy(q, self.flags, self._flags)

@@ -2,7 +2,9 @@
 exits, neighbour lists and contact histories, as float64 (N, 3) arrays in SI units.
 
 Each read is a blocking copy of one device buffer (O(N) bytes); the step loop never needs one.
-Simulation (pyclog.core.engine) inherits these; they read its buffers (pos, vel, ...) and sizes.
+Every per-grain read is in grain-id order and names grains by id, whatever the memory order of the
+grains on the device (pyclog.core.memory_order). Simulation (pyclog.core.engine) inherits these;
+they read its buffers (pos, vel, ...) and sizes.
 """
 
 from __future__ import annotations
@@ -20,8 +22,12 @@ class ReadBack:
         self.cl.enqueue_copy(self.queue, out, buf, is_blocking=True)
         return out
 
+    def _read_rows(self, buf, tail, dtype):
+        """A per-grain buffer (N rows of shape tail), in grain-id order."""
+        return self._by_id(self._read(buf, (self.n, *tail), dtype))
+
     def _read4(self, buf, dtype=None):
-        return self._read(buf, (self.n, 4), dtype or self.real)[:, :3].astype(float)
+        return self._read_rows(buf, (4,), dtype or self.real)[:, :3].astype(float)
 
     def positions(self):
         return self._read4(self.pos, self.preal)
@@ -42,7 +48,7 @@ class ReadBack:
 
     def grain_state(self):
         """GRAIN_ACTIVE or GRAIN_REMOVED, per grain."""
-        state = self._read(self.state, (self.n,), np.int32)
+        state = self._read_rows(self.state, (), np.int32)
         state[state == GRAIN_LEAVING] = GRAIN_REMOVED
         return state
 
@@ -51,24 +57,31 @@ class ReadBack:
 
     def exit_steps(self):
         """Step at which each grain's centre fell below exit_z, -1 if it has not."""
-        return self._read(self.exit_step, (self.n,), np.int32)
+        return self._read_rows(self.exit_step, (), np.int32)
 
     def exit_counts(self):
         """Grains exited so far, per replica."""
         return self._read(self.exit_count, (self.n_replicas,), np.int32)
 
-    def neighbour_lists(self):
-        """(count (N,), index (N, cap), shear (N, cap, 3)) of the current neighbour lists."""
+    def _lists_by_id(self):
+        """(count (N,), index (N, cap), shear (N, cap, 4)) of the current neighbour lists in grain-id
+        order, the entries grain ids (-1 past each count), the Coulomb mode kept in shear's w slot."""
         nb = self._nb[self._nb_cur]
         cap = nb["cap"]
-        count = self._read(nb["count"], (self.n,), np.int32)
+        count = self._read_rows(nb["count"], (), np.int32)
         count[~self.active()] = 0  # a removed grain's last list is stale (kept until the work list shrinks)
-        index = self._read(nb["index"], (self.n, cap), np.int32)
-        shear = self._read(nb["shear"], (self.n, cap, 4), self.real)[:, :, :3]
+        index = self._read_rows(nb["index"], (cap,), np.int32)
+        shear = self._read_rows(nb["shear"], (cap, 4), self.real)
         unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
-        index[unused] = -1
+        index = np.where(unused, -1, self.grain_of[np.where(unused, 0, index)]).astype(np.int32)
         shear[unused] = 0
         return count, index, shear.astype(float)
+
+    def neighbour_lists(self):
+        """(count (N,), index (N, cap), shear (N, cap, 3)) of the current neighbour lists, by grain id
+        (each list sorted by neighbour id)."""
+        count, index, shear = self._lists_by_id()
+        return count, index, shear[:, :, :3].copy()
 
     def contact_history(self):
         """{(i, j): u_t} for every listed pair with a non-zero tangential displacement, m."""
@@ -82,8 +95,11 @@ class ReadBack:
 
     def wall_history(self):
         """(N, n_walls, 3) tangential displacements of the grain-wall contacts, m."""
-        w = max(self.n_walls, 1)
-        return self._read(self.wall_shear, (self.n, w, 4), self.real)[:, : self.n_walls, :3].astype(float)
+        return self._wall_shear_by_id()[:, : self.n_walls, :3].copy()
+
+    def _wall_shear_by_id(self):
+        """(N, max(n_walls, 1), 4) grain-wall history with the Coulomb mode in the w slot, by grain id."""
+        return self._read_rows(self.wall_shear, (max(self.n_walls, 1), 4), self.real).astype(float)
 
     def contacts(self, replica: int | None = None):
         """Every contact of one replica (or all), between steps: pair (grain, grain or wall), overlap,

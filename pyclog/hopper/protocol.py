@@ -135,7 +135,8 @@ class Hooks:
 
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
               hooks: Hooks | None = None, snapshot_every: int | None = None,
-              watch: dict[str, Criterion] | None = None, checkpoint=None) -> list[RunResult]:
+              watch: dict[str, Criterion] | None = None, checkpoint=None,
+              reorder_every: int | None = None) -> list[RunResult]:
     """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
 
     snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
@@ -147,13 +148,14 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     (when its tag is this batch's) and saves its state there every checkpoint.interval_s of wall
     time, at the end of a poll; the results are bitwise those of an uninterrupted batch (wall_s
     counts the time before the checkpoint too).
+    reorder_every: the engine's reordering of the grains in memory (Simulation's; no result depends on it).
     """
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
     progress = progress or Progress(False)
     wall0 = time.perf_counter()
     scene = build_scene(cfg, seeds)
-    sim = Simulation(scene, device=device)
+    sim = Simulation(scene, device=device, reorder_every=reorder_every)
     n, n_rep = cfg["grains"]["count"], len(seeds)
     p = cfg["protocol"]
     grain = material_of(cfg)
