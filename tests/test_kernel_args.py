@@ -12,6 +12,8 @@ from pyclog.core.kernel_args import ArgumentTable, arg_names
 R = 0.5e-3
 # the arguments a kernel gets per launch or per instance, not from the table
 OWN = {"parity", "dt_shear", "nb_count", "nb_index", "nb_shear", "nb_cap", "cx", "cy", "cz", "reach", "hole_radius"}
+# kernels that take every argument per launch: a reordering moves one buffer after another (memory_order.py)
+PER_LAUNCH = {"permute_rows", "permute_lists"}
 
 
 def small_sim(device):
@@ -23,6 +25,8 @@ def small_sim(device):
 def test_every_kernel_argument_is_in_the_table(device):
     sim = small_sim(device)
     for kernel in sim.program.all_kernels():
+        if kernel.function_name in PER_LAUNCH:
+            continue
         missing = set(arg_names(kernel)) - set(sim.kernel_args.values) - OWN
         assert not missing, f"{kernel.function_name} takes {missing}, which the table does not hold"
 
@@ -31,7 +35,7 @@ def test_the_force_kernels_share_one_argument_list(device):
     """contact_forces and forces_and_kick take the contact arguments under the same names (CONTACT_PARAMS)."""
     sim = small_sim(device)
     kernels = {k.function_name: set(arg_names(k)) for k in sim.program.all_kernels()}
-    shared = {"mass", "material", "replica", "pair_table", "n_materials", "n_walls", "wall_real", "wall_int",
+    shared = {"grain_id", "mass", "material", "replica", "pair_table", "n_materials", "n_walls", "wall_real", "wall_int",
               "wall_enabled", "wall_shear", "max_overlap_fraction", "max_omega_dt", "force", "torque", "flags"}
     assert shared <= kernels["contact_forces"] and shared <= kernels["forces_and_kick"]
 

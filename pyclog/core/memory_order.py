@@ -12,8 +12,13 @@ it is reordered.
 
 Simulation.reorder() moves the grains to the order of their cells (replica, then cell z, y, x, as
 clkernels/cells.cl keys them; ties by id; removed grains last) between two blocks of steps, where host
-and device agree: it takes the state a checkpoint takes (in id order) and writes it back in the new
-memory order. Simulation inherits these methods.
+and device agree. The host reads the positions and states (O(N) bytes) and works out the order; the
+device copies every per-grain buffer that carries state (positions, velocities, spins and their
+predicted values, forces, torques, positions at the last build, states, exit steps, the grain-wall
+history and the neighbour lists in use, their entries renamed) into the new order (clkernels/reorder.cl);
+the host writes the per-grain constants, the work list and the summary's slot list. The cells are
+empty between steps, and the other neighbour-list set is written whole by the next build before
+anything reads it. Simulation inherits these methods.
 """
 
 from __future__ import annotations
@@ -67,16 +72,15 @@ class MemoryOrder:
         order = np.argsort(np.asarray(s.replica), kind="stable")
         cl.enqueue_copy(q, self.rep_grains, np.ascontiguousarray(self.slot_of[order], np.int32))
 
-    def cell_order(self, positions, active) -> np.ndarray:
-        """grain_of for the grains at positions (N, 3; m, id order): by replica, then cell z, y, x of the
-        engine's grid, ties by id; inactive grains (removed, costing no work) last."""
+    def cell_order(self, positions, replica, active, ids) -> np.ndarray:
+        """The order of the grains at positions (N, 3; m) by replica, then cell z, y, x of the engine's
+        grid, ties by id; inactive grains (removed, costing no work) last: indices into the arrays."""
         lo, d = self.cell_lo, self.cell_dims
         t = (np.asarray(positions, float) - lo) / self.cell_size
         c = np.clip(np.nan_to_num(np.floor(t), nan=0.0), 0, d - 1).astype(np.int64)
-        rep = np.asarray(self.scene.replica, np.int64)
-        key = ((rep * d[2] + c[:, 2]) * d[1] + c[:, 1]) * d[0] + c[:, 0]
+        key = ((np.asarray(replica, np.int64) * d[2] + c[:, 2]) * d[1] + c[:, 1]) * d[0] + c[:, 0]
         key[~np.asarray(active, bool)] = self.n_replicas * int(d.prod())  # past every cell
-        return np.argsort(key, kind="stable").astype(np.int32)
+        return np.lexsort((ids, key)).astype(np.int32)
 
     def _reorder_due(self) -> bool:
         if not self.reorder_every:
@@ -85,10 +89,55 @@ class MemoryOrder:
 
     def reorder(self):
         """Move the grains to the memory order of their cells now (between steps). Changes no result."""
+        cl, q, n = self.cl, self.queue, self.n
         self.finish()
         self._read_flags()  # a resumed step may have counted sunk grains since the last read
-        state = self.checkpoint_state()
-        grain_of = self.cell_order(state["pos"][:, :3], state["grain_state"] == GRAIN_ACTIVE)
-        self.restore_state(state, grain_of=grain_of, check_scene=False)
+        pos = self._read(self.pos, (n, 4), self.preal)
+        state = self._read(self.state, (n,), np.int32)
+        replica = np.asarray(self.scene.replica)[self.grain_of]
+        come_from = self.cell_order(pos[:, :3], replica, state == GRAIN_ACTIVE, self.grain_of)  # new slot -> old
+        if not np.array_equal(come_from, np.arange(n)):
+            go_to = np.empty_like(come_from)
+            go_to[come_from] = np.arange(n, dtype=np.int32)
+            self._permute_on_device(come_from, go_to)
+            work = self._read(self.work, (n,), np.int32)[: self.n_work]
+            self._set_order(self.grain_of[come_from])
+            if self.n_work:
+                cl.enqueue_copy(q, self.work, np.sort(go_to[work]).astype(np.int32))
+            self.finish()
         self._rebuilds_at_reorder = self.rebuilds
         self.reorders += 1
+
+    def _permute_on_device(self, come_from, go_to):
+        """Every per-grain buffer that carries state: new slot k <- old slot come_from[k] (go_to: the
+        inverse), the current neighbour lists' entries renamed by go_to."""
+        cl, q, n = self.cl, self.queue, self.n
+        nb = self._nb[self._nb_cur]
+        r4, p4 = 4 * self.real().itemsize, 4 * self.preal().itemsize  # bytes of a real4, a preal4
+        rows = [(self.pos, p4), (self.pos_at_build, p4), (self.vel, r4), (self.omega, r4), (self.vel_pred, r4),
+                (self.omega_pred, r4), (self.force, r4), (self.torque, r4), (self.state, 4), (self.exit_step, 4),
+                (self.wall_shear, max(self.n_walls, 1) * r4), (nb["shear"], nb["cap"] * r4)]
+        need = max(n * max(b for _, b in rows), 4 * n * nb["cap"])
+        if getattr(self, "_scratch_bytes", 0) < need:
+            self._scratch = self._empty(need)
+            self._scratch_bytes = need
+        come_from_buf, go_to_buf = self._buf(come_from), self._buf(go_to)
+        if not hasattr(self, "_k_permute"):
+            self._k_permute = (self.cl.Kernel(self.program, "permute_rows"), self.cl.Kernel(self.program, "permute_lists"))
+        k_rows, k_lists = self._k_permute
+        i32 = np.int32
+
+        def launch(kernel, words, *args):
+            size = (max(int(np.ceil(words / 256)), 1) * 256,)
+            kernel(q, size, None, *args)
+
+        # the lists first: their renaming reads the old counts
+        launch(k_lists, n * nb["cap"], i32(n), i32(nb["cap"]), come_from_buf, go_to_buf, nb["count"], nb["index"],
+               self._scratch)
+        cl.enqueue_copy(q, nb["index"], self._scratch, byte_count=4 * n * nb["cap"])
+        for buf, row_bytes in [*rows, (nb["count"], 4)]:
+            words = row_bytes // 4
+            launch(k_rows, n * words, i32(n), i32(words), come_from_buf, buf, self._scratch)
+            cl.enqueue_copy(q, buf, self._scratch, byte_count=n * row_bytes)
+        # the other set: written whole by the next build; no stale count points at the old order
+        cl.enqueue_fill_buffer(q, self._nb[1 - self._nb_cur]["count"], np.int32(0), 0, 4 * n)
