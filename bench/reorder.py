@@ -10,7 +10,8 @@ pyclog.bench.packed_bed) in two memory orders before any reordering: the lattice
 then y, then z: already the cell order, as a fill that places grains layer by layer nearly is) and
 shuffled (the grain ids in random order, as in a bed whose grains have mixed). Each is timed with
 reorder_every = 0 (never) and the default (the engine reorders at the first step, then every
-REORDER_EVERY builds). Also printed: the cost of one reordering (Simulation.reorder()).
+REORDER_EVERY builds). Also printed: the wall time of the first reordering (Simulation.reorder(),
+from the scene's order to the cells'; about 1-4 steps' worth).
 
 --hopper: a hopper preset's fill instead (R replicas, grains placed at random in the fill region, so in
 no cell order, then falling: frequent neighbour-list builds), timed after --warmup steps for each
@@ -26,6 +27,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -34,6 +36,7 @@ from pyclog.core.device import device_label
 from pyclog.core.engine import Simulation
 from pyclog.core.memory_order import REORDER_EVERY
 from pyclog.core.scene import Scene
+from pyclog.errors import PrecisionWarning
 
 
 def shuffled(scene: Scene, seed: int = 1) -> Scene:
@@ -44,8 +47,17 @@ def shuffled(scene: Scene, seed: int = 1) -> Scene:
 
 
 def time_steps(scene: Scene, precision: str, reorder_every: int, seconds: float, warmup: int = 20) -> dict:
-    sim = Simulation(scene, precision=precision, reorder_every=reorder_every)
-    sim.step(warmup)  # compiles, and with reordering on, reorders once (the first step call)
+    with warnings.catch_warnings():  # float32's warnings on static overlaps concern accuracy, not speed
+        warnings.simplefilter("ignore", PrecisionWarning)
+        sim = Simulation(scene, precision=precision, reorder_every=reorder_every)
+    first_reorder_s = None
+    if reorder_every:
+        sim.reorder()  # the first launches of the permutation kernels compile them (PoCL)
+        sim.restore_state(sim.checkpoint_state())  # back to the scene's order, to time a real reordering
+        t0 = time.perf_counter()
+        sim.reorder()
+        first_reorder_s = time.perf_counter() - t0
+    sim.step(warmup)
     sim.step(10)
     sim.finish()
     t0 = time.perf_counter()
@@ -58,12 +70,9 @@ def time_steps(scene: Scene, precision: str, reorder_every: int, seconds: float,
     sim.step(steps)
     sim.finish()
     s_per_step = (time.perf_counter() - t0) / steps
-    t0 = time.perf_counter()
-    sim.reorder()
-    reorder_s = time.perf_counter() - t0
     return {"device": device_label(sim.device), "steps": steps, "s_per_step": s_per_step,
             "particle_steps_per_s": sim.n / s_per_step, "rebuilds_timed": sim.rebuilds - rebuilds,
-            "reorders_timed": sim.reorders - reorders, "reorder_s": reorder_s}
+            "reorders_timed": sim.reorders - reorders, "first_reorder_s": first_reorder_s}
 
 
 def hopper_rows(preset: str, replicas, precision: str | None, everies, warmup: int, steps: int) -> list[dict]:
@@ -78,7 +87,9 @@ def hopper_rows(preset: str, replicas, precision: str | None, everies, warmup: i
         scene = build_scene(cfg, list(range(1, r + 1)))
         base = None
         for every in everies:
-            sim = Simulation(scene, reorder_every=every)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", PrecisionWarning)
+                sim = Simulation(scene, reorder_every=every)
             sim.step(warmup)
             sim.finish()
             rebuilds, reorders = sim.rebuilds, sim.reorders
@@ -118,7 +129,7 @@ def main(argv=None):
         rows = hopper_rows(args.hopper, args.replicas, args.precision, args.every, args.warmup, args.steps)
         return finish(args, argv, where, rows)
     print(f"{'N':>7} {'precision':>9} {'order':>9} {'off p-steps/s':>14} {'on p-steps/s':>13} {'on/off':>7} "
-          f"{'reorder s':>9} {'rebuilds':>8}")
+          f"{'1st reorder s':>13} {'rebuilds':>8}")
     rows = []
     for n in args.sizes:
         lattice = packed_bed(n, jitter=SCALING_JITTER)
@@ -130,7 +141,7 @@ def main(argv=None):
                        "ratio": on["particle_steps_per_s"] / off["particle_steps_per_s"]}
                 rows.append(row)
                 print(f"{n:>7} {precision:>9} {order:>9} {off['particle_steps_per_s']:>14.3e} "
-                      f"{on['particle_steps_per_s']:>13.3e} {row['ratio']:>7.2f} {on['reorder_s']:>9.3f} "
+                      f"{on['particle_steps_per_s']:>13.3e} {row['ratio']:>7.2f} {on['first_reorder_s']:>13.3f} "
                       f"{on['rebuilds_timed']:>8}", flush=True)
     return finish(args, argv, where, rows)
 

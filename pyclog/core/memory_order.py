@@ -27,7 +27,13 @@ import numpy as np
 
 from pyclog.core.constants import GRAIN_ACTIVE
 
-# neighbour-list builds between two reorderings (Simulation(reorder_every=...)); 0: never reorder
+# neighbour-list builds between two reorderings (Simulation(reorder_every=...)); 0: never reorder.
+# A build follows a grain's move by half the skin (0.05 d by default), so the fastest grain crosses a cell
+# (>= 2.1 d) in about 40 builds: every 20 keeps the order within about half a cell of the fastest
+# grain's move. A reordering costs about 1-5 steps' worth on the device (bench/reorder.py; measured on
+# PoCL, 2-core Xeon, loaded: 0.02 s at N = 20,000, 0.1-0.2 s at N = 100,000), so at a build every
+# 50-100 steps in a flowing hopper it costs well under 1% of a run; a shuffled packed bed of 20,000
+# to 100,000 grains steps 1.9-3.3x faster in cell order (docs/bench/reorder.md).
 REORDER_EVERY = 20
 
 
