@@ -3,8 +3,10 @@
  * Cells are cubes of side >= 2 R_max + skin, so every neighbour within R_i + R_j + skin lies in the
  * 27 cells around a grain. The replica index is part of the cell key, so grains of different
  * replicas never meet. Binning fills cells in arbitrary order (integer atomics), but each grain's
- * list is sorted by neighbour index afterwards, so the lists, and every force sum over them, are
- * deterministic. Capacities are fixed; overflow is flagged with the size needed and the host rebuilds
+ * list is sorted by neighbour grain id afterwards, so the lists, and every force sum over them, are
+ * deterministic. Lists hold memory slots; grain_id maps a slot to its grain's id (the host reorders
+ * the grains in memory from time to time, pyclog/core/memory_order.py), and sorting and merging by
+ * id keeps every result independent of that order. Capacities are fixed; overflow is flagged with the size needed and the host rebuilds
  * with larger buffers (the old lists and their history are untouched until a build succeeds).
  *
  * Both kernels run every step and do nothing unless the step's drift asked for a rebuild (see

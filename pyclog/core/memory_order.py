@@ -29,9 +29,9 @@ from pyclog.core.constants import GRAIN_ACTIVE
 
 # neighbour-list builds between two reorderings (Simulation(reorder_every=...)); 0: never reorder.
 # A build follows a grain's move by half the skin (0.05 d by default), so the fastest grain crosses a cell
-# (>= 2.1 d) in about 40 builds: every 20 keeps the order within about half a cell of the fastest
-# grain's move. A reordering costs about 1-5 steps' worth on the device (bench/reorder.py; measured on
-# PoCL, 2-core Xeon, loaded: 0.02 s at N = 20,000, 0.1-0.2 s at N = 100,000), so at a build every
+# (2 R_max + skin = 1.1 d) in about 22 builds: every 20 keeps the order within about a cell of the
+# fastest grain's move. A reordering costs about 1-6 steps' worth on the device (bench/reorder.py; measured on
+# PoCL, 2-core Xeon, loaded: 0.02-0.05 s at N = 20,000, 0.1-0.25 s at N = 100,000), so at a build every
 # 50-100 steps in a flowing hopper it costs well under 1% of a run; a shuffled packed bed of 20,000
 # to 100,000 grains steps 1.9-3.3x faster in cell order (docs/bench/reorder.md).
 REORDER_EVERY = 20
@@ -55,7 +55,7 @@ class MemoryOrder:
         self._identity = True
         self.grain_id = self._buf(self.grain_of)
         self._rebuilds_at_reorder = None  # the first step() reorders
-        self.reorders = 0
+        self.reorders = 0  # reorder() calls so far (a call that finds the cell order already kept moves nothing)
 
     def _set_order(self, grain_of):
         """Put grain grain_of[k] in slot k: write the per-grain constants (masses, materials, replicas,
