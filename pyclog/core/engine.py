@@ -10,10 +10,11 @@ result as if the capacity had been large enough). Everything else stays on the d
 
 Beside this module: the kernels' shared constants (constants.py), the argument table the kernels are
 bound by name to (kernel_args.py), the cell grid (cell_grid.py), the read-back methods Simulation
-inherits (readback.py), the checkpoint state (engine_state.py) and the diagnosis of an unstable run
-(diagnostics.py). Still ~490 lines, above the ~400 of the other modules: the block loop, the
-neighbour-list builds (two sets alternating by step parity) and the overflow recovery are one state
-machine over the flags buffer, and read best together.
+inherits (readback.py), the checkpoint state (engine_state.py), the memory order of the grains and
+their reordering by cell (memory_order.py) and the diagnosis of an unstable run (diagnostics.py).
+Still ~500 lines, above the ~400 of the other modules: the block loop, the neighbour-list builds
+(two sets alternating by step parity) and the overflow recovery are one state machine over the
+flags buffer, and read best together.
 """
 
 from __future__ import annotations
