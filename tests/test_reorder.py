@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from test_checkpoint import assert_same_results
-from test_device_loop import R, assert_same, state_of
+from test_device_loop import R, assert_same, converging_cloud, state_of
 from tiny_hopper import tiny
 
 from pyclog import InstabilityError, Scene, Simulation
@@ -84,6 +84,20 @@ def test_an_id_unaware_order_would_change_the_trajectory(device):
         assert (sim.reorders > 0) == (every > 0)
     assert np.array_equal(x["ids"], x["plain"])
     assert not np.array_equal(x["slots"], x["plain"])
+
+
+def test_reordering_between_capacity_overflows_changes_nothing(device, precision):
+    """test_device_loop's converging cloud (cells and lists overflow inside blocks, the host resumes the
+    step) in blocks of 7 steps, reordered at every build: bitwise the run that never reorders."""
+    scene = converging_cloud()
+    runs = []
+    for every in (0, 1):
+        sim = Simulation(scene, device=device, precision=precision, block_steps=7, reorder_every=every)
+        sim.step(900)
+        runs.append(state_of(sim))
+        assert (sim.reorders > 10) == (every > 0) and sim.nb_cap > 16 and sim.cell_cap > 8
+        assert np.array_equal(sim.grain_of, np.arange(sim.n)) == (every == 0)  # the lattice is x-major: moved
+    assert_same(runs[1], runs[0])
 
 
 def test_an_instability_names_the_same_grain_ids_when_reordered(device):
