@@ -294,8 +294,9 @@ def plot_hopper(st, yruns, pruns, d: Path, name="hopper", title="small hopper"):
     from pyclog.analysis.tails import survival_figure
 
     split = {lab: ([r["avalanche_size"] for r in runs], [r["clogged"] for r in runs])
-             for lab, runs in (("YADE", yruns), ("pyclog", pruns))}
+             for lab, runs in (("pyclog", pruns), ("YADE", yruns))}  # the colours of the histograms (C0, C1)
     thresholds = [tf["threshold"] for tf in st.get("tail_fractions", [])]
-    files.append(survival_figure(split, d / f"{name}_survival.png", thresholds,
-                                 f"{title[:1].upper() + title[1:]}: survival of the flow, all runs (censored as lower bounds)"))
+    files.append(Path(survival_figure(split, d / f"{name}_survival.png", thresholds,
+                                      f"{title[:1].upper() + title[1:]}: survival of the flow, all runs "
+                                      "(censored as lower bounds)")).name)  # the report links names in its folder
     return files
