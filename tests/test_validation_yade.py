@@ -122,23 +122,51 @@ def test_continuous_impact_is_the_limit_of_the_reference_integrator(e_target, cl
     assert errors[1] < errors[0] / 1.8, errors  # at least first order
 
 
-def test_stored_hopper_reference_is_the_validation_scene():
-    """data/yade/hopper_small.json was made from validation/hopper_small.toml, every run from pyclog's fill."""
+@pytest.mark.parametrize("scene", common.HOPPER_SCENES, ids=lambda sc: sc.key)
+def test_stored_hopper_reference_is_the_validation_scene(scene):
+    """data/yade/hopper_small.json (hopper_tail.json) was made from validation/hopper_small.toml (hopper_tail.toml),
+    each of the scene's seeds once, every run from pyclog's fill."""
     from pyclog.hopper import config
     from pyclog.hopper.fill import random_fill
 
-    path = common.DATA / common.HOPPER_JSON
-    if not path.exists():
-        pytest.skip("no stored YADE hopper runs")
-    data = json.loads(path.read_text())
-    cfg = config.load(common.HOPPER_TOML)
+    data = json.loads((common.DATA / scene.yade_json).read_text())
+    cfg = config.load(scene.toml)
     assert hopper.scene_key(data["scene_toml"]) == hopper.scene_key(cfg.to_toml())
-    assert len(data["runs"]) >= 200
+    assert hopper.scene_of(data["scene_toml"], common.HOPPER_SCENES) is scene
     seeds = [r["seed"] for r in data["runs"]]
-    assert seeds == list(range(common.HOPPER_SEEDS[0], common.HOPPER_SEEDS[1]))  # each seed once (the file joins two jobs)
+    assert seeds == list(range(scene.seeds[0], scene.seeds[1]))  # each seed once (the files join two jobs)
     for run in data["runs"][:3] + data["runs"][-3:]:
         pos, diam, vel = random_fill(cfg, run["seed"])
         assert [pos.sum(), vel.sum(), diam.sum()] == pytest.approx(run["fill_checksum"], rel=1e-9)
+
+
+def test_validated_hopper_scenes_are_told_apart():
+    """Each pyclog sample is matched to the scene it was made from; a changed scene matches none."""
+    from pyclog.hopper import config
+
+    small, tail = (config.load(sc.toml) for sc in common.HOPPER_SCENES)
+    assert hopper.scene_of(small.to_toml(), common.HOPPER_SCENES) is common.HOPPER_SMALL
+    assert hopper.scene_of(tail.to_toml(), common.HOPPER_SCENES) is common.HOPPER_TAIL
+    assert hopper.scene_of(tail.to_toml(), [common.HOPPER_SMALL]) is None
+    changed = small.with_changes({"protocol.clog_time": 0.1})
+    assert hopper.scene_of(changed.to_toml(), common.HOPPER_SCENES) is None
+    assert [sc.name for sc in common.HOPPER_SCENES] == ["hopper", "hopper_tail"]
+    assert [sc.group for sc in common.HOPPER_SCENES] == ["4 hopper", "5 hopper tail"]
+
+
+def test_validate_refuses_unknown_hopper_scenes_and_foreign_samples(tmp_path, capsys):
+    """Bad options are refused before any check runs: an unknown scene name (argparse, exit 2) and a sample
+    made from no chosen scene (exit 2, naming the file)."""
+    from pyclog.hopper import config
+    from pyclog.validation.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--hopper-scenes", "small,big"])
+    assert exc.value.code == 2 and "unknown big (allowed: small, tail)" in capsys.readouterr().err
+    sample = tmp_path / "sample.json"
+    sample.write_text(json.dumps({"scene_toml": config.load(common.HOPPER_TAIL.toml).to_toml(), "runs": []}))
+    assert main(["--hopper-scenes", "small", "--hopper-from", str(sample)]) == 2
+    assert "sample.json: made from none of the chosen hopper scenes (hopper_small.toml)" in capsys.readouterr().err
 
 
 def test_hopper_statistics_on_identical_and_shifted_samples():

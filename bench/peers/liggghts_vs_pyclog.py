@@ -198,15 +198,17 @@ run {warmup}
 
 # ---- pyclog ---------------------------------------------------------------------------------
 
-def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None, repeat: int = 1) -> dict:
+def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None, repeat: int = 1,
+                reorder_every: int | None = None) -> dict:
     """Seconds per step of pyclog on R copies of the bed, plate disabled (outlet open): the fastest of
-    `repeat` consecutive runs of `steps` steps."""
+    `repeat` consecutive runs of `steps` steps. reorder_every: the engine's (None: its default)."""
     cfg = cfg.with_changes({"numerics.precision": precision})
     pos, vel, omega = bed
     diam = np.full(len(pos), cfg.d)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # float32 on glass warns about resting overlaps: speed only here
-        sim = Simulation(scene_of_grains(cfg, [(pos, diam, vel, omega)] * replicas), device=device)
+        sim = Simulation(scene_of_grains(cfg, [(pos, diam, vel, omega)] * replicas), device=device,
+                         reorder_every=reorder_every)
     sim.set_wall(PLATE, False)
     t0 = time.perf_counter()
     sim.step(warmup)
@@ -239,6 +241,9 @@ def main(argv=None):
     ap.add_argument("--replicas", type=int, nargs="+", default=[4], help="pyclog batch sizes beyond 1 (copies of the bed)")
     ap.add_argument("--pyclog-only", action="store_true", help="skip LIGGGHTS; pyclog starts from the unsettled lattice")
     ap.add_argument("--device", default=None, help="pyclog's OpenCL device (index or name; default as `pyclog devices`)")
+    ap.add_argument("--reorder-every", type=int, default=None,
+                    help="pyclog's neighbour-list builds between reorderings of the grains by cell (0 never; "
+                         "default the engine's)")
     ap.add_argument("--json", default=None, help="write every row and the machine here")
     ap.add_argument("--workdir", default=None, help="keep LIGGGHTS inputs, logs and beds here (default: a temporary folder)")
     a = ap.parse_args(argv)
@@ -282,7 +287,7 @@ def main(argv=None):
                                  "n": n, "grains": n, "s_per_step": s})
             for precision in a.precisions:
                 for replicas in [1, *a.replicas]:
-                    t = time_pyclog(cfg, bed, precision, replicas, a.steps, a.warmup, a.device, a.repeat)
+                    t = time_pyclog(cfg, bed, precision, replicas, a.steps, a.warmup, a.device, a.repeat, a.reorder_every)
                     rows.append({"code": "pyclog", "variant": precision + (f", {replicas} replicas" if replicas > 1 else ""),
                                  "precision": precision, "replicas": replicas, "n": n, "grains": t["grains"],
                                  "s_per_step": t["s_per_step"], "device": t["device"],
