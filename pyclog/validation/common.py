@@ -47,7 +47,6 @@ HOPPER_SMALL = HopperScene("small", 4, REPO / "validation" / "hopper_small.toml"
 HOPPER_TAIL = HopperScene("tail", 5, REPO / "validation" / "hopper_tail.toml", "hopper_tail.json", (1, 301),
                           "a flat hopper whose bed can nearly drain")
 HOPPER_SCENES = (HOPPER_SMALL, HOPPER_TAIL)
-HOPPER_TOML, HOPPER_JSON, HOPPER_SEEDS = HOPPER_SMALL.toml, HOPPER_SMALL.yade_json, HOPPER_SMALL.seeds
 EPS64 = float(np.finfo(np.float64).eps)
 EPS32 = float(np.finfo(np.float32).eps)
 ZPAIR = 2e-3  # m: sphere-sphere pairs sit this high, clear of the plane at z = 0 (R = 0.5 mm)

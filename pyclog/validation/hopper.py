@@ -183,7 +183,8 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
 
     toml_rel = scene.toml.relative_to(REPO)
     cfg = config.load(scene.toml)
-    if scene_key(yd["scene_toml"]) != scene_key(cfg.to_toml()):
+    this_scene = scene_key(cfg.to_toml())
+    if scene_key(yd["scene_toml"]) != this_scene:
         raise RuntimeError(f"data/yade/{scene.yade_json} was made from another scene than {toml_rel}: regenerate it")
     tail_threshold = scene.tail_threshold if tail_threshold is None else tail_threshold
     yruns = yd["runs"]
@@ -197,13 +198,14 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
         bad += int(rel_err([pos.sum(), vel.sum(), diam.sum()], r["fill_checksum"], 1e-300) > 1e-9)
     if hopper_from:
         py = json.loads(Path(hopper_from).read_text())
-        if scene_key(py["scene_toml"]) != scene_key(cfg.to_toml()):
+        if scene_key(py["scene_toml"]) != this_scene:
             raise RuntimeError(f"{hopper_from} was made from another scene than {toml_rel}")
-        missing = sorted(set(seeds) - {r["seed"] for r in py["runs"]})
+        yade_seeds = set(seeds)
+        missing = sorted(yade_seeds - {r["seed"] for r in py["runs"]})
         if missing:
             raise RuntimeError(f"{hopper_from} lacks {len(missing)} of YADE's seeds (first {missing[:5]}): "
                                "rerun without --hopper-from")
-        py = dict(py, runs=[r for r in py["runs"] if r["seed"] in set(seeds)])
+        py = dict(py, runs=[r for r in py["runs"] if r["seed"] in yade_seeds])
     else:
         py = run_pyclog_hopper(ctx, seeds, batch, progress, scene)
     ctx.hopper_runs[scene.name] = py
@@ -216,7 +218,7 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
     st["other_samples"] = []
     for extra in map(Path, compare_with):
         other = json.loads(extra.read_text())
-        if scene_key(other["scene_toml"]) != scene_key(cfg.to_toml()):
+        if scene_key(other["scene_toml"]) != this_scene:
             raise RuntimeError(f"{extra} was made from another scene than {toml_rel}")
         vs_y = hopper_statistics(yruns, other["runs"], poll_s)
         vs_p = hopper_statistics(other["runs"], py["runs"], poll_s)
