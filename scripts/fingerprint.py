@@ -1,0 +1,115 @@
+"""Fingerprints of results that a refactoring must keep bitwise: run before and after, compare.
+
+    .venv/bin/python scripts/fingerprint.py OUT.json            # writes the fingerprints
+    .venv/bin/python scripts/fingerprint.py OUT.json --compare BEFORE.json
+
+Each entry is a SHA-256 of the raw bytes of a result: a dense cluster with every wall kind stepped on
+the device in each precision (positions, velocities, spins, forces, torques, both histories), the
+same scene in the NumPy reference, the host read-back of its contacts, and whole tiny-hopper runs
+(flat and conical, a batch of two, every RunResult field but the wall-clock time, and the arch record). Same device, same precision: the same
+bits, so any difference is a change of arithmetic or of protocol, never noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from conftest import _dense_cluster  # noqa: E402
+from tiny_hopper import tiny  # noqa: E402
+
+from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation  # noqa: E402
+from pyclog.core.reference import ReferenceSimulation  # noqa: E402
+
+R = 0.5e-3
+WALLS = (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),
+         Cylinder(radius=4 * R, z_low=-3 * R, z_high=2 * R, lower_edge=True, upper_edge=True),
+         Cone(r_low=1.5 * R, z_low=-4 * R, r_high=5 * R, z_high=2 * R, upper_edge=True), Plane(point=(0, 0, -4 * R)))
+
+
+def digest(*arrays) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(np.asarray(a)).tobytes())
+    return h.hexdigest()[:20]
+
+
+def cluster_scene(**changes) -> Scene:
+    rng = np.random.default_rng(17)
+    x, r = _dense_cluster(rng, 120, radius=R, walls=WALLS)
+    n = len(r)
+    materials = (Material(young=70e6, restitution=0.5, friction=0.4),
+                 Material("b", young=120e6, density=2000.0, restitution=0.8, friction=0.2))
+    scene = Scene(positions=x, radii=r, materials=materials, material=rng.integers(0, 2, n),
+                  velocities=rng.normal(0, 0.3, (n, 3)), angular_velocities=rng.normal(0, 300, (n, 3)),
+                  walls=WALLS, dt=2e-6)
+    return scene.replace(**changes) if changes else scene
+
+
+def sim_digest(sim) -> str:
+    hist = sim.contact_history()
+    keys = sorted(hist)
+    return digest(sim.positions(), sim.velocities(), sim.angular_velocities(), sim.forces(), sim.torques(),
+                  sim.wall_history(), np.array(keys, np.int64).reshape(-1), *[hist[k] for k in keys])
+
+
+def contacts_digest(sim) -> str:
+    c = sim.contacts()
+    return digest(*[getattr(c, f.name) for f in dataclasses.fields(c)])
+
+
+def fingerprints() -> dict[str, str]:
+    from pyclog.hopper.protocol import run_batch
+
+    out = {}
+    variants = {"default": {}, "clamped": {"normal_force": "clamped"}, "yade": {"sliding": "yade"},
+                "calibrated": {"damping_map": "calibrated", "normal_force": "clamped"}}
+    for label, changes in variants.items():
+        scene = cluster_scene(**changes)
+        for precision in ("float64", "float32", "mixed"):
+            sim = Simulation(scene, precision=precision)
+            sim.step(150)
+            out[f"cluster/{label}/{precision}"] = sim_digest(sim)
+            out[f"contacts/{label}/{precision}"] = contacts_digest(sim)
+        ref = ReferenceSimulation(scene)
+        ref.step(60)
+        out[f"reference/{label}"] = digest(ref.x, ref.v, ref.w, ref.f, ref.t, ref.wall_history,
+                                           *[ref.history[k] for k in sorted(ref.history)])
+    for angle in (0.0, 60.0):
+        for precision in ("float64", "float32"):
+            cfg = tiny(angle=angle, discharge=0.3).with_changes({"numerics.precision": precision})
+            results = run_batch(cfg, [1, 2])
+            rows = [json.dumps({k: v for k, v in dataclasses.asdict(r).items() if k not in ("wall_s", "arch")},
+                               sort_keys=True, default=str) for r in results]
+            rows += [digest(*[np.asarray(v) for _, v in sorted((r.arch or {}).items())]) for r in results]
+            out[f"hopper/angle{angle:g}/{precision}"] = hashlib.sha256("\n".join(rows).encode()).hexdigest()[:20]
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--compare", type=Path, help="fingerprints written before, to compare with")
+    args = ap.parse_args()
+    fp = fingerprints()
+    args.out.write_text(json.dumps(fp, indent=1) + "\n")
+    if args.compare:
+        before = json.loads(args.compare.read_text())
+        moved = sorted(k for k in set(before) | set(fp) if before.get(k) != fp.get(k))
+        for k in moved:
+            print(f"moved: {k}: {before.get(k)} -> {fp.get(k)}")
+        print(f"{len(fp) - len(moved)} of {len(fp)} fingerprints unchanged")
+        sys.exit(1 if moved else 0)
+    print(f"{len(fp)} fingerprints written to {args.out}")
+
+
+if __name__ == "__main__":
+    main()
