@@ -1,11 +1,15 @@
-/* walls.h: closest points on the analytic walls (see pyclog/core/walls.py for the shapes and edge rules).
+/* walls.h: the contact geometry of the analytic walls (see pyclog/core/walls.py for the shapes and edge rules).
  *
- * Each wall has REALS_PER_WALL = 8 reals and INTS_PER_WALL = 4 ints (kind, edge flags, material, guard). A function returns 1 and the
- * closest point c when the grain centre x has a valid closest point on the wall (inside the face, or
- * on an edge that is switched on), else 0. The contact is then the usual one with n = (x - c)/|x - c|
- * and delta = R - |x - c|; a plane gives n and the signed distance directly.
+ * Each wall has REALS_PER_WALL = 8 reals and INTS_PER_WALL = 4 ints (kind id, edge flags, material, guard).
+ * Each shape has one function here, <kind>_contact(p, low_on, high_on, x, radius, &n, &delta), the twin
+ * of its class's reference_contact in walls.py, compiled when PYCLOG_WALL_<KIND> is set: it returns 1
+ * and the unit normal n (towards the grain) and the overlap delta when the grain (centre x, radius)
+ * touches the wall of parameters p. A sheet finds the closest point c of its surface (inside the face,
+ * or on an edge that is switched on) and sheet_contact makes the contact: n = (x - c)/|x - c|,
+ * delta = R - |x - c|; a plane gives n and the signed distance directly. The host generates the
+ * dispatch over the compiled shapes, WALL_SHAPE_CONTACT, from the registry of shapes.
  */
-/* WALL_KIND_*, EDGE_*, REALS_PER_WALL and INTS_PER_WALL come from pyclog/core/constants.py (the prelude). */
+/* WALL_KIND_*, EDGE_*, REALS_PER_WALL and INTS_PER_WALL come from pyclog/core (the prelude). */
 
 /* parameter t of the closest point along an edge-bounded coordinate, or -1 when the edge is off */
 inline int clamp_with_edges(preal *t, preal lo, preal hi, int low_edge_on, int high_edge_on) {
@@ -22,61 +26,8 @@ inline preal4 radial_direction(preal4 x, preal cx, preal cy, preal *rho) {
     return pvec3((preal)1, (preal)0, (preal)0); /* on the axis any direction gives the same distance */
 }
 
-inline int wall_closest_point(int kind, __global const preal *p, int low_on, int high_on, preal4 x,
-                              preal4 *c) {
-    preal rho;
-#if PYCLOG_WALL_ANNULUS
-    if (kind == WALL_KIND_ANNULUS) { /* p: cx, cy, z, r_inner, r_outer */
-        preal4 e = radial_direction(x, p[0], p[1], &rho);
-        if (!clamp_with_edges(&rho, p[3], p[4], low_on, high_on)) return 0;
-        *c = pvec3(p[0] + rho * e.x, p[1] + rho * e.y, p[2]);
-        return 1;
-    }
-#endif
-#if PYCLOG_WALL_CYLINDER
-    if (kind == WALL_KIND_CYLINDER) { /* p: cx, cy, radius, z_low, z_high */
-        preal4 e = radial_direction(x, p[0], p[1], &rho);
-        preal z = x.z;
-        if (!clamp_with_edges(&z, p[3], p[4], low_on, high_on)) return 0;
-        *c = pvec3(p[0] + p[2] * e.x, p[1] + p[2] * e.y, z);
-        return 1;
-    }
-#endif
-#if PYCLOG_WALL_CONE
-    if (kind == WALL_KIND_CONE) { /* p: cx, cy, r_low, z_low, r_high, z_high */
-        preal4 e = radial_direction(x, p[0], p[1], &rho);
-        /* closest point on the generator segment A=(r_low, z_low) -> B=(r_high, z_high), meridian plane */
-        preal ar = p[4] - p[2], az = p[5] - p[3];
-        preal t = ((rho - p[2]) * ar + (x.z - p[3]) * az) / (ar * ar + az * az);
-        if (!clamp_with_edges(&t, (preal)0, (preal)1, low_on, high_on)) return 0;
-        preal r = p[2] + t * ar;
-        *c = pvec3(p[0] + r * e.x, p[1] + r * e.y, p[3] + t * az);
-        return 1;
-    }
-#endif
-    return 0;
-}
-
-/* Contact geometry of grain (x, radius) with wall k: returns 1 and n, delta when they overlap. */
-inline int wall_contact(int k, __global const preal *wall_real, __global const int *wall_int,
-                        __global const int *wall_on, preal4 x, preal radius, real4 *n, real *delta) {
-    __global const preal *p = wall_real + REALS_PER_WALL * k;
-    __global const int *q = wall_int + INTS_PER_WALL * k;
-    const int kind = q[0], edges = q[1], guard = q[3];
-#if PYCLOG_WALL_PLANE
-    if (kind == WALL_KIND_PLANE) {
-        preal4 normal = pvec3(p[3], p[4], p[5]);
-        preal d = (x.x - p[0]) * normal.x + (x.y - p[1]) * normal.y + (x.z - p[2]) * normal.z;
-        *delta = (real)(radius - d);
-        *n = TO_REAL4(normal);
-        return radius - d > (preal)0;
-    }
-#endif
-    int low_on = (edges & EDGE_LOW) != 0;
-    if ((edges & EDGE_LOW_GUARDED) && guard >= 0 && wall_on[guard]) low_on = 0;
-    const int high_on = (edges & EDGE_HIGH) != 0;
-    preal4 c;
-    if (!wall_closest_point(kind, p, low_on, high_on, x, &c)) return 0;
+/* the contact of grain (x, radius) with the closest point c of a sheet: 1 and n, delta when they overlap */
+inline int sheet_contact(preal4 c, preal4 x, preal radius, real4 *n, real *delta) {
     preal4 d = x - c;
     d.w = (preal)0;
     preal len = sqrt(NORM2_3(d));
@@ -84,4 +35,67 @@ inline int wall_contact(int k, __global const preal *wall_real, __global const i
     *n = TO_REAL4(d / len);
     *delta = (real)(radius - len);
     return 1;
+}
+
+#if PYCLOG_WALL_PLANE
+/* p: point (3), unit normal (3); one-sided: delta = R - (x - point) . n */
+inline int plane_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+                         real *delta) {
+    preal4 normal = pvec3(p[3], p[4], p[5]);
+    preal d = (x.x - p[0]) * normal.x + (x.y - p[1]) * normal.y + (x.z - p[2]) * normal.z;
+    *delta = (real)(radius - d);
+    *n = TO_REAL4(normal);
+    return radius - d > (preal)0;
+}
+#endif
+
+#if PYCLOG_WALL_ANNULUS
+/* p: cx, cy, z, r_inner, r_outer */
+inline int annulus_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+                           real *delta) {
+    preal rho;
+    preal4 e = radial_direction(x, p[0], p[1], &rho);
+    if (!clamp_with_edges(&rho, p[3], p[4], low_on, high_on)) return 0;
+    return sheet_contact(pvec3(p[0] + rho * e.x, p[1] + rho * e.y, p[2]), x, radius, n, delta);
+}
+#endif
+
+#if PYCLOG_WALL_CYLINDER
+/* p: cx, cy, radius, z_low, z_high */
+inline int cylinder_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+                            real *delta) {
+    preal rho;
+    preal4 e = radial_direction(x, p[0], p[1], &rho);
+    preal z = x.z;
+    if (!clamp_with_edges(&z, p[3], p[4], low_on, high_on)) return 0;
+    return sheet_contact(pvec3(p[0] + p[2] * e.x, p[1] + p[2] * e.y, z), x, radius, n, delta);
+}
+#endif
+
+#if PYCLOG_WALL_CONE
+/* p: cx, cy, r_low, z_low, r_high, z_high */
+inline int cone_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+                        real *delta) {
+    preal rho;
+    preal4 e = radial_direction(x, p[0], p[1], &rho);
+    /* closest point on the generator segment A=(r_low, z_low) -> B=(r_high, z_high), meridian plane */
+    preal ar = p[4] - p[2], az = p[5] - p[3];
+    preal t = ((rho - p[2]) * ar + (x.z - p[3]) * az) / (ar * ar + az * az);
+    if (!clamp_with_edges(&t, (preal)0, (preal)1, low_on, high_on)) return 0;
+    preal r = p[2] + t * ar;
+    return sheet_contact(pvec3(p[0] + r * e.x, p[1] + r * e.y, p[3] + t * az), x, radius, n, delta);
+}
+#endif
+
+/* Contact geometry of grain (x, radius) with wall k: returns 1 and n, delta when they overlap. The
+ * low edge of a guarded wall counts only while its guard is switched off. */
+inline int wall_contact(int k, __global const preal *wall_real, __global const int *wall_int,
+                        __global const int *wall_on, preal4 x, preal radius, real4 *n, real *delta) {
+    __global const preal *p = wall_real + REALS_PER_WALL * k;
+    __global const int *q = wall_int + INTS_PER_WALL * k;
+    const int kind = q[0], edges = q[1], guard = q[3];
+    int low_on = (edges & EDGE_LOW) != 0;
+    if ((edges & EDGE_LOW_GUARDED) && guard >= 0 && wall_on[guard]) low_on = 0;
+    const int high_on = (edges & EDGE_HIGH) != 0;
+    return WALL_SHAPE_CONTACT(kind, p, low_on, high_on, x, radius, n, delta);
 }

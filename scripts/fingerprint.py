@@ -6,8 +6,8 @@
 Each entry is a SHA-256 of the raw bytes of a result: a dense cluster with every wall kind stepped on
 the device in each precision (positions, velocities, spins, forces, torques, both histories), the
 same scene in the NumPy reference, the host read-back of its contacts, and whole tiny-hopper runs
-(flat and conical, a batch of two, every RunResult field but the wall-clock time, and the arch record). Same device, same precision: the same
-bits, so any difference is a change of arithmetic or of protocol, never noise.
+(flat and conical, a batch of two, every RunResult field but the wall-clock time and the commit, and the arch
+record). Same device, same precision: the same bits, so any difference is a change of arithmetic or of protocol, never noise.
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def fingerprints() -> dict[str, str]:
         for precision in ("float64", "float32"):
             cfg = tiny(angle=angle, discharge=0.3).with_changes({"numerics.precision": precision})
             results = run_batch(cfg, [1, 2])
-            rows = [json.dumps({k: v for k, v in dataclasses.asdict(r).items() if k not in ("wall_s", "arch")},
+            rows = [json.dumps({k: v for k, v in dataclasses.asdict(r).items() if k not in ("wall_s", "arch", "git_commit")},
                                sort_keys=True, default=str) for r in results]
             rows += [digest(*[np.asarray(v) for _, v in sorted((r.arch or {}).items())]) for r in results]
             out[f"hopper/angle{angle:g}/{precision}"] = hashlib.sha256("\n".join(rows).encode()).hexdigest()[:20]

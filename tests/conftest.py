@@ -34,8 +34,7 @@ import pytest
 
 from pyclog.core import device as devmod
 from pyclog.core.backends import REFERENCE, Backend
-from pyclog.core.reference import wall_contact
-from pyclog.core.walls import Plane, pack_walls
+from pyclog.core.walls import Plane, pack_walls, reference_wall_contact
 
 
 class Measurements:
@@ -173,7 +172,7 @@ def _wall_hit(wall, reals, ints, on, x, radius):
     if isinstance(wall, Plane):
         normal = np.asarray(wall.normal, float) / np.linalg.norm(wall.normal)
         return normal, radius - float((x - np.asarray(wall.point)) @ normal)
-    return wall_contact(reals, ints, on, x, radius)
+    return reference_wall_contact(reals, ints, on, x, radius)
 
 
 @pytest.fixture(scope="session")
@@ -218,7 +217,7 @@ def _state_errors(sim, ref, length_scale, history_min_overlap=1e-2, active=None)
         on = ref.wall_on[0]
         for i in range(ref.n):
             for k in range(ref.n_walls):
-                hit = wall_contact(ref.wall_real[k], ref.wall_int[k], on, x[i], r[i]) if on[k] else None
+                hit = reference_wall_contact(ref.wall_real[k], ref.wall_int[k], on, x[i], r[i]) if on[k] else None
                 if hit is None or hit[1] < cut:
                     wk[i, k] = wr[i, k] = 0.0
     a = np.ones(ref.n, bool) if active is None else np.asarray(active, bool)

@@ -11,8 +11,8 @@ import pytest
 
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
 from pyclog.core.materials import effective_young
-from pyclog.core.reference import ReferenceSimulation, wall_contact
-from pyclog.core.walls import pack_walls
+from pyclog.core.reference import ReferenceSimulation
+from pyclog.core.walls import pack_walls, reference_wall_contact
 
 R = 0.5e-3
 GLASS = Material()
@@ -151,7 +151,7 @@ def wall_contacts(scene):
     faces = edges = 0
     for x, r in zip(scene.positions, scene.radii, strict=True):
         for k, w in enumerate(scene.walls):
-            if wall_contact(reals[k], ints[k], on, x, r) is None:
+            if reference_wall_contact(reals[k], ints[k], on, x, r) is None:
                 continue
             rho = math.hypot(x[0], x[1])
             if isinstance(w, Plane):

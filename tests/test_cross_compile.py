@@ -28,10 +28,11 @@ from pathlib import Path
 
 import pytest
 
-from pyclog.core import constants
+from pyclog.core import constants, walls
 from pyclog.core import device as devmod
 from pyclog.core.features import Features
 from pyclog.core.scene import PRECISIONS
+from pyclog.core.walls import SHAPES
 
 CLANG = "clang-15"
 COMMON = ["-cl-std=CL1.2", "-Xclang", "-finclude-default-header", "-O2", "-S", "-Werror"]
@@ -47,22 +48,32 @@ TARGETS = {
 OTHER_VALUES = {"sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)})}
 
 
+def wall_subsets() -> list[tuple[str, ...]]:
+    """Every subset of the registered wall shapes (pyclog.core.walls.SHAPES): a new shape is covered
+    the day it registers."""
+    kinds = list(SHAPES)
+    return [tuple(k for k, on in zip(kinds, mask, strict=True) if on)
+            for mask in itertools.product((False, True), repeat=len(kinds))]
+
+
 def every_combination() -> list[Features]:
-    """Every precision x every value of each boolean switch of Features (2^k x 3 builds) at the default of
-    each non-boolean switch, and each other value of those with the switches it interacts with."""
+    """Every precision x every value of each boolean switch of Features x every subset of the wall
+    shapes (2^k x 2^shapes x 3 builds) at the default of each other switch, and each other value of
+    those with the switches it interacts with."""
     fields = dataclasses.fields(Features)
     switches = [f.name for f in fields if f.type in (bool, "bool")]
-    others = [f.name for f in fields if f.name != "precision" and f.name not in switches]
+    others = [f.name for f in fields if f.name not in ("precision", "walls") and f.name not in switches]
     assert set(others) == set(OTHER_VALUES), "a non-boolean switch needs its values listed in OTHER_VALUES"
-    combos = [Features(precision=p, **dict(zip(switches, values, strict=True)))
-              for p in PRECISIONS for values in itertools.product((False, True), repeat=len(switches))]
+    combos = [Features(precision=p, walls=walls, **dict(zip(switches, values, strict=True)))
+              for p in PRECISIONS for values in itertools.product((False, True), repeat=len(switches))
+              for walls in wall_subsets()]
     for name, (values, with_switches) in OTHER_VALUES.items():
         rest = {k: True for k in switches if k not in with_switches}  # every other feature compiled in
         for value in values:
             for p in PRECISIONS:
                 for chosen in itertools.product(*with_switches.values()):
-                    combos.append(Features(precision=p, **rest, **dict(zip(with_switches, chosen, strict=True)),
-                                           **{name: value}))
+                    combos.append(Features(precision=p, walls=tuple(SHAPES), **rest,
+                                           **dict(zip(with_switches, chosen, strict=True)), **{name: value}))
     return combos
 
 
@@ -80,9 +91,9 @@ def _compile(job):
 @pytest.mark.slow
 def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
     combos = every_combination()
-    n_switches = len(dataclasses.fields(Features)) - 1 - len(OTHER_VALUES)
+    n_switches = len(dataclasses.fields(Features)) - 2 - len(OTHER_VALUES)  # less precision and walls
     extra = sum(len(values) * math.prod(len(v) for v in w.values()) for values, w in OTHER_VALUES.values())
-    assert len(combos) == len(PRECISIONS) * (2 ** n_switches + extra)
+    assert len(combos) == len(PRECISIONS) * (2 ** n_switches * 2 ** len(SHAPES) + extra)
     assert len({devmod.program_source(f) for f in combos}) == len(combos)  # no build repeated
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -104,12 +115,13 @@ def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
 def test_the_source_compiled_is_the_source_built():
     """The cross-compiled text is the engine's build text: the defines of the features, the constants
     shared with Python (pyclog.core.constants), then the kernels."""
-    f = Features(precision="mixed", friction=False, cone=True)
+    f = Features(precision="mixed", friction=False, walls=("cone",))
     src = devmod.program_source(f)
     assert src.endswith(devmod.kernel_source())
     prelude = src[: len(src) - len(devmod.kernel_source())].splitlines()
     switches = [f"#define {k} {v}" for k, v in sorted(f.defines().items())]
-    shared = [f"#define {k} {v}" for k, v in constants.kernel_defines().items()]
-    assert prelude == switches + shared
+    shared = [f"#define {k} {v}" for k, v in {**constants.kernel_defines(), **walls.kernel_defines()}.items()]
+    assert prelude == switches + shared + [walls.kernel_dispatch(("cone",)).rstrip("\n")]
+    assert "cone_contact" in prelude[-1] and "plane_contact" not in prelude[-1]
     assert "#define PYCLOG_MIXED 1" in prelude and "#define PYCLOG_FRICTION 0" in prelude
     assert "#define STATUS_UNRESOLVED 64" in prelude and "#define WALL_KIND_CONE 3" in prelude

@@ -11,6 +11,7 @@ import pytest
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
 from pyclog.core.features import Features
 from pyclog.core.reference import ReferenceSimulation
+from pyclog.core.walls import SHAPES
 
 R = 0.5e-3
 WALLS = (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),
@@ -46,7 +47,7 @@ def test_every_physics_combination_builds_and_matches_reference(device, precisio
     for friction, damping, attractive in itertools.product([False, True], repeat=3):
         scene = scene_for(clusters, friction, damping, attractive, walls)
         expected = Features(precision=precision, friction=friction, damping=damping, attractive=attractive,
-                            plane=walls, annulus=walls, cylinder=walls, cone=walls)
+                            walls=tuple(SHAPES) if walls else ())
         assert Features.of(scene, precision) == expected
         sim = Simulation(scene, device=device, precision=precision)
         assert sim.features == expected
@@ -69,8 +70,7 @@ def test_every_physics_combination_builds_and_matches_reference(device, precisio
 def test_wall_kind_flags(kind):
     scene = Scene(positions=[[0, 0, 5e-3]], radii=R, walls=(kind(),))
     f = Features.of(scene)
-    flags = {"plane": f.plane, "annulus": f.annulus, "cylinder": f.cylinder, "cone": f.cone}
-    assert [k for k, v in flags.items() if v] == [kind.__name__.lower()]
+    assert f.walls == (kind.__name__.lower(),) == (kind.kind,)
     assert f.has_walls
     assert not Features.of(Scene(positions=[[0, 0, 0]], radii=R)).has_walls
 

@@ -98,7 +98,7 @@ def test_hopper_walls_and_edges():
     assert [w.name for w in flat] == ["plate", "bottom", "cylinder"]
     assert flat[1].guard == PLATE and flat[1].inner_edge and not flat[1].outer_edge
     cone = walls(tiny(angle=60.0))
-    assert cone[1].kind == 3 and math.isclose(cone[1].angle_deg, 60.0)
+    assert cone[1].kind == "cone" and math.isclose(cone[1].angle_deg, 60.0)
     assert math.isclose(cone[2].z_low, cone[1].z_high)
 
 

@@ -4,6 +4,7 @@ concave corners where two walls meet (their edges off) that give exactly the two
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -217,3 +218,30 @@ def test_no_spurious_contact_from_the_junction_rim(device, precision):
     assert_force(f, cone_force, tol)
     spurious = forces(device, precision, [x], cone_into_cylinder(theta, cylinder_lower_edge=True)).forces()[0]
     assert_force(spurious - f, hertz(R - rim_gap) * (x - rim) / rim_gap, 10 * tol)
+
+
+def test_a_wall_kind_is_registered_once_and_an_unknown_one_is_an_error():
+    """Each shape is one class: its kind names its build switch and kernel function, its id is unique,
+    and an id or an object that is no registered shape is refused, never taken for another shape."""
+    from dataclasses import dataclass
+
+    from pyclog.core import walls as wallmod
+    from pyclog.errors import ParameterError
+
+    assert set(wallmod.SHAPES) == {"plane", "annulus", "cylinder", "cone"}
+    assert len({c.kind_id for c in wallmod.SHAPES.values()}) == len(wallmod.SHAPES)
+    src = (Path(wallmod.__file__).parent.parent.parent / "clkernels" / "walls.h").read_text()
+    for kind in wallmod.SHAPES:
+        assert f"inline int {kind}_contact(" in src and f"#if PYCLOG_WALL_{kind.upper()}" in src
+    reals, ints = wallmod.pack_walls([Cone()], 1)
+    ints[0, 0] = 99
+    with pytest.raises(ParameterError, match="wall kind"):
+        wallmod.reference_wall_contact(reals[0], ints[0], [True], np.zeros(3), 1e-3)
+    with pytest.raises(ParameterError, match="is not a wall shape"):
+        wallmod.pack_walls([wallmod.Wall()], 1)
+    with pytest.raises(TypeError, match="is taken"):
+        @dataclass(frozen=True)
+        class Another(wallmod.Wall):
+            kind = "cone"
+            kind_id = 7
+    assert wallmod.SHAPES["cone"] is Cone

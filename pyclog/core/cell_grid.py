@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pyclog.core.walls import Annulus, Cone, Cylinder
-
 MAX_CELLS = 50_000_000  # cells of all replicas together: beyond, the cells grow (fewer, larger)
 
 
@@ -21,7 +19,7 @@ def cell_grid(s, max_cells: int = MAX_CELLS):
         lo = np.minimum(lo, s.domain[0])
         hi = np.maximum(hi, s.domain[1])
     for w in s.walls:
-        ext = wall_extent(w)
+        ext = w.extent()
         if ext is not None:
             lo, hi = np.minimum(lo, ext[0]), np.maximum(hi, ext[1])
     cell = 2.0 * float(s.radii.max()) + s.skin
@@ -33,18 +31,3 @@ def cell_grid(s, max_cells: int = MAX_CELLS):
         dims = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
     return cell, lo, dims
 
-
-def wall_extent(w):
-    """(lower, upper) corners of the box around a finite wall, m, or None (planes, very large annuli)."""
-    big = 1e3
-    if isinstance(w, Annulus) and w.r_outer < big:
-        c = np.array([w.center[0], w.center[1], w.z])
-        r = np.array([w.r_outer, w.r_outer, 0.0])
-        return c - r, c + r
-    if isinstance(w, Cylinder):
-        return (np.array([w.center[0] - w.radius, w.center[1] - w.radius, w.z_low]),
-                np.array([w.center[0] + w.radius, w.center[1] + w.radius, w.z_high]))
-    if isinstance(w, Cone):
-        return (np.array([w.center[0] - w.r_high, w.center[1] - w.r_high, w.z_low]),
-                np.array([w.center[0] + w.r_high, w.center[1] + w.r_high, w.z_high]))
-    return None

@@ -68,11 +68,8 @@ SHEAR_SLIDES = 1  # the spring alone, capped at mu |F_n|
 # do not count (glass at the paper's step reaches omega_t dt ~ 1.3 in 2 m/s impacts)
 STUCK_STEPS = 20
 
-# wall kinds and edge bits (pyclog.core.walls; each wall's ints are kind, edge bits, material, guard)
-WALL_KIND_PLANE = 0
-WALL_KIND_ANNULUS = 1
-WALL_KIND_CYLINDER = 2
-WALL_KIND_CONE = 3
+# edge bits and table widths of the walls (pyclog.core.walls; each wall's ints are kind id, edge bits,
+# material, guard; the kind ids WALL_KIND_* belong to the shapes there)
 EDGE_LOW = 1  # inner edge of an annulus, lower edge of a cylinder or cone
 EDGE_HIGH = 2  # outer edge of an annulus, upper edge of a cylinder or cone
 EDGE_LOW_GUARDED = 4  # the low edge counts only while the guard wall is off
@@ -89,7 +86,6 @@ KERNEL_SHARED = (
     "STATUS_NAN", "STATUS_OVERLAP", "STATUS_SPEED", "STATUS_NB_OVERFLOW", "STATUS_CELL_OVERFLOW",
     "STATUS_DAMPING", "STATUS_UNRESOLVED",
     "SHEAR_STICKS", "SHEAR_SLIDES", "STUCK_STEPS",
-    "WALL_KIND_PLANE", "WALL_KIND_ANNULUS", "WALL_KIND_CYLINDER", "WALL_KIND_CONE",
     "EDGE_LOW", "EDGE_HIGH", "EDGE_LOW_GUARDED", "REALS_PER_WALL", "INTS_PER_WALL",
 )
 

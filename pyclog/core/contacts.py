@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pyclog.core.constants import SHEAR_SLIDES, SQRT_5_6
-from pyclog.core.reference import normal_force, saturated_shear, wall_contact
-from pyclog.core.walls import pack_walls
+from pyclog.core.reference import normal_force, saturated_shear
+from pyclog.core.walls import pack_walls, reference_wall_contact
 
 
 @dataclass(frozen=True)
@@ -128,7 +128,7 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
         for i in np.flatnonzero(on):
             wall_on = sim.wall_enabled_for(int(sc.replica[i]))
             for k in range(sim.n_walls):
-                hit = wall_contact(reals[k], ints[k], wall_on, x[i], r[i]) if wall_on[k] else None
+                hit = reference_wall_contact(reals[k], ints[k], wall_on, x[i], r[i]) if wall_on[k] else None
                 if hit is None:
                     continue
                 n, delta = hit

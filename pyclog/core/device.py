@@ -16,7 +16,7 @@ from functools import cache, lru_cache
 from pathlib import Path
 
 from pyclog import datafiles
-from pyclog.core import constants
+from pyclog.core import constants, walls
 from pyclog.errors import DeviceError
 
 KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "integrate.cl", "forces.cl", "observe.cl", "reorder.cl")
@@ -164,9 +164,10 @@ def kernel_source() -> str:
 
 
 def constants_prelude() -> str:
-    """The `#define` lines of the constants the kernels share with Python (pyclog.core.constants), in
-    their order there: the kernels keep no copy of their own."""
-    return "".join(f"#define {k} {v}\n" for k, v in constants.kernel_defines().items())
+    """The `#define` lines of the constants the kernels share with Python (pyclog.core.constants, then
+    the wall shapes' ids, pyclog.core.walls), in their order there: the kernels keep no copy of their own."""
+    shared = {**constants.kernel_defines(), **walls.kernel_defines()}
+    return "".join(f"#define {k} {v}\n" for k, v in shared.items())
 
 
 def program_source(features) -> str:
@@ -176,7 +177,7 @@ def program_source(features) -> str:
     The one place the build text is assembled: the cross-compile test (NVIDIA and AMD targets) compiles
     exactly this string, and the program cache key is its digest."""
     prelude = "".join(f"#define {k} {v}\n" for k, v in sorted(features.defines().items()))
-    return prelude + constants_prelude() + kernel_source()
+    return prelude + constants_prelude() + walls.kernel_dispatch(features.walls) + kernel_source()
 
 
 # -cl-kernel-arg-info: the kernels report their parameter names, by which the host binds them (kernel_args.py)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pyclog.core.walls import ANNULUS, CONE, CYLINDER, PLANE
+from pyclog.core.walls import SHAPES
 
 
 @dataclass(frozen=True)
@@ -18,27 +18,31 @@ class Features:
     damping: bool = True  # viscous normal and tangential damping (off when every e = 1)
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
     sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
-    plane: bool = False
-    annulus: bool = False
-    cylinder: bool = False
-    cone: bool = False
+    walls: tuple[str, ...] = ()  # the wall shapes compiled in, by kind (pyclog.core.walls.SHAPES), sorted
 
     @classmethod
     def of(cls, scene, precision: str | None = None) -> Features:
         table = scene.pair_table()
-        kinds = {w.kind for w in scene.walls}
         return cls(
             precision=precision or scene.precision or "float64",
             friction=bool((table[:, :, 3] > 0).any()),
             damping=bool((table[:, :, 2] != 0).any()),
             attractive=scene.normal_force == "attractive",
             sliding=scene.sliding,
-            plane=PLANE in kinds, annulus=ANNULUS in kinds, cylinder=CYLINDER in kinds, cone=CONE in kinds,
+            walls=tuple(sorted({w.kind for w in scene.walls})),
         )
+
+    def __post_init__(self):
+        unknown = set(self.walls) - set(SHAPES)
+        if unknown:
+            from pyclog.errors import ParameterError
+
+            raise ParameterError("features.walls", sorted(unknown), f"must be wall shapes of {sorted(SHAPES)}")
+        object.__setattr__(self, "walls", tuple(sorted(set(self.walls))))
 
     @property
     def has_walls(self) -> bool:
-        return self.plane or self.annulus or self.cylinder or self.cone
+        return bool(self.walls)
 
     def defines(self) -> dict[str, int]:
         """Preprocessor defines, each 0 or 1."""
@@ -50,10 +54,7 @@ class Features:
             "PYCLOG_ATTRACTIVE": self.attractive,
             "PYCLOG_SLIDING_YADE": self.sliding == "yade",
             "PYCLOG_WALLS": self.has_walls,
-            "PYCLOG_WALL_PLANE": self.plane,
-            "PYCLOG_WALL_ANNULUS": self.annulus,
-            "PYCLOG_WALL_CYLINDER": self.cylinder,
-            "PYCLOG_WALL_CONE": self.cone,
+            **{f"PYCLOG_WALL_{kind.upper()}": kind in self.walls for kind in SHAPES},
         }
         return {k: int(bool(v)) for k, v in d.items()}
 
@@ -61,13 +62,13 @@ class Features:
     def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap") -> Features:
         """Every optional feature on (attractive and sliding are physics, not options: match the scene's)."""
         return cls(precision=precision, friction=True, damping=True, attractive=attractive, sliding=sliding,
-                   plane=True, annulus=True, cylinder=True, cone=True)
+                   walls=tuple(SHAPES))
 
 
 def check_build(given: Features, needed: Features):
     """A build may have more features than the scene needs, never fewer, and the same physics."""
-    missing = [name for name in ("friction", "damping", "plane", "annulus", "cylinder", "cone")
-               if getattr(needed, name) and not getattr(given, name)]
+    missing = [name for name in ("friction", "damping") if getattr(needed, name) and not getattr(given, name)]
+    missing += [f"{kind} walls" for kind in needed.walls if kind not in given.walls]
     if missing:
         from pyclog.errors import ParameterError
 

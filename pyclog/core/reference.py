@@ -13,20 +13,10 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pyclog.core.constants import (
-    EDGE_HIGH,
-    EDGE_LOW,
-    EDGE_LOW_GUARDED,
-    SPHERE_INERTIA,
-    SQRT_5_6,
-    STUCK_STEPS,
-    WALL_KIND_ANNULUS,
-    WALL_KIND_CYLINDER,
-    WALL_KIND_PLANE,
-)
 from pyclog.core.constants import SHEAR_SLIDES as SLIDES
 from pyclog.core.constants import SHEAR_STICKS as STICKS
-from pyclog.core.walls import pack_walls
+from pyclog.core.constants import SPHERE_INERTIA, SQRT_5_6, STUCK_STEPS
+from pyclog.core.walls import pack_walls, reference_wall_contact
 
 
 def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist, pair, u_old, dt_shear,
@@ -128,53 +118,6 @@ def saturated_shear(f_e, f_d, f_t_max):
     return f_e + s * f_d
 
 
-def wall_contact(reals, ints, wall_on, x, radius):
-    """(n, delta) of a grain with one wall, or None when they do not touch."""
-    kind, edges, _material, guard = (int(v) for v in ints)
-    p = reals
-    if kind == WALL_KIND_PLANE:
-        normal = p[3:6]
-        d = float((x - p[0:3]) @ normal)
-        return (normal.copy(), radius - d) if radius - d > 0 else None
-    low_on = bool(edges & EDGE_LOW)
-    if edges & EDGE_LOW_GUARDED and guard >= 0 and wall_on[guard]:
-        low_on = False
-    high_on = bool(edges & EDGE_HIGH)
-
-    def clamp(t, lo, hi):
-        if t < lo:
-            return lo if low_on else None
-        if t > hi:
-            return hi if high_on else None
-        return t
-
-    dx, dy = x[0] - p[0], x[1] - p[1]
-    rho = math.hypot(dx, dy)
-    e = np.array([dx / rho, dy / rho, 0.0]) if rho > 0 else np.array([1.0, 0.0, 0.0])
-    if kind == WALL_KIND_ANNULUS:
-        r = clamp(rho, p[3], p[4])
-        if r is None:
-            return None
-        c = np.array([p[0] + r * e[0], p[1] + r * e[1], p[2]])
-    elif kind == WALL_KIND_CYLINDER:
-        z = clamp(x[2], p[3], p[4])
-        if z is None:
-            return None
-        c = np.array([p[0] + p[2] * e[0], p[1] + p[2] * e[1], z])
-    else:  # cone
-        ar, az = p[4] - p[2], p[5] - p[3]
-        t = clamp(((rho - p[2]) * ar + (x[2] - p[3]) * az) / (ar * ar + az * az), 0.0, 1.0)
-        if t is None:
-            return None
-        r = p[2] + t * ar
-        c = np.array([p[0] + r * e[0], p[1] + r * e[1], p[3] + t * az])
-    d = x - c
-    length = float(np.linalg.norm(d))
-    if length >= radius or length <= 0:
-        return None
-    return d / length, radius - length
-
-
 class ReferenceSimulation:
     """The scene integrated in float64 NumPy with the kernels' scheme (see clkernels/integrate.cl)."""
 
@@ -244,7 +187,7 @@ class ReferenceSimulation:
         for i in np.flatnonzero(self.active):
             on = self.wall_on[self.scene.replica[i]]
             for k in range(self.n_walls):
-                hit = wall_contact(self.wall_real[k], self.wall_int[k], on, self.x[i], self.r[i]) if on[k] else None
+                hit = reference_wall_contact(self.wall_real[k], self.wall_int[k], on, self.x[i], self.r[i]) if on[k] else None
                 if hit is None:
                     self.wall_history[i, k] = 0.0
                     continue

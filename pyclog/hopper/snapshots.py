@@ -19,13 +19,10 @@ longer written.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
-
-from pyclog.core.walls import Annulus, Cone, Cylinder, Plane
 
 
 def _array(name, values, kind="Float64"):
@@ -114,42 +111,20 @@ def contacts_vtp(path, sim, contacts, time_s=None):
 
 
 def walls_vtp(path, walls, extent: float, segments: int = 96):
-    """Every wall as triangles: planes as squares of half-size extent (m) around their point, the
-    surfaces of revolution with the given number of segments; cell data "wall" is the wall index."""
+    """Every wall as triangles, each drawn by its shape (Wall.surface: unbounded planes as squares of
+    half-size extent, m, about their point; surfaces of revolution with the given number of segments);
+    cell data "wall" is the wall index."""
     pts, tris, index = [], [], []
-    phi = np.linspace(0.0, 2 * math.pi, segments + 1)[:-1]
-    ring = np.column_stack([np.cos(phi), np.sin(phi)])
-
-    def band(c, r_a, z_a, r_b, z_b, k):
-        base = sum(len(p) for p in pts)
-        a = np.column_stack([c[0] + r_a * ring[:, 0], c[1] + r_a * ring[:, 1], np.full(segments, z_a)])
-        b = np.column_stack([c[0] + r_b * ring[:, 0], c[1] + r_b * ring[:, 1], np.full(segments, z_b)])
-        pts.append(np.concatenate([a, b]))
-        for s in range(segments):
-            t = (s + 1) % segments
-            tris.extend([(base + s, base + t, base + segments + s), (base + t, base + segments + t, base + segments + s)])
-            index.extend([k, k])
-
+    base = 0
     for k, w in enumerate(walls):
-        if isinstance(w, Plane):
-            n = np.asarray(w.normal, float) / np.linalg.norm(w.normal)
-            e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-            e1 /= np.linalg.norm(e1)
-            e2 = np.cross(n, e1)
-            base = sum(len(p) for p in pts)
-            p0 = np.asarray(w.point, float)
-            pts.append(np.array([p0 + extent * (sx * e1 + sy * e2) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]))
-            tris.extend([(base, base + 1, base + 2), (base, base + 2, base + 3)])
-            index.extend([k, k])
-        elif isinstance(w, Annulus):
-            band(w.center, w.r_inner, w.z, min(w.r_outer, extent), w.z, k)
-        elif isinstance(w, Cylinder):
-            band(w.center, w.radius, w.z_low, w.radius, w.z_high, k)
-        elif isinstance(w, Cone):
-            band(w.center, w.r_low, w.z_low, w.r_high, w.z_high, k)
+        p, t = w.surface(extent, segments)
+        pts.append(p)
+        tris.append(t + base)
+        index.extend([k] * len(t))
+        base += len(p)
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
-    return write_vtp(path, points, polys=np.array(tris, np.int64).reshape(-1, 3),
-                     cell_data={"wall": np.array(index, np.int32)})
+    triangles = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
+    return write_vtp(path, points, polys=triangles.reshape(-1, 3), cell_data={"wall": np.array(index, np.int32)})
 
 
 def snapshot(sim, path, replica: int = 0):

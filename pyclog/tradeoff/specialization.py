@@ -60,7 +60,7 @@ def compare(scene, precision: str, steps: int = 300, repeats: int = 3, device=No
 
 
 def _describe(f: Features) -> str:
-    on = [k for k in ("friction", "damping", "plane", "annulus", "cylinder", "cone") if getattr(f, k)]
+    on = [k for k in ("friction", "damping") if getattr(f, k)] + list(f.walls)
     return "+".join(on) or "none"
 
 
