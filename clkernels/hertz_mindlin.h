@@ -8,11 +8,22 @@
  * opposite force and tangential displacement in floating point: every input is either symmetric
  * (delta, R*, m*, the sums a_i w_i + a_j w_j) or exactly antisymmetric (n, v_ij, u_t).
  *
- * Three small functions, each a section of docs/model.md: hertz_normal (the normal force),
- * mindlin_tangential (the tangential force and Coulomb, docs/model-sliding.md), and, beside the law,
- * contact_stability (the observer of "Time step and the stability checks": whether the step still
- * follows the contact). hertz_mindlin() is the law: the first two together.
+ * One small function per term, each a section of docs/model.md and each the twin of the function of the
+ * same name and parameters in pyclog/core/law.py (the float64 reference, where the terms are
+ * registered): hertz_normal (the normal force), viscous_damping (the damping of a spring, normal and
+ * tangential), mindlin_stiffness and mindlin_tangential (the tangential force and Coulomb,
+ * docs/model-sliding.md), saturated_shear, and, beside the law, contact_stability (the observer of
+ * "Time step and the stability checks": whether the step still follows the contact). hertz_mindlin()
+ * is the law: the terms together.
  */
+
+/* ---- the damping of a spring: gamma = -2 sqrt(5/6) beta sqrt(k m*), from k m* (kg N/m) ---- */
+inline real viscous_damping(real beta, real stiffness_mass) {
+    return (real)(-2.0 * SQRT_5_6) * beta * sqrt(stiffness_mass);
+}
+
+/* ---- k_t = 8 G* sqrt(R* delta), N/m ---- */
+inline real mindlin_stiffness(real shear_eff, real sqrt_Rd) { return (real)8 * shear_eff * sqrt_Rd; }
 
 /* ---- the normal part: F_n = k_n delta - gamma_n v_n along n, k_n = 4/3 Y* sqrt(R* delta) ---- */
 typedef struct {
@@ -30,8 +41,8 @@ inline NormalForce hertz_normal(real delta, real radius_eff, real mass_eff, real
     out.k_n = (real)(4.0 / 3.0) * young_eff * out.sqrt_Rd;
     real f_n = out.k_n * delta;
 #if PYCLOG_DAMPING
-    const real gamma_n = (real)(-2.0 * SQRT_5_6) * beta   /* -2 sqrt(5/6) beta */
-                         * sqrt((real)2 * young_eff * mass_eff * out.sqrt_Rd);
+    /* on the normal spring's own stiffness dF_n/d delta = 2 Y* sqrt(R* delta) */
+    const real gamma_n = viscous_damping(beta, (real)2 * young_eff * mass_eff * out.sqrt_Rd);
     f_n -= gamma_n * v_n;
     out.gamma_n = gamma_n;
 #else
@@ -42,6 +53,23 @@ inline NormalForce hertz_normal(real delta, real radius_eff, real mass_eff, real
 #endif
     out.f_n = f_n;
     return out;
+}
+
+/* ---- F_e + s F_d with |F_e + s F_d| = f_t_max, 0 <= s < 1: a sticking contact's viscous shear F_d
+ * saturating so that spring (|F_e| <= f_t_max) and shear stay within the Coulomb limit ---- */
+inline real4 saturated_shear(real4 f_e, real4 f_d, real f_t_max) {
+    /* in units of mu |F_n| (> 0 here): a, b, c of order 1, so float32 neither underflows nor
+     * overflows for the tiny forces of a barely touching pair */
+    const real inv_max = (real)1 / f_t_max;
+    const real4 e = f_e * inv_max, d = f_d * inv_max;
+    const real a = dot3(d, d), b = (real)2 * dot3(e, d), c = dot3(e, e) - (real)1;
+    const real root = sqrt(fmax(b * b - (real)4 * a * c, (real)0));
+    /* the root in [0, 1) of a s^2 + b s + c = 0 (c <= 0), in the form that does not cancel;
+     * clamped (fmax also maps a NaN to 0): rounding can put c slightly above 0 or a at 0 */
+    const real s = fmin(fmax(b < (real)0 ? (root - b) / ((real)2 * a)
+                                         : (b + root > (real)0 ? -(real)2 * c / (b + root) : (real)0),
+                             (real)0), (real)1);
+    return f_e + s * f_d;
 }
 
 /* ---- the tangential part: the Mindlin spring with damping, capped by Coulomb ---- */
@@ -68,11 +96,11 @@ inline TangentialForce mindlin_tangential(real4 n, real f_n, real sqrt_Rd, real 
     u -= dot3(u, n) * n;
     out.loaded = dot3(u, u) > (real)0;
     /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
-    const real k_t = (real)8 * shear_eff * sqrt_Rd;
+    const real k_t = mindlin_stiffness(shear_eff, sqrt_Rd);
     out.k_t = k_t;
     const real4 f_e = -k_t * u; /* the elastic spring alone */
 #if PYCLOG_DAMPING
-    const real gamma_t = (real)(-2.0 * SQRT_5_6) * beta * sqrt(k_t * mass_eff);
+    const real gamma_t = viscous_damping(beta, k_t * mass_eff);
     real4 f_t = f_e - gamma_t * v_t;
 #else
     real4 f_t = f_e;
@@ -96,19 +124,7 @@ inline TangentialForce mindlin_tangential(real4 n, real f_n, real sqrt_Rd, real 
         /* a sticking contact whose viscous shear would carry it past mu |F_n| (YADE lets it): the
          * viscous part saturates, F_t = F_e + s F_d with |F_t| = mu |F_n| and 0 <= s < 1. The spring's
          * own force is passed on whole, so the contact never gives back more than its spring stored */
-        const real4 f_d = f_t - f_e;
-        /* in units of mu |F_n| (> 0 here): a, b, c of order 1, so float32 neither underflows nor
-         * overflows for the tiny forces of a barely touching pair */
-        const real inv_max = (real)1 / f_t_max;
-        const real4 e = f_e * inv_max, d = f_d * inv_max;
-        const real a = dot3(d, d), b = (real)2 * dot3(e, d), c = dot3(e, e) - (real)1;
-        const real root = sqrt(fmax(b * b - (real)4 * a * c, (real)0));
-        /* the root in [0, 1) of a s^2 + b s + c = 0 (c <= 0), in the form that does not cancel;
-         * clamped (fmax also maps a NaN to 0): rounding can put c slightly above 0 or a at 0 */
-        const real s = fmin(fmax(b < (real)0 ? (root - b) / ((real)2 * a)
-                                             : (b + root > (real)0 ? -(real)2 * c / (b + root) : (real)0),
-                                 (real)0), (real)1);
-        f_t = f_e + s * f_d;
+        f_t = saturated_shear(f_e, f_t - f_e, f_t_max);
     }
 #endif
     out.force = f_t;

@@ -1,4 +1,4 @@
-"""The stability observer beside the contact law: the NumPy statement (reference.contact_stability)
+"""The stability observer beside the contact law: the NumPy statement (pyclog.core.law.contact_stability)
 and the kernels' (contact_stability in hertz_mindlin.h) decide alike when the step can no longer follow
 a contact.
 
@@ -18,7 +18,8 @@ import pytest
 
 from pyclog import InstabilityError, Material, Scene, Simulation
 from pyclog.core.constants import FLAG_OMEGA_DT, FLAG_STATUS, STATUS_DAMPING, STATUS_UNRESOLVED
-from pyclog.core.reference import ReferenceSimulation, contact_stability
+from pyclog.core.law import contact_stability, hertz_mindlin
+from pyclog.core.reference import ReferenceSimulation
 
 R = 0.5e-3
 
@@ -36,8 +37,10 @@ def observed(scene):
     ref.step(1)
     delta = 2 * R - float(np.linalg.norm(ref.x[0] - ref.x[1]))
     m = scene.masses
-    damping_rate, omega2, stuck = contact_stability(delta, R / 2, m[0] * m[1] / (m[0] + m[1]),
-                                                    scene.pair_table()[0, 0], False, 0, math.inf)
+    m_eff, zero = m[0] * m[1] / (m[0] + m[1]), np.zeros(3)
+    at_rest = hertz_mindlin(np.array([0.0, 0.0, 1.0]), delta, R / 2, m_eff, zero, zero, R, 0.0,
+                            scene.pair_table()[0, 0], zero, 0.0)
+    damping_rate, omega2, stuck = contact_stability(at_rest, m_eff, 0, math.inf)
     assert stuck == 0
     return math.sqrt(omega2) * scene.dt, damping_rate * scene.dt
 

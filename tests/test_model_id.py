@@ -28,8 +28,10 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # sha256 of the contact-law source. When this test fails, the force law changed: if results change
 # (not a bitwise-neutral rewrite), bump pyclog.core.model_id.LAW_VERSION (and say what it was in the
 # module's docstring); in either case record the new digest here.
-# (8ccf31f...: the law split into hertz_normal / mindlin_tangential / contact_stability, bitwise the same results)
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "8ccf31f25041b82ff3db563fdc6cb69b32c0bb55b054d9b2cb96f5700b30a4ec"}
+# (8ccf31f...: the law split into hertz_normal / mindlin_tangential / contact_stability, bitwise the same results;
+# then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results)
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "4cd226b83e05d27b942cdf3dc0722b5232dc067c3f769a4f1488d7223387ec58",
+               "pyclog/core/law.py": "aa231cf07f0be32ac2d363ddc803819bf95b4763d2f9bfb95cee9637d52ec7c5"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

@@ -7,7 +7,7 @@ pyclog.core.materials.restitution_of_beta uses: an independent check of that sol
 Dimensionless form (m* = 1, 4/3 Y* sqrt(R*) = 1, v0 = 1; e depends on the damping ratio only):
     x'' = -F(x, x'),  F = x^1.5 + 2 b sqrt(1.5 sqrt(x)) x'   (x = overlap, x' = approach speed)
 which is docs/model.md's law with b = -sqrt(5/6) beta (b is YADE's `betan`). The force is the one
-statement of the law, pyclog.core.reference.normal_force, at Y* = 3/4, R* = 1, m* = 1.
+statement of the law, pyclog.core.law.hertz_normal, at Y* = 3/4, R* = 1, m* = 1.
 "attractive": F used as is (paper); "clamped": F = max(F, 0) (YADE).
 The contact ends when x < 0; e = -x'(end) / x'(0).
 """
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pyclog.core.reference import normal_force
+from pyclog.core.law import hertz_normal
 
 NORMAL = np.array([1.0, 0.0, 0.0])
 SQRT_5_6 = math.sqrt(5.0 / 6.0)
@@ -28,7 +28,7 @@ def restitution(b, clamp, n=40000):
         if x <= 0.0:
             return 0.0
         # the approach speed x' is -v_n (v_n = v_ij . n < 0 while approaching)
-        return -normal_force(NORMAL, x, 1.0, 1.0, np.array([-v, 0.0, 0.0]), pair, attractive=not clamp)[0]
+        return -hertz_normal(x, 1.0, 1.0, -v, pair, attractive=not clamp).f_n
 
     x, v, dt, t = 0.0, 1.0, 3.3 / n, 0.0
     while True:

@@ -15,13 +15,12 @@ so the rows reproduce the device's forces to its rounding, and sum to Simulation
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from pyclog.core.constants import SHEAR_SLIDES, SQRT_5_6
-from pyclog.core.reference import normal_force, saturated_shear
+from pyclog.core.constants import SHEAR_SLIDES
+from pyclog.core.law import hertz_normal, mindlin_stiffness, sticking_shear
 from pyclog.core.walls import pack_walls, reference_wall_contact
 
 
@@ -65,23 +64,19 @@ class Contacts:
 
 
 def contact_force(n, delta, radius_eff, mass_eff, v_ij, spin, pair, u, sliding_now, attractive, sliding_rule):
-    """(F_n vector, F_t vector, slip v_t) on grain i of one contact from its stored u_t and mode."""
+    """(F_n vector, F_t vector, slip v_t) on grain i of one contact from its stored u_t and mode: the
+    reference's terms (pyclog.core.law) at the stored spring."""
     pair = tuple(float(x) for x in pair)
-    _young_eff, shear_eff, beta, mu = pair
-    f_n, sqrt_rd, v_n = normal_force(n, delta, radius_eff, mass_eff, v_ij, pair, attractive)
+    v_n = float(v_ij @ n)
+    normal = hertz_normal(delta, radius_eff, mass_eff, v_n, pair, attractive)
     v_t = v_ij - v_n * n - np.cross(spin, n)
-    if mu <= 0:
-        return f_n * n, np.zeros(3), v_t
-    k_t = 8.0 * shear_eff * sqrt_rd
+    if pair[3] <= 0:
+        return normal.f_n * n, np.zeros(3), v_t
+    k_t = mindlin_stiffness(pair[1], normal.sqrt_Rd)
     f_t = -k_t * u
     if not sliding_now:
-        f_d = 2.0 * SQRT_5_6 * beta * math.sqrt(k_t * mass_eff) * v_t  # -gamma_t v_t
-        cap = mu * abs(f_n)
-        if sliding_rule != "yade" and float(np.linalg.norm(f_t + f_d)) > cap:
-            f_t = saturated_shear(f_t, f_d, cap)
-        else:
-            f_t = f_t + f_d
-    return f_n * n, f_t, v_t
+        f_t = sticking_shear(f_t, v_t, k_t, mass_eff, pair, normal.f_n, sliding_rule)
+    return normal.f_n * n, f_t, v_t
 
 
 def simulation_contacts(sim, replica=None, grains=None) -> Contacts:

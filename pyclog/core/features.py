@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pyclog.core import law
 from pyclog.core.walls import SHAPES
 
 
@@ -25,8 +26,8 @@ class Features:
         table = scene.pair_table()
         return cls(
             precision=precision or scene.precision or "float64",
-            friction=bool((table[:, :, 3] > 0).any()),
-            damping=bool((table[:, :, 2] != 0).any()),
+            friction=law.term("tangential").needed(table),
+            damping=law.term("damping").needed(table),
             attractive=scene.normal_force == "attractive",
             sliding=scene.sliding,
             walls=tuple(sorted({w.kind for w in scene.walls})),

@@ -8,6 +8,8 @@ another law. The model identity closes that gap:
 
     "hertz-mindlin-<LAW_VERSION>/<numerics.sliding>"      for example "hertz-mindlin-2/elastic_cap"
 
+(the forms of the terms registered with identity=True in pyclog.core.law.TERMS, in their order).
+
 LAW_VERSION counts the changes of the contact law that change results (not refactorings that keep
 them bitwise): 1, the law up to the fix of the capped spring (a capped contact kept
 u_t = -(F_t + gamma_t v_t) / k_t, so friction could push a sliding grain); 2, the sliding rules of
@@ -36,7 +38,10 @@ def model_identity(cfg) -> str:
 def model_of_scene(scene: dict) -> str:
     """The identity of the model this pyclog computes for a stored scene ({"section.key": value}, as a
     store keeps it; a scene stored before numerics.sliding existed has the default rule)."""
-    return f"hertz-mindlin-{LAW_VERSION}/{scene.get('numerics.sliding', 'elastic_cap')}"
+    from pyclog.core.law import TERMS
+
+    forms = [str(scene.get(f"numerics.{t.option}", t.choices[0])) for t in TERMS if t.identity]
+    return "/".join([f"hertz-mindlin-{LAW_VERSION}", *forms])
 
 
 def describe(model: str) -> str:

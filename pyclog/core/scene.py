@@ -12,14 +12,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pyclog.core import law
 from pyclog.core import materials as mat
 from pyclog.core.constants import GRAVITY
 from pyclog.core.walls import Wall, pack_walls
 from pyclog.errors import ParameterError
 
-NORMAL_FORCE_OPTIONS = ("attractive", "clamped")
-SLIDING_OPTIONS = ("elastic_cap", "yade")
-DAMPING_MAP_OPTIONS = ("paper", "calibrated")
+# the forms of the law's terms a scene chooses among (pyclog.core.law.TERMS registers them)
+NORMAL_FORCE_OPTIONS = law.term("normal").choices
+SLIDING_OPTIONS = law.term("tangential").choices
+DAMPING_MAP_OPTIONS = law.term("damping").choices
 PRECISIONS = ("float64", "float32", "mixed")
 
 # dt above this fraction of the smallest Rayleigh time is refused unless allow_large_dt is set.
@@ -143,12 +145,9 @@ class Scene:
         set_("gravity", g)
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ParameterError("precision", self.precision, f"must be one of {PRECISIONS} (or None for the default)")
-        if self.normal_force not in NORMAL_FORCE_OPTIONS:
-            raise ParameterError("normal_force", self.normal_force, f"must be one of {NORMAL_FORCE_OPTIONS}")
-        if self.sliding not in SLIDING_OPTIONS:
-            raise ParameterError("sliding", self.sliding, f"must be one of {SLIDING_OPTIONS}")
-        if self.damping_map not in DAMPING_MAP_OPTIONS:
-            raise ParameterError("damping_map", self.damping_map, f"must be one of {DAMPING_MAP_OPTIONS}")
+        for option, choices in law.options().items():
+            if getattr(self, option) not in choices:
+                raise ParameterError(option, getattr(self, option), f"must be one of {choices}")
         skin = 0.1 * 2.0 * float(self.radii.max()) if self.skin is None else float(self.skin)
         if not (math.isfinite(skin) and skin > 0):
             raise ParameterError("skin", self.skin, "neighbour skin must be > 0 (m)")

@@ -1,0 +1,201 @@
+"""The contact law's terms, each stated once in float64: the reference twins of clkernels/hertz_mindlin.h.
+
+Each term of the law (docs/model.md) is one function here and one kernel function of the same name
+and parameters, in the same order, as OpenMM's reference interactions mirror its kernels:
+
+    hertz_normal        the normal force F_n = k_n delta - gamma_n v_n, k_n = 4/3 Y* sqrt(R* delta)
+    mindlin_stiffness   k_t = 8 G* sqrt(R* delta)
+    viscous_damping     gamma = -2 sqrt(5/6) beta sqrt(k m*), for the normal and the tangential spring
+    mindlin_tangential  the Mindlin spring k_t = 8 G* sqrt(R* delta) with damping, capped by Coulomb
+    saturated_shear     a sticking contact's viscous shear saturating at mu |F_n|
+    contact_stability   the observer beside the law: can the step follow this contact?
+
+A build switch of the kernels (PYCLOG_ATTRACTIVE, PYCLOG_SLIDING_YADE) is a keyword argument of the
+twin (attractive, sliding). TERMS registers each term once, with the build switch that compiles it,
+the scene option that chooses among its forms and what it adds to the model identity
+(pyclog.core.model_id); Features, Scene and model_id read them from here.
+
+Units are SI: forces N, lengths m, velocities m/s, stiffnesses N/m, damping coefficients kg/s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from pyclog.core.constants import SHEAR_SLIDES, SHEAR_STICKS, SQRT_5_6, STUCK_STEPS
+
+
+class NormalForce(NamedTuple):
+    f_n: float  # signed normal force along n on grain i, N (clamped at 0 unless attractive)
+    k_n: float  # 4/3 Y* sqrt(R* delta), N/m
+    gamma_n: float  # the normal damping coefficient, kg/s (0 undamped)
+    sqrt_Rd: float  # sqrt(R* delta), m: the tangential stiffness shares it
+
+
+class TangentialForce(NamedTuple):
+    force: np.ndarray  # F_t on grain i, N
+    shear: np.ndarray  # the new tangential displacement u_t, m
+    k_t: float  # 8 G* sqrt(R* delta), N/m
+    loaded: bool  # the integrated spring carries a displacement (not a head-on contact)
+    mode: int  # SHEAR_STICKS or SHEAR_SLIDES
+
+
+class ContactResult(NamedTuple):
+    force: np.ndarray  # on grain i, N
+    torque: np.ndarray  # on grain i about its centre, N m
+    shear: np.ndarray  # the new u_t, m
+    mode: int  # what Coulomb did
+    k_n: float
+    gamma_n: float
+    k_t: float
+    loaded: bool
+
+
+def viscous_damping(beta, stiffness_mass):
+    """gamma = -2 sqrt(5/6) beta sqrt(k m*), kg/s (>= 0 for beta <= 0): the damping of a spring of
+    stiffness k on the effective mass m*, given their product k m* (kg N/m)."""
+    return -2.0 * SQRT_5_6 * beta * math.sqrt(stiffness_mass)
+
+
+def mindlin_stiffness(shear_eff, sqrt_Rd):
+    """k_t = 8 G* sqrt(R* delta), N/m: the tangential spring's stiffness."""
+    return 8.0 * shear_eff * sqrt_Rd
+
+
+def hertz_normal(delta, radius_eff, mass_eff, v_n, pair, attractive=True) -> NormalForce:
+    """The damped Hertz normal force of a contact of overlap delta (> 0, m), R* (m), m* (kg) and normal
+    relative velocity v_n = v_ij . n (m/s); pair = (Y*, G*, beta, mu). The normal spring's own
+    stiffness dF_n/d delta = 2 Y* sqrt(R* delta) = 3/2 k_n is what the damping acts on."""
+    young_eff, _shear_eff, beta, _mu = pair
+    sqrt_Rd = math.sqrt(radius_eff * delta)
+    k_n = 4.0 / 3.0 * young_eff * sqrt_Rd
+    gamma_n = viscous_damping(beta, 2.0 * young_eff * mass_eff * sqrt_Rd)
+    f_n = k_n * delta - gamma_n * v_n
+    if not attractive:
+        f_n = max(f_n, 0.0)
+    return NormalForce(f_n, k_n, gamma_n, sqrt_Rd)
+
+
+def mindlin_tangential(n, f_n, sqrt_Rd, mass_eff, v_ij, v_n, spin, inv_dist, pair, u_old, dt_shear,
+                       sliding="elastic_cap") -> TangentialForce:
+    """The Mindlin spring with damping, capped by Coulomb (docs/model-sliding.md). n: unit normal from
+    the partner to i; f_n, sqrt_Rd: from hertz_normal; v_ij = v_i - v_j; spin = a_i w_i + a_j w_j (m/s);
+    inv_dist = 1/|r_ij| (0 for walls); u_old: the u_t of the previous step; dt_shear: the step that
+    advances it (s)."""
+    _young_eff, shear_eff, beta, mu = pair
+    v_t = v_ij - v_n * n - np.cross(spin, n)
+    u = u_old + dt_shear * (v_t - (u_old @ v_ij) * inv_dist * n)
+    u = u - (u @ n) * n
+    loaded = bool(u @ u > 0)
+    k_t = mindlin_stiffness(shear_eff, sqrt_Rd)
+    f_e = -k_t * u
+    f_t = f_e - viscous_damping(beta, k_t * mass_eff) * v_t
+    f_t_max = mu * abs(f_n)
+    f_e_len = float(np.linalg.norm(f_e))
+    mode = SHEAR_STICKS
+    if f_e_len > f_t_max or f_t_max <= 0:  # slides: the spring alone, capped along its own direction
+        f_t = f_e * (f_t_max / f_e_len) if f_e_len > 0 else np.zeros(3)
+        u, mode = (-f_t / k_t if k_t > 0 else np.zeros(3)), SHEAR_SLIDES
+    elif sliding != "yade" and float(np.linalg.norm(f_t)) > f_t_max:  # the viscous shear saturates
+        f_t = saturated_shear(f_e, f_t - f_e, f_t_max)
+    return TangentialForce(f_t, u, k_t, loaded, mode)
+
+
+def saturated_shear(f_e, f_d, f_t_max):
+    """F_e + s F_d with |F_e + s F_d| = f_t_max, 0 <= s < 1: a sticking contact's viscous shear F_d
+    saturating so that spring (|F_e| <= f_t_max) and shear stay within the Coulomb limit."""
+    e, d = f_e / f_t_max, f_d / f_t_max  # in units of mu |F_n|, as the kernel does
+    a, b, c = float(d @ d), 2.0 * float(e @ d), float(e @ e) - 1.0
+    root = math.sqrt(max(b * b - 4.0 * a * c, 0.0))
+    s = (root - b) / (2.0 * a) if b < 0 and a > 0 else (-2.0 * c / (b + root) if b + root > 0 else 0.0)
+    s = min(max(s, 0.0), 1.0)  # rounding can put c slightly above 0
+    return f_e + s * f_d
+
+
+def sticking_shear(f_e, v_t, k_t, mass_eff, pair, f_n, sliding="elastic_cap"):
+    """The tangential force of a sticking contact whose spring force is f_e = -k_t u_t (N), seen at the
+    slip v_t (m/s): the spring and the viscous shear, saturated under the elastic_cap rule. The branch of
+    mindlin_tangential that read-backs of stored contacts (pyclog.core.contacts) need."""
+    f_d = -viscous_damping(pair[2], k_t * mass_eff) * v_t
+    cap = pair[3] * abs(f_n)
+    if sliding != "yade" and float(np.linalg.norm(f_e + f_d)) > cap:
+        return saturated_shear(f_e, f_d, cap)
+    return f_e + f_d
+
+
+def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist, pair, u_old, dt_shear,
+                  attractive=True, sliding="elastic_cap") -> ContactResult:
+    """One contact's force and torque on grain i and its new u_t: hertz_normal, then (with friction)
+    mindlin_tangential; lever_i = a_i, the distance from the centre of i to the contact point (m)."""
+    v_n = float(v_ij @ n)
+    normal = hertz_normal(delta, radius_eff, mass_eff, v_n, pair, attractive)
+    if pair[3] == 0:  # no friction compiled in: no spring, no torque
+        return ContactResult(normal.f_n * n, np.zeros(3), np.zeros(3), SHEAR_STICKS, normal.k_n, normal.gamma_n,
+                             0.0, False)
+    t = mindlin_tangential(n, normal.f_n, normal.sqrt_Rd, mass_eff, v_ij, v_n, spin, inv_dist, pair, u_old,
+                           dt_shear, sliding)
+    return ContactResult(normal.f_n * n + t.force, lever_i * np.cross(t.force, n), t.shear, t.mode, normal.k_n,
+                         normal.gamma_n, t.k_t, t.loaded)
+
+
+def contact_stability(c: ContactResult, mass_eff, stuck_before, omega2_limit, friction=True):
+    """(damping rate gamma_n / m* in 1/s, omega^2 of the fastest mode in 1/s^2, stuck steps) of one
+    contact (docs/model.md, "Time step and the stability checks"). The step follows the contact while
+    damping rate x dt <= 1 and omega dt <= max_omega_dt. stuck_before: the steps in a row the loaded
+    tangential spring had been above omega2_limit = (max_omega_dt / dt)^2. The normal mode is
+    dF_n/d delta / m* = 3/2 k_n / m*; the tangential spring acts on 2/7 m* (the contact points of two
+    spheres, I = 2/5 m R^2), and counts once it has stayed above the limit for STUCK_STEPS steps."""
+    omega2 = 1.5 * c.k_n / mass_eff
+    stuck = 0
+    if friction:
+        omega2_t = 3.5 * c.k_t / mass_eff
+        stuck = stuck_before + 1 if c.loaded and omega2_t > omega2_limit else 0
+        if stuck > STUCK_STEPS:
+            omega2 = max(omega2, omega2_t)
+    return c.gamma_n / mass_eff, omega2, stuck
+
+
+# ---- the registry: each term once, with its switch, its scene option and its part of the identity ------
+@dataclass(frozen=True)
+class LawTerm:
+    """One term of the contact law.
+
+    kernel: the kernel function in clkernels/hertz_mindlin.h, twin of reference (same parameters, less
+    the build switches); switch: the Features field that compiles it in (None: always), needed(table):
+    whether a scene's (M, M, 4) pair table needs it; option: the Scene field choosing its form, with
+    its choices (the first is the default); identity: whether the option's value is part of the model
+    identity (pyclog.core.model_id)."""
+
+    name: str
+    kernel: str
+    reference: Callable
+    switch: str | None = None
+    needed: Callable[[np.ndarray], bool] | None = None
+    option: str | None = None
+    choices: tuple[str, ...] = ()
+    identity: bool = False
+
+
+TERMS = (
+    LawTerm("normal", "hertz_normal", hertz_normal, option="normal_force", choices=("attractive", "clamped")),
+    LawTerm("damping", "viscous_damping", viscous_damping, switch="damping",
+            needed=lambda table: bool((table[:, :, 2] != 0).any()), option="damping_map",
+            choices=("paper", "calibrated")),
+    LawTerm("tangential", "mindlin_tangential", mindlin_tangential, switch="friction",
+            needed=lambda table: bool((table[:, :, 3] > 0).any()), option="sliding",
+            choices=("elastic_cap", "yade"), identity=True),
+)
+
+
+def term(name: str) -> LawTerm:
+    return next(t for t in TERMS if t.name == name)
+
+
+def options() -> dict[str, tuple[str, ...]]:
+    """{Scene field: its choices, the default first} of every term with a choice."""
+    return {t.option: t.choices for t in TERMS if t.option}
