@@ -100,7 +100,7 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
         while (b >= 0 && grain_id[list[b]] > id_v) { list[b + 1] = list[b]; --b; }
         list[b + 1] = v;
     }
-    /* carry each surviving pair's tangential displacement; new pairs start from zero (the old list
+    /* carry each surviving pair's history (its HISTORY_REAL4S real4); new pairs start from zero (the old list
      * is sorted by id too, its slots in the current memory order: a reorder remaps them) */
     const int n_old = old_count[i];
     __global const int *old = old_index + (size_t)i * old_cap;
@@ -108,8 +108,10 @@ __kernel void build_neighbours(const int n_work, __global const int *work, __glo
     for (int a = 0; a < count; ++a) {
         const int j = list[a], id_j = grain_id[j];
         while (p < n_old && grain_id[old[p]] < id_j) ++p;
-        new_shear[(size_t)i * nb_cap + a] =
-            (p < n_old && old[p] == j) ? old_shear[(size_t)i * old_cap + p] : (real4)(0);
+        const int kept = p < n_old && old[p] == j;
+        for (int h = 0; h < HISTORY_REAL4S; ++h)
+            new_shear[((size_t)i * nb_cap + a) * HISTORY_REAL4S + h] =
+                kept ? old_shear[((size_t)i * old_cap + p) * HISTORY_REAL4S + h] : (real4)(0);
     }
     new_count[i] = count;
     pos_at_build[i] = xi;

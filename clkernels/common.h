@@ -58,6 +58,12 @@ inline void flag_overflow(__global int *flags, int status) {
     atomic_or(&flags[FLAG_OVERFLOW], status);
 }
 
+/* Each contact keeps HISTORY_REAL4S real4 of history (u_t with its Coulomb mode; with rolling
+ * resistance, the rolling spring torque after it) and each material pair PAIR_REAL4S real4 of
+ * parameters ((Y*, G*, beta, mu); with rolling resistance, (mu_r, 0, 0, 0) after them). */
+#define HISTORY_REAL4S (1 + PYCLOG_ROLLING)
+#define PAIR_REAL4S (1 + PYCLOG_ROLLING)
+
 inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
 inline preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }
 /* squared length of the xyz part, summed in the order dot3 uses */

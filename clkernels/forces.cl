@@ -23,6 +23,11 @@
 #define CONTACT_ARGS grain_id, mass, material, replica, pair_table, n_materials, n_walls, wall_real, wall_int, wall_enabled, \
     wall_shear, max_overlap_fraction, max_omega_dt, force, torque, flags
 
+/* a contact that ended: its history (HISTORY_REAL4S real4 from contact slot) back to zero */
+inline void forget_history(__global real4 *history, size_t slot) {
+    for (int h = 0; h < HISTORY_REAL4S; ++h) history[slot * HISTORY_REAL4S + h] = (real4)(0);
+}
+
 /* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned),
  * flagging the instabilities it sees. Neighbours leaving at the sink in this launch still count. */
 inline void grain_contacts(const int i, const real dt_shear, __global const preal4 *pos,
@@ -53,7 +58,7 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
         preal4 r = xi - xj;
         r.w = (preal)0;
         const preal d2 = NORM2_3(r), reach = xi.w + xj.w;
-        if (state[j] == GRAIN_REMOVED || d2 >= reach * reach) { nb_shear[slot] = (real4)(0); continue; }
+        if (state[j] == GRAIN_REMOVED || d2 >= reach * reach) { forget_history(nb_shear, slot); continue; }
         const preal dist = sqrt(d2);
         const real delta = (real)(reach - dist);
         const real Rj = (real)xj.w, mj = mass[j];
@@ -69,16 +74,24 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
         const real4 spin = (real4)(0);
 #endif
         const real m_eff = mi * mj / (mi + mj);
-        const real4 u_old = nb_shear[slot];
+        const real4 u_old = nb_shear[slot * HISTORY_REAL4S];
+        __global const real4 *pair = pair_table + PAIR_REAL4S * (mat_i * n_materials + material[j]);
+        const real radius_eff = Ri * Rj / (Ri + Rj);
         const ContactResult c = hertz_mindlin(
-            n_ij, delta, Ri * Rj / (Ri + Rj), m_eff, xyz(vi) - xyz(vel[j]), spin, a_i,
-            (real)((preal)1 / dist), pair_table[mat_i * n_materials + material[j]], u_old, dt_shear);
+            n_ij, delta, radius_eff, m_eff, xyz(vi) - xyz(vel[j]), spin, a_i,
+            (real)((preal)1 / dist), pair[0], u_old, dt_shear);
         const ContactStability s = contact_stability(c, m_eff, u_old, omega2_limit);
         f += c.force;
         t += c.torque;
+#if PYCLOG_ROLLING
+        const RollingTorque roll = rolling_resistance(n_ij, delta, c.f_n, radius_eff, xyz(wi) - xyz(wj), pair[0],
+                                                      pair[1].x, nb_shear[slot * HISTORY_REAL4S + 1], dt_shear);
+        t += roll.torque;
+        nb_shear[slot * HISTORY_REAL4S + 1] = roll.spring;
+#endif
         damping_rate = fmax(damping_rate, s.damping_rate);
         omega2 = fmax(omega2, s.omega2);
-        nb_shear[slot] = kept_shear(c, s);
+        nb_shear[slot * HISTORY_REAL4S] = kept_shear(c, s);
     }
 
 #if PYCLOG_WALLS
@@ -88,21 +101,27 @@ inline void grain_contacts(const int i, const real dt_shear, __global const prea
         real4 n_w;
         real delta;
         if (!wall_on[k] || !wall_contact(k, wall_real, wall_int, wall_on, xi, xi.w, &n_w, &delta)) {
-            wall_shear[slot] = (real4)(0);
+            forget_history(wall_shear, slot);
             continue;
         }
         if (delta > max_overlap_fraction * Ri) unstable = 1;
         const real a_i = Ri - (real)0.5 * delta;
-        const real4 u_old = wall_shear[slot];
+        const real4 u_old = wall_shear[slot * HISTORY_REAL4S];
+        __global const real4 *pair = pair_table + PAIR_REAL4S * (mat_i * n_materials + wall_int[INTS_PER_WALL * k + 2]);
         const ContactResult c = hertz_mindlin(
-            n_w, delta, Ri, mi, xyz(vi), a_i * wi, a_i, (real)0,
-            pair_table[mat_i * n_materials + wall_int[INTS_PER_WALL * k + 2]], u_old, dt_shear);
+            n_w, delta, Ri, mi, xyz(vi), a_i * wi, a_i, (real)0, pair[0], u_old, dt_shear);
         const ContactStability s = contact_stability(c, mi, u_old, omega2_limit);
         f += c.force;
         t += c.torque;
+#if PYCLOG_ROLLING
+        const RollingTorque roll = rolling_resistance(n_w, delta, c.f_n, Ri, xyz(wi), pair[0], pair[1].x,
+                                                      wall_shear[slot * HISTORY_REAL4S + 1], dt_shear);
+        t += roll.torque;
+        wall_shear[slot * HISTORY_REAL4S + 1] = roll.spring;
+#endif
         damping_rate = fmax(damping_rate, s.damping_rate);
         omega2 = fmax(omega2, s.omega2);
-        wall_shear[slot] = kept_shear(c, s);
+        wall_shear[slot * HISTORY_REAL4S] = kept_shear(c, s);
     }
 #endif
     if (unstable) flag_instability(flags, STATUS_OVERLAP, id_i);

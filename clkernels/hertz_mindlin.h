@@ -12,7 +12,8 @@
  * same name and parameters in pyclog/core/law.py (the float64 reference, where the terms are
  * registered): hertz_normal (the normal force), viscous_damping (the damping of a spring, normal and
  * tangential), mindlin_stiffness and mindlin_tangential (the tangential force and Coulomb,
- * docs/model-sliding.md), saturated_shear, and, beside the law, contact_stability (the observer of
+ * docs/model-sliding.md), saturated_shear, rolling_resistance (compiled in when a scene has rolling
+ * friction, PYCLOG_ROLLING), and, beside the law, contact_stability (the observer of
  * "Time step and the stability checks": whether the step still follows the contact). hertz_mindlin()
  * is the law: the terms together.
  */
@@ -139,6 +140,7 @@ typedef struct {
     real4 torque;  /* on grain i about its centre, N m */
     real4 shear;   /* updated tangential displacement u_t, m; its w: the SHEAR_* mode (contact_stability adds
                     * 4 x the steps stuck above the omega dt limit) */
+    real f_n;                /* the signed normal force along n, N (the rolling term's cap) */
     real k_n, gamma_n, k_t;  /* the contact's stiffnesses (N/m) and normal damping (kg/s), for the observer */
     int loaded;              /* the tangential spring is loaded (see TangentialForce) */
 } ContactResult;
@@ -151,6 +153,7 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     const real v_n = dot3(v_ij, n);
     const NormalForce normal = hertz_normal(delta, radius_eff, mass_eff, v_n, pair);
     out.force = normal.f_n * n;
+    out.f_n = normal.f_n;
     out.torque = (real4)(0);
     out.shear = (real4)(0);
     out.k_n = normal.k_n;
@@ -167,6 +170,34 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     out.k_t = tangential.k_t;
     out.loaded = tangential.loaded;
 #endif
+    return out;
+}
+
+/* ---- rolling resistance: an elastic-plastic spring on the relative rolling (Ai et al. 2011, model C
+ * without its dashpot; the rolling stiffness of Iwashita & Oda 1998) ---- */
+typedef struct {
+    real4 torque;  /* on grain i about its centre, N m (the partner feels the opposite) */
+    real4 spring;  /* the new spring torque M_r, N m, kept as the contact's rolling history */
+} RollingTorque;
+
+/* n, delta, radius_eff, pair: as for hertz_mindlin; f_n: its normal force; omega_rel = w_i - w_j (w_i for a
+ * wall), rad/s; mu_r: the rolling friction coefficient; m_old: the spring torque of the previous step;
+ * dt_shear: the step that advances it. The spring winds with the rolling part of the relative rotation,
+ * M_r <- M_r - k_r w_r dt, k_r = k_t R*^2, is kept in the contact plane as the normal turns, and is capped
+ * at full mobilisation, |M_r| <= mu_r R* |F_n| (the cap of Coulomb's law, for torques) */
+inline RollingTorque rolling_resistance(real4 n, real delta, real f_n, real radius_eff, real4 omega_rel, real4 pair,
+                                        real mu_r, real4 m_old, real dt_shear) {
+    RollingTorque out;
+    const real4 w_r = omega_rel - dot3(omega_rel, n) * n; /* torsion about n is not rolling */
+    const real k_r = mindlin_stiffness(pair.y, sqrt(radius_eff * delta)) * radius_eff * radius_eff;
+    real4 m = m_old - (k_r * dt_shear) * w_r;
+    m.w = (real)0;
+    m -= dot3(m, n) * n;
+    const real m_max = mu_r * radius_eff * fabs(f_n);
+    const real m_len = sqrt(dot3(m, m));
+    if (m_len > m_max) m = m_len > (real)0 ? m * (m_max / m_len) : (real4)(0);
+    out.torque = m;
+    out.spring = m;
     return out;
 }
 

@@ -42,10 +42,17 @@ TARGETS = {
 }
 
 
-# Non-boolean switches: their values, and the boolean switches whose code they share. The sliding
-# rule changes only the friction branch of the contact law, which no wall switch touches: each of its
-# other values is compiled with friction on, over every precision x damping x attractive.
-OTHER_VALUES = {"sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)})}
+# Switches enumerated apart from the full product: their other values, and the switches whose code
+# they share (every other switch compiled in). The sliding rule changes only the friction branch of the
+# contact law, which no wall switch touches: each of its other values is compiled with friction on,
+# over every precision x damping x attractive. Rolling resistance is a torque beside the friction
+# branch, in the grain and the wall loops: compiled with friction on, over damping x attractive x no
+# walls / every wall shape.
+OTHER_VALUES = {
+    "sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)}),
+    "rolling": ((True,), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
+                          "walls": ((), tuple(SHAPES))}),
+}
 
 
 def wall_subsets() -> list[tuple[str, ...]]:
@@ -58,22 +65,24 @@ def wall_subsets() -> list[tuple[str, ...]]:
 
 def every_combination() -> list[Features]:
     """Every precision x every value of each boolean switch of Features x every subset of the wall
-    shapes (2^k x 2^shapes x 3 builds) at the default of each other switch, and each other value of
-    those with the switches it interacts with."""
+    shapes (2^k x 2^shapes x 3 builds) with the switches of OTHER_VALUES at their defaults, then each
+    other value of those with the switches it interacts with."""
     fields = dataclasses.fields(Features)
-    switches = [f.name for f in fields if f.type in (bool, "bool")]
+    switches = [f.name for f in fields if f.type in (bool, "bool") and f.name not in OTHER_VALUES]
     others = [f.name for f in fields if f.name not in ("precision", "walls") and f.name not in switches]
-    assert set(others) == set(OTHER_VALUES), "a non-boolean switch needs its values listed in OTHER_VALUES"
+    assert set(others) == set(OTHER_VALUES), "a switch outside the full product needs its values in OTHER_VALUES"
     combos = [Features(precision=p, walls=walls, **dict(zip(switches, values, strict=True)))
               for p in PRECISIONS for values in itertools.product((False, True), repeat=len(switches))
               for walls in wall_subsets()]
     for name, (values, with_switches) in OTHER_VALUES.items():
         rest = {k: True for k in switches if k not in with_switches}  # every other feature compiled in
+        if "walls" not in with_switches:
+            rest["walls"] = tuple(SHAPES)
         for value in values:
             for p in PRECISIONS:
                 for chosen in itertools.product(*with_switches.values()):
-                    combos.append(Features(precision=p, walls=tuple(SHAPES), **rest,
-                                           **dict(zip(with_switches, chosen, strict=True)), **{name: value}))
+                    combos.append(Features(precision=p, **rest, **dict(zip(with_switches, chosen, strict=True)),
+                                           **{name: value}))
     return combos
 
 

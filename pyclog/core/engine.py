@@ -126,6 +126,9 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
             check_build(features, needed)
         self.features = features or needed
         self.precision = self.features.precision
+        # reals of history per contact (HISTORY_REAL4S real4 in the kernels): u_t and its Coulomb mode,
+        # then the rolling spring torque when rolling resistance is compiled in
+        self.history_width = 4 * (1 + int(self.features.rolling))
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
         self.real = np.float64 if self.precision == "float64" else np.float32
         self.preal = np.float32 if self.precision == "float32" else np.float64
@@ -191,7 +194,12 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.flags = self._buf(self._flags)
         table = s.pair_table()
         self.n_materials = table.shape[0]
-        self.pair_table = self._buf(table.reshape(-1, 4).astype(R))
+        pairs = table.reshape(-1, 4)
+        if self.features.rolling:  # PAIR_REAL4S = 2: (Y*, G*, beta, mu), (mu_r, 0, 0, 0)
+            extra = np.zeros_like(pairs)
+            extra[:, 0] = s.rolling_table().reshape(-1)
+            pairs = np.concatenate([pairs, extra], axis=1)
+        self.pair_table = self._buf(pairs.astype(R))
         reals, ints = pack_walls(list(s.walls), self.n_materials)
         self.wall_real = self._buf(reals.astype(P))
         self.wall_int = self._buf(ints)
@@ -199,7 +207,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         for k, w in enumerate(s.walls):
             self._wall_on[:, k] = int(w.enabled)
         self.wall_enabled = self._buf(self._wall_on)
-        self.wall_shear = self._buf(np.zeros((self.n * max(self.n_walls, 1), 4), R))
+        self.wall_shear = self._buf(np.zeros((self.n * max(self.n_walls, 1), self.history_width), R))
         self.exit_z = P(-np.inf if s.exit_z is None else s.exit_z)
         self.sink_z = P(-np.inf if s.sink_z is None else s.sink_z)
         # the replica summary: each replica's grains in id order, and float64 masses and radii
@@ -232,7 +240,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
 
     def _nb_buffers(self, cap):
         return {"cap": cap, "count": self._empty(4 * self.n), "index": self._empty(4 * self.n * cap),
-                "shear": self._empty(4 * self.real().itemsize * self.n * cap)}
+                "shear": self._empty(self.history_width * self.real().itemsize * self.n * cap)}
 
     def _kernels(self):
         """The step's kernels, bound by name to one argument table (set_arg costs more than a launch):

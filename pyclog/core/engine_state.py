@@ -43,7 +43,7 @@ class EngineState:
         listed = (np.arange(nb["cap"])[None, :] < np.clip(count, 0, nb["cap"])[:, None])
         listed &= (rows(self.state, (), np.int32) == GRAIN_ACTIVE)[:, None]
         index = self.grain_of[rows(nb["index"], (nb["cap"],), np.int32)[listed]]  # the listed slots' ids
-        shear = rows(nb["shear"], (nb["cap"], 4), self.real)
+        shear = rows(nb["shear"], (nb["cap"], self.history_width), self.real)
         cells = self._read(self.cell_count, (self.n_cells,), np.int32)
         full = np.flatnonzero(cells)
         grains_in = self._read(self.cell_grains, (self.n_cells, self.cell_cap), np.int32)[full] if full.size else \
@@ -64,7 +64,8 @@ class EngineState:
             "exit_step": rows(self.exit_step, (), np.int32),
             "exit_count": self._read(self.exit_count, (self.n_replicas,), np.int32),
             "wall_on": self._wall_on.copy(),
-            "wall_shear": rows(self.wall_shear, (max(self.n_walls, 1), 4), self.real).reshape(-1, 4),
+            "wall_shear": rows(self.wall_shear, (max(self.n_walls, 1), self.history_width),
+                               self.real).reshape(-1, self.history_width),
             "flags": self._flags.copy(),
             "nb_count": count, "nb_listed": listed, "nb_index": index, "nb_shear": shear[listed],
             "nb_caps": np.array([s["cap"] for s in self._nb], np.int64),
@@ -108,7 +109,7 @@ class EngineState:
                           (self.exit_step, "exit_step")):
             cl.enqueue_copy(q, buf, np.ascontiguousarray(slots(np.asarray(s[name]))))
         cl.enqueue_copy(q, self.exit_count, np.ascontiguousarray(s["exit_count"]))
-        wall_shear = np.asarray(s["wall_shear"]).reshape(self.n, w, 4)
+        wall_shear = np.asarray(s["wall_shear"]).reshape(self.n, w, self.history_width)
         cl.enqueue_copy(q, self.wall_shear, np.ascontiguousarray(slots(wall_shear)))
         self._wall_on = np.array(s["wall_on"], np.int32)
         cl.enqueue_copy(q, self.wall_enabled, self._wall_on)
@@ -124,7 +125,7 @@ class EngineState:
                                                                                            strict=True)]
         nb = self._nb[nb_cur]
         index = np.zeros((self.n, nb["cap"]), np.int32)
-        shear = np.zeros((self.n, nb["cap"], 4), self.real)
+        shear = np.zeros((self.n, nb["cap"], self.history_width), self.real)
         listed = np.asarray(s["nb_listed"], bool)
         index[listed] = self.slot_of[np.asarray(s["nb_index"], np.int64)]  # ids -> their slots
         shear[listed] = s["nb_shear"]

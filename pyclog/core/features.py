@@ -17,23 +17,28 @@ class Features:
     precision: str = "float64"  # "float64", "float32", or "mixed" (float64 positions, float32 contacts)
     friction: bool = True  # tangential Mindlin spring, its history, torques and rotation
     damping: bool = True  # viscous normal and tangential damping (off when every e = 1)
+    rolling: bool = False  # rolling resistance and its spring history (a material with rolling_friction > 0)
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
     sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
     walls: tuple[str, ...] = ()  # the wall shapes compiled in, by kind (pyclog.core.walls.SHAPES), sorted
 
     @classmethod
     def of(cls, scene, precision: str | None = None) -> Features:
-        table = scene.pair_table()
         return cls(
             precision=precision or scene.precision or "float64",
-            friction=law.term("tangential").needed(table),
-            damping=law.term("damping").needed(table),
+            friction=law.term("tangential").needed(scene),
+            damping=law.term("damping").needed(scene),
+            rolling=law.term("rolling").needed(scene),
             attractive=scene.normal_force == "attractive",
             sliding=scene.sliding,
             walls=tuple(sorted({w.kind for w in scene.walls})),
         )
 
     def __post_init__(self):
+        if self.rolling and not self.friction:
+            from pyclog.errors import ParameterError
+
+            raise ParameterError("features.rolling", self.rolling, "needs friction (spins are integrated only with it)")
         unknown = set(self.walls) - set(SHAPES)
         if unknown:
             from pyclog.errors import ParameterError
@@ -52,6 +57,7 @@ class Features:
             "PYCLOG_MIXED": self.precision == "mixed",
             "PYCLOG_FRICTION": self.friction,
             "PYCLOG_DAMPING": self.damping,
+            "PYCLOG_ROLLING": self.rolling,
             "PYCLOG_ATTRACTIVE": self.attractive,
             "PYCLOG_SLIDING_YADE": self.sliding == "yade",
             "PYCLOG_WALLS": self.has_walls,
@@ -62,13 +68,13 @@ class Features:
     @classmethod
     def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap") -> Features:
         """Every optional feature on (attractive and sliding are physics, not options: match the scene's)."""
-        return cls(precision=precision, friction=True, damping=True, attractive=attractive, sliding=sliding,
-                   walls=tuple(SHAPES))
+        return cls(precision=precision, friction=True, damping=True, rolling=True, attractive=attractive,
+                   sliding=sliding, walls=tuple(SHAPES))
 
 
 def check_build(given: Features, needed: Features):
     """A build may have more features than the scene needs, never fewer, and the same physics."""
-    missing = [name for name in ("friction", "damping") if getattr(needed, name) and not getattr(given, name)]
+    missing = [name for name in ("friction", "damping", "rolling") if getattr(needed, name) and not getattr(given, name)]
     missing += [f"{kind} walls" for kind in needed.walls if kind not in given.walls]
     if missing:
         from pyclog.errors import ParameterError

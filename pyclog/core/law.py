@@ -8,6 +8,7 @@ and parameters, in the same order, as OpenMM's reference interactions mirror its
     viscous_damping     gamma = -2 sqrt(5/6) beta sqrt(k m*), for the normal and the tangential spring
     mindlin_tangential  the Mindlin spring k_t = 8 G* sqrt(R* delta) with damping, capped by Coulomb
     saturated_shear     a sticking contact's viscous shear saturating at mu |F_n|
+    rolling_resistance  the elastic-plastic rolling spring, capped at mu_r R* |F_n| (with rolling friction)
     contact_stability   the observer beside the law: can the step follow this contact?
 
 A build switch of the kernels (PYCLOG_ATTRACTIVE, PYCLOG_SLIDING_YADE) is a keyword argument of the
@@ -45,6 +46,11 @@ class TangentialForce(NamedTuple):
     mode: int  # SHEAR_STICKS or SHEAR_SLIDES
 
 
+class RollingTorque(NamedTuple):
+    torque: np.ndarray  # on grain i about its centre, N m
+    spring: np.ndarray  # the new spring torque M_r, N m (the contact's rolling history)
+
+
 class ContactResult(NamedTuple):
     force: np.ndarray  # on grain i, N
     torque: np.ndarray  # on grain i about its centre, N m
@@ -54,6 +60,7 @@ class ContactResult(NamedTuple):
     gamma_n: float
     k_t: float
     loaded: bool
+    f_n: float  # the signed normal force along n, N
 
 
 def viscous_damping(beta, stiffness_mass):
@@ -136,11 +143,31 @@ def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist,
     normal = hertz_normal(delta, radius_eff, mass_eff, v_n, pair, attractive)
     if pair[3] == 0:  # no friction compiled in: no spring, no torque
         return ContactResult(normal.f_n * n, np.zeros(3), np.zeros(3), SHEAR_STICKS, normal.k_n, normal.gamma_n,
-                             0.0, False)
+                             0.0, False, normal.f_n)
     t = mindlin_tangential(n, normal.f_n, normal.sqrt_Rd, mass_eff, v_ij, v_n, spin, inv_dist, pair, u_old,
                            dt_shear, sliding)
     return ContactResult(normal.f_n * n + t.force, lever_i * np.cross(t.force, n), t.shear, t.mode, normal.k_n,
-                         normal.gamma_n, t.k_t, t.loaded)
+                         normal.gamma_n, t.k_t, t.loaded, normal.f_n)
+
+
+def rolling_resistance(n, delta, f_n, radius_eff, omega_rel, pair, mu_r, m_old, dt_shear) -> RollingTorque:
+    """Rolling resistance, an elastic-plastic spring on the relative rolling (Ai et al. 2011, model C
+    without its dashpot, with the rolling stiffness k_r = k_t R*^2 of Iwashita & Oda 1998).
+
+    n, delta, radius_eff, pair: as for hertz_mindlin; f_n: its normal force (N); omega_rel = w_i - w_j
+    (w_i for a wall), rad/s; mu_r: the rolling friction coefficient (1); m_old: the spring torque of the
+    previous step (N m). The spring winds with the rolling part of the relative rotation (torsion about n
+    excluded), M_r <- M_r - k_r w_r dt, stays in the contact plane as the normal turns, and is capped at
+    full mobilisation |M_r| <= mu_r R* |F_n|. The torque on i is M_r, on the partner -M_r."""
+    w_r = omega_rel - (omega_rel @ n) * n
+    k_r = mindlin_stiffness(pair[1], math.sqrt(radius_eff * delta)) * radius_eff * radius_eff
+    m = m_old - (k_r * dt_shear) * w_r
+    m = m - (m @ n) * n
+    m_max = mu_r * radius_eff * abs(f_n)
+    m_len = float(np.linalg.norm(m))
+    if m_len > m_max:
+        m = m * (m_max / m_len) if m_len > 0 else np.zeros(3)
+    return RollingTorque(m, m)
 
 
 def contact_stability(c: ContactResult, mass_eff, stuck_before, omega2_limit, friction=True):
@@ -166,8 +193,8 @@ class LawTerm:
     """One term of the contact law.
 
     kernel: the kernel function in clkernels/hertz_mindlin.h, twin of reference (same parameters, less
-    the build switches); switch: the Features field that compiles it in (None: always), needed(table):
-    whether a scene's (M, M, 4) pair table needs it; option: the Scene field choosing its form, with
+    the build switches); switch: the Features field that compiles it in (None: always), needed(scene):
+    whether a Scene needs it; option: the Scene field choosing its form, with
     its choices (the first is the default); identity: whether the option's value is part of the model
     identity (pyclog.core.model_id)."""
 
@@ -175,7 +202,7 @@ class LawTerm:
     kernel: str
     reference: Callable
     switch: str | None = None
-    needed: Callable[[np.ndarray], bool] | None = None
+    needed: Callable[[object], bool] | None = None
     option: str | None = None
     choices: tuple[str, ...] = ()
     identity: bool = False
@@ -184,11 +211,13 @@ class LawTerm:
 TERMS = (
     LawTerm("normal", "hertz_normal", hertz_normal, option="normal_force", choices=("attractive", "clamped")),
     LawTerm("damping", "viscous_damping", viscous_damping, switch="damping",
-            needed=lambda table: bool((table[:, :, 2] != 0).any()), option="damping_map",
+            needed=lambda scene: bool((scene.pair_table()[:, :, 2] != 0).any()), option="damping_map",
             choices=("paper", "calibrated")),
     LawTerm("tangential", "mindlin_tangential", mindlin_tangential, switch="friction",
-            needed=lambda table: bool((table[:, :, 3] > 0).any()), option="sliding",
+            needed=lambda scene: bool((scene.pair_table()[:, :, 3] > 0).any()), option="sliding",
             choices=("elastic_cap", "yade"), identity=True),
+    LawTerm("rolling", "rolling_resistance", rolling_resistance, switch="rolling",
+            needed=lambda scene: bool((scene.rolling_table() > 0).any())),
 )
 
 

@@ -17,7 +17,8 @@ class Material:
     """A grain or wall material.
 
     density: kg/m^3; young: Young's modulus Y in Pa; poisson: nu in (-1, 0.5);
-    restitution: e in (0, 1]; friction: Coulomb coefficient mu >= 0.
+    restitution: e in (0, 1]; friction: Coulomb coefficient mu >= 0; rolling_friction: the rolling
+    resistance coefficient mu_r in [0, 1] (the lever arm of the normal force in units of R*, 0: none).
     """
 
     name: str = "glass"
@@ -26,6 +27,7 @@ class Material:
     poisson: float = 0.25
     restitution: float = 0.8
     friction: float = 0.2
+    rolling_friction: float = 0.0
 
     def __post_init__(self):
         where = f"material '{self.name}'"
@@ -37,6 +39,9 @@ class Material:
             raise ParameterError(f"{where}.restitution", self.restitution, "restitution e must lie in (0, 1]")
         if not (self.friction >= 0.0) or not math.isfinite(self.friction):
             raise ParameterError(f"{where}.friction", self.friction, "friction mu must be >= 0 and finite")
+        if not (0.0 <= self.rolling_friction <= 1.0):
+            raise ParameterError(f"{where}.rolling_friction", self.rolling_friction,
+                                 "rolling friction mu_r must lie in [0, 1]")
 
     @property
     def shear_modulus(self) -> float:
@@ -70,6 +75,11 @@ def pair_restitution(a: Material, b: Material) -> float:
 def pair_friction(a: Material, b: Material) -> float:
     """Friction of an a-b contact: the mean of the two (one material: its own value)."""
     return 0.5 * (a.friction + b.friction)
+
+
+def pair_rolling_friction(a: Material, b: Material) -> float:
+    """Rolling friction of an a-b contact: the mean of the two (one material: its own value)."""
+    return 0.5 * (a.rolling_friction + b.rolling_friction)
 
 
 def beta_paper(e: float) -> float:

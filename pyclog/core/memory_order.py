@@ -120,9 +120,10 @@ class MemoryOrder:
         cl, q, n = self.cl, self.queue, self.n
         nb = self._nb[self._nb_cur]
         r4, p4 = 4 * self.real().itemsize, 4 * self.preal().itemsize  # bytes of a real4, a preal4
+        h = self.history_width * self.real().itemsize  # bytes of one contact's history
         rows = [(self.pos, p4), (self.pos_at_build, p4), (self.vel, r4), (self.omega, r4), (self.vel_pred, r4),
                 (self.omega_pred, r4), (self.force, r4), (self.torque, r4), (self.state, 4), (self.exit_step, 4),
-                (self.wall_shear, max(self.n_walls, 1) * r4), (nb["shear"], nb["cap"] * r4)]
+                (self.wall_shear, max(self.n_walls, 1) * h), (nb["shear"], nb["cap"] * h)]
         need = max(n * max(b for _, b in rows), 4 * n * nb["cap"])
         if getattr(self, "_scratch_bytes", 0) < need:
             self._scratch = self._empty(need)

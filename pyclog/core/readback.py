@@ -71,11 +71,12 @@ class ReadBack:
         count = self._read_rows(nb["count"], (), np.int32)
         count[~self.active()] = 0  # a removed grain's last list is stale (kept until the work list shrinks)
         index = self._read_rows(nb["index"], (cap,), np.int32)
-        shear = self._read_rows(nb["shear"], (cap, 4), self.real)
+        history = self._read_rows(nb["shear"], (cap, self.history_width), self.real)
         unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
         index = np.where(unused, -1, self.grain_of[np.where(unused, 0, index)]).astype(np.int32)
-        shear[unused] = 0
-        return count, index, shear.astype(float)
+        history[unused] = 0
+        self._rolling_lists = history[:, :, 4:8].astype(float) if self.history_width > 4 else None
+        return count, index, history[:, :, :4].astype(float)
 
     def neighbour_lists(self):
         """(count (N,), index (N, cap), shear (N, cap, 3)) of the current neighbour lists, by grain id
@@ -99,7 +100,22 @@ class ReadBack:
 
     def _wall_shear_by_id(self):
         """(N, max(n_walls, 1), 4) grain-wall history with the Coulomb mode in the w slot, by grain id."""
-        return self._read_rows(self.wall_shear, (max(self.n_walls, 1), 4), self.real).astype(float)
+        return self._wall_history_by_id()[:, :, :4]
+
+    def _wall_history_by_id(self):
+        """(N, max(n_walls, 1), history_width) the whole grain-wall history, by grain id."""
+        return self._read_rows(self.wall_shear, (max(self.n_walls, 1), self.history_width), self.real).astype(float)
+
+    def rolling_history(self):
+        """({(i, j): M_r} for every listed pair with a non-zero rolling spring torque, (N, n_walls, 3) the
+        grain-wall ones), N m; empty without rolling resistance."""
+        if self.history_width <= 4:
+            return {}, np.zeros((self.n, self.n_walls, 3))
+        count, index, _ = self._lists_by_id()
+        spring = self._rolling_lists
+        pairs = {(i, int(index[i, k])): spring[i, k, :3] for i in range(self.n) for k in range(count[i])
+                 if np.any(spring[i, k, :3])}
+        return pairs, self._wall_history_by_id()[:, : self.n_walls, 4:7].copy()
 
     def contacts(self, replica: int | None = None):
         """Every contact of one replica (or all), between steps: pair (grain, grain or wall), overlap,

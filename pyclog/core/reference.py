@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pyclog.core.constants import SPHERE_INERTIA
-from pyclog.core.law import hertz_mindlin
+from pyclog.core.law import hertz_mindlin, rolling_resistance, term
 from pyclog.core.walls import pack_walls, reference_wall_contact
 
 
@@ -37,6 +37,11 @@ class ReferenceSimulation:
             self.wall_on[:, k] = wall.enabled
         self.history: dict[tuple[int, int], np.ndarray] = {}
         self.wall_history = np.zeros((self.n, max(self.n_walls, 1), 3))
+        # rolling resistance (pyclog.core.law.rolling_resistance): the spring torques, as u_t above
+        self.rolling = term("rolling").needed(s)
+        self.rolling_mu = s.rolling_table()
+        self.rolling_history: dict[tuple[int, int], np.ndarray] = {}
+        self.wall_rolling_history = np.zeros((self.n, max(self.n_walls, 1), 3))
         self.active = np.ones(self.n, bool)
         self.exit_step = np.full(self.n, -1)
         self.step_count = 0
@@ -64,7 +69,7 @@ class ReferenceSimulation:
     def contact_forces(self, dt_shear):
         """Forces and torques at the current positions with the predicted velocities; advances u_t."""
         f, t = np.zeros((self.n, 3)), np.zeros((self.n, 3))
-        new_history = {}
+        new_history, new_rolling = {}, {}
         mat = self.scene.material
         for i, j in self.pairs():
             for a, b in ((i, j), (j, i)):
@@ -73,21 +78,29 @@ class ReferenceSimulation:
                 delta = self.r[a] + self.r[b] - dist
                 n = r / dist
                 la, lb = self.r[a] - 0.5 * delta, self.r[b] - 0.5 * delta
+                radius_eff = self.r[a] * self.r[b] / (self.r[a] + self.r[b])
                 c = hertz_mindlin(
-                    n, delta, self.r[a] * self.r[b] / (self.r[a] + self.r[b]),
+                    n, delta, radius_eff,
                     self.m[a] * self.m[b] / (self.m[a] + self.m[b]), self.v_pred[a] - self.v_pred[b],
                     la * self.w_pred[a] + lb * self.w_pred[b], la, 1.0 / dist, self.table[mat[a], mat[b]],
                     self.history.get((a, b), np.zeros(3)), dt_shear, self.attractive, self.sliding)
                 f[a] += c.force
                 t[a] += c.torque
                 new_history[(a, b)] = c.shear
-        self.history = new_history
+                if self.rolling:
+                    roll = rolling_resistance(n, delta, c.f_n, radius_eff, self.w_pred[a] - self.w_pred[b],
+                                              self.table[mat[a], mat[b]], self.rolling_mu[mat[a], mat[b]],
+                                              self.rolling_history.get((a, b), np.zeros(3)), dt_shear)
+                    t[a] += roll.torque
+                    new_rolling[(a, b)] = roll.spring
+        self.history, self.rolling_history = new_history, new_rolling
         for i in np.flatnonzero(self.active):
             on = self.wall_on[self.scene.replica[i]]
             for k in range(self.n_walls):
                 hit = reference_wall_contact(self.wall_real[k], self.wall_int[k], on, self.x[i], self.r[i]) if on[k] else None
                 if hit is None:
                     self.wall_history[i, k] = 0.0
+                    self.wall_rolling_history[i, k] = 0.0
                     continue
                 n, delta = hit
                 lever = self.r[i] - 0.5 * delta
@@ -97,6 +110,13 @@ class ReferenceSimulation:
                 f[i] += c.force
                 t[i] += c.torque
                 self.wall_history[i, k] = c.shear
+                if self.rolling:
+                    wall_mat = self.wall_int[k][2]
+                    roll = rolling_resistance(n, delta, c.f_n, self.r[i], self.w_pred[i], self.table[mat[i], wall_mat],
+                                              self.rolling_mu[mat[i], wall_mat], self.wall_rolling_history[i, k],
+                                              dt_shear)
+                    t[i] += roll.torque
+                    self.wall_rolling_history[i, k] = roll.spring
         return f, t
 
     def step(self, n_steps=1):

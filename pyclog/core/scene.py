@@ -145,6 +145,11 @@ class Scene:
         set_("gravity", g)
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ParameterError("precision", self.precision, f"must be one of {PRECISIONS} (or None for the default)")
+        rolling, friction = self.rolling_table(), self.pair_table()[:, :, 3]
+        if ((rolling > 0) & (friction <= 0)).any():
+            a, b = (int(k) for k in np.argwhere((rolling > 0) & (friction <= 0))[0])
+            raise ParameterError(f"materials[{a}], materials[{b}]", "rolling_friction > 0 with friction 0",
+                                 "rolling resistance needs friction > 0 (spins are integrated only with friction)")
         for option, choices in law.options().items():
             if getattr(self, option) not in choices:
                 raise ParameterError(option, getattr(self, option), f"must be one of {choices}")
@@ -197,6 +202,11 @@ class Scene:
                 table[a, b] = (mat.effective_young(ma, mb), mat.effective_shear(ma, mb), beta,
                                mat.pair_friction(ma, mb))
         return table
+
+    def rolling_table(self) -> np.ndarray:
+        """(M, M) table of the rolling friction coefficient mu_r of every material pair."""
+        m = self.materials
+        return np.array([[mat.pair_rolling_friction(a, b) for b in m] for a in m])
 
     def features(self):
         from pyclog.core.features import Features

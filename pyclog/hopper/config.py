@@ -55,6 +55,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "poisson": Field("float", 0.25, -0.999, 0.499, "Poisson ratio nu of grains and walls"),
         "friction": Field("float", 0.2, 0.0, 100.0, "Coulomb friction mu (grain-grain and grain-wall)"),
         "restitution": Field("float", 0.8, 0.0, 1.0, "restitution e (grain-grain and grain-wall)", lo_open=True),
+        "rolling_friction": Field("float", 0.0, 0.0, 1.0, "rolling resistance mu_r (grain-grain and grain-wall): the "
+                                  "spring torque on the relative rolling is capped at mu_r R* F_n (0: none; "
+                                  "needs friction > 0)", omit_at_default=True),
     },
     "hopper": {
         "diameter": Field("length", "15 d", 0, None, "hopper diameter D0", lo_open=True),

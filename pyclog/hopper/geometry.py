@@ -26,7 +26,8 @@ PLATE, BOTTOM, CYLINDER = 0, 1, 2
 
 def material_of(cfg: HopperConfig) -> mat.Material:
     m = cfg["material"]
-    return mat.Material("grain", m["density"], m["young"], m["poisson"], m["restitution"], m["friction"])
+    return mat.Material("grain", m["density"], m["young"], m["poisson"], m["restitution"], m["friction"],
+                        m["rolling_friction"])
 
 
 def cone_height(cfg: HopperConfig) -> float:
