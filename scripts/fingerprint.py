@@ -6,8 +6,10 @@
 Each entry is a SHA-256 of the raw bytes of a result: a dense cluster with every wall kind stepped on
 the device in each precision (positions, velocities, spins, forces, torques, both histories), the
 same scene in the NumPy reference, the host read-back of its contacts, and whole tiny-hopper runs
-(flat and conical, a batch of two, every RunResult field but the wall-clock time, and the arch record). Same device, same precision: the same
-bits, so any difference is a change of arithmetic or of protocol, never noise.
+(flat and conical, a batch of two, every RunResult field but the wall-clock time, and the arch
+record; and batches of three under the local and the global criterion in each precision, with two
+more criteria watching them, their decisions included). Same device, same precision: the same bits,
+so any difference is a change of arithmetic or of protocol, never noise.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ def contacts_digest(sim) -> str:
 
 
 def fingerprints() -> dict[str, str]:
+    from pyclog.hopper.clog_criteria import Criterion
     from pyclog.hopper.protocol import run_batch
 
     out = {}
@@ -87,11 +90,28 @@ def fingerprints() -> dict[str, str]:
         for precision in ("float64", "float32"):
             cfg = tiny(angle=angle, discharge=0.3).with_changes({"numerics.precision": precision})
             results = run_batch(cfg, [1, 2])
-            rows = [json.dumps({k: v for k, v in dataclasses.asdict(r).items() if k not in ("wall_s", "arch")},
-                               sort_keys=True, default=str) for r in results]
-            rows += [digest(*[np.asarray(v) for _, v in sorted((r.arch or {}).items())]) for r in results]
-            out[f"hopper/angle{angle:g}/{precision}"] = hashlib.sha256("\n".join(rows).encode()).hexdigest()[:20]
+            out[f"hopper/angle{angle:g}/{precision}"] = hopper_digest(results)
+    # the clog tests of the protocol: the scene's criterion local or global, in every precision, with
+    # two more criteria watching the same runs (one confirming), so that every path of a poll is taken
+    for name in ("local", "global"):
+        for precision in ("float64", "float32", "mixed"):
+            cfg = tiny(outlet="2.5 d", discharge=0.3).with_changes({"numerics.precision": precision,
+                                                                   "protocol.clog_criterion": name})
+            watch = {"other": Criterion.from_config(cfg, name="global" if name == "local" else "local"),
+                     "confirmed": Criterion.from_config(cfg, confirm_time=0.03, clog_time=0.03)}
+            results = run_batch(cfg, [3, 4, 5], watch=watch)
+            out[f"protocol/{name}/{precision}"] = hopper_digest(results, watched=True)
     return out
+
+
+def hopper_digest(results, watched=False) -> str:
+    """Every RunResult field but the wall-clock time, the arch records and (watched) the watched decisions."""
+    rows = [json.dumps({k: v for k, v in dataclasses.asdict(r).items() if k not in ("wall_s", "arch")},
+                       sort_keys=True, default=str) for r in results]
+    rows += [digest(*[np.asarray(v) for _, v in sorted((r.arch or {}).items())]) for r in results]
+    if watched:
+        rows += [json.dumps({k: dataclasses.asdict(d) for k, d in r.watched.items()}, sort_keys=True) for r in results]
+    return hashlib.sha256("\n".join(rows).encode()).hexdigest()[:20]
 
 
 def main():
