@@ -7,8 +7,8 @@ Each entry is a SHA-256 of the raw bytes of a result: a dense cluster with every
 the device in each precision (positions, velocities, spins, forces, torques, both histories), the
 same scene in the NumPy reference, the host read-back of its contacts, and whole tiny-hopper runs
 (flat and conical, a batch of two, every RunResult field but the wall-clock time, and the arch
-record; and batches of three under the local and the global criterion in each precision, with two
-more criteria watching them, their decisions included). Same device, same precision: the same bits,
+record; and batches of three, clogging and draining, under the local and the global criterion in
+each precision, with two more criteria watching them, their decisions included). Same device, same precision: the same bits,
 so any difference is a change of arithmetic or of protocol, never noise.
 """
 
@@ -92,15 +92,18 @@ def fingerprints() -> dict[str, str]:
             results = run_batch(cfg, [1, 2])
             out[f"hopper/angle{angle:g}/{precision}"] = hopper_digest(results)
     # the clog tests of the protocol: the scene's criterion local or global, in every precision, with
-    # two more criteria watching the same runs (one confirming), so that every path of a poll is taken
-    for name in ("local", "global"):
-        for precision in ("float64", "float32", "mixed"):
-            cfg = tiny(outlet="2.5 d", discharge=0.3).with_changes({"numerics.precision": precision,
-                                                                   "protocol.clog_criterion": name})
-            watch = {"other": Criterion.from_config(cfg, name="global" if name == "local" else "local"),
-                     "confirmed": Criterion.from_config(cfg, confirm_time=0.03, clog_time=0.03)}
-            results = run_batch(cfg, [3, 4, 5], watch=watch)
-            out[f"protocol/{name}/{precision}"] = hopper_digest(results, watched=True)
+    # two more criteria watching the same runs (the other one, stricter, and one confirming), so that
+    # every path of a poll is taken; at D = 2.5 d the runs clog or run out of time, at 4 d they drain
+    for outlet, discharge in (("2.5 d", 0.3), ("4 d", 0.5)):
+        for name in ("local", "global"):
+            for precision in ("float64", "float32", "mixed"):
+                cfg = tiny(outlet=outlet, discharge=discharge).with_changes({"numerics.precision": precision,
+                                                                            "protocol.clog_criterion": name})
+                other = (Criterion.from_config(cfg, name="global", clog_energy=1e-4) if name == "local"
+                         else Criterion.from_config(cfg, name="local", rest_speed=0.002))
+                watch = {"other": other, "confirmed": Criterion.from_config(cfg, confirm_time=0.03, clog_time=0.03)}
+                results = run_batch(cfg, [3, 4, 5], watch=watch)
+                out[f"protocol/{outlet.replace(' ', '')}/{name}/{precision}"] = hopper_digest(results, watched=True)
     return out
 
 
