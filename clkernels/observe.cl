@@ -12,6 +12,10 @@
  *               how many such grains;
  *               how many active, not yet exited grains are over the hole: axial distance from the
  *               outlet centre below hole_radius - R)
+ *
+ * The outlet tests are the twins of pyclog.hopper.outlet_region's predicates near_outlet, over_hole and
+ * speeds (the same expressions in the same order); reach and hole_radius come from its
+ * summary_parameters(), which states the outlet region once.
  */
 #pragma OPENCL FP_CONTRACT OFF
 #if PYCLOG_DOUBLE || PYCLOG_MIXED

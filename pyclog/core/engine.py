@@ -481,7 +481,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
     def replica_summary(self, reach: float, hole_radius: float, centre=(0.0, 0.0, 0.0)) -> ReplicaSummary:
         """Per-replica exits, kinetic energy and outlet state (see ReplicaSummary), reading O(replicas)
         bytes: reach (m) bounds the 3D distance from centre of the grains whose speed counts;
-        hole_radius (m) is the outlet's, whose axis passes through centre."""
+        hole_radius (m) is the outlet's, whose axis passes through centre. The hopper protocol passes
+        pyclog.hopper.outlet_region.summary_parameters(), where the outlet region is defined."""
         S = self.sreal
         k = self.k_summary
         cx, cy, cz = (S(c) for c in centre)

@@ -2,18 +2,22 @@
 the grains that carry the arch's load onto the outlet rim.
 
 Definitions (lengths from the outlet centre, on the axis at z = 0; D the outlet diameter, d the grain
-diameter):
+diameter; near the outlet and over the hole are those of pyclog.hopper.outlet_region, which says why):
 
-- the outlet region: the grains (not yet exited) whose centre lies within one outlet diameter D of
-  the outlet centre; the arch record keeps them and every contact among them or with a wall;
-- over the hole: a region grain whose centre is inside the outlet's cylinder, rho < D/2; nothing
-  holds it from below but its contacts;
+- the outlet region: the grains (not yet exited) near the outlet, centre within one outlet diameter D
+  of the outlet centre; the arch record keeps them and every contact among them or with a wall;
+- over the hole: a region grain whose centre lies more than its radius inside the rim,
+  rho < D/2 - R: it lies wholly inside the hole's cylinder, so only its contacts with other grains
+  hold it up (the grains the clog criterion's covered test counts);
 - a rim contact: a contact of a region grain with a wall whose contact point lies within one grain
   diameter d of the outlet rim (the circle rho = D/2, z = 0), pushing the grain away from the wall;
 - the load carriers (arch_load_grains, stored per run): the region grains with a rim contact that
   are joined to a grain over the hole by a chain of compressive grain-grain contacts (F_n > 0) through
   grains of the arch band, rho < D/2 + d (over the hole or beside its rim). These are the grains
   through which the weight held over the hole reaches the rim: the feet of the arch.
+
+arch_roles computes the roles from a stored record's own fields, so stored arches can be re-read
+under these definitions without rerunning.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from collections import deque
 import numpy as np
 
 from pyclog.core.contacts import simulation_contacts
+from pyclog.hopper.outlet_region import hole_radius, near_outlet, over_hole
 
 ROLE_OTHER, ROLE_OVER_HOLE, ROLE_LOAD_CARRIER = 0, 1, 2
 
@@ -37,40 +42,50 @@ def outlet_arch(sim, replica: int, outlet_diameter: float, grain_diameter: float
     sc = sim.scene
     on = sim.active() & (sc.replica == replica) & (sim.exit_steps() < 0)
     x = sim.positions()
-    region = on & (np.linalg.norm(x, axis=1) < outlet_diameter)
+    region = on & near_outlet(x, outlet_diameter)
     ids = np.flatnonzero(region)
     c = simulation_contacts(sim, replica, grains=region)  # the contacts among region grains and with walls
     f_n = np.einsum("ij,ij->i", c.normal_force, c.normal) if len(c) else np.zeros(0)
+    arch = {"grain_id": ids, "position": x[ids], "radius": sc.radii[ids],
+            "contact_grain": c.grain, "contact_other": c.other, "contact_wall": c.wall, "contact_point": c.point,
+            "contact_normal": c.normal, "contact_force": c.force, "contact_normal_force": f_n,
+            "contact_slides": c.slides}
+    arch["role"], arch["load_grains"] = arch_roles(arch, outlet_diameter, grain_diameter)
+    return as_arch(arch)
+
+
+def arch_roles(arch: dict, outlet_diameter: float, grain_diameter: float) -> tuple[np.ndarray, np.ndarray]:
+    """(role per region grain, sorted grain ids of the load carriers) of an arch record, from its
+    grain_id, position, radius and contact fields (module docstring); D and d in m."""
+    ids = np.asarray(arch["grain_id"], np.int64)
+    x = np.asarray(arch["position"], float).reshape(-1, 3)
+    grain, other = np.asarray(arch["contact_grain"], np.int64), np.asarray(arch["contact_other"], np.int64)
+    f_n = np.asarray(arch["contact_normal_force"], float)
+    point = np.asarray(arch["contact_point"], float).reshape(-1, 3)
     rho = np.hypot(x[:, 0], x[:, 1])
-    over_hole = region & (rho < 0.5 * outlet_diameter)
-    rho_c = np.hypot(c.point[:, 0], c.point[:, 1]) if len(c) else np.zeros(0)
-    z_c = c.point[:, 2] if len(c) else np.zeros(0)
-    rim = (c.wall >= 0) & (f_n > 0) & (np.hypot(rho_c - 0.5 * outlet_diameter, z_c) <= grain_diameter)
-    on_rim = np.zeros(sim.n, bool)
-    on_rim[c.grain[rim]] = True
+    over = over_hole(x, np.asarray(arch["radius"], float), outlet_diameter)
+    rim_r = hole_radius(outlet_diameter)
+    rim = (np.asarray(arch["contact_wall"]) >= 0) & (f_n > 0)
+    rim &= np.hypot(np.hypot(point[:, 0], point[:, 1]) - rim_r, point[:, 2]) <= grain_diameter
+    on_rim = set(grain[rim].tolist())
     # grains joined to a grain over the hole through compressive contacts within the arch band
-    band = region & (rho < 0.5 * outlet_diameter + grain_diameter)
+    band = set(ids[rho < rim_r + grain_diameter].tolist())
     links: dict[int, list[int]] = {int(i): [] for i in ids}
-    chain = (c.other >= 0) & (f_n > 0)
-    chain &= band[c.grain] & band[np.maximum(c.other, 0)]
-    for i, j in zip(c.grain[chain], c.other[chain], strict=True):
-        links[int(i)].append(int(j))
-        links[int(j)].append(int(i))
-    reached = set(int(i) for i in np.flatnonzero(over_hole))
+    for i, j, f in zip(grain.tolist(), other.tolist(), f_n.tolist(), strict=True):
+        if j >= 0 and f > 0 and i in band and j in band:
+            links[i].append(j)
+            links[j].append(i)
+    reached = set(ids[over].tolist())
     todo = deque(reached)
     while todo:
         for j in links[todo.popleft()]:
             if j not in reached:
                 reached.add(j)
                 todo.append(j)
-    load = np.array(sorted(i for i in reached if on_rim[i]), np.int64)
-    role = np.where(over_hole[ids], ROLE_OVER_HOLE, ROLE_OTHER)
+    load = np.array(sorted(i for i in reached if i in on_rim), np.int64)
+    role = np.where(over, ROLE_OVER_HOLE, ROLE_OTHER)
     role[np.isin(ids, load)] = ROLE_LOAD_CARRIER
-    arch = {"grain_id": ids, "position": x[ids], "radius": sc.radii[ids], "role": role,
-            "contact_grain": c.grain, "contact_other": c.other, "contact_wall": c.wall, "contact_point": c.point,
-            "contact_normal": c.normal, "contact_force": c.force, "contact_normal_force": f_n,
-            "contact_slides": c.slides, "load_grains": load}
-    return as_arch(arch)
+    return role, load
 
 
 # ---- the record's layout (the stores keep it field by field: pyclog.results.store) ----------------------------

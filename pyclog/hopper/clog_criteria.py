@@ -1,18 +1,24 @@
 """When the flow of one replica has stopped, and whether what stopped it is a clog.
 
-A criterion looks at one replica's grains that are still in the hopper (not yet exited) and at the
-time since the last exit. It answers nothing (still flowing), "clogged" or "drained". The formulas
-(docs/clog-criteria.md states them with the reasons):
+A criterion looks at one replica's grains that are still in the hopper (not yet exited), or at the
+device's summary of its outlet region where that tells it all it needs, and at the time since the
+last exit. It answers nothing (still flowing), "clogged" or "drained". The formulas
+(docs/clog-criteria.md states them with the reasons; the outlet region, near the outlet and over
+the hole, is defined once in pyclog.hopper.outlet_region):
 
 - quiet: no grain has exited for ``clog_time`` (s); every criterion needs it.
-- "local" (the default): every grain whose centre lies within one outlet diameter D of the outlet
-  centre is slower than ``rest_speed`` (m/s): ``max |v_i| < rest_speed`` over ``|x_i| < D``
+- "local" (the default): every grain near the outlet (centre within one outlet diameter D of the
+  outlet centre) is slower than ``rest_speed`` (m/s): ``max |v_i| < rest_speed`` over ``|x_i| < D``
   (true when there is no such grain).
 - "global": the whole replica is at rest: the mean kinetic energy per remaining grain,
   translation + rotation, ``sum_i (m_i |v_i|^2 / 2 + I_i |w_i|^2 / 2) / n < clog_energy x m g d``,
   with m the mass of a grain of diameter d (the same scale as the settling test of the fill).
 - covered: some grain is over the hole, its centre more than its radius inside the rim,
-  ``hypot(x_i, y_i) < D/2 - R_i``, at any height (an arch may stand above the outlet).
+  ``sqrt(x_i^2 + y_i^2) < D/2 - R_i``, at any height (an arch may stand above the outlet).
+
+The local rest test and the covered test read an OutletSummary (the device's counts) as well as
+Grains; the global rest test needs the grains (the summary's energy also counts grains that have
+exited but not yet sunk).
 
 quiet and at rest and covered: "clogged"; quiet and at rest with nothing over the hole: "drained"
 (the flow stopped with the outlet open, a stagnant ring beside it), censored under every criterion.
@@ -38,6 +44,7 @@ import numpy as np
 
 from pyclog.core.constants import GRAVITY as G
 from pyclog.core.constants import SPHERE_INERTIA
+from pyclog.hopper.outlet_region import OutletSummary, near_outlet, over_hole, speeds
 
 CRITERIA = ("local", "global")
 STOPPED = ("clogged", "drained")
@@ -99,12 +106,14 @@ class Grains:
     angular_velocities: np.ndarray | None = None
 
 
-def outlet_at_rest(c: Criterion, g: Grains) -> bool:
-    """"local": every grain within one outlet diameter of the outlet centre slower than rest_speed."""
-    near = np.linalg.norm(g.positions, axis=1) < c.outlet_diameter
+def outlet_at_rest(c: Criterion, g: Grains | OutletSummary) -> bool:
+    """"local": every grain near the outlet slower than rest_speed (true when there is none)."""
+    if isinstance(g, OutletSummary):
+        return g.near == 0 or g.max_speed < c.rest_speed
+    near = near_outlet(g.positions, c.outlet_diameter)
     if not near.any():
         return True
-    return bool(np.max(np.linalg.norm(g.velocities[near], axis=1)) < c.rest_speed)
+    return bool(np.max(speeds(g.velocities[near])) < c.rest_speed)
 
 
 def mean_kinetic_energy(g: Grains) -> float:
@@ -120,22 +129,32 @@ def mean_kinetic_energy(g: Grains) -> float:
 
 def bed_at_rest(c: Criterion, g: Grains) -> bool:
     """"global": the mean kinetic energy per remaining grain below clog_energy x m g d."""
+    if not isinstance(g, Grains):
+        raise TypeError("the global rest test needs the grains, not a summary of the outlet")
     return mean_kinetic_energy(g) < c.energy_threshold
 
 
-def outlet_covered(c: Criterion, g: Grains) -> bool:
+def outlet_covered(c: Criterion, g: Grains | OutletSummary) -> bool:
     """Some grain over the hole: centre more than its radius inside the rim, at any height."""
-    over = np.hypot(g.positions[:, 0], g.positions[:, 1]) < 0.5 * c.outlet_diameter - g.radii
-    return bool(over.any())
+    if isinstance(g, OutletSummary):
+        return g.over_hole > 0
+    return bool(over_hole(g.positions, g.radii, c.outlet_diameter).any())
 
 
-def stopped(c: Criterion, g: Grains) -> bool:
+def summary_answers(c: Criterion, outlet: OutletSummary | None) -> bool:
+    """Whether classify(c, ...) can read the outlet summary instead of the grains: the local rest test
+    and the covered test need only it, when it was computed for this criterion's outlet."""
+    return outlet is not None and c.name == "local" and outlet.outlet_diameter == c.outlet_diameter
+
+
+def stopped(c: Criterion, g: Grains | OutletSummary) -> bool:
     """The rest test of the criterion (without the no-exit time)."""
     return outlet_at_rest(c, g) if c.name == "local" else bed_at_rest(c, g)
 
 
-def classify(c: Criterion, quiet_for: float, g: Grains) -> str | None:
-    """None (flowing), "clogged" or "drained", for grains g after quiet_for s without an exit."""
+def classify(c: Criterion, quiet_for: float, g: Grains | OutletSummary) -> str | None:
+    """None (flowing), "clogged" or "drained", for grains g (or the outlet summary, where
+    summary_answers) after quiet_for s without an exit."""
     if quiet_for < c.clog_time or not stopped(c, g):
         return None
     return "clogged" if outlet_covered(c, g) else "drained"
@@ -183,11 +202,18 @@ class ClogWatch:
     def confirming(self) -> bool:
         return self.decision is None and self.candidate is not None
 
-    def needs_grains(self, t: float) -> bool:
-        """Whether poll() at time t will look at the grains (they are read from the device only then)."""
+    def due(self, t: float) -> bool:
+        """Whether poll() at time t will test the outlet (the grains or the outlet summary)."""
         return self.decision is None and self.candidate is None and t - self.last_exit_t >= self.criterion.clog_time
 
-    def poll(self, t: float, grains: Grains | None) -> Decision | None:
+    def needs_grains(self, t: float, outlet: OutletSummary | None = None) -> bool:
+        """Whether poll() at time t will look at the grains (they are read from the device only then):
+        it is due and the outlet summary, if any, cannot answer the criterion (summary_answers)."""
+        return self.due(t) and not summary_answers(self.criterion, outlet)
+
+    def poll(self, t: float, grains: Grains | OutletSummary | None) -> Decision | None:
+        """grains: the replica's grains in the hopper, or its outlet summary where summary_answers
+        (None when not due)."""
         c = self.criterion
         if self.decision is not None:
             return self.decision

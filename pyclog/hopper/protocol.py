@@ -46,6 +46,7 @@ from pyclog.hopper.clog_criteria import ClogWatch, Criterion, Grains
 from pyclog.hopper.config import HopperConfig
 from pyclog.hopper.fill import build_scene
 from pyclog.hopper.geometry import PLATE, material_of
+from pyclog.hopper.outlet_region import OutletSummary, summary_is_exact, summary_parameters
 from pyclog.hopper.progress import Progress  # the status line of run_batch (importable from here too)
 
 
@@ -161,7 +162,10 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     grain = material_of(cfg)
     m_grain = grain.density * math.pi / 6 * cfg.d**3
     settle_threshold = p["settle_energy"] * m_grain * G * cfg.d
-    outlet_reach = cfg["hopper"]["outlet"]
+    outlet_diameter = cfg["hopper"]["outlet"]
+    # the device's outlet counts decide the local test only where they equal the host's bitwise (float64
+    # and mixed builds): a float32 summary could put a grain on the other side of a boundary
+    outlet_exact = summary_is_exact(sim.precision)
     criteria = [Criterion.from_config(cfg), *(watch or {}).values()]
     watches: list[list[ClogWatch]] = [[] for _ in range(n_rep)]
     poll = cfg["numerics"]["poll_steps"]
@@ -245,9 +249,10 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
         if snap_every and sim.step_count - steps_done_at_last_snap >= snap_every:
             steps_done_at_last_snap = sim.step_count
             hooks.every(sim, sim.step_count, seeds)
-        # one small read per poll: exits and kinetic energy of every replica (the grains themselves are
-        # read at most once per poll, and only when a clog test is due)
-        summary = sim.replica_summary(outlet_reach, 0.5 * outlet_reach)
+        # one small read per poll: exits, kinetic energy and outlet region of every replica (the grains
+        # themselves are read at most once per poll, and only when a clog test is due that the summary
+        # cannot answer: the global criterion, or any in a float32 build)
+        summary = sim.replica_summary(**summary_parameters(outlet_diameter))
         counts = summary.exits
         ke = summary.kinetic_energy / n
         state = None
@@ -275,14 +280,15 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                     for w in ws:
                         w.end(t, "emptied")
                 else:
-                    if state is None and any(w.needs_grains(t) for w in ws):
+                    outlet = OutletSummary.of_replica(summary, r, outlet_diameter) if outlet_exact else None
+                    if state is None and any(w.needs_grains(t, outlet) for w in ws):
                         state = (sim.positions(), sim.velocities(), sim.angular_velocities(),
                                  sim.active() & (sim.exit_steps() < 0))
                     grains = None
                     for w in ws:
-                        if w.needs_grains(t) and grains is None:
+                        if w.needs_grains(t, outlet) and grains is None:
                             grains = replica_grains(r, state)
-                        w.poll(t, grains if w.needs_grains(t) else None)
+                        w.poll(t, grains if w.needs_grains(t, outlet) else outlet if w.due(t) else None)
                     if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
                         for w in ws:
                             if not w.confirming:
