@@ -20,6 +20,8 @@ from pyclog.hopper.config import parse_set
 from pyclog.hopper.progress import DEFAULT_EVERY_S, MODES
 
 DEFAULT_CONFIRM_ABOVE = "1 h"  # work estimated over this asks for --yes (or a 'y' on a terminal)
+CONFIRM_ABOVE_MAX_S = 10 * 86400.0
+PROGRESS_EVERY_S = (0.1, 86400.0)  # the range of --progress-every, s
 LARGE_SCENE = 20_000  # grains from which the measurement itself is announced
 
 
@@ -74,11 +76,16 @@ def cmd_presets(args):
 def _confirm_above(args) -> float:
     from pyclog.hopper.estimate import parse_duration
 
-    text = args.confirm_above or os.environ.get("PYCLOG_CONFIRM_ABOVE") or DEFAULT_CONFIRM_ABOVE
+    given = args.confirm_above if args.confirm_above is not None else os.environ.get("PYCLOG_CONFIRM_ABOVE")
+    name = "--confirm-above" if args.confirm_above is not None else "PYCLOG_CONFIRM_ABOVE"
+    text = given if given and given.strip() else DEFAULT_CONFIRM_ABOVE
     try:
-        return parse_duration(text)
-    except ValueError as exc:
-        raise PyclogError(f"--confirm-above / PYCLOG_CONFIRM_ABOVE: {exc}") from None
+        seconds = parse_duration(text)
+    except ValueError:
+        seconds = None
+    if seconds is None or not 0 <= seconds <= CONFIRM_ABOVE_MAX_S:
+        raise ParameterError(name, text, "a duration from 0 to 10 days, like '90 s', '30 min', '2 h', '1 day'")
+    return seconds
 
 
 def _ask_to_go_on(what: str, seconds: float, args) -> None:
@@ -128,21 +135,36 @@ class _NamedFiles:
 
 
 SEED_MAX = 2**62  # protocol.seed's range
+RUNS_MAX = 10_000_000  # the bound of every count without its own (--runs)
+
+
+def _check_every(args):
+    """--progress-every: seconds between progress lines, finite and in PROGRESS_EVERY_S."""
+    lo, hi = PROGRESS_EVERY_S
+    if not lo <= args.progress_every <= hi:  # NaN fails both comparisons
+        raise ParameterError("--progress-every", args.progress_every, f"must be a number of seconds in [{lo:g}, {hi:g}]")
 
 
 def _check_count(name: str, value, lo: int = 1, hi: int | None = None):
     if value is None:
         return
-    if value < lo or (hi is not None and value > hi):
-        allowed = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
-        raise ParameterError(name, value, f"must be {allowed}")
+    hi = RUNS_MAX if hi is None else hi
+    if not lo <= value <= hi:
+        raise ParameterError(name, value, f"must be an integer in [{lo}, {hi}]")
 
 
 def _check_run_options(args, cfg) -> list[int]:
     """The seeds of `pyclog run`, every option checked (a ParameterError names the first bad one)."""
+    from pyclog.hopper.config import BATCH_MAX, check_batch
+
     _check_count("--runs", args.runs)
-    _check_count("--batch", args.batch)
+    _check_count("--batch", args.batch, 1, BATCH_MAX)
     _check_count("--seed", args.seed, 0, SEED_MAX)
+    _check_every(args)
+    _confirm_above(args)
+    check_batch("--batch", min(args.batch, args.runs), cfg["grains"]["count"])
+    if args.snapshots is not None and not args.snapshots.strip():
+        raise ParameterError("--snapshots", args.snapshots, "must name a folder (the snapshots and pictures go there)")
     if args.replace and args.keep_both:
         raise PyclogError("give --replace or --keep-both, not both")
     seed0 = cfg["protocol"]["seed"] if args.seed is None else args.seed
@@ -170,7 +192,12 @@ def _check_device(spec):
 
 
 def cmd_run(args):
-    from pyclog.hopper.checkpoint import seed_span
+    with contextlib.ExitStack() as held:  # the store's lock: from before any expensive work to the end
+        return _cmd_run(args, held)
+
+
+def _cmd_run(args, held):
+    from pyclog.hopper.checkpoint import checkpoint_bytes, seed_span
     from pyclog.hopper.estimate import describe, measure, plural
     from pyclog.hopper.protocol import Hooks, Progress, run_batch
     from pyclog.hopper.snapshots import OutputFiles
@@ -187,15 +214,21 @@ def cmd_run(args):
     if every or at_events or picture:
         _check_output_folder("--snapshots" if args.snapshots else "output.directory", out_dir)
     on_existing = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
+    writer = None
+    if args.out and not args.estimate:  # checked, then locked, before any expensive work (device, estimate)
+        n, batch = cfg["grains"]["count"], min(args.batch, len(seeds))
+        check_target(args.out, "runs", bytes_for_runs(batch * 3, n) + (checkpoint_bytes(n, batch) if o["checkpoint_minutes"] > 0 else 0))
+        writer = held.enter_context(Writer(args.out, "runs", log))
     device = _check_device(args.device)
     ckpt, start0, pending = None, 0, None
-    if args.out and not args.estimate:
-        state = check_target(args.out, "runs", bytes_for_runs(min(args.batch, len(seeds)) * 3, cfg["grains"]["count"]))
+    if writer is not None:
+        state = writer.state
         digest = config_digest(cfg)
         if on_existing == "refuse":  # runs of another contact model: never mixed in silently
             check_models(args.out, state, RUN_OPTIONS)
         if o["checkpoint_minutes"] > 0:  # a killed command resumes: from its next batch, or its batch's checkpoint
-            ckpt = _run_checkpoint(args, cfg, digest, seeds, on_existing, device)
+            ckpt = _run_checkpoint(args, cfg, digest, seeds, on_existing, device, writer.path)
             start0, pending = ckpt.resume_point()
         waiting = {r["seed"] for r in pending or []}  # rows of the interrupted command, committed again by run id
         again = [s for s in seeds[start0:] if make_run_id(digest, s) in state.runs and s not in waiting]
@@ -219,7 +252,6 @@ def cmd_run(args):
     named = _NamedFiles(out_dir, quiet=args.quiet)
     progress = Progress(stream=sys.stderr, mode="none" if args.quiet else args.progress, every=args.progress_every)
     failures, finished_wall = 0, []
-    log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
     if start0 and log:
         log(f"resuming the interrupted command: seeds {seed_span(seeds[:start0])} are already in {args.out}")
 
@@ -237,7 +269,7 @@ def cmd_run(args):
                       f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
                       + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
 
-    with Writer(args.out, "runs", log) if args.out else contextlib.nullcontext() as store:
+    with contextlib.nullcontext(writer) as store:  # closed below, or by `held` on an error
         if pending:  # the batch ended before the kill, its commit may not have: committed (again) by run id
             rows = pending
             store.commit(rows, [config_entry(cfg, digest=digest)])
@@ -265,6 +297,7 @@ def cmd_run(args):
             finished_wall += [r.wall_s / len(batch) for r in results]
             report(results)
             named.report()
+    held.close()  # the store closed: compacted and unlocked
     if ckpt is not None:
         ckpt.remove()  # every batch committed, and the store closed
     if args.out and not args.quiet:
@@ -272,7 +305,7 @@ def cmd_run(args):
     return 1 if failures else 0
 
 
-def _run_checkpoint(args, cfg, digest, seeds, on_existing, device):
+def _run_checkpoint(args, cfg, digest, seeds, on_existing, device, out):
     """The checkpoint of this `pyclog run` command (CheckpointError: the file there is another command's)."""
     from pyclog import __version__
     from pyclog.core.device import device_label
@@ -281,7 +314,7 @@ def _run_checkpoint(args, cfg, digest, seeds, on_existing, device):
     command = {"scene": digest, "seeds": seeds, "batch": args.batch, "on_existing": on_existing,
                "precision": cfg["numerics"]["precision"], "device": device_label(device), "version": __version__}
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    return RunCheckpoint(args.out, command, cfg["output"]["checkpoint_minutes"], log)
+    return RunCheckpoint(out, command, cfg["output"]["checkpoint_minutes"], log)
 
 
 def _result_of_row(row: dict):
@@ -397,11 +430,16 @@ def _campaign_estimate(campaign, done, device):
 
 
 def cmd_campaign(args):
+    with contextlib.ExitStack() as held:  # the store's lock: from before any expensive work to the end
+        return _cmd_campaign(args, held)
+
+
+def _cmd_campaign(args, held):
     from pyclog.hopper.estimate import duration, plural
-    from pyclog.results.campaign import CampaignProgress, campaign_presets, load, run_campaign
-    from pyclog.results.campaign_store import check_matches, done_runs
-    from pyclog.results.executors import make_executor
-    from pyclog.results.store import bytes_for_runs, check_target
+    from pyclog.results.campaign import CampaignProgress, campaign_presets, load, run_campaign, store_bytes
+    from pyclog.results.campaign_store import CampaignStore, check_matches, done_runs
+    from pyclog.results.executors import WORKERS_MAX, check_spec, make_executor
+    from pyclog.results.store import check_target
 
     if args.list:
         for name, path in campaign_presets().items():
@@ -411,7 +449,9 @@ def cmd_campaign(args):
     if not args.campaign:
         raise PyclogError("give a campaign file or preset name (`pyclog campaign --list`)")
     campaign = load(args.campaign)
-    _check_count("--workers", args.workers)
+    _check_count("--workers", args.workers, 1, WORKERS_MAX)
+    _check_every(args)
+    _confirm_above(args)
     spec = dict(campaign.executor)
     if args.executor:
         spec["kind"] = args.executor
@@ -423,12 +463,16 @@ def cmd_campaign(args):
         raise PyclogError("--out: a campaign needs a store (an HDF5 file name)")
     if args.replace and args.keep_both:
         raise PyclogError("give --replace or --keep-both, not both")
-    n_grains = max(c["grains"]["count"] for c in campaign.configs)
-    state = check_target(args.out, "campaign", bytes_for_runs(3 * campaign.batch, n_grains))
+    check_spec(spec)
+    state = check_target(args.out, "campaign", store_bytes(campaign, spec))
     check_matches(args.out, state, campaign)  # before any work: a store of another campaign is refused
     on_stale = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
+    writer = None
+    if not args.estimate:  # locked before any expensive work (the device, the estimate)
+        writer = held.enter_context(CampaignStore(args.out, log).writer(campaign, on_stale))
     # runs of another contact model: run again, kept, or (with runs to add beside them) refused
-    done = done_runs(args.out, state, campaign, on_stale)
+    done = set(writer.done) if writer is not None else done_runs(args.out, state, campaign, on_stale)
     if spec.get("kind", "local") == "local":
         _check_device(args.device)  # Dask executors check their workers' devices when they start
     left = campaign.total_runs - len(done)
@@ -450,9 +494,8 @@ def cmd_campaign(args):
         return 0
     progress = CampaignProgress(campaign.total_runs, len(done), mode="none" if args.quiet else args.progress,
                                 every=args.progress_every, estimate_s=estimate_s)
-    log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
     summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log,
-                           on_stale=on_stale)
+                           on_stale=on_stale, store=writer)
     print(json.dumps(summary) if args.json else
           f"{summary['runs_in_store']}/{summary['total']} runs in {args.out} ({summary['runs_written']} new)")
     return 0

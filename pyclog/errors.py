@@ -14,7 +14,10 @@ class ParameterError(PyclogError, ValueError):
 
     def __init__(self, field: str, value, allowed: str, hint: str | None = None):
         self.field, self.value, self.allowed = field, value, allowed
-        message = f"{field} = {value!r} is not allowed: {allowed}"
+        shown = repr(value)
+        if len(shown) > 80:  # a 400-digit integer, a pasted file: its start and its length
+            shown = f"{shown[:40]}... ({len(shown)} characters)"
+        message = f"{field} = {shown} is not allowed: {allowed}"
         if hint:
             message += f" ({hint})"
         super().__init__(message)

@@ -13,8 +13,10 @@ summary, fits, distributions, tails and survival, the drawing in figures.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -177,9 +179,22 @@ def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float
         _draw_survival(res, samples, others, labels, out)
     res["report"] = str(out / "report.md")
     clean = _clean(res)
-    (out / "report.md").write_text(render_report(clean))
-    (out / "analysis.json").write_text(json.dumps(clean, indent=1))
+    _write_whole(out / "report.md", render_report(clean))
+    _write_whole(out / "analysis.json", json.dumps(clean, indent=1))
     return clean
+
+
+def _write_whole(path: Path, text: str):
+    """Write a file whole or not at all (PATH.tmp, then renamed over PATH): a full disk leaves no
+    empty or cut file, and a reader never sees half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def model_counts(records) -> dict[str, int]:
@@ -631,6 +646,41 @@ def _stored_or_path(name: str) -> Path:
     return stored[name] if name in stored and not Path(name).exists() else Path(name)
 
 
+BOOTSTRAP_MAX = 1_000_000  # bootstrap replicas per configuration
+OUTPUT_FILES = ("report.md", "analysis.json")
+
+
+def _input_problem(paths) -> str | None:
+    """Why a results file cannot be read (None: each is a regular file), said before any work: a folder,
+    a FIFO or a device would otherwise fail deep in HDF5, or wait for ever."""
+    for p in map(Path, paths):
+        if not p.exists():
+            return f"{p}: no such results file"
+        if p.is_dir():
+            return f"{p} is a folder, not a results file: give the .h5 file `pyclog run --out` or `pyclog campaign --out` wrote"
+        if not p.is_file():
+            return f"{p} is not a regular file (a pipe or a device): give a results file (.h5)"
+    return None
+
+
+def _output_problem(out: Path) -> str | None:
+    """Why the output folder cannot take the report (None: it can): a file by that name, a folder
+    where files cannot be created (read-only, no permission), or report files that are not files."""
+    from pyclog.results.store import StoreError, check_writable_folder
+
+    if out.exists() and not out.is_dir():
+        return f"--out {out} is a file; the report, analysis.json and the figures go into a folder: give a folder name"
+    try:
+        check_writable_folder(out / "x", "--out")
+    except StoreError as exc:
+        return str(exc)
+    for name in OUTPUT_FILES:
+        p = out / name
+        if (p.exists() or p.is_symlink()) and not p.is_file():
+            return f"{p} exists and is not a regular file (a folder, a pipe, a device): move it away or give another --out"
+    return None
+
+
 def main(argv=None) -> int:
     """`pyclog analyze RESULTS.h5 [RESULTS.h5 ...] [--out DIR]`; returns the exit status."""
     args = add_arguments(argparse.ArgumentParser(prog="pyclog analyze", description=__doc__.splitlines()[0])) \
@@ -643,6 +693,14 @@ def main(argv=None) -> int:
     if args.tail_threshold is not None and args.tail_threshold < 1:
         print(f"pyclog analyze: --tail-threshold {args.tail_threshold}: must be a size of at least 1 grain", file=sys.stderr)
         return 2
+    if not 1 <= args.bootstrap <= BOOTSTRAP_MAX:
+        print(f"pyclog analyze: --bootstrap {args.bootstrap}: must be a number of replicas in [1, {BOOTSTRAP_MAX}]",
+              file=sys.stderr)
+        return 2
+    problem = _input_problem([*args.results, *(args.compare or [])]) or _output_problem(out)
+    if problem:
+        print(f"pyclog analyze: {problem}", file=sys.stderr)
+        return 2
     paths = list(args.results)
     try:
         records = load_records(paths)
@@ -651,8 +709,14 @@ def main(argv=None) -> int:
     except (OSError, KeyError, ValueError) as exc:
         print(f"pyclog analyze: cannot read {', '.join(str(p) for p in paths)}: {exc}", file=sys.stderr)
         return 2
-    res = analyze(records, out, n_boot=args.bootstrap, seed=args.seed, angle_threshold=args.angle_threshold,
-                  tail_threshold=args.tail_threshold, compare_records=other, labels=tuple(args.labels))
+    try:
+        res = analyze(records, out, n_boot=args.bootstrap, seed=args.seed, angle_threshold=args.angle_threshold,
+                      tail_threshold=args.tail_threshold, compare_records=other, labels=tuple(args.labels))
+    except OSError as exc:  # a full disk, a file system turned read-only meanwhile
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else f" into {out}"
+        print(f"pyclog analyze: cannot write{where} ({exc.strerror or exc}); report.md and analysis.json are "
+              "written whole or not at all: free some space and run it again", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(res))
     else:

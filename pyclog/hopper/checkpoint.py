@@ -120,6 +120,15 @@ def read(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
     return meta, arrays
 
 
+CHECKPOINT_BYTES_PER_GRAIN = 1024  # bytes per grain and replica: about 440 measured (150 and 600 grains), x 2 for contacts
+
+
+def checkpoint_bytes(n_grains: int, replicas: int) -> int:
+    """Room a batch's checkpoint takes on disk while it is rewritten (the old file and PATH.tmp side
+    by side), with margin: what the disk checks before a command reserve for it."""
+    return 2 * ((64 << 10) + CHECKPOINT_BYTES_PER_GRAIN * n_grains * replicas)
+
+
 def task_file(folder: str | Path, scene_digest: str, seeds) -> Path:
     """The checkpoint of one campaign task (a batch of seeds of one configuration) in folder."""
     seeds = [int(s) for s in seeds]
@@ -210,6 +219,7 @@ class RunCheckpoint:
 
     def __init__(self, out: str | Path, command: dict, minutes: float, log=None):
         self.path = run_file(out)
+        self.pending_saved = False  # the file holds the rows of the batch being committed
         self.command = command
         self.minutes = minutes
         self.log = log or (lambda message: None)
@@ -242,6 +252,7 @@ class RunCheckpoint:
         pending = meta.get("pending")
         if pending is not None:
             pending = rows_from_checkpoint(pending, arrays)
+            self.pending_saved = True  # the caller commits them again, then after_commit
         return int(meta["batch_start"]), pending
 
     def batch(self, start: int) -> BatchCheckpoint:
@@ -249,28 +260,37 @@ class RunCheckpoint:
         return BatchCheckpoint(self.path, self.minutes, extra={"command": self.command, "batch_start": start},
                                log=self.log)
 
-    def _write(self, start: int, pending=None, arrays=None):
-        """A failure (disk full, permissions) never stops the command: the checkpoint is removed
-        instead, so that no stale one points at a batch already committed, and a rerun after a kill
-        then starts over (its stored seeds refused as usual)."""
+    def _write(self, start: int, pending=None, arrays=None) -> bool:
+        """Write the checkpoint; False when it cannot be written (disk full, permissions), which never
+        stops the command: the file there (whole: writes are atomic) is left as it was."""
         meta = {"tag": self.tag(), "command": self.command, "batch_start": start}
         if pending is not None:
             meta["pending"] = pending
         try:
             write(self.path, meta, arrays or {})
         except OSError as exc:
-            self.remove()
-            self.log(f"cannot write checkpoint {self.path} ({exc.strerror or exc}); going on without it")
+            self.log(f"cannot write checkpoint {self.path} ({exc.strerror or exc}); going on without it (the last one written is kept)")
+            return False
+        return True
 
     def before_commit(self, start: int, rows: list[dict]):
         """The rows as JSON, their arrays (exit times exactly as floats; arch records) beside them."""
         arrays = {f"{ROW_ARCH}{k}.{name}": v for k, r in enumerate(rows) if r.get("arch") is not None
                   for name, v in r["arch"].items()}
-        self._write(start, [{**r, "exit_times_s": [float(x) for x in r["exit_times_s"]], "arch": r.get("arch") is not None}
-                            for r in rows], arrays)
+        self.pending_saved = self._write(
+            start, [{**r, "exit_times_s": [float(x) for x in r["exit_times_s"]], "arch": r.get("arch") is not None}
+                    for r in rows], arrays)
 
     def after_commit(self, next_start: int):
-        self._write(next_start)
+        """After the commit of the batch before next_start. When this write fails, the checkpoint left
+        there is still true if it holds that batch's rows (before_commit wrote them: a rerun commits them
+        again by run id, the same runs, and goes on at next_start). Otherwise it points at the batch just
+        committed, which a rerun would run again: it is removed (a rerun after a kill then starts over,
+        its stored seeds refused as usual)."""
+        if not self._write(next_start) and not self.pending_saved:
+            self.remove()
+            self.log(f"removed checkpoint {self.path}: it could not be brought up to date after the commit")
+        self.pending_saved = False
 
     def remove(self):
         for p in (self.path, tmp_of(self.path)):

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import re
 import tomllib
 from dataclasses import dataclass, replace
-from pathlib import Path
+from pathlib import Path, PurePath, PureWindowsPath
 from typing import Any
+
+import tomli_w
 
 from pyclog.core.precision import REST_SPEED
 from pyclog.errors import ParameterError, PyclogError
@@ -23,6 +26,12 @@ from pyclog.hopper.geometry import fill_region, hopper_dt
 
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "cm": 1e-2}
 LENGTH_MAX = 1e3  # m: the bound of every length without its own (beyond it the fill volume overflows floats)
+TIME_MAX = 1e4  # s of simulated time: the bound of every time without its own (hours of hopper flow)
+SPEED_MAX = 10.0  # m/s: the bound of rest_speed (fill_speed has the same)
+STEPS_MAX = 10**9  # time steps: the bound of every step count without its own
+SEED_MAX = 2**62  # the largest seed (protocol.seed, --seed, campaign seeds)
+BATCH_MAX = 4096  # replicas in one device batch (--batch, campaign.batch)
+DEVICE_GRAINS_MAX = 2**31 - 1  # grains of one batch, all replicas together: the device indexes them in int32
 
 
 @dataclass(frozen=True)
@@ -69,12 +78,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "fill_speed": Field("float", 0.1, 0.0, 10.0, "largest initial grain speed (random direction)", unit="m/s"),
         "settle_energy": Field("float", 1e-3, 0, 1.0, "filling ends when the mean kinetic energy per grain < this x m g d",
                                lo_open=True),
-        "min_fill_time": Field("time", 0.1, 0.0, None, "shortest filling: the plate stays at least this long"),
-        "max_fill_time": Field("time", 1.0, 0.0, None, "longest filling: the plate is removed then even if not settled",
+        "min_fill_time": Field("time", 0.1, 0.0, TIME_MAX, "shortest filling: the plate stays at least this long"),
+        "max_fill_time": Field("time", 1.0, 0.0, TIME_MAX, "longest filling: the plate is removed then even if not settled",
                                lo_open=True),
-        "clog_time": Field("time", 0.1, 0.0, None, "no grain exits for this long (and the rest test of clog_criterion "
+        "clog_time": Field("time", 0.1, 0.0, TIME_MAX, "no grain exits for this long (and the rest test of clog_criterion "
                            "holds): a clog", lo_open=True),
-        "rest_speed": Field("float", REST_SPEED, 0.0, None, "clog_criterion = 'local': grains within one outlet diameter of "
+        "rest_speed": Field("float", REST_SPEED, 0.0, SPEED_MAX, "clog_criterion = 'local': grains within one outlet diameter of "
                             "the outlet must be slower than this for a clog", lo_open=True, unit="m/s"),
         "clog_criterion": Field("str", "local", choices=("local", "global"),
                                 doc="the rest test of a clog (docs/clog-criteria.md): 'local', the grains within one outlet "
@@ -82,14 +91,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                     "of the whole replica below clog_energy x m g d", omit_at_default=True),
         "clog_energy": Field("float", 1e-3, 0, 1.0, "clog_criterion = 'global': the mean kinetic energy per remaining grain "
                              "must be below this x m g d", lo_open=True, omit_at_default=True, unit="m g d"),
-        "confirm_time": Field("time", 0.0, 0.0, None, "> 0: a detected clog is confirmed only if no grain exits for this "
+        "confirm_time": Field("time", 0.0, 0.0, TIME_MAX, "> 0: a detected clog is confirmed only if no grain exits for this "
                               "long after it (an exit is a restart and the run goes on); 0: off", omit_at_default=True),
-        "max_discharge_time": Field("time", 5.0, 0.0, None, "a run still flowing this long after the opening is censored",
+        "max_discharge_time": Field("time", 5.0, 0.0, TIME_MAX, "a run still flowing this long after the opening is censored",
                                     lo_open=True),
         "exit_depth": Field("length", "0.5 d", 0.0, None, "a grain has exited when its centre is this far below the outlet"),
         "sink_depth": Field("length", "3 d", 0.0, None, "exited grains leave the simulation this far below the outlet", lo_open=True),
         "open_plate": Field("bool", True, doc="remove the plate after filling; false keeps it (a control run: nothing may exit)"),
-        "seed": Field("int", 1, 0, 2**62, "seed of the first run (run k uses seed + k)"),
+        "seed": Field("int", 1, 0, SEED_MAX, "seed of the first run (run k uses seed + k)"),
     },
     "numerics": {
         "precision": Field("str", "float64", doc="floating-point precision of the device arithmetic (mixed: float32 "
@@ -111,7 +120,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "poll_steps": Field("int", 200, 1, 1_000_000, "steps between protocol checks on the host"),
     },
     "output": {
-        "snapshot_every": Field("int", 0, 0, None, "steps between VTK snapshots (0: none)"),
+        "snapshot_every": Field("int", 0, 0, STEPS_MAX, "steps between VTK snapshots (0: none)"),
         "snapshots_at_events": Field("bool", False, doc="VTK snapshots of the packing at opening and at the end, and the arch at a clog"),
         "arch_picture": Field("bool", False, doc="a PNG of the outlet region at the clog"),
         "directory": Field("str", "pyclog-output", doc="where snapshots and pictures go (seed<seed>/ in it)"),
@@ -165,7 +174,8 @@ def _range_text(f: Field) -> str:
     if f.lo is None and f.hi is None:
         return ""
     lo = "-inf" if f.lo is None else f"{f.lo:g}"
-    hi = "inf" if f.hi is None else f"{f.hi:g}"
+    hi = _hi(f)
+    hi = "inf" if hi is None else f"{hi:g}"
     text = f"{'(' if f.lo_open else '['}{lo}, {hi}]"
     return text + (" or 'auto'" if f.kind.endswith("|auto") else "")
 
@@ -224,8 +234,16 @@ def parse_length(field: str, value, d: float) -> float:
     raise ParameterError(field, value, "a length: a number in m or a string like '3 d', '1.5 mm'")
 
 
+def _hi(f: Field):
+    """The upper bound of a key (lengths without their own: LENGTH_MAX)."""
+    return LENGTH_MAX if f.hi is None and f.kind.startswith("length") else f.hi
+
+
 def _check_range(name, x, f: Field):
-    ok = math.isfinite(x)
+    try:
+        ok = math.isfinite(x)
+    except OverflowError:  # an integer beyond any float (400 digits): out of every range
+        ok = False
     if f.lo is not None:
         ok = ok and (x > f.lo if f.lo_open else x >= f.lo)
     if f.hi is not None:
@@ -243,15 +261,18 @@ def _convert(name: str, raw, f: Field, d: float):
         if raw == "auto":
             return "auto"
         kind = kind.split("|")[0]
+    if f.kind.endswith("|auto") and isinstance(raw, str) and raw.strip().lower() == "auto":
+        raise ParameterError(name, raw, 'write "auto" exactly (lower case, no spaces), or a number'
+                             + (" in s" if f.unit == "s" else ""))
     if kind == "length":
         x = parse_length(name, raw, d)
-        _check_range(name, x, f if f.hi is not None else replace(f, hi=LENGTH_MAX))
+        _check_range(name, x, replace(f, hi=_hi(f)))
         return x
     if kind in ("float", "time", "angle"):
         if isinstance(raw, bool) or not isinstance(raw, int | float):
-            unit = {"time": " in s", "angle": " in degrees"}.get(kind, "")
-            raise ParameterError(name, raw, f"must be a number{unit}")
-        _check_range(name, float(raw), f)
+            unit = {"time": " in s", "angle": " in degrees"}.get(kind, f" in {f.unit}" if f.unit else "")
+            raise ParameterError(name, raw, f"must be a number{unit}" + (' or "auto"' if f.kind.endswith("|auto") else ""))
+        _check_range(name, raw, f)
         return float(raw)
     if kind == "int":
         if isinstance(raw, bool) or not isinstance(raw, int):
@@ -286,15 +307,14 @@ class HopperConfig:
         return self.values["grains"]["diameter"]
 
     def to_toml(self) -> str:
-        lines = [f"# pyclog hopper scene (validated, SI units) from {self.source}"]
-        for section, fields in self.values.items():
-            lines.append(f"\n[{section}]")
-            for key, v in fields.items():
-                f = SCHEMA.get(section, {}).get(key)
-                if f is not None and f.omit_at_default and v == f.default:
-                    continue
-                lines.append(f"{key} = {_toml_value(v)}")
-        return "\n".join(lines) + "\n"
+        """The scene as TOML (written by tomli-w, so any string value parses back as it was): a one-line
+        comment naming the source, then every section; keys that are left out at their default
+        (Field.omit_at_default) are left out."""
+        kept = {section: {key: v for key, v in fields.items()
+                          if not ((f := SCHEMA.get(section, {}).get(key)) is not None and f.omit_at_default
+                                  and v == f.default)}
+                for section, fields in self.values.items()}
+        return f"# pyclog hopper scene (validated, SI units) from {one_line(self.source)}\n\n" + tomli_w.dumps(kept)
 
     def flat(self) -> dict:
         return {f"{s}.{k}": v for s, fields in self.values.items() for k, v in fields.items()}
@@ -310,19 +330,21 @@ class HopperConfig:
         return load_dict(raw, self.source + " (changed)")
 
 
-def _toml_value(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return f'"{v}"'
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
+def one_line(text: str) -> str:
+    """text with every character that is not printable (newlines, tabs, other controls) written as an
+    escape: safe in a one-line comment, and one line whatever a file name holds."""
+    return "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in str(text))
 
 
 def load_dict(raw: dict, source: str = "<dict>") -> HopperConfig:
     """Validate a nested dict against SCHEMA, fill defaults, convert units; check cross-field rules."""
+    if "campaign" in raw and isinstance(raw["campaign"], dict):
+        raise ParameterError("scene", source, "is a campaign file (it has a [campaign] section), not a scene",
+                             "run it with `pyclog campaign FILE`")
     for section in raw:
+        if section not in SCHEMA and not isinstance(raw[section], dict):
+            raise ParameterError(section, raw[section], "a key outside any [section]: every key of a scene belongs "
+                                 f"to one of {['[' + s + ']' for s in SCHEMA]}, e.g. [grains] then count = 150")
         if section not in SCHEMA:
             raise ParameterError(section, "[section]", f"unknown section; allowed: {list(SCHEMA)}")
         if not isinstance(raw[section], dict):
@@ -342,6 +364,7 @@ def load_dict(raw: dict, source: str = "<dict>") -> HopperConfig:
                 raise ParameterError(f"{section}.{key}", given[key], f"unknown key; allowed in [{section}]: {list(fields)}")
         values[section] = {key: _convert(f"{section}.{key}", given.get(key, f.default), f, d)
                            for key, f in fields.items()}
+    check_output_directory("output.directory", values["output"]["directory"])
     cfg = HopperConfig(values, source)
     try:
         _cross_checks(cfg)
@@ -377,12 +400,8 @@ def load(path_or_text: str | Path, *, is_text: bool = False) -> HopperConfig:
             raise ParameterError("scene", str(path), "file not found")
         if path.is_dir():
             raise ParameterError("scene", str(path), "is a folder: give a scene file (TOML)")
-        try:
-            text, source = path.read_text(encoding="utf-8"), str(path)
-        except UnicodeDecodeError:
-            raise ParameterError("scene", str(path), "is not a text file: a scene file is TOML text") from None
-        except OSError as exc:
-            raise ParameterError("scene", str(path), f"cannot be read ({exc.strerror or exc})") from None
+        text, source = read_toml_text(path, "scene"), str(path)
+    text = text.removeprefix("\ufeff")  # a byte-order mark (some editors write one): not part of the TOML
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -391,6 +410,47 @@ def load(path_or_text: str | Path, *, is_text: bool = False) -> HopperConfig:
         raise ParameterError("scene", source, "is empty: a scene file needs at least one [section]",
                              "leave the scene out to run the embedded default scene")
     return load_dict(raw, source)
+
+
+def read_toml_text(path: Path, what: str) -> str:
+    """The text of a TOML file (UTF-8); a ParameterError naming what it is (scene, campaign) when it
+    cannot be read or is not UTF-8."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ParameterError(what, str(path), f"cannot be read ({exc.strerror or exc})") from None
+    if b"\x00" in data:  # no text editor writes NUL bytes
+        raise ParameterError(what, str(path), f"is not a text file: a {what} file is TOML text")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise ParameterError(what, str(path), f"is not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}): "
+                             "a TOML file is UTF-8", "save it as UTF-8 in your editor") from None
+
+
+def check_batch(name: str, batch: int, n_grains: int):
+    """A batch of replicas of n_grains grains each must fit the device's int32 grain index."""
+    if batch * n_grains > DEVICE_GRAINS_MAX:
+        raise ParameterError(name, batch, f"a batch of {batch} replicas of {n_grains:,} grains is {batch * n_grains:,} "
+                             f"grains; one batch holds at most {DEVICE_GRAINS_MAX:,} (the device indexes grains in "
+                             "32-bit integers): make the batch smaller")
+
+
+def check_output_directory(name: str, value: str) -> str:
+    """A scene's output.directory stays inside the folder pyclog runs in: a relative path, no '..' that
+    leaves it, no control characters (a scene file, perhaps someone else's, never chooses where files go
+    outside the folder the user runs in; `pyclog run --snapshots DIR` names any folder)."""
+    if any(not c.isprintable() for c in value):
+        raise ParameterError(name, value, "a folder name without control characters (newlines, tabs)")
+    p = PurePath(value)
+    if p.is_absolute() or value.startswith("~") or PureWindowsPath(value).drive:
+        raise ParameterError(name, value, "a folder relative to the folder pyclog runs in, not an absolute path",
+                             "to write elsewhere give `pyclog run --snapshots DIR`")
+    if ".." in PurePath(os.path.normpath(value)).parts:
+        raise ParameterError(name, value, "a folder inside the folder pyclog runs in: no '..' that leads out of it",
+                             "to write elsewhere give `pyclog run --snapshots DIR`")
+    return value
 
 
 def default_scene_text() -> str:

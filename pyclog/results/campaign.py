@@ -42,7 +42,8 @@ from pyclog.results.campaign_store import CampaignStore
 from pyclog.results.store import config_digest, make_run_id
 
 CAMPAIGN_KEYS = {"name", "scene", "seeds", "first_seed", "batch", "set", "grid"}
-EXECUTOR_KINDS = ("local", "dask-local", "dask", "jobqueue")
+SEEDS_MAX = 10_000_000  # seeds per configuration
+NAME_MAX = 200  # characters of a campaign's name
 
 
 @dataclass(frozen=True)
@@ -91,34 +92,75 @@ class Campaign:
         return out
 
 
-def _scene_for(spec: str, base_dir: Path):
+def _scene_for(spec, base_dir: Path):
+    if not isinstance(spec, str) or not spec.strip():
+        raise ParameterError("campaign.scene", spec, '"default", "preset:NAME" or a scene file name')
     if spec == "default":
         return config_mod.default_scene()
     if spec.startswith("preset:"):
-        return presets.get(spec.split(":", 1)[1])
+        name = spec.split(":", 1)[1]
+        if name not in presets.names():
+            raise ParameterError("campaign.scene", spec, f"no such preset; the presets: {', '.join(presets.names())}")
+        return presets.get(name)
     path = Path(spec)
     if not path.is_absolute():
         path = base_dir / path
+    if path.is_file() and _is_campaign_file(path):
+        raise ParameterError("campaign.scene", spec, "is a campaign file, not a scene file")
     return config_mod.load(path)
+
+
+def _is_campaign_file(path: Path) -> bool:
+    try:
+        return "campaign" in tomllib.loads(path.read_text(encoding="utf-8").removeprefix("\ufeff"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+
+
+def _check_int(name: str, v, lo: int, hi: int):
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ParameterError(name, v, f"must be an integer in [{lo}, {hi}]")
+
+
+def check_name(v) -> str:
+    """A campaign's name: a non-empty line of printable text (it names the store's campaign and the
+    configurations), at most NAME_MAX characters."""
+    if not isinstance(v, str) or not v.strip() or len(v) > NAME_MAX or not v.isprintable():
+        raise ParameterError("campaign.name", v, f"must be a non-empty line of text of at most {NAME_MAX} characters "
+                             "(no newlines, tabs or other control characters)")
+    return v
 
 
 def load_dict(raw: dict, text: str, base_dir: Path = Path(".")) -> Campaign:
     if "campaign" not in raw:
-        raise ParameterError("campaign", None, "a campaign file needs a [campaign] section")
+        hint = ("this is a scene file: run it with `pyclog run FILE`" if set(raw) & set(config_mod.SCHEMA) else None)
+        raise ParameterError("campaign", None, "a campaign file needs a [campaign] section", hint)
     for key in raw:
+        if key not in ("campaign", "executor") and not isinstance(raw[key], dict):
+            raise ParameterError(key, raw[key], "a key outside any [section]: every key of a campaign file belongs to "
+                                 "[campaign] or [executor]")
         if key not in ("campaign", "executor"):
             raise ParameterError(key, "[section]", "unknown section; allowed: [campaign], [executor]")
     c = raw["campaign"]
+    if not isinstance(c, dict):
+        raise ParameterError("campaign", c, "must be a [campaign] table")
     for key in c:
         if key not in CAMPAIGN_KEYS:
             raise ParameterError(f"campaign.{key}", c[key], f"unknown key; allowed: {sorted(CAMPAIGN_KEYS)}")
     seeds = c.get("seeds", 100)
     first = c.get("first_seed", 1)
     batch = c.get("batch", 8)
-    for name, v, lo in (("seeds", seeds, 1), ("first_seed", first, 0), ("batch", batch, 1)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise ParameterError(f"campaign.{name}", v, f"must be an integer >= {lo}")
+    name = check_name(c.get("name", "campaign"))
+    _check_int("campaign.seeds", seeds, 1, SEEDS_MAX)
+    _check_int("campaign.first_seed", first, 0, config_mod.SEED_MAX)
+    _check_int("campaign.batch", batch, 1, config_mod.BATCH_MAX)
+    if first + seeds - 1 > config_mod.SEED_MAX:
+        raise ParameterError("campaign.seeds", seeds, f"the last seed first_seed + seeds - 1 = {first + seeds - 1} must "
+                             f"be <= {config_mod.SEED_MAX}")
     base = _scene_for(c.get("scene", "default"), base_dir)
+    for key in ("set", "grid"):
+        if not isinstance(c.get(key, {}), dict):
+            raise ParameterError(f"campaign.{key}", c[key], f'must be a table: [campaign.{key}] then "section.key" = ...')
     if c.get("set"):
         base = base.with_changes(dict(c["set"]))
     grid = c.get("grid", {})
@@ -130,16 +172,16 @@ def load_dict(raw: dict, text: str, base_dir: Path = Path(".")) -> Campaign:
     for combo in itertools.product(*(grid[k] for k in keys)):
         changes = dict(zip(keys, combo, strict=True))
         cfg = base.with_changes(changes) if changes else base
-        configs.append(config_mod.HopperConfig(cfg.values, f"{c.get('name', 'campaign')} {changes}"))
+        configs.append(config_mod.HopperConfig(cfg.values, f"{name} {changes}"))
         grid_values.append(changes)
+    config_mod.check_batch("campaign.batch", batch, max(x["grains"]["count"] for x in configs))
     digests = [config_digest(x) for x in configs]
     if len(set(digests)) != len(digests):
         raise ParameterError("campaign.grid", grid, "two grid points give the same scene")
-    executor = dict(raw.get("executor", {}))
-    kind = executor.get("kind", "local")
-    if kind not in EXECUTOR_KINDS:
-        raise ParameterError("executor.kind", kind, f"must be one of {list(EXECUTOR_KINDS)}")
-    return Campaign(name=c.get("name", "campaign"), text=text, configs=configs, grid_values=grid_values,
+    from pyclog.results.executors import check_spec
+
+    executor = check_spec(dict(raw.get("executor", {})), "executor")
+    return Campaign(name=name, text=text, configs=configs, grid_values=grid_values,
                     seeds=tuple(range(first, first + seeds)), batch=batch, executor=executor, digests=digests)
 
 
@@ -152,8 +194,11 @@ def load(path_or_name: str | Path) -> Campaign:
     elif not p.exists():
         raise ParameterError("campaign", str(path_or_name),
                              f"no such file, and not a campaign preset ({', '.join(campaign_presets())})")
+    elif p.is_dir():
+        raise ParameterError("campaign", str(path_or_name), "is a folder: give a campaign file (TOML)")
     else:
-        text = p.read_text()
+        text = config_mod.read_toml_text(p, "campaign")
+    text = text.removeprefix("\ufeff")  # a byte-order mark: not part of the TOML
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -231,7 +276,7 @@ class _TaskStatus:
 
 
 def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: CampaignProgress | None = None,
-                 log=None, on_stale: str = "refuse") -> dict:
+                 log=None, on_stale: str = "refuse", store=None) -> dict:
     """Run every missing run of the campaign and write it to the store at out. Returns a summary.
 
     Before any work: the store's lock is taken (StoreLocked if another process writes it) and the store
@@ -239,10 +284,11 @@ def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: C
     contact model (pyclog.core.model_id) are refused when there are runs to add, run again (on_stale=
     "replace", each replacing its stored run), or kept (on_stale="keep-both", the new runs beside
     them). The executor is then started (its devices, or its scheduler, checked). Nothing is created
-    until the first task's runs are committed."""
+    until the first task's runs are committed. store: the campaign's writer, already open (the caller
+    took the lock before its own checks), else opened here."""
     from pyclog.results.executors import make_executor
 
-    with CampaignStore(out, log).writer(campaign, on_stale) as store:
+    with contextlib.nullcontext(store) if store is not None else CampaignStore(out, log).writer(campaign, on_stale) as store:
         done = store.done
         tasks = campaign.tasks(done)
         progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)
@@ -250,29 +296,50 @@ def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: C
             log(f"campaign {campaign.name}: {plural(len(campaign.configs), 'configuration')} x "
                 f"{plural(len(campaign.seeds), 'seed')} = {plural(campaign.total_runs, 'run')}; {len(done)} already in "
                 f"{out}; {plural(len(tasks), 'task')} to run")
-        written = 0
-        folder = checkpoint_folder(out)
+        folder = checkpoint_folder(store.path)
         _drop_stale_checkpoints(campaign, tasks, folder, log)
-        if tasks:
-            executor = executor or make_executor(campaign.executor)
-            with executor:
-                if log and getattr(executor, "dashboard_link", None):
-                    log(f"Dask dashboard: {executor.dashboard_link}")
-                if hasattr(executor, "progress"):
-                    executor.progress = progress.task_progress() if progress.enabled else None
-                if hasattr(executor, "checkpoints"):
-                    executor.checkpoints = str(folder)
-                if hasattr(executor, "log"):
-                    executor.log = log
-                for task, results, worker in executor.run(campaign, tasks):
-                    rows = [store.row(task, r, worker) for r in results]
-                    written += store.append(rows)
-                    _remove_checkpoint(campaign, task, folder)  # its runs are committed
-                    progress.add(len(rows), worker)
-        with contextlib.suppress(OSError):
-            folder.rmdir()  # gone once no task has a checkpoint left in it
+        try:
+            written = _run_tasks(campaign, tasks, store, executor or make_executor(campaign.executor), progress,
+                                 folder, log) if tasks else 0
+        finally:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # gone once no task has a checkpoint left in it (also after a disk-full stop)
         progress.close()
     return {"runs_written": written, "runs_in_store": len(done), "total": campaign.total_runs}  # done grows with each commit
+
+
+def _run_tasks(campaign: Campaign, tasks: list[Task], store, executor, progress, folder: Path, log) -> int:
+    """Run the tasks on the executor, committing each one's runs as it ends; returns the runs written."""
+    written = 0
+    with executor:
+        if log and getattr(executor, "dashboard_link", None):
+            log(f"Dask dashboard: {executor.dashboard_link}")
+        if hasattr(executor, "progress"):
+            executor.progress = progress.task_progress() if progress.enabled else None
+        if hasattr(executor, "checkpoints"):
+            executor.checkpoints = str(folder)
+        if hasattr(executor, "log"):
+            executor.log = log
+        for task, results, worker in executor.run(campaign, tasks):
+            rows = [store.row(task, r, worker) for r in results]
+            written += store.append(rows)
+            _remove_checkpoint(campaign, task, folder)  # its runs are committed
+            progress.add(len(rows), worker)
+    return written
+
+
+def store_bytes(campaign: Campaign, spec: dict) -> int:
+    """Free bytes to ask for before a campaign: its first commits (store.bytes_for_runs) and the
+    checkpoints of the tasks that may run at once (one per worker), when it checkpoints."""
+    from pyclog.hopper.checkpoint import checkpoint_bytes
+    from pyclog.results.executors import concurrent_tasks
+    from pyclog.results.store import bytes_for_runs
+
+    n_grains = max(c["grains"]["count"] for c in campaign.configs)
+    need = bytes_for_runs(3 * campaign.batch, n_grains)
+    if any(c["output"]["checkpoint_minutes"] > 0 for c in campaign.configs):
+        need += concurrent_tasks(spec) * checkpoint_bytes(n_grains, campaign.batch)
+    return need
 
 
 def checkpoint_folder(out: str | Path) -> Path:

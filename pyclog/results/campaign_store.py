@@ -139,6 +139,11 @@ class CampaignWriter:
         return self._w.__exit__(*exc)
 
     @property
+    def path(self) -> Path:
+        """The store's real path (links resolved): its checkpoints folder goes beside it."""
+        return self._w.path
+
+    @property
     def migrated(self) -> bool:
         return self._w.migrated
 

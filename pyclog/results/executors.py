@@ -190,16 +190,90 @@ def _jobqueue_cluster(spec: dict):
     spec = dict(spec)
     system = spec.pop("system", "slurm").lower()
     jobs = int(spec.pop("jobs", 1))
-    classes = {"slurm": "SLURMCluster", "pbs": "PBSCluster", "sge": "SGECluster", "lsf": "LSFCluster",
-               "htcondor": "HTCondorCluster"}
-    if system not in classes:
-        raise PyclogError(f"executor.jobqueue.system = {system!r}: must be one of {list(classes)}")
-    cluster = getattr(dask_jobqueue, classes[system])(**spec)
+    if system not in JOB_SYSTEMS:
+        raise PyclogError(f"executor.jobqueue.system = {system!r}: must be one of {list(JOB_SYSTEMS)}")
+    try:
+        cluster = getattr(dask_jobqueue, JOB_SYSTEMS[system])(**spec)
+    except (TypeError, ValueError) as exc:  # a setting dask-jobqueue refuses: its own words
+        raise PyclogError(f"executor.jobqueue: dask-jobqueue's {JOB_SYSTEMS[system]} refuses these settings: {exc}") from None
     cluster.scale(jobs=jobs)
     return cluster
 
 
+KINDS = ("local", "dask-local", "dask", "jobqueue")
+SPEC_KEYS = ("kind", "workers", "scheduler", "dashboard", "jobqueue")
+JOB_SYSTEMS = {"slurm": "SLURMCluster", "pbs": "PBSCluster", "sge": "SGECluster", "lsf": "LSFCluster",
+               "htcondor": "HTCondorCluster"}
+WORKERS_MAX = 4096
+JOBS_MAX = 10_000
+
+
+def check_spec(spec: dict, where: str = "executor") -> dict:
+    """An executor description ([executor] of a campaign file, with the command line's changes), every
+    key checked before any work: ParameterError naming the first bad one. Returns spec."""
+    from pyclog.errors import ParameterError
+
+    for key in spec:
+        if key not in SPEC_KEYS:
+            raise ParameterError(f"{where}.{key}", spec[key], f"unknown key; allowed in [{where}]: {list(SPEC_KEYS)}")
+    if spec.get("kind", "local") not in KINDS:
+        raise ParameterError(f"{where}.kind", spec.get("kind"), f"must be one of {list(KINDS)}")
+    w = spec.get("workers")
+    if w is not None and (isinstance(w, bool) or not isinstance(w, int) or not 1 <= w <= WORKERS_MAX):
+        raise ParameterError(f"{where}.workers", w, f"must be an integer in [1, {WORKERS_MAX}]")
+    for key in ("scheduler", "dashboard"):
+        v = spec.get(key)
+        if v is not None and (not isinstance(v, str) or not v.strip() or not v.isprintable()):
+            raise ParameterError(f"{where}.{key}", v, "must be an address on one line, e.g. tcp://host:8786"
+                                 if key == "scheduler" else "must be an address on one line, e.g. 127.0.0.1:8787")
+    jq = spec.get("jobqueue")
+    if jq is not None:
+        if not isinstance(jq, dict):
+            raise ParameterError(f"{where}.jobqueue", jq, f"must be a table: [{where}.jobqueue]")
+        system = jq.get("system", "slurm")
+        if not isinstance(system, str) or system.lower() not in JOB_SYSTEMS:
+            raise ParameterError(f"{where}.jobqueue.system", system, f"must be one of {list(JOB_SYSTEMS)}")
+        jobs = jq.get("jobs", 1)
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or not 1 <= jobs <= JOBS_MAX:
+            raise ParameterError(f"{where}.jobqueue.jobs", jobs, f"must be an integer in [1, {JOBS_MAX}]")
+        allowed = _jobqueue_keys(system.lower())
+        for key in jq:
+            if allowed is not None and key not in allowed:
+                raise ParameterError(f"{where}.jobqueue.{key}", jq[key], "not a setting of dask-jobqueue's "
+                                     f"{JOB_SYSTEMS[system.lower()]}; allowed: {sorted(allowed)}")
+    return spec
+
+
+def concurrent_tasks(spec: dict) -> int:
+    """How many tasks an executor may run at once (one per worker): what a campaign's disk check
+    reserves checkpoints for. An existing scheduler's workers are not known before it is reached: its
+    executor.workers, else 1."""
+    kind = spec.get("kind", "local")
+    if kind == "jobqueue":
+        jq = spec.get("jobqueue") or {}
+        return int(jq.get("jobs", 1)) * max(int(jq.get("processes") or 1), 1)
+    return 1 if kind == "local" else int(spec.get("workers") or 1)
+
+
+def _jobqueue_keys(system: str) -> set[str] | None:
+    """The keyword arguments dask-jobqueue's cluster class of this system takes, with jobs and system
+    (None: dask-jobqueue is not installed, and the executor says so when it starts)."""
+    try:
+        import dask_jobqueue
+        from dask_jobqueue.core import Job, JobQueueCluster
+    except ImportError:
+        return None
+    import inspect
+
+    cls = getattr(dask_jobqueue, JOB_SYSTEMS[system])
+    names = {"jobs", "system"}
+    for f in (cls.job_cls.__init__, Job.__init__, JobQueueCluster.__init__):
+        names |= set(inspect.signature(f).parameters)
+    return names - {"self", "job_cls", "job_kwargs", "base_class_kwargs", "scheduler", "config_name", "n_workers"}
+
+
 def make_executor(spec: dict, device=None):
+    check_spec(spec)
     kind = spec.get("kind", "local")
     if kind == "local":
         return InProcess(device)

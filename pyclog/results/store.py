@@ -90,6 +90,7 @@ from pyclog.results.store_files import (  # noqa: F401
     _fsync_dir,
     journal_path,
     lock_path,
+    store_path,
     tmp_path,
 )
 from pyclog.results.store_journal import _HEAD, MAGIC, _decode_payload, encode_record, read_journal  # noqa: F401
@@ -134,8 +135,9 @@ def _apply(state: State, record: dict):
 
 
 def read_state(path: str | Path) -> State:
-    """The store at path as it is: the base, then every whole journal record applied on top."""
-    path = Path(path)
+    """The store at path as it is: the base, then every whole journal record applied on top (path's
+    symbolic links resolved: the journal is the real file's)."""
+    path = store_path(path)
     if path.is_dir():
         raise StoreError(f"{path} is a directory, not a store; give a file name such as {path / 'runs.h5'}")
     records, end = read_journal(path)  # the journal first: a compaction in between then loses nothing
@@ -193,7 +195,7 @@ class Writer:
     def __init__(self, path: str | Path, kind: str, log=None):
         if kind not in KINDS:
             raise ValueError(kind)
-        self.path, self.kind, self.log = Path(path), kind, log
+        self.path, self.kind, self.log = store_path(path), kind, log
         self._lock = _Lock(self.path)
         self.state: State | None = None
         self.migrated = False
@@ -274,6 +276,7 @@ class Writer:
             header["campaign"] = campaign
         exits, arches = [], []
         for r in rows:
+            _check_row(r)
             h = {k: (v if not isinstance(v, np.generic) else v.item()) for k, v in r.items()
                  if k not in ("exit_times_s", "arch")}
             h["n_exits"] = len(r["exit_times_s"])
@@ -338,6 +341,15 @@ class Writer:
         st.journal_end = st.journal_records = 0
 
 
+def _check_row(row: dict):
+    """Every integer of a run fits the store's int64 columns: refused (StoreError) before anything is
+    written, so that no journal record holds a run that no base could (a seed past 2**63 - 1)."""
+    for k, v in row.items():
+        if isinstance(v, int) and not isinstance(v, bool) and not -2**63 <= v < 2**63:
+            raise StoreError(f"run {row.get('run_id', '?')}: {k} = {v} does not fit a 64-bit integer; nothing was "
+                             "written")
+
+
 # ---- checking a path before any work ------------------------------------------------------------------
 def _existing_ancestor(path: Path) -> Path:
     for folder in [path.parent, *path.parent.parents]:
@@ -371,7 +383,8 @@ def check_target(path: str | Path, kind: str, need_bytes: int) -> State:
     path = Path(path)
     if path.is_dir():
         raise StoreError(f"--out {path} is a folder; give a file name such as {path / ('runs.h5' if kind == 'runs' else 'campaign.h5')}")
-    folder = check_writable_folder(path, "--out")
+    real = store_path(path)  # a link's target: where the store, its journal and its lock are
+    folder = check_writable_folder(real, "--out")
     if path.exists():
         if not path.is_file():
             raise StoreError(f"--out {path} is not a regular file")
@@ -386,13 +399,13 @@ def check_target(path: str | Path, kind: str, need_bytes: int) -> State:
         except OSError as exc:
             raise StoreError(f"--out {path} cannot be written ({exc.strerror or exc}); it is not replaced: give "
                              "another --out") from None
-    state = read_state(path)
+    state = read_state(real)
     if state.kind not in (None, kind):
         other = "a run store (pyclog run --out)" if state.kind == "runs" else "a campaign store (pyclog campaign --out)"
         raise StoreMismatch(f"--out {path} is {other}; `pyclog {'run' if kind == 'runs' else 'campaign'}` writes "
                             f"{'run' if kind == 'runs' else 'campaign'} stores: give another --out")
-    if lock_path(path).exists():  # a writer holds it (or one just ended): refused now, not after the estimate
-        probe = _Lock(path)
+    if lock_path(real).exists():  # a writer holds it (or one just ended): refused now
+        probe = _Lock(real)
         probe.acquire()
         probe.release()
     free = _free_bytes(folder)
@@ -403,9 +416,10 @@ def check_target(path: str | Path, kind: str, need_bytes: int) -> State:
 
 
 def bytes_for_runs(n_runs: int, n_grains: int) -> int:
-    """Room to ask for before a few runs of N grains: their records (exit times, columns, and an arch
-    record of up to a few hundred contacts, 64 kB), and a base rewrite."""
-    return max(1 << 20, n_runs * (8 * n_grains + 4096 + (64 << 10)) + (256 << 10))
+    """Room to ask for before a few runs of N grains: the 1 MiB a new store's first commit asks for,
+    the runs' records (exit times, columns, and an arch record of up to a few hundred contacts, 64 kB),
+    and a base rewrite."""
+    return (1 << 20) + n_runs * (8 * n_grains + 4096 + (64 << 10)) + (256 << 10)
 
 
 # ---- `pyclog run` files ------------------------------------------------------------------------------

@@ -36,6 +36,13 @@ class DiskFull(StoreError):
     """A commit could not be written for lack of disk space; nothing of it was kept."""
 
 
+def store_path(path: str | Path) -> Path:
+    """The store's own path: symbolic links resolved (os.path.realpath), so that the lock, the journal,
+    PATH.tmp and the rename of a new base all name the one real file, whichever link a writer was given
+    (a rename over a link would replace the link with a copy)."""
+    return Path(os.path.realpath(path))
+
+
 def journal_path(path: Path) -> Path:
     return path.with_name(path.name + ".journal")
 

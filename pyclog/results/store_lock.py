@@ -10,7 +10,7 @@ import socket
 import time
 from pathlib import Path
 
-from pyclog.results.store_files import StoreLocked, lock_path
+from pyclog.results.store_files import StoreError, StoreLocked, lock_path
 
 
 class _Lock:
@@ -23,7 +23,12 @@ class _Lock:
         import fcntl
 
         for _ in range(20):
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                why = ("it is a folder, not a file pyclog made: remove it" if self.path.is_dir() else
+                       "give another --out, or make the folder writable")
+                raise StoreError(f"{self.store}: cannot take the lock {self.path} ({exc.strerror or exc}); {why}") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
