@@ -492,3 +492,14 @@ def test_snapshots_on_the_command_line_go_where_the_user_says(folder, tmp_path_f
     elsewhere = tmp_path_factory.mktemp("elsewhere") / "snaps"
     assert cli.main([*run(folder), "--out", "", "--snapshots", str(elsewhere), "--set", "output.snapshot_every=100000"]) == 0
     assert (elsewhere / "seed1").is_dir()
+
+
+def test_the_fault_list_of_the_docs_names_tests_that_exist():
+    """docs/stores.md lists every kill point and fault with its test: each named test is defined."""
+    import re
+
+    repo = Path(__file__).resolve().parents[1]
+    named = re.findall(r"`(test_\w+\.py)::(test_\w+)`", (repo / "docs" / "stores.md").read_text())
+    assert len(named) >= 30
+    for file, name in named:
+        assert re.search(rf"^def {name}\(", (repo / "tests" / file).read_text(), re.M), f"{file}::{name}"

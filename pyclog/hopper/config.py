@@ -123,7 +123,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "snapshot_every": Field("int", 0, 0, STEPS_MAX, "steps between VTK snapshots (0: none)"),
         "snapshots_at_events": Field("bool", False, doc="VTK snapshots of the packing at opening and at the end, and the arch at a clog"),
         "arch_picture": Field("bool", False, doc="a PNG of the outlet region at the clog"),
-        "directory": Field("str", "pyclog-output", doc="where snapshots and pictures go (seed<seed>/ in it)"),
+        "directory": Field("str", "pyclog-output", doc="where snapshots and pictures go (seed<seed>/ in it): a folder "
+                           "inside the one pyclog runs in (relative, no '..' out of it); `pyclog run --snapshots DIR` "
+                           "names any other"),
         "checkpoint_minutes": Field("float", 10.0, 0.0, 10_080.0, "wall-clock minutes between checkpoints of a batch "
                                     "in progress, which a killed batch resumes from with the same result (0: none; "
                                     "docs/checkpoints.md); not part of the run id", omit_at_default=True,
