@@ -384,7 +384,7 @@ def test_every_number_of_the_schema_has_a_finite_range():
                                            ("--confirm-above", "-1 h"), ("--confirm-above", "1.2.3 h"),
                                            ("--batch", "5000"), ("--runs", "100000000")])
 def test_out_of_range_options_of_run_are_refused(folder, capsys, option, value):
-    refused(capsys, [*run(folder), option, value], folder, option)
+    refused(capsys, [*run(folder), option, value, "--yes"], folder, option)  # --yes: refused as a value, not asked
 
 
 def test_empty_snapshots_folder_and_oversized_batches_are_refused(folder, capsys):
