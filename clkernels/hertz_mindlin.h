@@ -11,8 +11,9 @@
  * One small function per term, each a section of docs/model.md and each the twin of the function of the
  * same name and parameters in pyclog/core/law.py (the float64 reference, where the terms are
  * registered): hertz_normal (the normal force), viscous_damping (the damping of a spring, normal and
- * tangential), mindlin_stiffness and mindlin_tangential (the tangential force and Coulomb,
- * docs/model-sliding.md), saturated_shear, rolling_resistance (compiled in when a scene has rolling
+ * tangential), mindlin_stiffness, tangential_history (the tangential spring's update, chosen by
+ * numerics.tangential_spring: PYCLOG_SPRING_INCREMENTAL, PYCLOG_SPRING_RESCALED) and mindlin_tangential (the
+ * tangential force and Coulomb, docs/model-sliding.md), saturated_shear, rolling_resistance (compiled in when a scene has rolling
  * friction, PYCLOG_ROLLING), and, beside the law, contact_stability (the observer of
  * "Time step and the stability checks": whether the step still follows the contact). hertz_mindlin()
  * is the law: the terms together.
@@ -73,33 +74,76 @@ inline real4 saturated_shear(real4 f_e, real4 f_d, real f_t_max) {
     return f_e + s * f_d;
 }
 
+/* ---- the tangential spring's update (numerics.tangential_spring, docs/model.md "The tangential spring"):
+ * the history h a contact keeps (xyz; its w is the Coulomb mode and the stuck count, kept_shear) is
+ *   total (default)                         u_t, m:  u_t <- u_t + dt (v_t - (u_t . v_ij) n / |r_ij|), F_e = -k_t u_t
+ *   incremental (PYCLOG_SPRING_INCREMENTAL)  F_e, N:  F_e <- turned(F_e) - k_t v_t dt (YADE's Mindlin law)
+ *   rescaled (and PYCLOG_SPRING_RESCALED)    F_e, N:  as incremental, but while the overlap falls (v_n > 0) the
+ *                                            turned force first scales as k_t does, by k_t(delta) / k_t(delta_prev)
+ *                                            = sqrt(delta / (delta + v_n dt)) (Thornton, Cummins & Cleary 2011)
+ * Every history turns with the contact plane by the same rotation term and is kept in it. ---- */
+inline real4 tangential_history(real4 h_old, real4 n, real4 v_t, real4 v_ij, real v_n, real delta, real inv_dist,
+                                real k_t, real dt_shear) {
+#if !PYCLOG_SPRING_INCREMENTAL
+    /* du_t/dt = v_t - (u_t . v_ij) r_ij / |r_ij|^2, then kept exactly in the current contact plane */
+    real4 u = h_old + dt_shear * (v_t - (dot3(h_old, v_ij) * inv_dist) * n);
+    u.w = (real)0;
+    u -= dot3(u, n) * n;
+    return u;
+#else
+    real4 h = h_old - (dt_shear * dot3(h_old, v_ij) * inv_dist) * n;
+    h.w = (real)0;
+    h -= dot3(h, n) * n;
+#if PYCLOG_SPRING_RESCALED
+    if (v_n > (real)0) h *= sqrt(delta / (delta + dt_shear * v_n)); /* unloading: k_t(delta) / k_t(delta_prev) */
+#endif
+    return h - (k_t * dt_shear) * v_t;
+#endif
+}
+
+/* the spring force F_e (N) that a history h holds, and the history that holds a spring force f_e */
+inline real4 spring_of_history(real4 h, real k_t) {
+#if !PYCLOG_SPRING_INCREMENTAL
+    return -k_t * h;
+#else
+    return h;
+#endif
+}
+inline real4 history_of_spring(real4 f_e, real k_t) {
+#if !PYCLOG_SPRING_INCREMENTAL
+    /* k_t = 0 when the overlap rounds to 0 (float32 positions of a pair barely touching) */
+    return k_t > (real)0 ? -f_e / k_t : (real4)(0);
+#else
+    return f_e;
+#endif
+}
+
 /* ---- the tangential part: the Mindlin spring with damping, capped by Coulomb ---- */
 typedef struct {
     real4 force;  /* F_t on grain i, N */
-    real4 shear;  /* the new tangential displacement u_t, m; its w: the SHEAR_* mode */
+    real4 shear;  /* the spring's new history (tangential_history: u_t in m, or F_e in N); its w: the SHEAR_* mode */
     real k_t;     /* tangential stiffness 8 G* sqrt(R* delta), N/m */
     int loaded;   /* the integrated spring carries a displacement (not a head-on contact) */
 } TangentialForce;
 
-/* n: unit normal pointing from the partner to grain i; f_n, sqrt_Rd: from hertz_normal; v_ij: v_i - v_j;
- * v_n = v_ij . n; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i to the
- * contact point; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu); u_old: the tangential
- * displacement carried from the previous step (xyz); dt_shear: the step that advances it. */
-inline TangentialForce mindlin_tangential(real4 n, real f_n, real sqrt_Rd, real mass_eff, real4 v_ij, real v_n,
-                                          real4 spin, real inv_dist, real4 pair, real4 u_old, real dt_shear) {
+/* n: unit normal pointing from the partner to grain i; f_n, sqrt_Rd: from hertz_normal; delta: the overlap, m;
+ * v_ij: v_i - v_j; v_n = v_ij . n; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i
+ * to the contact point; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu); u_old: the spring's
+ * history carried from the previous step (xyz); dt_shear: the step that advances it. */
+inline TangentialForce mindlin_tangential(real4 n, real f_n, real delta, real sqrt_Rd, real mass_eff, real4 v_ij,
+                                          real v_n, real4 spin, real inv_dist, real4 pair, real4 u_old,
+                                          real dt_shear) {
     TangentialForce out;
     const real shear_eff = pair.y, beta = pair.z, mu = pair.w;
     /* tangential relative velocity at the contact point: v_t = v_ij - v_n n - (a_i w_i + a_j w_j) x n */
     const real4 v_t = v_ij - v_n * n - cross3(spin, n);
-    /* du_t/dt = v_t - (u_t . v_ij) r_ij / |r_ij|^2, then kept exactly in the current contact plane */
-    real4 u = u_old + dt_shear * (v_t - (dot3(u_old, v_ij) * inv_dist) * n);
-    u.w = (real)0;
-    u -= dot3(u, n) * n;
-    out.loaded = dot3(u, u) > (real)0;
-    /* F_t = -(k_t u_t + gamma_t v_t), k_t = 8 G* sqrt(R* delta): opposes displacement and sliding */
+    /* k_t = 8 G* sqrt(R* delta) */
     const real k_t = mindlin_stiffness(shear_eff, sqrt_Rd);
+    real4 u = tangential_history(u_old, n, v_t, v_ij, v_n, delta, inv_dist, k_t, dt_shear);
+    out.loaded = dot3(u, u) > (real)0;
     out.k_t = k_t;
-    const real4 f_e = -k_t * u; /* the elastic spring alone */
+    /* F_t = F_e - gamma_t v_t: opposes displacement and sliding */
+    const real4 f_e = spring_of_history(u, k_t); /* the elastic spring alone */
 #if PYCLOG_DAMPING
     const real gamma_t = viscous_damping(beta, k_t * mass_eff);
     real4 f_t = f_e - gamma_t * v_t;
@@ -110,14 +154,13 @@ inline TangentialForce mindlin_tangential(real4 n, real f_n, real sqrt_Rd, real 
     real mode = (real)SHEAR_STICKS;
     /* Coulomb (docs/model-sliding.md): the contact slides when its elastic spring alone exceeds
      * mu |F_n|. A sliding contact carries no viscous shear: its force is the spring capped at mu |F_n|
-     * along the spring's own direction, and the spring is set to agree with it, u_t = -F_t / k_t, so
-     * that it never winds against the slip. The slip (the displacement the spring does not take,
-     * u_trial - u_t) runs along u_trial, against F_t: friction never does positive work on it. */
+     * along the spring's own direction, and the spring is set to agree with it (u_t = -F_t / k_t, or
+     * F_e = F_t), so that it never winds against the slip. The slip (the displacement the spring does
+     * not take) runs against F_t: friction never does positive work on it. */
     const real f_e_len = sqrt(dot3(f_e, f_e));
     if (f_e_len > f_t_max || f_t_max <= (real)0) {
         f_t = f_e_len > (real)0 ? f_e * (f_t_max / f_e_len) : (real4)(0);
-        /* k_t = 0 when the overlap rounds to 0 (float32 positions of a pair barely touching) */
-        u = k_t > (real)0 ? -f_t / k_t : (real4)(0);
+        u = history_of_spring(f_t, k_t);
         mode = (real)SHEAR_SLIDES;
     }
 #if !PYCLOG_SLIDING_YADE
@@ -138,7 +181,7 @@ inline TangentialForce mindlin_tangential(real4 n, real f_n, real sqrt_Rd, real 
 typedef struct {
     real4 force;   /* on grain i, N */
     real4 torque;  /* on grain i about its centre, N m */
-    real4 shear;   /* updated tangential displacement u_t, m; its w: the SHEAR_* mode (contact_stability adds
+    real4 shear;   /* the spring's updated history (u_t, m, or F_e, N); its w: the SHEAR_* mode (contact_stability adds
                     * 4 x the steps stuck above the omega dt limit) */
     real f_n;                /* the signed normal force along n, N (the rolling term's cap) */
     real k_n, gamma_n, k_t;  /* the contact's stiffnesses (N/m) and normal damping (kg/s), for the observer */
@@ -161,8 +204,8 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     out.k_t = (real)0;
     out.loaded = 0;
 #if PYCLOG_FRICTION
-    const TangentialForce tangential = mindlin_tangential(n, normal.f_n, normal.sqrt_Rd, mass_eff, v_ij, v_n, spin,
-                                                          inv_dist, pair, u_old, dt_shear);
+    const TangentialForce tangential = mindlin_tangential(n, normal.f_n, delta, normal.sqrt_Rd, mass_eff, v_ij, v_n,
+                                                          spin, inv_dist, pair, u_old, dt_shear);
     out.force += tangential.force;
     /* torque about the centre of i: (-a_i n) x F_t */
     out.torque = lever_i * cross3(tangential.force, n);

@@ -45,11 +45,15 @@ TARGETS = {
 # Switches enumerated apart from the full product: their other values, and the switches whose code
 # they share (every other switch compiled in). The sliding rule changes only the friction branch of the
 # contact law, which no wall switch touches: each of its other values is compiled with friction on,
-# over every precision x damping x attractive. Rolling resistance is a torque beside the friction
+# over every precision x damping x attractive. The tangential spring's update (incremental, rescaled) is
+# in the same friction branch, beside the sliding rule: compiled with friction on, over damping x
+# attractive x each sliding rule. Rolling resistance is a torque beside the friction
 # branch, in the grain and the wall loops: compiled with friction on, over damping x attractive x no
 # walls / every wall shape.
 OTHER_VALUES = {
     "sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)}),
+    "spring": (("incremental", "rescaled"), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
+                                             "sliding": ("elastic_cap", "yade")}),
     "rolling": ((True,), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
                           "walls": ((), tuple(SHAPES))}),
 }

@@ -15,8 +15,8 @@ from pyclog.core.features import Features
 from pyclog.core.scene import Scene
 from pyclog.errors import ParameterError
 
-TWINS = ("hertz_normal", "viscous_damping", "mindlin_stiffness", "mindlin_tangential", "saturated_shear",
-         "hertz_mindlin")
+TWINS = ("hertz_normal", "viscous_damping", "mindlin_stiffness", "tangential_history", "spring_of_history",
+         "history_of_spring", "mindlin_tangential", "saturated_shear", "hertz_mindlin")
 
 
 def kernel_parameters(name: str) -> list[str]:
@@ -55,3 +55,8 @@ def test_a_form_outside_the_registered_choices_is_refused_by_name():
 def test_the_model_identity_names_the_registered_forms():
     assert model_id.model_of_scene({}) == f"hertz-mindlin-{model_id.LAW_VERSION}/elastic_cap"
     assert model_id.model_of_scene({"numerics.sliding": "yade"}).endswith("/yade")
+    # the tangential spring is named only off its default, so runs stored before it keep their identity
+    assert model_id.model_of_scene({"numerics.tangential_spring": "total"}) == model_id.model_of_scene({})
+    for spring in ("incremental", "rescaled"):
+        assert model_id.model_of_scene({"numerics.tangential_spring": spring}) == (
+            f"hertz-mindlin-{model_id.LAW_VERSION}/elastic_cap/{spring}")

@@ -29,9 +29,10 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # (not a bitwise-neutral rewrite), bump pyclog.core.model_id.LAW_VERSION (and say what it was in the
 # module's docstring); in either case record the new digest here.
 # (8ccf31f...: the law split into hertz_normal / mindlin_tangential / contact_stability, bitwise the same results;
-# then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results)
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "4cd226b83e05d27b942cdf3dc0722b5232dc067c3f769a4f1488d7223387ec58",
-               "pyclog/core/law.py": "aa231cf07f0be32ac2d363ddc803819bf95b4763d2f9bfb95cee9637d52ec7c5"}
+# then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results;
+# then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints)
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "e32c98300a13dbf4a04e0dc4d15aaa793453b850ea8325754025a82dcedf6583",
+               "pyclog/core/law.py": "9d5997af1e51e9bdd0c8af62776a6c33b20afb74fe2cd798ed9109636dbbe55c"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

@@ -3,12 +3,13 @@ grain-wall) with its overlap, normal and tangential force, contact point and whe
 
 The forces are rebuilt on the host, in float64, from what the last force evaluation of the device
 used: the positions, the predicted velocities and spins (velocity Verlet's half-step estimate that
-the contact law saw), and the tangential displacement u_t it stored with its Coulomb mode
-(hertz_mindlin.h keeps "sticks" or "slides" in the w slot of u_t). With u_t the only history, the
-law is then a closed formula (docs/model-sliding.md):
+the contact law saw), and the tangential spring's history it stored with its Coulomb mode
+(hertz_mindlin.h keeps "sticks" or "slides" in the history's w slot). The history holds the spring's
+force F_e (pyclog.core.law.spring_of_history: F_e = -k_t u_t for the total spring, the stored force
+itself for the incremental and rescaled ones), so the law is a closed formula (docs/model-sliding.md):
 
-    sliding:  F_t = -k_t u_t                       (the spring already sits at mu |F_n|)
-    sticking: F_t = -k_t u_t - s gamma_t v_t,      s = 1, or below 1 so that |F_t| = mu |F_n| ("elastic_cap")
+    sliding:  F_t = F_e                        (the spring already sits at mu |F_n|)
+    sticking: F_t = F_e - s gamma_t v_t,       s = 1, or below 1 so that |F_t| = mu |F_n| ("elastic_cap")
 
 so the rows reproduce the device's forces to its rounding, and sum to Simulation.forces().
 """
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pyclog.core.constants import SHEAR_SLIDES
-from pyclog.core.law import hertz_normal, mindlin_stiffness, sticking_shear
+from pyclog.core.law import hertz_normal, history_of_spring, mindlin_stiffness, spring_of_history, sticking_shear
 from pyclog.core.walls import pack_walls, reference_wall_contact
 
 
@@ -34,7 +35,8 @@ class Contacts:
     x_i - (R_i - delta/2) n, m; normal_force, tangential_force: on grain i, N (the partner feels the
     opposite); slides: True where Coulomb caps the tangential force (|F_t| = mu |F_n|);
     slip: the tangential velocity of the contact point of i relative to the partner that the law saw,
-    m/s; shear: the tangential displacement u_t, m.
+    m/s; shear: the tangential displacement u_t, m (for the incremental and rescaled springs, which keep
+    their force F_e, the displacement -F_e / k_t that it stands for).
     """
 
     grain: np.ndarray
@@ -63,20 +65,23 @@ class Contacts:
         return Contacts(**{k: getattr(self, k)[keep] for k in self.__dataclass_fields__})
 
 
-def contact_force(n, delta, radius_eff, mass_eff, v_ij, spin, pair, u, sliding_now, attractive, sliding_rule):
-    """(F_n vector, F_t vector, slip v_t) on grain i of one contact from its stored u_t and mode: the
-    reference's terms (pyclog.core.law) at the stored spring."""
+def contact_force(n, delta, radius_eff, mass_eff, v_ij, spin, pair, u, sliding_now, attractive, sliding_rule,
+                  spring="total"):
+    """(F_n vector, F_t vector, slip v_t, u_t) on grain i of one contact from its stored spring history u
+    and mode: the reference's terms (pyclog.core.law) at the stored spring; u_t is the tangential
+    displacement the spring stands for (u itself for the total spring, -F_e / k_t otherwise)."""
     pair = tuple(float(x) for x in pair)
     v_n = float(v_ij @ n)
     normal = hertz_normal(delta, radius_eff, mass_eff, v_n, pair, attractive)
     v_t = v_ij - v_n * n - np.cross(spin, n)
     if pair[3] <= 0:
-        return normal.f_n * n, np.zeros(3), v_t
+        return normal.f_n * n, np.zeros(3), v_t, u
     k_t = mindlin_stiffness(pair[1], normal.sqrt_Rd)
-    f_t = -k_t * u
+    f_t = spring_of_history(u, k_t, spring)
+    u_t = u if spring == "total" else history_of_spring(f_t, k_t, "total")
     if not sliding_now:
         f_t = sticking_shear(f_t, v_t, k_t, mass_eff, pair, normal.f_n, sliding_rule)
-    return normal.f_n * n, f_t, v_t
+    return normal.f_n * n, f_t, v_t, u_t
 
 
 def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
@@ -97,7 +102,7 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
         on &= np.asarray(grains, bool)
     r, m, mat = sc.radii, sc.masses, sc.material
     table = sc.pair_table()
-    attractive, rule = sc.normal_force == "attractive", sc.sliding
+    attractive, rule, spring = sc.normal_force == "attractive", sc.sliding, sc.tangential_spring
     count, index, shear = sim._lists_by_id()
     rows = []
     for i in np.flatnonzero(on):
@@ -113,10 +118,10 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
             n = d / dist
             a_i, a_j = r[i] - 0.5 * delta, r[j] - 0.5 * delta
             u, mode = shear[i, k, :3], shear[i, k, 3]
-            f_n, f_t, v_t = contact_force(n, delta, r[i] * r[j] / (r[i] + r[j]), m[i] * m[j] / (m[i] + m[j]),
-                                          v[i] - v[j], a_i * w[i] + a_j * w[j], table[mat[i], mat[j]], u,
-                                          _slides(mode), attractive, rule)
-            rows.append((i, j, -1, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u))
+            f_n, f_t, v_t, u_t = contact_force(n, delta, r[i] * r[j] / (r[i] + r[j]), m[i] * m[j] / (m[i] + m[j]),
+                                               v[i] - v[j], a_i * w[i] + a_j * w[j], table[mat[i], mat[j]], u,
+                                               _slides(mode), attractive, rule, spring)
+            rows.append((i, j, -1, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u_t))
     if sim.n_walls:
         reals, ints = pack_walls(list(sc.walls), len(sc.materials))
         wall_shear = sim._wall_shear_by_id()
@@ -129,9 +134,9 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
                 n, delta = hit
                 a_i = r[i] - 0.5 * delta
                 u, mode = wall_shear[i, k, :3], wall_shear[i, k, 3]
-                f_n, f_t, v_t = contact_force(n, delta, r[i], m[i], v[i], a_i * w[i], table[mat[i], ints[k][2]], u,
-                                              _slides(mode), attractive, rule)
-                rows.append((i, -1, k, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u))
+                f_n, f_t, v_t, u_t = contact_force(n, delta, r[i], m[i], v[i], a_i * w[i], table[mat[i], ints[k][2]],
+                                                   u, _slides(mode), attractive, rule, spring)
+                rows.append((i, -1, k, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u_t))
     return _pack(rows, sc.replica)
 
 

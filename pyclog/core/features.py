@@ -20,6 +20,7 @@ class Features:
     rolling: bool = False  # rolling resistance and its spring history (a material with rolling_friction > 0)
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
     sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
+    spring: str = "total"  # the tangential spring's update (Scene.tangential_spring): "total", "incremental", "rescaled"
     walls: tuple[str, ...] = ()  # the wall shapes compiled in, by kind (pyclog.core.walls.SHAPES), sorted
 
     @classmethod
@@ -31,6 +32,7 @@ class Features:
             rolling=law.term("rolling").needed(scene),
             attractive=scene.normal_force == "attractive",
             sliding=scene.sliding,
+            spring=scene.tangential_spring,
             walls=tuple(sorted({w.kind for w in scene.walls})),
         )
 
@@ -39,6 +41,10 @@ class Features:
             from pyclog.errors import ParameterError
 
             raise ParameterError("features.rolling", self.rolling, "needs friction (spins are integrated only with it)")
+        if self.spring not in law.term("spring").choices:
+            from pyclog.errors import ParameterError
+
+            raise ParameterError("features.spring", self.spring, f"must be one of {law.term('spring').choices}")
         unknown = set(self.walls) - set(SHAPES)
         if unknown:
             from pyclog.errors import ParameterError
@@ -60,16 +66,20 @@ class Features:
             "PYCLOG_ROLLING": self.rolling,
             "PYCLOG_ATTRACTIVE": self.attractive,
             "PYCLOG_SLIDING_YADE": self.sliding == "yade",
+            # the spring keeps its force (incremental, rescaled) rather than its displacement (total)
+            "PYCLOG_SPRING_INCREMENTAL": self.spring != "total",
+            "PYCLOG_SPRING_RESCALED": self.spring == "rescaled",
             "PYCLOG_WALLS": self.has_walls,
             **{f"PYCLOG_WALL_{kind.upper()}": kind in self.walls for kind in SHAPES},
         }
         return {k: int(bool(v)) for k, v in d.items()}
 
     @classmethod
-    def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap") -> Features:
-        """Every optional feature on (attractive and sliding are physics, not options: match the scene's)."""
+    def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap",
+                   spring: str = "total") -> Features:
+        """Every optional feature on (attractive, sliding and spring are physics, not options: match the scene's)."""
         return cls(precision=precision, friction=True, damping=True, rolling=True, attractive=attractive,
-                   sliding=sliding, walls=tuple(SHAPES))
+                   sliding=sliding, spring=spring, walls=tuple(SHAPES))
 
 
 def check_build(given: Features, needed: Features):
@@ -81,9 +91,9 @@ def check_build(given: Features, needed: Features):
 
         raise ParameterError("features", given, f"the scene needs {', '.join(missing)} compiled in")
     if (given.attractive != needed.attractive or given.precision != needed.precision
-            or given.sliding != needed.sliding):
+            or given.sliding != needed.sliding or given.spring != needed.spring):
         from pyclog.errors import ParameterError
 
         raise ParameterError("features", given, f"must have attractive = {needed.attractive}, sliding = "
-                             f"{needed.sliding!r} and precision = {needed.precision!r} as the scene does (they "
+                             f"{needed.sliding!r}, spring = {needed.spring!r} and precision = {needed.precision!r} as the scene does (they "
                              "change the physics, not just the build)")

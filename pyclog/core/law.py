@@ -6,15 +6,17 @@ and parameters, in the same order, as OpenMM's reference interactions mirror its
     hertz_normal        the normal force F_n = k_n delta - gamma_n v_n, k_n = 4/3 Y* sqrt(R* delta)
     mindlin_stiffness   k_t = 8 G* sqrt(R* delta)
     viscous_damping     gamma = -2 sqrt(5/6) beta sqrt(k m*), for the normal and the tangential spring
+    tangential_history  the spring's update: total u_t, YADE's incremental F_e, or F_e rescaled on unloading
     mindlin_tangential  the Mindlin spring k_t = 8 G* sqrt(R* delta) with damping, capped by Coulomb
     saturated_shear     a sticking contact's viscous shear saturating at mu |F_n|
     rolling_resistance  the elastic-plastic rolling spring, capped at mu_r R* |F_n| (with rolling friction)
     contact_stability   the observer beside the law: can the step follow this contact?
 
-A build switch of the kernels (PYCLOG_ATTRACTIVE, PYCLOG_SLIDING_YADE) is a keyword argument of the
-twin (attractive, sliding). TERMS registers each term once, with the build switch that compiles it,
-the scene option that chooses among its forms and what it adds to the model identity
-(pyclog.core.model_id); Features, Scene and model_id read them from here.
+A build switch of the kernels (PYCLOG_ATTRACTIVE, PYCLOG_SLIDING_YADE, PYCLOG_SPRING_INCREMENTAL with
+PYCLOG_SPRING_RESCALED) is a keyword argument of the twin (attractive, sliding, spring). TERMS registers
+each term once, with the build switch that compiles it, the scene option that chooses among its forms
+and what it adds to the model identity (pyclog.core.model_id); Features, Scene and model_id read them
+from here.
 
 Units are SI: forces N, lengths m, velocities m/s, stiffnesses N/m, damping coefficients kg/s.
 """
@@ -40,7 +42,7 @@ class NormalForce(NamedTuple):
 
 class TangentialForce(NamedTuple):
     force: np.ndarray  # F_t on grain i, N
-    shear: np.ndarray  # the new tangential displacement u_t, m
+    shear: np.ndarray  # the spring's new history (tangential_history): u_t in m, or F_e in N
     k_t: float  # 8 G* sqrt(R* delta), N/m
     loaded: bool  # the integrated spring carries a displacement (not a head-on contact)
     mode: int  # SHEAR_STICKS or SHEAR_SLIDES
@@ -54,7 +56,7 @@ class RollingTorque(NamedTuple):
 class ContactResult(NamedTuple):
     force: np.ndarray  # on grain i, N
     torque: np.ndarray  # on grain i about its centre, N m
-    shear: np.ndarray  # the new u_t, m
+    shear: np.ndarray  # the spring's new history (u_t, m, or F_e, N)
     mode: int  # what Coulomb did
     k_n: float
     gamma_n: float
@@ -88,26 +90,64 @@ def hertz_normal(delta, radius_eff, mass_eff, v_n, pair, attractive=True) -> Nor
     return NormalForce(f_n, k_n, gamma_n, sqrt_Rd)
 
 
-def mindlin_tangential(n, f_n, sqrt_Rd, mass_eff, v_ij, v_n, spin, inv_dist, pair, u_old, dt_shear,
-                       sliding="elastic_cap") -> TangentialForce:
+def tangential_history(h_old, n, v_t, v_ij, v_n, delta, inv_dist, k_t, dt_shear, spring="total"):
+    """The tangential spring's new history h, from h_old (the previous step's, xyz), before Coulomb
+    (docs/model.md, "The tangential spring"). spring (numerics.tangential_spring) says what h is:
+
+        total        h = u_t, the total tangential displacement (m):
+                     u_t <- u_t + dt (v_t - (u_t . v_ij) n / |r_ij|), F_e = -k_t(delta) u_t
+        incremental  h = F_e, the elastic shear force (N), YADE's Mindlin law:
+                     F_e <- turned(F_e) - k_t(delta) v_t dt
+        rescaled     h = F_e, as incremental, but while the overlap falls (v_n > 0) the turned force first
+                     scales as the stiffness does, F_e <- F_e k_t(delta) / k_t(delta_prev) with
+                     delta_prev = delta + v_n dt (Thornton, Cummins & Cleary 2011)
+
+    Each history is turned with the contact plane by the same rotation term and kept in it. n, v_ij,
+    v_n, inv_dist, dt_shear: as for mindlin_tangential; v_t: the tangential slip (m/s); delta: the
+    overlap (m); k_t: mindlin_stiffness at delta (N/m)."""
+    if spring == "total":
+        u = h_old + dt_shear * (v_t - (h_old @ v_ij) * inv_dist * n)
+        return u - (u @ n) * n
+    h = h_old - (dt_shear * (h_old @ v_ij) * inv_dist) * n
+    h = h - (h @ n) * n
+    if spring == "rescaled" and v_n > 0:  # unloading: k_t(delta) / k_t(delta_prev), k_t ~ sqrt(delta)
+        h = h * math.sqrt(delta / (delta + dt_shear * v_n))
+    return h - (k_t * dt_shear) * v_t
+
+
+def spring_of_history(h, k_t, spring="total"):
+    """The elastic spring force F_e (N) that a tangential history h holds (see tangential_history)."""
+    return -k_t * h if spring == "total" else h
+
+
+def history_of_spring(f_e, k_t, spring="total"):
+    """The history that holds the spring force f_e (N): the inverse of spring_of_history (a total spring
+    of zero stiffness, an overlap rounding to 0, holds nothing)."""
+    if spring != "total":
+        return f_e
+    return -f_e / k_t if k_t > 0 else np.zeros(3)
+
+
+def mindlin_tangential(n, f_n, delta, sqrt_Rd, mass_eff, v_ij, v_n, spin, inv_dist, pair, u_old, dt_shear,
+                       sliding="elastic_cap", spring="total") -> TangentialForce:
     """The Mindlin spring with damping, capped by Coulomb (docs/model-sliding.md). n: unit normal from
-    the partner to i; f_n, sqrt_Rd: from hertz_normal; v_ij = v_i - v_j; spin = a_i w_i + a_j w_j (m/s);
-    inv_dist = 1/|r_ij| (0 for walls); u_old: the u_t of the previous step; dt_shear: the step that
-    advances it (s)."""
+    the partner to i; f_n, sqrt_Rd: from hertz_normal; delta: the overlap (m); v_ij = v_i - v_j;
+    spin = a_i w_i + a_j w_j (m/s); inv_dist = 1/|r_ij| (0 for walls); u_old: the spring's history of
+    the previous step (tangential_history: u_t in m, or F_e in N); dt_shear: the step that advances it
+    (s). The returned shear is the new history."""
     _young_eff, shear_eff, beta, mu = pair
     v_t = v_ij - v_n * n - np.cross(spin, n)
-    u = u_old + dt_shear * (v_t - (u_old @ v_ij) * inv_dist * n)
-    u = u - (u @ n) * n
-    loaded = bool(u @ u > 0)
     k_t = mindlin_stiffness(shear_eff, sqrt_Rd)
-    f_e = -k_t * u
+    u = tangential_history(u_old, n, v_t, v_ij, v_n, delta, inv_dist, k_t, dt_shear, spring)
+    loaded = bool(u @ u > 0)
+    f_e = spring_of_history(u, k_t, spring)
     f_t = f_e - viscous_damping(beta, k_t * mass_eff) * v_t
     f_t_max = mu * abs(f_n)
     f_e_len = float(np.linalg.norm(f_e))
     mode = SHEAR_STICKS
     if f_e_len > f_t_max or f_t_max <= 0:  # slides: the spring alone, capped along its own direction
         f_t = f_e * (f_t_max / f_e_len) if f_e_len > 0 else np.zeros(3)
-        u, mode = (-f_t / k_t if k_t > 0 else np.zeros(3)), SHEAR_SLIDES
+        u, mode = history_of_spring(f_t, k_t, spring), SHEAR_SLIDES
     elif sliding != "yade" and float(np.linalg.norm(f_t)) > f_t_max:  # the viscous shear saturates
         f_t = saturated_shear(f_e, f_t - f_e, f_t_max)
     return TangentialForce(f_t, u, k_t, loaded, mode)
@@ -136,7 +176,7 @@ def sticking_shear(f_e, v_t, k_t, mass_eff, pair, f_n, sliding="elastic_cap"):
 
 
 def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist, pair, u_old, dt_shear,
-                  attractive=True, sliding="elastic_cap") -> ContactResult:
+                  attractive=True, sliding="elastic_cap", spring="total") -> ContactResult:
     """One contact's force and torque on grain i and its new u_t: hertz_normal, then (with friction)
     mindlin_tangential; lever_i = a_i, the distance from the centre of i to the contact point (m)."""
     v_n = float(v_ij @ n)
@@ -144,8 +184,8 @@ def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist,
     if pair[3] == 0:  # no friction compiled in: no spring, no torque
         return ContactResult(normal.f_n * n, np.zeros(3), np.zeros(3), SHEAR_STICKS, normal.k_n, normal.gamma_n,
                              0.0, False, normal.f_n)
-    t = mindlin_tangential(n, normal.f_n, normal.sqrt_Rd, mass_eff, v_ij, v_n, spin, inv_dist, pair, u_old,
-                           dt_shear, sliding)
+    t = mindlin_tangential(n, normal.f_n, delta, normal.sqrt_Rd, mass_eff, v_ij, v_n, spin, inv_dist, pair, u_old,
+                           dt_shear, sliding, spring)
     return ContactResult(normal.f_n * n + t.force, lever_i * np.cross(t.force, n), t.shear, t.mode, normal.k_n,
                          normal.gamma_n, t.k_t, t.loaded, normal.f_n)
 
@@ -196,7 +236,8 @@ class LawTerm:
     the build switches); switch: the Features field that compiles it in (None: always), needed(scene):
     whether a Scene needs it; option: the Scene field choosing its form, with
     its choices (the first is the default); identity: whether the option's value is part of the model
-    identity (pyclog.core.model_id)."""
+    identity (pyclog.core.model_id); identity_at_default=False for an option added after runs were stored
+    without it, so that those runs (computed under its default) keep their identity."""
 
     name: str
     kernel: str
@@ -206,6 +247,7 @@ class LawTerm:
     option: str | None = None
     choices: tuple[str, ...] = ()
     identity: bool = False
+    identity_at_default: bool = True  # False: the identity names the form only when it is not the default
 
 
 TERMS = (
@@ -216,6 +258,9 @@ TERMS = (
     LawTerm("tangential", "mindlin_tangential", mindlin_tangential, switch="friction",
             needed=lambda scene: bool((scene.pair_table()[:, :, 3] > 0).any()), option="sliding",
             choices=("elastic_cap", "yade"), identity=True),
+    LawTerm("spring", "tangential_history", tangential_history, switch="friction",
+            needed=lambda scene: bool((scene.pair_table()[:, :, 3] > 0).any()), option="tangential_spring",
+            choices=("total", "incremental", "rescaled"), identity=True, identity_at_default=False),
     LawTerm("rolling", "rolling_resistance", rolling_resistance, switch="rolling",
             needed=lambda scene: bool((scene.rolling_table() > 0).any())),
 )

@@ -8,7 +8,10 @@ another law. The model identity closes that gap:
 
     "hertz-mindlin-<LAW_VERSION>/<numerics.sliding>"      for example "hertz-mindlin-2/elastic_cap"
 
-(the forms of the terms registered with identity=True in pyclog.core.law.TERMS, in their order).
+(the forms of the terms registered with identity=True in pyclog.core.law.TERMS, in their order; the
+tangential spring, numerics.tangential_spring, is named only when it is not the default "total", as in
+"hertz-mindlin-2/elastic_cap/incremental", so that every run stored before the option existed, all
+computed with the total spring, keeps the identity it was stored with).
 
 LAW_VERSION counts the changes of the contact law that change results (not refactorings that keep
 them bitwise): 1, the law up to the fix of the capped spring (a capped contact kept
@@ -40,7 +43,13 @@ def model_of_scene(scene: dict) -> str:
     store keeps it; a scene stored before numerics.sliding existed has the default rule)."""
     from pyclog.core.law import TERMS
 
-    forms = [str(scene.get(f"numerics.{t.option}", t.choices[0])) for t in TERMS if t.identity]
+    forms = []
+    for t in TERMS:
+        if not t.identity:
+            continue
+        form = str(scene.get(f"numerics.{t.option}", t.choices[0]))
+        if t.identity_at_default or form != t.choices[0]:
+            forms.append(form)
     return "/".join([f"hertz-mindlin-{LAW_VERSION}", *forms])
 
 

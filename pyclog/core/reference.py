@@ -49,6 +49,7 @@ class ReferenceSimulation:
         self.sink_z = -np.inf if s.sink_z is None else s.sink_z
         self.attractive = s.normal_force == "attractive"
         self.sliding = s.sliding
+        self.spring = s.tangential_spring
         self.f, self.t = self.contact_forces(0.0)
 
     def pairs(self):
@@ -83,7 +84,7 @@ class ReferenceSimulation:
                     n, delta, radius_eff,
                     self.m[a] * self.m[b] / (self.m[a] + self.m[b]), self.v_pred[a] - self.v_pred[b],
                     la * self.w_pred[a] + lb * self.w_pred[b], la, 1.0 / dist, self.table[mat[a], mat[b]],
-                    self.history.get((a, b), np.zeros(3)), dt_shear, self.attractive, self.sliding)
+                    self.history.get((a, b), np.zeros(3)), dt_shear, self.attractive, self.sliding, self.spring)
                 f[a] += c.force
                 t[a] += c.torque
                 new_history[(a, b)] = c.shear
@@ -106,7 +107,7 @@ class ReferenceSimulation:
                 lever = self.r[i] - 0.5 * delta
                 c = hertz_mindlin(n, delta, self.r[i], self.m[i], self.v_pred[i], lever * self.w_pred[i],
                                   lever, 0.0, self.table[mat[i], self.wall_int[k][2]],
-                                  self.wall_history[i, k], dt_shear, self.attractive, self.sliding)
+                                  self.wall_history[i, k], dt_shear, self.attractive, self.sliding, self.spring)
                 f[i] += c.force
                 t[i] += c.torque
                 self.wall_history[i, k] = c.shear

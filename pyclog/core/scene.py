@@ -61,7 +61,9 @@ class Scene:
     or "calibrated" (beta solved so that a binary collision gives exactly e under the chosen
     normal_force; identical to "paper" when attractive). sliding: the Coulomb rule of a sliding contact,
     "elastic_cap" (friction never does positive work on the slip) or "yade" (YADE's Mindlin law; see
-    docs/model-sliding.md). exit_z / sink_z: a grain whose centre falls
+    docs/model-sliding.md). tangential_spring: the tangential spring's update, "total" (the total
+    displacement u_t, F_e = -k_t u_t), "incremental" (YADE's: dF_e = -k_t du_t) or "rescaled" (incremental,
+    with the force scaled as k_t on unloading; docs/model.md, "The tangential spring"). exit_z / sink_z: a grain whose centre falls
     below exit_z is counted as exited (once, with its step), below sink_z it leaves the simulation.
     max_overlap_fraction: an overlap above this fraction of the smaller radius stops the run.
     max_speed: a grain faster than this (m/s) stops the run (energy blow-up).
@@ -87,6 +89,7 @@ class Scene:
     normal_force: str = "attractive"
     damping_map: str = "paper"
     sliding: str = "elastic_cap"
+    tangential_spring: str = "total"
     exit_z: float | None = None
     sink_z: float | None = None
     domain: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None

@@ -111,6 +111,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
                          "does positive work on the slip; docs/model-sliding.md) or yade (YADE's Mindlin law, whose "
                          "viscous shear may exceed mu |F_n| while sticking)",
                          choices=("elastic_cap", "yade"), omit_at_default=True),
+        "tangential_spring": Field("str", "total", doc="the tangential spring's update: total (the total displacement, "
+                                   "F_t = -k_t u_t), incremental (YADE's Mindlin law, dF_t = -k_t du_t) or rescaled "
+                                   "(incremental, the force scaled as k_t while the overlap falls: no elastic impact "
+                                   "gains energy); docs/model.md", choices=("total", "incremental", "rescaled"),
+                                   omit_at_default=True),
         "poll_steps": Field("int", 200, 1, 1_000_000, "steps between protocol checks on the host"),
     },
     "output": {

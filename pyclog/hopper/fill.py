@@ -295,6 +295,7 @@ def scene_of_grains(cfg: HopperConfig, fills) -> Scene:
         normal_force=nm["normal_force"],
         damping_map=nm["damping_map"],
         sliding=nm["sliding"],
+        tangential_spring=nm["tangential_spring"],
         exit_z=-p["exit_depth"],
         sink_z=-p["sink_depth"],
         domain=((-r0, -r0, -p["sink_depth"] - d), (r0, r0, top + d)),
