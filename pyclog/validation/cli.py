@@ -12,6 +12,7 @@ from pyclog.validation.chung_ooi import check_chung_ooi
 from pyclog.validation.common import DEFAULT_REPORT, HOPPER_SCENES, Context
 from pyclog.validation.forces import check_contact_forces
 from pyclog.validation.hopper import TAIL_THRESHOLD, check_hopper, scene_of
+from pyclog.validation.oblique_elastic import check_oblique_elastic
 from pyclog.validation.report import _fmt, hopper_discussion, write_report
 from pyclog.validation.restitution import check_restitution
 from pyclog.validation.yade import regenerate
@@ -71,7 +72,7 @@ def main(argv=None) -> int:
         res = {}
         steps = [("forces", check_contact_forces), ("restitution", check_restitution)]
         if not args.quick:
-            steps += [("chung_ooi", check_chung_ooi)]
+            steps += [("chung_ooi", check_chung_ooi), ("oblique_elastic", check_oblique_elastic)]
             for sc in scenes:
                 steps.append((sc.name, lambda c, sc=sc: check_hopper(
                     c, (samples.get(sc.name) or [None])[0], args.hopper_batch,

@@ -10,6 +10,8 @@ import platform
 
 from pyclog.validation.chung_ooi import RIGID
 from pyclog.validation.common import HOPPER_SCENES, Context, load_json
+from pyclog.validation.oblique_elastic import plot_oblique_elastic
+from pyclog.validation.oblique_elastic import report_lines as oblique_report_lines
 from pyclog.validation.plots import _pairs, plot_chung_ooi, plot_forces, plot_hopper, plot_restitution
 
 
@@ -51,6 +53,8 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
         figs["restitution"] = plot_restitution(res["restitution"], d)
     if "chung_ooi" in res:
         figs["chung_ooi"] = plot_chung_ooi(res["chung_ooi"], d)
+    if "oblique_elastic" in res:
+        figs["oblique_elastic"] = plot_oblique_elastic(res["oblique_elastic"], d)
     for sc in HOPPER_SCENES:
         if sc.name in res:
             figs[sc.name] = plot_hopper(res[sc.name], load_json(sc.yade_json)["runs"], ctx.hopper_runs[sc.name]["runs"], d,
@@ -224,7 +228,10 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
         L += ["Aluminium oxide (the alloy is in the plot):", "",
               _table(["angle (deg)", "e_t pyclog", "e_t total-spring law", "e_t YADE facet", "e_t incremental law",
                       "e_t YADE wall", "e_t rigid sliding", "omega R/v_t pyclog", "omega R/v_t YADE facet"], rows), ""]
-        L += img("chung_ooi") + why("3 Chung & Ooi")
+        L += img("chung_ooi")
+        if "oblique_elastic" in res:
+            L += oblique_report_lines(res["oblique_elastic"]) + img("oblique_elastic")
+        L += why("3 Chung & Ooi")
     for sc in HOPPER_SCENES:
         if sc.name not in res:
             continue

@@ -15,6 +15,9 @@ def yade_jobs(quick: bool):
     jobs = [("normal_force.json", ["normal_force.py"]), ("restitution.json", ["restitution.py"])]
     if not quick:
         jobs.append(("oblique_impact.json", ["oblique_impact.py"]))
+        # elastic (e = 1) impacts of aluminium oxide at every degree: the energy balance of the springs
+        jobs.append(("oblique_elastic.json", ["oblique_impact.py"], ["--e", "1", "--materials", "aluminium_oxide",
+                                                                     "--angles", ",".join(str(a) for a in range(1, 90))]))
         for sc in HOPPER_SCENES:
             jobs.append((sc.yade_json, ["hopper.py", str(sc.toml.relative_to(REPO))],
                          ["--seeds", f"{sc.seeds[0]}:{sc.seeds[1]}"]))
