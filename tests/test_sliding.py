@@ -32,7 +32,7 @@ def gross_sliding_angle(e):
     return math.degrees(math.atan(3.5 * MU * (1.0 + e)))
 
 
-def impact_scene(angle_deg, e, steps_per_contact, sliding="elastic_cap"):
+def impact_scene(angle_deg, e, steps_per_contact, sliding="elastic_cap", normal_force="clamped"):
     glass = Material(restitution=e, friction=MU)
     a = math.radians(angle_deg)
     m = glass.density * 4.0 / 3.0 * math.pi * R**3
@@ -41,14 +41,14 @@ def impact_scene(angle_deg, e, steps_per_contact, sliding="elastic_cap"):
     return Scene(positions=[[0.0, 0.0, 0.0]], radii=R, materials=(glass,),
                  velocities=[[SPEED * math.sin(a), 0.0, -SPEED * math.cos(a)]],
                  walls=(Plane(point=(0.0, 0.0, -R)),), gravity=(0, 0, 0), dt=t_c / steps_per_contact,
-                 normal_force="clamped", sliding=sliding, allow_large_dt=True)
+                 normal_force=normal_force, sliding=sliding, allow_large_dt=True)
 
 
-def impact_trace(device, precision, angle_deg, e, steps_per_contact=300, sliding="elastic_cap"):
+def impact_trace(device, precision, angle_deg, e, steps_per_contact=300, sliding="elastic_cap", normal_force="clamped"):
     """Per contact step: the kernel's F_n (z) and F_t (3); from Simulation.contacts() the slip v_t the
     law saw (3), u_t before and after (3),
     the overlap and whether it slides; plus the velocities and spin before and after the impact."""
-    scene = impact_scene(angle_deg, e, steps_per_contact, sliding)
+    scene = impact_scene(angle_deg, e, steps_per_contact, sliding, normal_force)
     sim = Simulation(scene, device=device, precision=precision)
     v0 = sim.velocities()[0]
     rows, u_old = [], np.zeros(3)
@@ -146,6 +146,21 @@ def test_gross_sliding_impulse_ratio_is_mu(device, precision, e):
         assert np.all(np.abs(tr["f_t"][:, 1]) <= 1e-12 * np.abs(tr["f_t"][:, 0]).max())  # stays in the x-z plane
         if precision == "float64":
             assert impulse_ratio(tr) == pytest.approx(MU, rel=1e-6), (angle, e)
+
+
+def test_gross_sliding_impulse_ratio_with_the_attractive_force(device):
+    """normal_force = "attractive" (docs/model.md, "Friction while the normal force pulls"): the cap stays
+    mu |F_n| while the damped F_n pulls, so in gross sliding J_t = mu sum |F_n| dt (to 1e-6, as above) and
+    J_t / J_n = mu sum |F_n| / sum F_n: 1.0090 mu measured (e = 0.8, 60 and 85 deg, 64-75 steps of pull)."""
+    for angle in (60, 85):
+        tr = impact_trace(device, "float64", angle, 0.8, steps_per_contact=1000, normal_force="attractive")
+        pull = tr["f_n"] < 0
+        assert 30 < pull.sum() < 150, pull.sum()
+        j_t, j_n = -tr["f_t"][:, 0].sum(), tr["f_n"].sum()
+        assert j_t / (MU * np.abs(tr["f_n"]).sum()) == pytest.approx(1.0, rel=1e-6), angle
+        assert j_t / j_n == pytest.approx(MU * np.abs(tr["f_n"]).sum() / j_n, rel=1e-6)
+        assert j_t / (MU * j_n) == pytest.approx(1.0090, abs=5e-4), angle
+        assert impulse_ratio(tr) / MU == pytest.approx(j_t / (MU * j_n), rel=1e-6)
 
 
 def test_reference_follows_the_kernel_rule(device, precision):
