@@ -11,7 +11,9 @@ import argparse
 import contextlib
 import json
 import os
+import socket
 import sys
+import time
 from pathlib import Path
 
 from pyclog import __version__
@@ -172,7 +174,9 @@ def _check_device(spec):
 def cmd_run(args):
     from pyclog.hopper.checkpoint import seed_span
     from pyclog.hopper.estimate import describe, measure, plural
-    from pyclog.hopper.protocol import Hooks, Progress, run_batch
+    from pyclog.hopper.interrupt import Interrupted, SaveOnInterrupt
+    from pyclog.hopper.progress import Progress, RunWork
+    from pyclog.hopper.protocol import Hooks, run_batch
     from pyclog.hopper.snapshots import OutputFiles
     from pyclog.results.model_check import RUN_OPTIONS
     from pyclog.results.store import Writer, bytes_for_runs, check_models, check_target, config_digest, config_entry, make_run_id, run_rows
@@ -218,7 +222,9 @@ def cmd_run(args):
         hooks = Hooks()
     named = _NamedFiles(out_dir, quiet=args.quiet)
     progress = Progress(stream=sys.stderr, mode="none" if args.quiet else args.progress, every=args.progress_every)
-    failures, finished_wall = 0, []
+    failures, done_units, done_seeds = 0, 0.0, []
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    t_command = time.perf_counter()
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
     if start0 and log:
         log(f"resuming the interrupted command: seeds {seed_span(seeds[:start0])} are already in {args.out}")
@@ -237,7 +243,8 @@ def cmd_run(args):
                       f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
                       + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
 
-    with Writer(args.out, "runs", log) if args.out else contextlib.nullcontext() as store:
+    stop = SaveOnInterrupt()
+    with stop, Writer(args.out, "runs", log) if args.out else contextlib.nullcontext() as store:
         if pending:  # the batch ended before the kill, its commit may not have: committed (again) by run id
             rows = pending
             store.commit(rows, [config_entry(cfg, digest=digest)])
@@ -249,27 +256,50 @@ def cmd_run(args):
             start0 += args.batch
         for start in range(start0, len(seeds), args.batch):
             batch = seeds[start:start + args.batch]
-            per_run = sum(finished_wall) / len(finished_wall) if finished_wall else est.typical_s
             label = (f"run {start + 1} of {len(seeds)}" if len(batch) == 1 else
                      f"runs {start + 1}-{start + len(batch)} of {len(seeds)}")
-            progress.set_label(label, per_run * (len(seeds) - start))
-            results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every,
-                                checkpoint=None if ckpt is None else ckpt.batch(start))
+            progress.set_work(label, RunWork(est.typical_steps, est.s_per_step, len(batch), len(seeds) - start - len(batch),
+                                             done_units, time.perf_counter() - t_command))
+            try:
+                results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every,
+                                    checkpoint=stop.checkpoint(None if ckpt is None else ckpt.batch(start)))
+            except KeyboardInterrupt:
+                progress.close()
+                raise Interrupted(_interrupted_text(args, done_seeds, batch, stop.saved)) from None
             if store is not None:
-                rows, entry = run_rows(store, cfg, results, on_existing)
+                rows, entry = run_rows(store, cfg, results, on_existing, worker)
                 if ckpt is not None:  # the rows first, so that a kill in the commit neither loses nor doubles them
                     ckpt.before_commit(start, rows)
                 store.commit(rows, [entry])
                 if ckpt is not None:
                     ckpt.after_commit(start + args.batch)
-            finished_wall += [r.wall_s / len(batch) for r in results]
+            done_units += len(batch) * max(r.steps for r in results)
+            done_seeds += batch
             report(results)
             named.report()
+            if stop.requested:  # Ctrl-C came as the batch ended: its runs are committed, the rest waits
+                raise Interrupted(_interrupted_text(args, done_seeds, [], None))
     if ckpt is not None:
         ckpt.remove()  # every batch committed, and the store closed
     if args.out and not args.quiet:
         print(f"wrote {args.out} (the runs; `pyclog analyze {args.out}` for the statistics)", file=sys.stderr)
     return 1 if failures else 0
+
+
+def _interrupted_text(args, done_seeds: list[int], running: list[int], saved) -> str:
+    """What a Ctrl-C kept of `pyclog run`, and how to go on."""
+    from pyclog.hopper.checkpoint import seed_span
+    from pyclog.hopper.estimate import plural
+
+    if not args.out:
+        kept = "nothing kept (--out '' stores no runs)"
+    else:
+        kept = (f"{plural(len(done_seeds), 'run')} of this command (seeds {seed_span(done_seeds)}) in {args.out}"
+                if done_seeds else f"no run of this command finished, so none was added to {args.out}")
+        if saved is not None:
+            kept += f"; the running batch (seeds {seed_span(running)}) saved in {saved}"
+        kept += "; run the same command again to resume"
+    return kept
 
 
 def _run_checkpoint(args, cfg, digest, seeds, on_existing, device):
@@ -398,7 +428,9 @@ def _campaign_estimate(campaign, done, device):
 
 def cmd_campaign(args):
     from pyclog.hopper.estimate import duration, plural
-    from pyclog.results.campaign import CampaignProgress, campaign_presets, load, run_campaign
+    from pyclog.hopper.interrupt import Interrupted
+    from pyclog.hopper.progress import CampaignProgress
+    from pyclog.results.campaign import campaign_presets, load, run_campaign
     from pyclog.results.campaign_store import check_matches, done_runs
     from pyclog.results.executors import make_executor
     from pyclog.results.store import bytes_for_runs, check_target
@@ -451,8 +483,13 @@ def cmd_campaign(args):
     progress = CampaignProgress(campaign.total_runs, len(done), mode="none" if args.quiet else args.progress,
                                 every=args.progress_every, estimate_s=estimate_s)
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
-    summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log,
-                           on_stale=on_stale)
+    try:
+        summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log,
+                               on_stale=on_stale)
+    except KeyboardInterrupt:
+        progress.close()
+        raise Interrupted(f"the runs committed so far are in {args.out}; run the same command again to resume "
+                          "(a task under way resumes from its last checkpoint)") from None
     print(json.dumps(summary) if args.json else
           f"{summary['runs_in_store']}/{summary['total']} runs in {args.out} ({summary['runs_written']} new)")
     return 0
@@ -623,8 +660,8 @@ def _main(argv=None):
     except PyclogError as exc:
         print(f"pyclog: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("\npyclog: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # Interrupted says what was kept; a plain one, nothing to say
+        print(f"\npyclog: interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
         return 130
     except BrokenPipeError:  # an OSError too, but not a file problem: main() ends quietly
         raise

@@ -15,7 +15,7 @@ from tiny_hopper import TINY
 
 from pyclog.datafiles import find
 from pyclog.hopper.estimate import duration, parse_duration, plural, run_model
-from pyclog.hopper.progress import Progress
+from pyclog.hopper.progress import CampaignProgress, Progress, RunWork
 from pyclog.results import campaign
 from pyclog.results.store import read_runs
 
@@ -71,14 +71,73 @@ def test_progress_lines_appear_within_their_interval_when_not_a_terminal():
     assert log.text.count("\n") == 4
 
 
-def test_progress_bar_rewrites_one_line_and_ends_it():
-    log = Log()
-    p = Progress(stream=log, mode="bar", clock=FakeClock())
-    p.update("a")
-    p.update("b", force=True)
-    p.close()
-    assert log.text == "\r\033[Ka\r\033[Kb\n"
+def _screens(text: str) -> list[str]:
+    """The successive states of a line rewritten with carriage returns (the last one ends the line)."""
+    return [s for s in text.replace("\n", "").split("\r") if s]
+
+
+def test_progress_bar_rewrites_one_line_fitted_to_the_terminal_and_ends_it():
+    clock = FakeClock()
+    status = "t = 0.123 s | filling 0, flowing 1, done 0/1 | exited 123 | 3,456 steps/s"
+    for width in (40, 80, 200):
+        log = Log()
+        p = Progress(stream=log, mode="bar", clock=clock, width=width)
+        p.set_work("run 1 of 2", RunWork(typical_steps=1000, s_per_step=0.01, batch=1, runs_left=1))
+        for k in range(1, 40):
+            clock.t += 1.0
+            p.advance(50 * k)
+            p.update(status)
+        p.close()
+        screens = _screens(log.text)
+        assert log.text.count("\n") == 1 and log.text.endswith("\n")  # one line, ended once
+        assert all(len(s) <= width - 1 for s in screens), (width, max(map(len, screens)))  # never wraps
+        assert all(s.startswith("run 1 of 2") for s in screens)
+        if width >= 80:  # room for a bar with its percentage, the ETA and the grains exited
+            assert all("%|" in s and "ETA" in s and "exited 123" in s for s in screens), screens[-1]
+        if width == 200:
+            assert "steps/s" in screens[-1]
     assert Progress(stream=Log()).mode == "none"  # the earlier API: silent when not a terminal
+
+
+def test_progress_without_a_total_has_no_bar():
+    log = Log()
+    p = Progress(stream=log, mode="bar", clock=FakeClock(), width=80)
+    p.update("exited 3")
+    p.close()
+    assert set(_screens(log.text)) == {"exited 3"}  # tqdm draws the last state again as it closes
+
+
+def test_the_eta_blends_the_estimate_with_the_measured_rate_and_never_gives_up():
+    """Two runs of 1000 steps at 0.01 s estimated: the estimate first, then the measured rate; past
+    the typical run the ETA stays finite and the bar short of full."""
+    w = RunWork(typical_steps=1000, s_per_step=0.01, batch=1, runs_left=1)
+    done, total, left = w.state(0.0)
+    assert (done, total) == (0, 2000) and left == pytest.approx(20.0)  # the estimate alone
+    w.advance(500)  # half a run in 20 s: twice as slow as estimated
+    done, total, left = w.state(20.0)
+    prior = 250  # a quarter of a typical run
+    assert left == pytest.approx(1500 * (0.01 * prior + 20.0) / (prior + 500))
+    assert 1500 * 0.01 < left < 1500 * 0.04  # between the estimate and the measurement
+    w.advance(3000)  # three times the typical run
+    done, total, left = w.state(120.0)
+    assert w.over() and 0 < left < float("inf") and done / total < 1
+    assert total == pytest.approx(1.25 * 3000 + 1000)
+
+
+def test_the_campaign_eta_counts_only_the_missing_runs_and_follows_the_runs_done():
+    clock, log = FakeClock(), Log()
+    cp = CampaignProgress(10, 4, stream=log, mode="lines", every=0.0, estimate_s=60.0, clock=clock)
+    cp.task_status("t = 0.1 s | exited 3")
+    assert "40%" in log.text and "ETA 60 s" in log.text and "runs 4/10" in log.text  # 6 runs left, 10 s each
+    clock.t = 30.0  # the first run took 30 s, three times the estimate
+    cp.add(1, "local")
+    last = log.text.splitlines()[-1]
+    assert "runs 5/10" in last and "50%" in last
+    rate = (10.0 + 30.0) / 2  # the estimate weighs as one run
+    assert f"ETA {duration(5 * rate)}" in last, last
+    clock.t = 500.0  # a run far past the rate: the ETA stays finite
+    cp.task_status("t = 0.9 s | exited 30")
+    assert "ETA ?" not in log.text
 
 
 def test_durations_and_plurals():

@@ -236,7 +236,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             watches = [[_watch_from(criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
             steps_done_at_last_snap = host["snapshot_step"]
             wall0 = time.perf_counter() - host["wall_s"]
-            checkpoint.log(f"resuming seeds {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
+            checkpoint.log(f"resuming {'seed' if len(seeds) == 1 else 'seeds'} {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
                            f"{sim.step_count:,} ({checkpoint.path})")
 
     while any(ph != "done" for ph in phase):
@@ -294,6 +294,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                     finish(r, main.reason, main.restarts)
         states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
         rate = sim.step_count / max(time.perf_counter() - wall0, 1e-9)
+        if hasattr(progress, "advance"):  # a bar with a total (pyclog.hopper.progress.Progress) counts steps
+            progress.advance(sim.step_count)
         progress.update(f"t = {t:.3f} s | filling {states['filling']}, flowing {states['flowing']}, "
                         f"done {states['done']}/{n_rep} | exited {int(counts.sum())} | {rate:,.0f} steps/s")
         # at the end of a poll the host and the device agree: the batch can be saved whole here
