@@ -190,6 +190,10 @@ def cmd_run(args):
     out_dir = args.snapshots or o["directory"]
     if every or at_events or picture:
         _check_output_folder("--snapshots" if args.snapshots else "output.directory", out_dir)
+    if every or at_events:
+        from pyclog.hopper.snapshots import require_writer
+
+        require_writer()
     on_existing = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
     device = _check_device(args.device)
     ckpt, start0, pending = None, 0, None

@@ -20,27 +20,36 @@ R = 0.5e-3
 
 
 def read_vtp(path):
-    """A minimal VTK XML PolyData reader (ASCII arrays): points, cells and the named arrays."""
-    piece = ET.parse(path).getroot().find("PolyData/Piece")
+    """A .vtp file read back by VTK's own reader: points, cells, the named arrays and the time."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
 
-    def arrays(node):
+    reader = vtkXMLPolyDataReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    poly = reader.GetOutput()
+
+    def arrays(data):
         out = {}
-        for a in node.findall("DataArray") if node is not None else []:
-            kind = float if a.get("type").startswith("Float") else int
-            v = np.array([kind(x) for x in (a.text or "").split()])
-            comps = int(a.get("NumberOfComponents", "1"))
-            out[a.get("Name")] = v.reshape(-1, comps) if comps > 1 else v
+        for k in range(data.GetNumberOfArrays()):
+            a = data.GetAbstractArray(k)
+            if a.IsA("vtkStringArray"):
+                out[a.GetName()] = np.array([a.GetValue(i) for i in range(a.GetNumberOfValues())])
+            else:
+                out[a.GetName()] = vtk_to_numpy(a)
         return out
 
-    res = {"n_points": int(piece.get("NumberOfPoints")), "points": arrays(piece.find("Points"))["Points"].reshape(-1, 3),
-           "point_data": arrays(piece.find("PointData")), "cell_data": arrays(piece.find("CellData"))}
-    for kind in ("Verts", "Lines", "Polys"):
-        node = piece.find(kind)
-        if node is not None:
-            a = arrays(node)
-            res[kind.lower()] = np.split(a["connectivity"], a["offsets"][:-1])
-    time = ET.parse(path).getroot().find("PolyData/FieldData/DataArray")
-    res["time"] = None if time is None else float(time.text)
+    pts = poly.GetPoints()
+    res = {"n_points": poly.GetNumberOfPoints(),
+           "points": vtk_to_numpy(pts.GetData()).reshape(-1, 3) if pts is not None else np.zeros((0, 3)),
+           "point_data": arrays(poly.GetPointData()), "cell_data": arrays(poly.GetCellData())}
+    for kind, cells in (("verts", poly.GetVerts()), ("lines", poly.GetLines()), ("polys", poly.GetPolys())):
+        if cells.GetNumberOfCells():
+            offsets = vtk_to_numpy(cells.GetOffsetsArray())
+            conn = vtk_to_numpy(cells.GetConnectivityArray())
+            res[kind] = np.split(conn, offsets[1:-1])
+    field = arrays(poly.GetFieldData())
+    res["time"] = float(field["TimeValue"][0]) if "TimeValue" in field else None
     return res
 
 
@@ -61,6 +70,11 @@ def test_grains_and_contacts_files_read_back(device, tmp_path):
     np.testing.assert_array_equal(g["point_data"]["angular_velocity"], sim.angular_velocities())
     np.testing.assert_array_equal(g["point_data"]["velocity"], sim.velocities())
     np.testing.assert_array_equal(g["point_data"]["radius"], sim.scene.radii)
+    np.testing.assert_array_equal(g["point_data"]["force"], sim.forces())  # the force and torque on each grain
+    np.testing.assert_array_equal(g["point_data"]["torque"], sim.torques())
+    assert np.abs(sim.forces()).max() > 0
+    head = (tmp_path / "g.vtp").read_bytes()[:2000]  # binary and compressed by VTK's zlib compressor
+    assert b'compressor="vtkZLibDataCompressor"' in head and b'format="appended"' in head
     c = sim.contacts()
     f = read_vtp(contacts_vtp(tmp_path / "c.vtp", sim, c))
     assert len(f["lines"]) == len(c) > 0
@@ -80,6 +94,8 @@ def test_walls_are_triangulated_on_their_surfaces(tmp_path):
     w = walls(cfg)
     f = read_vtp(walls_vtp(tmp_path / "w.vtp", w, 0.01, segments=32))
     assert set(f["cell_data"]["wall"]) == {0, 1, 2}
+    names = dict(zip(f["cell_data"]["wall"], f["cell_data"]["name"], strict=True))
+    assert names == {k: wall.name for k, wall in enumerate(w)} and "plate" in names.values()
     for tri, k in zip(f["polys"], f["cell_data"]["wall"], strict=True):
         p = f["points"][tri]
         rho = np.hypot(p[:, 0], p[:, 1])
@@ -99,19 +115,34 @@ def clogged_run(device, tmp_path_factory):
     return cfg, results, out
 
 
-def test_time_series_skips_ended_replicas(clogged_run):
+def _series(d, kind):
+    root = ET.parse(d / f"{kind}.pvd").getroot()
+    return [(float(e.get("timestep")), e.get("file")) for e in root.iter("DataSet")]
+
+
+def test_time_series_start_at_zero_hold_every_frame_and_skip_ended_replicas(clogged_run):
     cfg, results, out = clogged_run
     for res in results:
         d = out / f"seed{res.seed}"
-        root = ET.parse(d / "grains.pvd").getroot()
-        entries = [(float(e.get("timestep")), e.get("file")) for e in root.iter("DataSet")]
+        entries = _series(d, "grains")
         assert entries and all((d / f).exists() for _, f in entries)
         times = [t for t, _ in entries]
-        # written while the replica ran, never after its end (the batch goes on for the other seed)
-        assert times == sorted(times) and times[-1] <= res.end_time_s
+        # from the fill at t = 0, written while the replica ran, never after its end (the batch goes on
+        # for the other seed)
+        assert times[0] == 0.0 and times == sorted(times) and times[-1] <= res.end_time_s
+        files = [f for _, f in entries]
+        assert "grains_at_opening.vtp" in files and f"grains_at_end_{res.end_reason}.vtp" == files[-1]
+        assert {f for f in (p.name for p in d.glob("grains_*.vtp"))} == set(files)  # every frame is in the series
         for t, f in entries:  # the collection's time is the simulated time written in each file
             assert read_vtp(d / f)["time"] == pytest.approx(t, rel=1e-15)
-        assert (d / "contacts.pvd").exists() and (d / "walls.vtp").exists()
+        assert [t for t, _ in _series(d, "contacts")] == times
+        walls = _series(d, "walls")
+        assert [t for t, _ in walls] == times
+        for (t, f), (_, g) in zip(walls, entries, strict=True):  # the plate until the opening, gone after it
+            names = set(read_vtp(d / f)["cell_data"]["name"])
+            assert {"bottom", "cylinder"} <= names  # every wall named
+            opened = t > res.open_time_s or g == "grains_at_opening.vtp"  # a frame of the opening step may precede it
+            assert ("plate" in names) != opened, (t, res.open_time_s, g, names)
 
 
 def test_arch_is_recorded_counted_stored_and_written(clogged_run, tmp_path):
@@ -188,5 +219,5 @@ def test_cli_snapshots(tmp_path, device):
     assert cli.main(["run", str(scene), "--quiet", "--out", "", "--snapshots", str(snaps),
                      "--set", "output.snapshot_every=5000"]) == 0
     files = set(p.name for p in (snaps / "seed1").iterdir())
-    assert {"grains_at_opening.vtp", "contacts_at_opening.vtp", "walls.vtp", "grains.pvd", "contacts.pvd",
-            "outlet.png"} <= files
+    assert {"grains_at_opening.vtp", "contacts_at_opening.vtp", "walls_000000000.vtp", "walls.pvd", "grains.pvd",
+            "contacts.pvd", "outlet.png"} <= files

@@ -239,6 +239,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             checkpoint.log(f"resuming {'seed' if len(seeds) == 1 else 'seeds'} {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
                            f"{sim.step_count:,} ({checkpoint.path})")
 
+    if snap_every and sim.step_count == 0:  # the series starts with the fill at t = 0
+        hooks.every(sim, 0, seeds)
     while any(ph != "done" for ph in phase):
         sim.step(poll)
         t = sim.time

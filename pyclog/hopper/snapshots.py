@@ -1,20 +1,25 @@
 """Snapshots ParaView opens directly, and a PNG of the outlet region.
 
-Per run (directory seed<seed>/), as VTK XML PolyData (.vtp) with ParaView collections (.pvd) whose
-time axis is the simulated time in seconds:
+Per run (directory seed<seed>/), as VTK XML PolyData (.vtp, binary and zlib-compressed, written by
+VTK's own writer) with ParaView collections (.pvd) whose time axis is the simulated time in seconds:
 
 - grains.pvd -> grains_<step>.vtp: the grains as points, with radius (m), velocity (m/s), speed,
-  angular_velocity (rad/s) and id;
+  angular_velocity (rad/s), force (N) and torque (N m) on each grain, and id; the first frame is the
+  fill at t = 0, and the frames at the opening and at the end are in the series too;
 - contacts.pvd -> contacts_<step>.vtp: the contact network, one line per contact from the centre of
   grain i to the centre of j (or to the contact point on a wall), with the force on i (N), its normal
   and tangential magnitudes, the overlap (m), whether it slides, and the pair;
-- walls.vtp: the walls as triangulated surfaces (the plate included, with its wall index);
-- at_opening / at_end_<reason> / arch (at a clog) snapshots as single grains_ and contacts_ files.
+- walls.pvd -> walls_<step>.vtp: the walls switched on at each frame, as triangulated surfaces with
+  their index and name (the plate is gone from the frames after the opening);
+- arch.vtp (at a clog): the grains around the outlet and their contacts.
 
 In ParaView: open grains.pvd, apply "Point Gaussian" with scale array "radius" (or Glyph: sphere,
 scale by radius, factor 2); open contacts.pvd and colour the lines by "force_normal" (Tube filter
-scaled by it draws force chains); open walls.vtp, opacity 0.3. A replica that has ended is no
+scaled by it draws force chains); open walls.pvd, opacity 0.3. A replica that has ended is no
 longer written.
+
+The writer is VTK's (the `vtk` package: `pip install 'pyclog-dem[vtk]'`); without it, asking for
+snapshots is refused before any work (require_writer).
 """
 
 from __future__ import annotations
@@ -26,55 +31,92 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from pyclog.core.walls import Annulus, Cone, Cylinder, Plane
+from pyclog.errors import PyclogError
+
+VTK_MISSING = ("snapshots are written by VTK, which is not installed: pip install vtk "
+               "(or install pyclog-dem[vtk])")
 
 
-def _array(name, values, kind="Float64"):
+def require_writer() -> None:
+    """PyclogError when VTK's writer is missing (checked before any work)."""
+    try:
+        import vtkmodules.vtkIOXML  # noqa: F401
+    except ImportError:
+        raise PyclogError(VTK_MISSING) from None
+
+
+def _vtk_array(name: str, values):
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+
     a = np.asarray(values)
-    comps = 1 if a.ndim == 1 else a.shape[1]
-    fmt = "%.17g" if kind == "Float64" else "%d"
-    text = " ".join(fmt % x for x in a.ravel()) if a.size else ""
-    return (f'<DataArray type="{kind}" Name={quoteattr(name)} NumberOfComponents="{comps}" format="ascii">'
-            f"{text}</DataArray>\n")
+    if a.dtype.kind in "biu":
+        a = a.astype(np.int32)
+    elif a.dtype.kind in "US":  # names: one string per tuple
+        from vtkmodules.vtkCommonCore import vtkStringArray
+
+        out = vtkStringArray()
+        out.SetName(name)
+        for v in a.ravel():
+            out.InsertNextValue(str(v))
+        return out
+    else:
+        a = a.astype(np.float64)
+    comps = 1 if a.ndim == 1 else int(np.prod(a.shape[1:]))
+    out = numpy_to_vtk(np.ascontiguousarray(a.reshape(len(a), comps)), deep=True)
+    out.SetName(name)
+    return out
+
+
+def _cells(conn):
+    from vtkmodules.util.numpy_support import numpy_to_vtkIdTypeArray
+    from vtkmodules.vtkCommonDataModel import vtkCellArray
+
+    conn = np.asarray(conn, np.int64)
+    cells = vtkCellArray()
+    if len(conn):
+        offsets = np.arange(0, conn.size + 1, conn.shape[1], dtype=np.int64)
+        cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True), numpy_to_vtkIdTypeArray(conn.ravel(), deep=True))
+    return cells
 
 
 def write_vtp(path, points, point_data=None, lines=None, cell_data=None, polys=None, time_s=None, verts=None):
-    """A VTK XML PolyData file: points (P, 3) as vertices, or lines ((L, 2) point indices) or
-    triangles ((T, 3)); verts: the point indices drawn as vertices beside lines (cell data then runs
-    over the vertices first, then the lines); point_data / cell_data: {name: (P,) or (P, 3) array}
-    (ints as Int32)."""
+    """A VTK XML PolyData file (binary, zlib): points (P, 3) as vertices, or lines ((L, 2) point
+    indices) or triangles ((T, 3)); verts: the point indices drawn as vertices beside lines (cell
+    data then runs over the vertices first, then the lines); point_data / cell_data: {name: (P,) or
+    (P, 3) array} (ints as Int32, strings as a string array); time_s: the dataset's time (s)."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkPolyData
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     pts = np.asarray(points, float).reshape(-1, 3)
-    n = len(pts)
-    parts = ['<?xml version="1.0"?>\n<VTKFile type="PolyData" version="0.1" byte_order="LittleEndian">\n<PolyData>\n']
-    if time_s is not None:  # ParaView shows it as the dataset's time
-        parts.append(f'<FieldData><DataArray type="Float64" Name="TimeValue" NumberOfTuples="1" format="ascii">'
-                     f"{time_s:.17g}</DataArray></FieldData>\n")
-    cells = {"Verts": None, "Lines": None, "Polys": None}
-    if lines is not None:
-        cells["Lines"] = np.asarray(lines, np.int64).reshape(-1, 2)
-    elif polys is not None:
-        cells["Polys"] = np.asarray(polys, np.int64).reshape(-1, 3)
+    poly = vtkPolyData()
+    vp = vtkPoints()
+    vp.SetData(numpy_to_vtk(np.ascontiguousarray(pts), deep=True))
+    poly.SetPoints(vp)
     if verts is not None:
-        cells["Verts"] = np.asarray(verts, np.int64).reshape(-1, 1)
+        poly.SetVerts(_cells(np.asarray(verts).reshape(-1, 1)))
     elif lines is None and polys is None:
-        cells["Verts"] = np.arange(n, dtype=np.int64).reshape(-1, 1)
-    counts = {k: (0 if v is None else len(v)) for k, v in cells.items()}
-    parts.append(f'<Piece NumberOfPoints="{n}" NumberOfVerts="{counts["Verts"]}" NumberOfLines="{counts["Lines"]}" '
-                 f'NumberOfStrips="0" NumberOfPolys="{counts["Polys"]}">\n')
-    parts.append("<Points>" + _array("Points", pts) + "</Points>\n")
-    for kind, conn in cells.items():
-        if conn is None:
-            continue
-        offsets = np.arange(1, len(conn) + 1) * conn.shape[1]
-        parts.append(f"<{kind}>" + _array("connectivity", conn.ravel(), "Int64") + _array("offsets", offsets, "Int64")
-                     + f"</{kind}>\n")
-    for tag, data in (("PointData", point_data), ("CellData", cell_data)):
-        if data:
-            parts.append(f"<{tag}>" + "".join(_array(k, v, "Int32" if np.asarray(v).dtype.kind in "biu" else "Float64")
-                                              for k, v in data.items()) + f"</{tag}>\n")
-    parts.append("</Piece>\n</PolyData>\n</VTKFile>\n")
-    path.write_text("".join(parts))
+        poly.SetVerts(_cells(np.arange(len(pts)).reshape(-1, 1)))
+    if lines is not None:
+        poly.SetLines(_cells(np.asarray(lines).reshape(-1, 2)))
+    elif polys is not None:
+        poly.SetPolys(_cells(np.asarray(polys).reshape(-1, 3)))
+    for target, data in ((poly.GetPointData(), point_data), (poly.GetCellData(), cell_data)):
+        for name, values in (data or {}).items():
+            target.AddArray(_vtk_array(name, values))
+    if time_s is not None:  # ParaView shows it as the dataset's time
+        poly.GetFieldData().AddArray(_vtk_array("TimeValue", np.array([float(time_s)])))
+    w = vtkXMLPolyDataWriter()
+    w.SetFileName(str(path))
+    w.SetInputData(poly)
+    w.SetDataModeToAppended()
+    w.EncodeAppendedDataOff()  # raw bytes, not base64
+    w.SetCompressorTypeToZLib()
+    if not w.Write():
+        raise OSError(f"VTK could not write {path}")
     return path
 
 
@@ -95,7 +137,8 @@ def grains_vtp(path, sim, replica: int = 0, keep=None):
     v = sim.velocities()[idx]
     return write_vtp(path, sim.positions()[idx], {
         "radius": sim.scene.radii[idx], "velocity": v, "speed": np.linalg.norm(v, axis=1),
-        "angular_velocity": sim.angular_velocities()[idx], "id": idx.astype(np.int32)}, time_s=sim.time)
+        "angular_velocity": sim.angular_velocities()[idx], "force": sim.forces()[idx],
+        "torque": sim.torques()[idx], "id": idx.astype(np.int32)}, time_s=sim.time)
 
 
 def contacts_vtp(path, sim, contacts, time_s=None):
@@ -113,48 +156,73 @@ def contacts_vtp(path, sim, contacts, time_s=None):
         time_s=sim.time if time_s is None else time_s)
 
 
-def walls_vtp(path, walls, extent: float, segments: int = 96):
-    """Every wall as triangles: planes as squares of half-size extent (m) around their point, the
-    surfaces of revolution with the given number of segments; cell data "wall" is the wall index."""
-    pts, tris, index = [], [], []
+def wall_surface(wall, extent: float, segments: int = 96) -> tuple[np.ndarray, np.ndarray]:
+    """One wall as a triangulated surface: (points (P, 3) m, triangles (T, 3) point indices).
+    A plane is a square of half-size extent (m) around its point; an annulus reaches out to at most
+    extent; surfaces of revolution have the given number of segments."""
+    if isinstance(wall, Plane):
+        n = np.asarray(wall.normal, float) / np.linalg.norm(wall.normal)
+        e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        p0 = np.asarray(wall.point, float)
+        pts = np.array([p0 + extent * (sx * e1 + sy * e2) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+        return pts, np.array([(0, 1, 2), (0, 2, 3)], np.int64)
+    if isinstance(wall, Annulus):
+        ring = (wall.center, wall.r_inner, wall.z, min(wall.r_outer, extent), wall.z)
+    elif isinstance(wall, Cylinder):
+        ring = (wall.center, wall.radius, wall.z_low, wall.radius, wall.z_high)
+    elif isinstance(wall, Cone):
+        ring = (wall.center, wall.r_low, wall.z_low, wall.r_high, wall.z_high)
+    else:
+        raise TypeError(f"no surface for a wall of type {type(wall).__name__}")
+    c, r_a, z_a, r_b, z_b = ring
     phi = np.linspace(0.0, 2 * math.pi, segments + 1)[:-1]
-    ring = np.column_stack([np.cos(phi), np.sin(phi)])
+    cos, sin = np.cos(phi), np.sin(phi)
+    a = np.column_stack([c[0] + r_a * cos, c[1] + r_a * sin, np.full(segments, z_a)])
+    b = np.column_stack([c[0] + r_b * cos, c[1] + r_b * sin, np.full(segments, z_b)])
+    s = np.arange(segments)
+    t = (s + 1) % segments
+    tris = np.concatenate([np.column_stack([s, t, segments + s]), np.column_stack([t, segments + t, segments + s])])
+    return np.concatenate([a, b]), tris
 
-    def band(c, r_a, z_a, r_b, z_b, k):
-        base = sum(len(p) for p in pts)
-        a = np.column_stack([c[0] + r_a * ring[:, 0], c[1] + r_a * ring[:, 1], np.full(segments, z_a)])
-        b = np.column_stack([c[0] + r_b * ring[:, 0], c[1] + r_b * ring[:, 1], np.full(segments, z_b)])
-        pts.append(np.concatenate([a, b]))
-        for s in range(segments):
-            t = (s + 1) % segments
-            tris.extend([(base + s, base + t, base + segments + s), (base + t, base + segments + t, base + segments + s)])
-            index.extend([k, k])
 
+def walls_vtp(path, walls, extent: float, segments: int = 96, enabled=None, time_s=None):
+    """The walls (those where enabled is True, default all) as triangles; cell data "wall" is the
+    wall's index in the scene, "name" its name."""
+    pts, tris, index, names = [], [], [], []
+    base = 0
     for k, w in enumerate(walls):
-        if isinstance(w, Plane):
-            n = np.asarray(w.normal, float) / np.linalg.norm(w.normal)
-            e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-            e1 /= np.linalg.norm(e1)
-            e2 = np.cross(n, e1)
-            base = sum(len(p) for p in pts)
-            p0 = np.asarray(w.point, float)
-            pts.append(np.array([p0 + extent * (sx * e1 + sy * e2) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]))
-            tris.extend([(base, base + 1, base + 2), (base, base + 2, base + 3)])
-            index.extend([k, k])
-        elif isinstance(w, Annulus):
-            band(w.center, w.r_inner, w.z, min(w.r_outer, extent), w.z, k)
-        elif isinstance(w, Cylinder):
-            band(w.center, w.radius, w.z_low, w.radius, w.z_high, k)
-        elif isinstance(w, Cone):
-            band(w.center, w.r_low, w.z_low, w.r_high, w.z_high, k)
+        if enabled is not None and not enabled[k]:
+            continue
+        p, t = wall_surface(w, extent, segments)
+        pts.append(p)
+        tris.append(t + base)
+        base += len(p)
+        index += [k] * len(t)
+        names += [w.name] * len(t)
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
-    return write_vtp(path, points, polys=np.array(tris, np.int64).reshape(-1, 3),
-                     cell_data={"wall": np.array(index, np.int32)})
+    return write_vtp(path, points, polys=np.concatenate(tris) if tris else np.zeros((0, 3), np.int64),
+                     cell_data={"wall": np.array(index, np.int32), "name": np.array(names, dtype=str)}, time_s=time_s)
 
 
-def snapshot(sim, path, replica: int = 0):
-    """Write the active grains of one replica of a Simulation (a .vtp file; path's suffix is replaced)."""
-    return grains_vtp(Path(path).with_suffix(".vtp"), sim, replica)
+def snapshot(sim, path, replica: int = 0, contacts: bool = False, walls: bool = False,
+             wall_extent: float | None = None) -> list[Path]:
+    """Write one replica of a Simulation now: its active grains (PATH.vtp, the suffix replaced), and
+    optionally its contact network (PATH_contacts.vtp) and the walls switched on for it
+    (PATH_walls.vtp; planes drawn wall_extent m around their point, default: the grains' extent).
+    Returns the paths written."""
+    path = Path(path).with_suffix(".vtp")
+    out = [grains_vtp(path, sim, replica)]
+    if contacts:
+        out.append(contacts_vtp(path.with_name(path.stem + "_contacts.vtp"), sim, sim.contacts(replica)))
+    if walls:
+        if wall_extent is None:
+            x = sim.positions()[sim.active()]
+            wall_extent = float(np.abs(x).max()) if len(x) else 0.01
+        out.append(walls_vtp(path.with_name(path.stem + "_walls.vtp"), sim.scene.walls, wall_extent,
+                             enabled=sim.wall_enabled_for(replica), time_s=sim.time))
+    return out
 
 
 def arch_picture(sim, path, outlet_diameter: float, hopper_diameter: float, cone_height: float,
@@ -200,60 +268,67 @@ def arch_picture(sim, path, outlet_diameter: float, hopper_diameter: float, cone
 class OutputFiles:
     """Protocol hooks that write snapshots and pictures into directory/seed<seed>/.
 
-    every: steps between snapshots of grains and contacts (0: none), collected in grains.pvd and
-    contacts.pvd; at_events: the packing at opening and at the end, and the arch at a clog;
-    picture: a PNG of the outlet region at the end. A replica that has ended is no longer written.
-    """
+    every: steps between snapshots of grains, contacts and walls (0: none), from t = 0, collected in
+    grains.pvd, contacts.pvd and walls.pvd; at_events: the packing at the opening and at the end
+    (in the series too), and the arch at a clog; picture: a PNG of the outlet region at the end. A
+    replica that has ended is no longer written."""
 
     def __init__(self, cfg, directory, every=0, at_events=False, picture=False):
         from pyclog.hopper.geometry import cone_height
 
+        if every or at_events:
+            require_writer()
         self.cfg, self.dir = cfg, Path(directory)
         self.every_steps, self.at_events, self.picture = every, at_events, picture
         self.cone_height = cone_height(cfg)
-        self._series: dict[int, list] = {}
+        self._series: dict[int, list] = {}  # seed: [(time, grains file, contacts file, walls file)]
+        self._walls: dict[int, tuple] = {}  # seed: (walls switched on, their file) of the last frame
         self._ended: set[int] = set()
-        self._walls_written: set[int] = set()
 
-    def _walls(self, sim, seed):
-        if seed not in self._walls_written:
-            self._walls_written.add(seed)
-            walls_vtp(self.dir / f"seed{seed}" / "walls.vtp", sim.scene.walls, 0.6 * self.cfg["hopper"]["diameter"])
+    def _walls_file(self, sim, r, seed, stem) -> str:
+        """The walls of this frame: the file of the last frame while the same walls are on, else a new one."""
+        on = tuple(bool(x) for x in sim.wall_enabled_for(r))
+        last = self._walls.get(seed)
+        if last is not None and last[0] == on:
+            return last[1]
+        name = f"walls_{stem}.vtp"
+        walls_vtp(self.dir / f"seed{seed}" / name, sim.scene.walls, 0.6 * self.cfg["hopper"]["diameter"],
+                  enabled=on, time_s=sim.time)
+        self._walls[seed] = (on, name)
+        return name
 
-    def _both(self, sim, r, seed, stem):
+    def _frame(self, sim, r, seed, stem):
         d = self.dir / f"seed{seed}"
-        self._walls(sim, seed)
         grains_vtp(d / f"grains_{stem}.vtp", sim, r)
         contacts_vtp(d / f"contacts_{stem}.vtp", sim, sim.contacts(r))
-        return f"grains_{stem}.vtp", f"contacts_{stem}.vtp"
+        series = self._series.setdefault(seed, [])
+        series.append((sim.time, f"grains_{stem}.vtp", f"contacts_{stem}.vtp", self._walls_file(sim, r, seed, stem)))
+        series.sort(key=lambda e: e[0])
+        for k, kind in enumerate(("grains", "contacts", "walls"), start=1):
+            write_pvd(d / f"{kind}.pvd", [(e[0], e[k]) for e in series])
 
     def every(self, sim, step, seeds):
         if not self.every_steps:
             return
         for r, seed in enumerate(seeds):
-            if seed in self._ended:
-                continue
-            g, c = self._both(sim, r, seed, f"{step:09d}")
-            series = self._series.setdefault(seed, [])
-            series.append((sim.time, g, c))
-            d = self.dir / f"seed{seed}"
-            write_pvd(d / "grains.pvd", [(t, gf) for t, gf, _ in series])
-            write_pvd(d / "contacts.pvd", [(t, cf) for t, _, cf in series])
+            if seed not in self._ended:
+                self._frame(sim, r, seed, f"{step:09d}")
 
     def opened(self, sim, r, seed):
         if self.at_events:
-            self._both(sim, r, seed, "at_opening")
+            self._frame(sim, r, seed, "at_opening")
 
     def ended(self, sim, r, res):
         self._ended.add(res.seed)
         if self.at_events:
-            self._both(sim, r, res.seed, f"at_end_{res.end_reason}")
+            self._frame(sim, r, res.seed, f"at_end_{res.end_reason}")
             if getattr(res, "arch", None):
                 write_arch_vtp(self.dir / f"seed{res.seed}" / "arch.vtp", res.arch, sim.time)
         if self.picture:
             h = self.cfg["hopper"]
             arch_picture(sim, self.dir / f"seed{res.seed}" / "outlet.png", h["outlet"], h["diameter"],
                          self.cone_height, r, title=f"seed {res.seed}: s = {res.avalanche_size}, {res.end_reason}")
+
 
 def write_arch_vtp(path, arch: dict, time_s: float | None = None):
     """The arch as one VTK PolyData file: the region grains as vertices (radius, role, id) and their
