@@ -346,8 +346,8 @@ def cmd_schema(args):
 
 
 def cmd_bench(args):
-    from pyclog.bench import bench
     from pyclog.core.device import default_precision, select_device
+    from pyclog.hopper.expected_warnings import noted_precision_warnings
 
     dev = select_device(args.device)
     precisions = {"both": ["float32", "float64"], "all": ["float32", "mixed", "float64"]}.get(
@@ -355,6 +355,13 @@ def cmd_bench(args):
     if default_precision(dev) != "float64":
         precisions = [p for p in precisions if p == "float32"]
         print("note: this device has no fp64; float64 and mixed skipped", file=sys.stderr)
+    with noted_precision_warnings("the benchmark's own float32 beds"):
+        return _bench_rows(args, dev, precisions)
+
+
+def _bench_rows(args, dev, precisions):
+    from pyclog.bench import bench
+
     if args.scaling:
         return _bench_scaling(args, dev, precisions)
     if args.replicas:

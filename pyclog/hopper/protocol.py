@@ -236,7 +236,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             watches = [[_watch_from(criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
             steps_done_at_last_snap = host["snapshot_step"]
             wall0 = time.perf_counter() - host["wall_s"]
-            checkpoint.log(f"resuming {'seed' if len(seeds) == 1 else 'seeds'} {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
+            which = "seed" if len(seeds) == 1 else "seeds"
+            checkpoint.log(f"resuming {which} {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
                            f"{sim.step_count:,} ({checkpoint.path})")
 
     if snap_every and sim.step_count == 0:  # the series starts with the fill at t = 0

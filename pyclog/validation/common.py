@@ -41,6 +41,20 @@ class HopperScene:
     def group(self) -> str:
         return f"{self.number} {self.name.replace('_', ' ')}"
 
+    @property
+    def scene_file(self) -> str:
+        """The scene file as the reports name it (in the repository's validation/ folder)."""
+        return f"validation/{self.toml.name}"
+
+    def config(self):
+        """The scene (a HopperConfig): the file in a clone; from a wheel, which has no validation/
+        folder, the scene text stored with YADE's runs of it (data/yade/, the scene both codes ran)."""
+        from pyclog.hopper import config
+
+        if self.toml.exists():
+            return config.load(self.toml)
+        return config.load(load_json(self.yade_json)["scene_toml"], is_text=True)
+
 
 HOPPER_SMALL = HopperScene("small", 4, REPO / "validation" / "hopper_small.toml", "hopper_small.json", (1, 501),
                            "a small flat hopper")  # two YADE jobs of 250 seeds, ~1 h each on one core

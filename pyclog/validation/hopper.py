@@ -12,16 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pyclog.validation.common import HOPPER_SMALL, REPO, Context, HopperScene, load_json, rel_err
+from pyclog.validation.common import HOPPER_SMALL, Context, HopperScene, load_json, rel_err
 
 
 # ---- 4 and 5. avalanche histograms of the flat hoppers ------------------------------------------------------
 def run_pyclog_hopper(ctx, seeds, batch=50, progress=None, scene: HopperScene = HOPPER_SMALL):
     """pyclog's runs of the scene, one per seed, by run_batch in batches of replicas."""
-    from pyclog.hopper import config
     from pyclog.hopper.protocol import run_batch
 
-    cfg = config.load(scene.toml)
+    cfg = scene.config()
     runs = []
     t0 = time.perf_counter()
     for k in range(0, len(seeds), batch):
@@ -33,7 +32,7 @@ def run_pyclog_hopper(ctx, seeds, batch=50, progress=None, scene: HopperScene = 
                                                  "remaining", "precision", "device", "git_commit")})
         if progress:
             progress(f"pyclog {scene.name.replace('_', ' ')}: {len(runs)}/{len(seeds)} runs, {time.perf_counter() - t0:.0f} s")
-    return {"scene_file": str(scene.toml.relative_to(REPO)), "scene_toml": cfg.to_toml(), "runs": runs,
+    return {"scene_file": scene.scene_file, "scene_toml": cfg.to_toml(), "runs": runs,
             "wall_s": time.perf_counter() - t0, "batch": batch}
 
 
@@ -164,11 +163,10 @@ def _count(items):
 
 def scene_of(toml_text: str, scenes) -> HopperScene | None:
     """The validated scene (of `scenes`) that a sample or a YADE file was made from, or None."""
-    from pyclog.hopper import config
 
     key = scene_key(toml_text)
     for sc in scenes:
-        if scene_key(config.load(sc.toml).to_toml()) == key:
+        if scene_key(sc.config().to_toml()) == key:
             return sc
     return None
 
@@ -179,10 +177,8 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
     instead of running them; compare_with: other pyclog samples of the same scene (JSON files as
     hopper_pyclog.json), compared for information."""
     yd = load_json(scene.yade_json)
-    from pyclog.hopper import config
-
-    toml_rel = scene.toml.relative_to(REPO)
-    cfg = config.load(scene.toml)
+    toml_rel = scene.scene_file
+    cfg = scene.config()
     this_scene = scene_key(cfg.to_toml())
     if scene_key(yd["scene_toml"]) != this_scene:
         raise RuntimeError(f"data/yade/{scene.yade_json} was made from another scene than {toml_rel}: regenerate it")

@@ -7,9 +7,10 @@ from __future__ import annotations
 import json
 import math
 import platform
+import sys
 
 from pyclog.validation.chung_ooi import RIGID
-from pyclog.validation.common import HOPPER_SCENES, Context, load_json
+from pyclog.validation.common import HOPPER_SCENES, REPO, Context, load_json
 from pyclog.validation.plots import _pairs, plot_chung_ooi, plot_forces, plot_hopper, plot_restitution
 
 
@@ -28,6 +29,16 @@ def _table(header, rows):
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def in_clone() -> bool:
+    """Whether pyclog runs from its repository (where validation/ and docs/ are), not from a wheel."""
+    return (REPO / "validation" / "README.md").exists()
+
+
+def command_name() -> str:
+    """How this run was typed: `pyclog validate`, or `python -m pyclog.validate`."""
+    return "python -m pyclog.validate" if sys.argv and sys.argv[0].endswith("validate.py") else "pyclog validate"
 
 
 def _commit():
@@ -59,21 +70,23 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
     yade_info = load_json("normal_force.json")["yade"]
     failed = [c for c in ctx.checks if not c.passed]
     L = ["# pyclog against YADE 2023.02a: validation report", ""]
-    L += ["Made by these commands, from the repository root (the first one makes this report):", "", "```bash",
-          ". .venv/bin/activate",
-          "python -m pyclog.validate --report validation/report \\",
-          "    --hopper-compare validation/hopper_samples/*.json            # checks 1-5 (`pyclog validate`)",
-          "python -m pyclog.validate --quick --report quick-report         # checks 1-2 only, well under a minute",
-          "python -m pyclog.validate --regenerate                          # first reruns the YADE scripts (needs yade)",
-          "```", "",
-          f"This run: `python -m pyclog.validate {' '.join(argv)}`, {total_s:.0f} s in all "
+    repo = "" if in_clone() else " (in pyclog's source repository and its source distribution, not in the installed package)"
+    if in_clone():
+        L += ["Made by these commands, from the repository root (the first one makes the committed report):", "",
+              "```bash",
+              "pyclog validate --report validation/report \\",
+              "    --hopper-compare validation/hopper_samples/*.json     # checks 1-5",
+              "pyclog validate --quick --report quick-report            # checks 1-2 only, well under a minute",
+              "pyclog validate --regenerate                             # first reruns the YADE scripts (needs yade)",
+              "```", ""]
+    L += [f"This run: `{command_name()} {' '.join(argv)}`, {total_s:.0f} s in all "
           "(" + ", ".join(f"{k} {v:.0f} s" for k, v in ctx.timings.items()) + ").", "",
           f"* pyclog {__import__('pyclog').__version__}, commit `{_commit()}`, device {device_label(ctx.device)}, float64 "
           "(float32 where stated); " + f"{platform.platform()}, Python {platform.python_version()}",
           f"* references: `data/yade/*.json`, made with YADE {yade_info['yade_version']} (Debian package, double precision, "
-          "headless, one thread) by the scripts in `validation/yade/`; how, and how long: `data/yade/README.md`",
+          f"headless, one thread) by the scripts in `validation/yade/`{repo}; how, and how long: `data/yade/README.md`",
           "* every difference between YADE's Hertz-Mindlin law and docs/model.md that a tolerance below cites: "
-          "`validation/README.md` (\"item N\")",
+          f"`validation/README.md` (\"item N\"){repo}",
           "* pyclog's side is run like-for-like with YADE: `normal_force = \"clamped\"` (YADE never lets the normal force "
           "pull) with the damping map of the YADE reference (YADE `betan = betas = sqrt(5/6)|beta|`); the paper's "
           "`attractive` force is shown beside it", "",
