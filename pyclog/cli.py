@@ -331,12 +331,13 @@ def _result_of_row(row: dict):
 
 
 def cmd_schema(args):
-    from pyclog.hopper.config import schema_rows, schema_table
+    from pyclog.hopper.config import schema_rows
+    from pyclog.hopper.schema_doc import schema_markdown
 
     if args.json:
         print(json.dumps(schema_rows(), indent=1))
     elif args.markdown:
-        print(schema_table())
+        print(schema_markdown())
     else:
         for r in schema_rows():
             rng = f", range {r['range']}" if r["range"] else ""  # ranges are in the unit

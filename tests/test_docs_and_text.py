@@ -51,9 +51,28 @@ def test_pyclog_schema_prints_every_key_with_unit_range_default_and_meaning(caps
     assert config.unit_of(config.SCHEMA["hopper"]["outlet"]) == "m"
 
 
-def test_docs_schema_md_is_generated_from_schema():
-    assert (REPO / "docs" / "schema.md").read_text().strip() == config.schema_table().strip(), \
-        "docs/schema.md is out of date: `pyclog schema --markdown > docs/schema.md`"
+def test_docs_schema_md_is_generated_from_schema_and_renders_five_columns_in_every_row():
+    from markdown_it import MarkdownIt
+
+    from pyclog.hopper.schema_doc import COLUMNS, schema_markdown
+
+    text = (REPO / "docs" / "schema.md").read_text()
+    assert text.strip() == schema_markdown().strip(), "docs/schema.md is out of date: `pyclog schema --markdown > docs/schema.md`"
+    tokens = MarkdownIt("commonmark").enable("table").parse(text)
+    rows, cells, keys = 0, 0, []
+    for k, t in enumerate(tokens):
+        if t.type == "tr_open":
+            rows += 1
+        elif t.type == "tr_close":
+            assert cells == len(COLUMNS), f"a table row of docs/schema.md renders {cells} columns"
+            cells = 0
+        elif t.type in ("td_open", "th_open"):
+            cells += 1
+            if t.type == "td_open" and cells == 1:
+                keys.append(tokens[k + 1].content.strip("`"))
+    assert keys == [r["key"] for r in config.schema_rows()]  # every key, one row each
+    ranges = {r["key"]: r["range"] for r in config.schema_rows()}
+    assert " | " in ranges["numerics.precision"]  # a choice range with a bar: the case that broke the tables
 
 
 def test_the_api_example_of_the_docs_runs(tmp_path, monkeypatch, device):
