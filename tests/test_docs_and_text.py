@@ -51,28 +51,40 @@ def test_pyclog_schema_prints_every_key_with_unit_range_default_and_meaning(caps
     assert config.unit_of(config.SCHEMA["hopper"]["outlet"]) == "m"
 
 
-def test_docs_schema_md_is_generated_from_schema_and_renders_five_columns_in_every_row():
+def rendered_tables(text: str) -> list[list[str]]:
+    """The rows of every Markdown table in text as a renderer sees them: [cell text, ...] per row."""
     from markdown_it import MarkdownIt
 
+    rows, row, inline = [], None, False
+    for t in MarkdownIt("commonmark").enable("table").parse(text):
+        if t.type == "tr_open":
+            row = []
+        elif t.type == "tr_close":
+            rows.append(row)
+        elif t.type in ("td_open", "th_open"):
+            row.append("")
+            inline = True
+        elif t.type == "inline" and inline:
+            row[-1] = "".join(c.content for c in t.children or [])
+            inline = False
+    return rows
+
+
+def test_docs_schema_md_is_generated_from_schema_and_renders_every_cell_in_its_column():
+    """Rendered (markdown-it, GitHub's table rules), every row has the header's five columns with the
+    key's own unit, range, default and meaning: a bare | in a cell would split it, and the renderer
+    drops the cells past the fifth."""
     from pyclog.hopper.schema_doc import COLUMNS, schema_markdown
 
     text = (REPO / "docs" / "schema.md").read_text()
     assert text.strip() == schema_markdown().strip(), "docs/schema.md is out of date: `pyclog schema --markdown > docs/schema.md`"
-    tokens = MarkdownIt("commonmark").enable("table").parse(text)
-    rows, cells, keys = 0, 0, []
-    for k, t in enumerate(tokens):
-        if t.type == "tr_open":
-            rows += 1
-        elif t.type == "tr_close":
-            assert cells == len(COLUMNS), f"a table row of docs/schema.md renders {cells} columns"
-            cells = 0
-        elif t.type in ("td_open", "th_open"):
-            cells += 1
-            if t.type == "td_open" and cells == 1:
-                keys.append(tokens[k + 1].content.strip("`"))
-    assert keys == [r["key"] for r in config.schema_rows()]  # every key, one row each
-    ranges = {r["key"]: r["range"] for r in config.schema_rows()}
-    assert " | " in ranges["numerics.precision"]  # a choice range with a bar: the case that broke the tables
+    rows = rendered_tables(text)
+    body = [r for r in rows if r != list(COLUMNS)]
+    assert len(rows) - len(body) == len({r["key"].split(".")[0] for r in config.schema_rows()})  # a header per section
+    assert all(len(r) == len(COLUMNS) for r in rows)
+    want = [[r["key"], r["unit"], r["range"], r["default"], r["meaning"]] for r in config.schema_rows()]
+    assert body == want
+    assert any(" | " in r[2] for r in want)  # choice ranges with a bar: the case that broke the tables
 
 
 def test_the_api_example_of_the_docs_runs(tmp_path, monkeypatch, device):
