@@ -6,9 +6,11 @@
 
 Modules: records (grouping by D, theta, N), distributions (P(s), Wilson intervals, peak, bootstrap),
 fits (geometric tail, power law, <s>(D) forms and AIC/BIC, logistic critical angle), survival
-(Kaplan-Meier with censored runs), summary (per-configuration and per-series numbers), figures, report.
+(Kaplan-Meier with censored runs), summary (per-configuration and per-series numbers), figures,
+pipeline (analyze: the numbers, figures and files), report (report.md), command (`pyclog analyze`).
 """
 
+from pyclog.analysis.command import add_arguments, main
 from pyclog.analysis.distributions import size_histogram, wilson_interval
 from pyclog.analysis.fits import (
            compare_mean_size_models,
@@ -18,8 +20,9 @@ from pyclog.analysis.fits import (
            logistic_threshold_fit,
            power_law_fit,
 )
+from pyclog.analysis.pipeline import analyze
 from pyclog.analysis.records import Configuration, Sample, group_runs, load_records
-from pyclog.analysis.report import add_arguments, analyze, main, render_report
+from pyclog.analysis.report import render_report
 from pyclog.analysis.survival import kaplan_meier, km_median
 
 __all__ = ["analyze", "main", "add_arguments", "render_report", "load_records", "group_runs", "Configuration",
