@@ -438,6 +438,31 @@ def _campaign_estimate(campaign, done, device):
     return total, first
 
 
+LONG_CAMPAIGN_S = 86400.0  # an estimate over a day comes with what to do about it
+
+
+def estimate_advice(seconds: float) -> str:
+    """What to do about a campaign estimated over a day on this device ("" below that)."""
+    if seconds <= LONG_CAMPAIGN_S:
+        return ""
+    from pyclog.datafiles import stored_campaigns
+
+    small = ", ".join(stored_campaigns()) or "small-fig5"
+    return (". That is work for a GPU (`pyclog devices` lists this machine's; `--device`) or for many of them "
+            "(`--executor dask` or `jobqueue`); on a CPU, a scaled-down campaign runs in about an hour: "
+            f"{small} (`pyclog campaign --list`)")
+
+
+def _leading_comment(text: str) -> str:
+    """The comment lines a campaign file opens with, as one sentence (its description)."""
+    lines = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line.lstrip("#").strip())
+    return " ".join(lines)
+
+
 def cmd_campaign(args):
     from pyclog.hopper.estimate import duration, plural
     from pyclog.hopper.interrupt import Interrupted
@@ -449,8 +474,7 @@ def cmd_campaign(args):
 
     if args.list:
         for name, path in campaign_presets().items():
-            first = path.read_text().splitlines()[0].lstrip("# ")
-            print(f"{name:<14} {first}")
+            print(f"{name:<14} {_leading_comment(path.read_text())}")
         return 0
     if not args.campaign:
         raise PyclogError("give a campaign file or preset name (`pyclog campaign --list`)")
@@ -481,7 +505,7 @@ def cmd_campaign(args):
         estimate_s, first = _campaign_estimate(campaign, done, args.device)
         where = "this device, one worker" if spec.get("kind", "local") == "local" else "this machine's device, one worker"
         line = (f"estimate: about {duration(estimate_s)} for {plural(left, 'run')} on {where} "
-                f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration)")
+                f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration){estimate_advice(estimate_s)}")
         if args.estimate:
             print(line)
             return 0
@@ -548,10 +572,14 @@ def build_parser():
     p.add_argument("--version", action="version", version=f"pyclog {__version__}")
     sub = p.add_subparsers(dest="command")
 
-    d = sub.add_parser("devices", help="list OpenCL platforms and devices (fp64 support shown)")
+    d = sub.add_parser("devices", help="list OpenCL platforms and devices (fp64 support shown)",
+                       description="List the OpenCL platforms and devices pyclog can use, with their fp64 support "
+                                   "and whether each builds pyclog's kernels; `--device N` picks one by index or name.")
     d.set_defaults(func=cmd_devices)
 
-    pr = sub.add_parser("presets", help="list the named scenes and their cost")
+    pr = sub.add_parser("presets", help="list the named scenes and their cost",
+                        description="List the named scenes (`pyclog run --preset NAME`) with their grains and the "
+                                    "largest number of steps and particle-steps of a run.")
     pr.set_defaults(func=cmd_presets)
 
     r = sub.add_parser("run", help="run the hopper experiment (default: the embedded default scene)")
@@ -574,7 +602,9 @@ def build_parser():
                    help="only measure this device's speed on the scene and print the estimated time (once)")
     _add_work_options(r)
     r.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
-    r.add_argument("--precision", choices=["float32", "float64", "mixed"])
+    r.add_argument("--precision", choices=["float32", "float64", "mixed"],
+                   help="floating-point precision (numerics.precision; default float64 where the device has it): "
+                        "mixed keeps float64 positions with float32 contact arithmetic")
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("campaign", help="a grid of scenes x seeds, resumable, in-process or on Dask")
@@ -622,7 +652,7 @@ def build_parser():
     b.add_argument("--n", type=int, action="append", help="grains (repeatable; default 1000, 5000, 20000)")
     b.add_argument("--precision", choices=["float32", "float64", "mixed", "both", "all"], default="both",
                    help="both: float32 and float64; all: also mixed")
-    b.add_argument("--steps", type=int, default=2000)
+    b.add_argument("--steps", type=int, default=2000, help="timed steps per row (default 2000; with --replicas at most 200)")
     b.add_argument("--replicas", type=int, action="append",
                    help="batches of R hopper replicas instead of the packed bed (repeatable: 1, 4, 16, 64)")
     b.add_argument("--scene", action="append", help="with --replicas: preset(s) (default: default, paper-flat-D3)")
@@ -634,9 +664,12 @@ def build_parser():
     b.add_argument("--max-grains", type=int, default=1_000_000, help="with --scaling: skip rows of more grains (default 1e6)")
     b.add_argument("--plot", help="with --scaling: write the cost per particle-step figure here (PNG)")
     b.add_argument("--save", help="with --scaling: write the rows and the machine here (JSON)")
-    b.add_argument("--device")
-    b.add_argument("--json", action="store_true")
+    b.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
+    b.add_argument("--json", action="store_true", help="one JSON object per row on stdout")
     b.set_defaults(func=cmd_bench)
+    for choice in sub._choices_actions:  # `pyclog CMD --help` opens with the line `pyclog --help` lists
+        command = sub.choices[choice.dest]
+        command.description = command.description or choice.help[0].upper() + choice.help[1:] + "."
     return p
 
 
@@ -664,9 +697,10 @@ def _main(argv=None):
             return 2
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
+    if not getattr(args, "func", None):  # no command: the list of commands, and a failure
+        parser.print_help(sys.stderr)
+        print("\npyclog: error: give a command, e.g. `pyclog run` (the default job) or `pyclog presets`", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except PyclogError as exc:

@@ -1,6 +1,7 @@
 """The command line of `pyclog analyze RESULTS.h5 [RESULTS.h5 ...] [--out DIR]`: its options, the
 results files checked before any work, and the summary line."""
 
+from __future__ import annotations
 
 import argparse
 import json

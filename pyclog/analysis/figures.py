@@ -98,7 +98,7 @@ def fig3_tails(summary: dict, path) -> str:
     s0 = tail.get("s_start", pk)
     _errorbar(ax, h, mask=s >= pk, log=True, label="P(s), s >= peak")
     if tail.get("p") is not None and 0 < tail["p"] < 1:
-        x = np.arange(s0, max(s.max(), s0) + 1)
+        x = np.arange(s0, max(s.max(), s0 + 1) + 1)  # at least two sizes: a line, even when the tail is one size
         y = tail["n_runs"] / n * tail["p"] ** (x - s0) * (1 - tail["p"])
         lo, hi = tail["p_ci"]
         ax.plot(x, y, "C1-",
@@ -120,7 +120,8 @@ def fig3_tails(summary: dict, path) -> str:
             if left.get("alpha") is not None:
                 x = np.arange(1, split + 1, dtype=float)
                 z = np.exp(left["alpha"] * np.log(x))
-                left_ax.plot(x, left["n_clogged"] / n * z / z.sum(), "C1-", label=f"s^alpha: alpha = {left['alpha']:.2f}")
+                left_ax.plot(x, left["n_clogged"] / n * z / z.sum(), "C1-" if len(x) > 1 else "C1s",  # one size: a marker
+                             label=f"s^alpha: alpha = {left['alpha']:.2f}")
             left_ax.set_xscale("log")
             left_ax.set_yscale("log")
             left_ax.set_xlim(0.8, split * 1.25)
@@ -192,7 +193,7 @@ def fig5_mean_size(series: dict, path) -> str:
         ax.plot(xx[keep], yy[keep], "C0-", label=f"A/|D-D_c|^γ: A = {div['A']:.3g}, D_c = {div['D_c']:.3g}, "
                                                 f"γ = {div['gamma']:.3g}; AIC {crit.get('AIC', math.nan):.1f}")
         if div["D_c"] < dmax + 3 * max(dmax - dmin, 0.25):
-            ax.axvline(div["D_c"], color="C0", ls=":")
+            ax.axvline(div["D_c"], color="C0", ls=":", label=f"D_c = {div['D_c']:.3g} d (where the fit diverges)")
     ex = comp.get("exponential") or {}
     if ex.get("C") is not None:
         xx = np.linspace(dmin - 0.1, dmax + 0.3, 300)
@@ -268,10 +269,10 @@ def fig7_critical_angle(series: dict, path) -> str:
         ax.plot(xx, 1 / (1 + np.exp(-(xx - fit["theta_c"]) / fit["width"])), "C0-",
                 label=f"logistic: theta_c = {fit['theta_c']:.3g} deg, w = {fit['width']:.3g} deg")
     if fit.get("theta_c") is not None:
-        ax.axvline(fit["theta_c"], color="C0", ls=":")
+        ax.axvline(fit["theta_c"], color="C0", ls=":", label=f"theta_c = {fit['theta_c']:.3g} deg (half the runs clog)")
         lo_c, hi_c = fit["theta_c_ci"]
         if lo_c is not None and hi_c is not None:
-            ax.axvspan(lo_c, hi_c, color="C0", alpha=0.15)
+            ax.axvspan(lo_c, hi_c, color="C0", alpha=0.15, label="theta_c, 95% interval")
     elif fit.get("bracket") and None not in fit["bracket"]:
         ax.axvspan(*fit["bracket"], color="C0", alpha=0.15, label="theta_c bracket (separated data)")
     ax.axvline(PAPER_CRITICAL_ANGLE, color="0.5", ls="--", label=f"paper: {PAPER_CRITICAL_ANGLE:g} deg")

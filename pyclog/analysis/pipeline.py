@@ -4,6 +4,7 @@ flat series, the collapse, the cone-angle series and the critical angle, draws t
 report.md (pyclog.analysis.report) and analysis.json, and returns the same numbers as a JSON-ready
 dict (non-finite values as None)."""
 
+from __future__ import annotations
 
 import json
 import math

@@ -1,6 +1,7 @@
 """report.md of `pyclog analyze`: every number of the analysis (pyclog.analysis.pipeline.analyze) beside
 the paper's, one section per figure of the paper, in the order the report reads."""
 
+from __future__ import annotations
 
 from pathlib import Path
 
@@ -8,6 +9,7 @@ from pyclog.analysis.arches import arch_section
 from pyclog.analysis.summary import RARE_ABOVE
 from pyclog.analysis.tails import render_tails
 from pyclog.core.constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK, PAPER_SECOND_PEAK
+from pyclog.hopper.estimate import plural
 
 PAPER = {"peak": PAPER_PEAK, **PAPER_DIVERGENCE, "theta_c": PAPER_CRITICAL_ANGLE, "second_peak": PAPER_SECOND_PEAK}
 REFERENCE_D = 3.0
@@ -62,6 +64,14 @@ def _config_of(res, cfg):
     return None
 
 
+def model_text(model: str, runs: int) -> str:
+    """A contact model of the runs in words ("unknown": stored before pyclog recorded the model)."""
+    if model == "unknown":
+        return (f"not recorded ({plural(runs, 'run')} stored before pyclog recorded it: the contact law before the "
+                "sliding rule was fixed, hertz-mindlin-1)")
+    return f"{model} ({plural(runs, 'run')})"
+
+
 def render_report(res: dict) -> str:
     """report.md from the (cleaned) results of analyze()."""
     lv = f"{100 * res['settings']['level']:g} %"
@@ -73,7 +83,7 @@ def render_report(res: dict) -> str:
     for why, n in (inp["excluded"] or {}).items():
         L.append(f"- left out: {n} record(s): {why}")
     if inp.get("models"):
-        L.append("- contact model: " + ", ".join(f"{m} ({n})" for m, n in inp["models"].items()))
+        L.append("- contact model: " + ", ".join(model_text(m, n) for m, n in inp["models"].items()))
     L.append("")
     if inp["n_used"] == 0:
         L += ["**No usable run: nothing to analyse.** No figure and no fitted number.", ""]
