@@ -128,3 +128,37 @@ def test_interrupted_text_says_what_was_kept_and_how_to_resume():
     assert "the running batch (seeds 3) saved in runs.h5.checkpoint" in text and "run the same command again" in text
     assert "no run of this command finished" in _interrupted_text(args, [], [1], None)
     assert "nothing kept" in _interrupted_text(Namespace(out=""), [], [1], None)
+
+
+def test_ctrl_c_saves_the_running_batch_and_the_rerun_resumes_from_it(tmp_path, device):
+    """The first Ctrl-C stops at the next poll with the batch's checkpoint written there (not only at
+    the periodic saves); the message says what was kept and how to go on; the same command resumes."""
+    import os
+    import signal
+    import time
+
+    from tiny_hopper import TINY
+
+    from pyclog.results.store import read_runs
+
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY.format(outlet="3 d", angle=0.0, discharge=0.3, open_plate="true"))
+    cmd = [sys.executable, "-m", "pyclog.cli", "run", str(scene), "--runs", "2", "--out", "r.h5", "--progress", "lines",
+           "--progress-every", "0.2", "--yes"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    err = ""
+    t0 = time.monotonic()
+    while "run 1 of 2" not in err and time.monotonic() - t0 < 120:  # the first run is under way
+        err += proc.stderr.readline()
+    proc.send_signal(signal.SIGINT)
+    out, rest = proc.communicate(timeout=120)
+    err += rest
+    assert proc.returncode == 130, err
+    assert "stopping at the next poll" in err and "pyclog: interrupted: no run of this command finished" in err, err
+    assert "the running batch (seeds 1) saved in r.h5.checkpoint" in err and "run the same command again" in err
+    assert (tmp_path / "r.h5.checkpoint").exists()
+    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert "resuming seed 1 from checkpoint" in again.stderr
+    assert sorted(r["seed"] for r in read_runs(tmp_path / "r.h5")) == [1, 2]
