@@ -76,7 +76,7 @@ def _screens(text: str) -> list[str]:
     return [s for s in text.replace("\n", "").split("\r") if s]
 
 
-def test_progress_bar_rewrites_one_line_fitted_to_the_terminal_and_ends_it():
+def test_progress_bar_rewrites_one_line_fitted_to_the_terminal_and_clears_it():
     clock = FakeClock()
     status = "t = 0.123 s | filling 0, flowing 1, done 0/1 | exited 123 | 3,456 steps/s"
     for width in (40, 80, 200):
@@ -89,7 +89,8 @@ def test_progress_bar_rewrites_one_line_fitted_to_the_terminal_and_ends_it():
             p.update(status)
         p.close()
         screens = _screens(log.text)
-        assert log.text.count("\n") == 1 and log.text.endswith("\n")  # one line, ended once
+        assert "\n" not in log.text and not screens[-1].strip()  # one line, cleared at the end for what follows
+        screens = screens[:-1]
         assert all(len(s) <= width - 1 for s in screens), (width, max(map(len, screens)))  # never wraps
         assert all(s.startswith("run 1 of 2") for s in screens)
         if width >= 80:  # room for a bar with its percentage, the ETA and the grains exited
@@ -104,7 +105,7 @@ def test_progress_without_a_total_has_no_bar():
     p = Progress(stream=log, mode="bar", clock=FakeClock(), width=80)
     p.update("exited 3")
     p.close()
-    assert set(_screens(log.text)) == {"exited 3"}  # tqdm draws the last state again as it closes
+    assert [s for s in _screens(log.text) if s.strip()] == ["exited 3"]
 
 
 def test_the_eta_blends_the_estimate_with_the_measured_rate_and_never_gives_up():

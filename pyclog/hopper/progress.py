@@ -203,7 +203,7 @@ class Progress:
         fmt = literal(head + tail) if fraction is None else literal(head) + "{percentage:3.0f}%|{bar}| " + literal(tail)
         n = 0 if fraction is None else min(int(1000 * fraction), 1000)
         if self._bar is None:  # tqdm draws the line, the bar sized to what the text leaves of the columns
-            self._bar = tqdm(total=1000, initial=n, file=self.stream, ncols=columns, bar_format=fmt, leave=True,
+            self._bar = tqdm(total=1000, initial=n, file=self.stream, ncols=columns, bar_format=fmt, leave=False,
                              mininterval=0, miniters=1, dynamic_ncols=False, smoothing=0)
             return
         bar = self._bar
@@ -212,7 +212,7 @@ class Progress:
 
     def close(self):
         if self._bar is not None:
-            self._bar.close()  # leave=True: the last state stays on its line, and the line is ended
+            self._bar.close()  # leave=False: the line is cleared for what the command prints next
             self._bar = None
 
 
