@@ -1,4 +1,4 @@
-"""The `pyclog` command: devices, presets, schema, run, campaign, analyze, validate, tradeoff, bench.
+"""The `pyclog` command: devices, presets, schema, run, fill, campaign, analyze, validate, tradeoff, bench.
 
 Over 600 lines on purpose: every subcommand's options and their checks before any work (exit 2 with
 a message naming the option) read together here, so one option means the same in every command; the
@@ -25,7 +25,9 @@ DEFAULT_CONFIRM_ABOVE = "1 h"  # work estimated over this asks for --yes (or a '
 LARGE_SCENE = 20_000  # grains from which the measurement itself is announced
 
 
-def _load_config(args):
+def _load_config(args, bed=None):
+    """The scene of the command: a file, a preset, the bed's own scene (--from-bed), else the default;
+    then --set and --precision."""
     from pyclog.hopper import config, presets
 
     if args.scene and args.preset:
@@ -34,6 +36,8 @@ def _load_config(args):
         cfg = presets.get(args.preset)
     elif args.scene:
         cfg = config.load(args.scene)
+    elif bed is not None:
+        cfg = bed.config()
     else:
         cfg = config.default_scene()
     changes = parse_set(args.set)
@@ -181,7 +185,13 @@ def cmd_run(args):
     from pyclog.results.model_check import RUN_OPTIONS
     from pyclog.results.store import Writer, bytes_for_runs, check_models, check_target, config_digest, config_entry, make_run_id, run_rows
 
-    cfg = _load_config(args)
+    bed = _load_bed(args)
+    cfg = _load_config(args, bed)
+    if bed is not None:
+        from pyclog.hopper.bed import check_scene, restart_config
+
+        check_scene(bed, cfg)  # before any work: the bed's grains and walls are fixed
+        cfg = restart_config(cfg)
     seeds = _check_run_options(args, cfg)
     o = cfg["output"]
     every = o["snapshot_every"] or (2000 if args.snapshots else 0)
@@ -199,7 +209,7 @@ def cmd_run(args):
     ckpt, start0, pending = None, 0, None
     if args.out and not args.estimate:
         state = check_target(args.out, "runs", bytes_for_runs(min(args.batch, len(seeds)) * 3, cfg["grains"]["count"]))
-        digest = config_digest(cfg)
+        digest = config_digest(cfg) if bed is None else _bed_digest(cfg, bed, args)
         if on_existing == "refuse":  # runs of another contact model: never mixed in silently
             check_models(args.out, state, RUN_OPTIONS)
         if o["checkpoint_minutes"] > 0:  # a killed command resumes: from its next batch, or its batch's checkpoint
@@ -251,7 +261,7 @@ def cmd_run(args):
     with stop, Writer(args.out, "runs", log) if args.out else contextlib.nullcontext() as store:
         if pending:  # the batch ended before the kill, its commit may not have: committed (again) by run id
             rows = pending
-            store.commit(rows, [config_entry(cfg, digest=digest)])
+            store.commit(rows, [config_entry(cfg, digest=digest) if bed is None else _bed_entry(cfg, bed, args)])
             ckpt.after_commit(start0 + args.batch)
             if log:
                 log(f"resuming the interrupted command: seeds {seed_span([r['seed'] for r in rows])} ended before "
@@ -266,12 +276,18 @@ def cmd_run(args):
                                              done_units, time.perf_counter() - t_command))
             try:
                 results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every,
-                                    checkpoint=stop.checkpoint(None if ckpt is None else ckpt.batch(start)))
+                                    checkpoint=stop.checkpoint(None if ckpt is None else ckpt.batch(start)),
+                                    scene=None if bed is None else _bed_scene(cfg, bed, batch, args))
             except KeyboardInterrupt:
                 progress.close()
                 raise Interrupted(_interrupted_text(args, done_seeds, batch, stop.saved)) from None
-            if store is not None:
+            if store is not None and bed is not None:
+                from pyclog.bed_runs import bed_rows
+
+                rows, entry = bed_rows(store, _bed_entry(cfg, bed, args), results, on_existing, worker)
+            elif store is not None:
                 rows, entry = run_rows(store, cfg, results, on_existing, worker)
+            if store is not None:
                 if ckpt is not None:  # the rows first, so that a kill in the commit neither loses nor doubles them
                     ckpt.before_commit(start, rows)
                 store.commit(rows, [entry])
@@ -288,6 +304,69 @@ def cmd_run(args):
     if args.out and not args.quiet:
         print(f"wrote {args.out} (the runs; `pyclog analyze {args.out}` for the statistics)", file=sys.stderr)
     return 1 if failures else 0
+
+
+def _load_bed(args):
+    """The bed of --from-bed (None without it); its jitter checked before any work."""
+    if not getattr(args, "from_bed", None):
+        if getattr(args, "bed_jitter", None) is not None:
+            raise PyclogError("--bed-jitter needs --from-bed")
+        return None
+    from pyclog.hopper.bed import Bed
+
+    if args.bed_jitter is not None and not args.bed_jitter >= 0:
+        raise ParameterError("--bed-jitter", args.bed_jitter, "must be a speed >= 0 (m/s)")
+    return Bed.load(args.from_bed)
+
+
+def _jitter(cfg, args) -> float:
+    from pyclog.hopper.bed import default_jitter
+
+    return default_jitter(cfg) if args.bed_jitter is None else args.bed_jitter
+
+
+def _bed_digest(cfg, bed, args) -> str:
+    from pyclog.hopper.bed import bed_digest
+
+    return bed_digest(cfg, bed, _jitter(cfg, args))
+
+
+def _bed_entry(cfg, bed, args):
+    from pyclog.bed_runs import bed_entry
+    from pyclog.hopper.bed import bed_grid
+
+    jitter = _jitter(cfg, args)
+    return bed_entry(cfg, bed, jitter, bed_grid(bed, jitter, args.from_bed))
+
+
+def _bed_scene(cfg, bed, seeds, args):
+    from pyclog.hopper.bed import bed_scene
+
+    return bed_scene(cfg, bed, seeds, _jitter(cfg, args))
+
+
+def cmd_fill(args):
+    """`pyclog fill`: one seed's fill, settled, saved as a bed for `pyclog run --from-bed`."""
+    from pyclog.hopper.bed import fill_bed
+    from pyclog.hopper.progress import Progress
+    from pyclog.results.store import check_writable_folder
+
+    cfg = _load_config(args)
+    _check_count("--seed", args.seed, 0, SEED_MAX)
+    seed = cfg["protocol"]["seed"] if args.seed is None else args.seed
+    out = Path(args.out)
+    if out.is_dir():
+        raise PyclogError(f"--out {out} is a folder: give a file name such as {out / 'bed.h5'}")
+    check_writable_folder(out, "--out")
+    _check_device(args.device)
+    progress = Progress(stream=sys.stderr, mode="none" if args.quiet else args.progress, every=args.progress_every)
+    progress.set_label(f"filling (seed {seed})")
+    bed = fill_bed(cfg, seed, device=args.device, progress=progress)
+    bed.save(out)
+    state = "at rest" if bed.settled else "NOT at rest (protocol.max_fill_time came first)"
+    print(f"bed: {len(bed.diameters)} grains, {state} at t = {bed.time_s:.3f} s after {bed.steps} steps (seed {seed}, "
+          f"{bed.precision} on {bed.device}); wrote {out} (`pyclog run --from-bed {out}`)")
+    return 0
 
 
 def _interrupted_text(args, done_seeds: list[int], running: list[int], saved) -> str:
@@ -602,10 +681,31 @@ def build_parser():
                    help="only measure this device's speed on the scene and print the estimated time (once)")
     _add_work_options(r)
     r.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
+    r.add_argument("--from-bed", metavar="BED.h5",
+                   help="start every run from a settled bed saved by `pyclog fill` (its scene, unless SCENE or --preset "
+                        "is given); the runs are stored as runs from that bed, not as independent fills")
+    r.add_argument("--bed-jitter", type=float, metavar="M_PER_S",
+                   help="with --from-bed: each run's seed adds a random velocity of speed below this to every grain, "
+                        "so that discharges from one bed differ (default 1e-3 sqrt(g d); 0: every run the same)")
     r.add_argument("--precision", choices=["float32", "float64", "mixed"],
                    help="floating-point precision (numerics.precision; default float64 where the device has it): "
                         "mixed keeps float64 positions with float32 contact arithmetic")
     r.set_defaults(func=cmd_run)
+
+    f = sub.add_parser("fill", help="fill the hopper with one seed, let it settle, and save the bed (for run --from-bed)")
+    f.add_argument("scene", nargs="?", help="scene file (TOML); default: the embedded default scene")
+    f.add_argument("--preset", help="a named scene (see `pyclog presets`)")
+    f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="change a scene value")
+    f.add_argument("--seed", type=int, help="seed of the fill (default: protocol.seed)")
+    f.add_argument("--out", required=True, help="the bed file to write (HDF5)")
+    f.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    f.add_argument("--progress", choices=MODES, default="auto", help="auto (default): a bar on a terminal, else lines; "
+                   "bar; lines; none")
+    f.add_argument("--progress-every", type=float, default=DEFAULT_EVERY_S, metavar="SECONDS",
+                   help=f"seconds between progress lines in 'lines' mode (default {DEFAULT_EVERY_S:g})")
+    f.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
+    f.add_argument("--precision", choices=["float32", "float64", "mixed"], help="floating-point precision of the fill")
+    f.set_defaults(func=cmd_fill)
 
     c = sub.add_parser("campaign", help="a grid of scenes x seeds, resumable, in-process or on Dask")
     c.add_argument("campaign", nargs="?", help="campaign file (TOML) or preset name (--list)")
