@@ -15,7 +15,8 @@ state_errors  the relative differences between a Simulation and a ReferenceSimul
 measurements  numbers worth quoting, printed as tables in the terminal summary
 
 Markers: `slow` (the YADE comparisons and the long physics runs) are skipped unless --runslow is
-given (everything) or -m selects them (`-m slow`: only those). The default suite takes a few minutes.
+given (everything) or -m selects them (`-m slow`: only those). `-n 2` (pytest-xdist) runs the suite on two
+cores; the measurements of the workers are gathered into the one summary.
 
 Tolerance conventions used throughout the tests: float64 rounding is ~1e-16 per operation, so results
 that go through a few hundred operations agree to ~1e-13; float32 rounding is ~6e-8 per operation, but
@@ -106,6 +107,23 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """An xdist worker hands its measurements to the controller (which prints the summary)."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["pyclog_measurements"] = MEASUREMENTS.sections
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """The controller of `pytest -n N` gathers each worker's measurements."""
+    for title, lines in getattr(node, "workeroutput", {}).get("pyclog_measurements", {}).items():
+        mine = MEASUREMENTS.sections.get(title)
+        if mine is None:
+            MEASUREMENTS.sections[title] = list(lines)
+        else:  # a section's header line comes once
+            mine.extend(lines[1:] if lines[:1] == mine[:1] else lines)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
