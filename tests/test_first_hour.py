@@ -162,3 +162,29 @@ def test_ctrl_c_saves_the_running_batch_and_the_rerun_resumes_from_it(tmp_path, 
     assert again.returncode == 0, again.stderr
     assert "resuming seed 1 from checkpoint" in again.stderr
     assert sorted(r["seed"] for r in read_runs(tmp_path / "r.h5")) == [1, 2]
+
+
+def test_every_relative_link_of_the_readme_and_docs_resolves():
+    import re
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    bad = []
+    for md in [repo / "README.md", *sorted((repo / "docs").rglob("*.md"))]:
+        for target in re.findall(r"\]\(([^)\s]+)\)", md.read_text()):
+            if "://" in target or target.startswith("#"):
+                continue
+            if not (md.parent / target.split("#")[0]).exists():
+                bad.append(f"{md.relative_to(repo)}: {target}")
+    assert not bad, bad
+
+
+def test_the_readme_opens_with_the_two_commands():
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    blocks = re.findall(r"```bash\n(.*?)```", text, re.S)
+    assert blocks[0].strip() == "bash .ci/setup && .venv/bin/pyclog run"
+    assert blocks[1].strip() == "bash .ci/setup && .venv/bin/python -m pytest -q -n 2"
+    assert len(text.splitlines()) < 80  # short: the rest is in docs/
