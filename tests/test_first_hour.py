@@ -188,3 +188,27 @@ def test_the_readme_opens_with_the_two_commands():
     assert blocks[0].strip() == "bash .ci/setup && .venv/bin/pyclog run"
     assert blocks[1].strip() == "bash .ci/setup && .venv/bin/python -m pytest -q -n 2"
     assert len(text.splitlines()) < 80  # short: the rest is in docs/
+
+
+def test_expected_precision_warnings_become_one_note_and_others_pass(capsys):
+    import warnings
+
+    from pyclog.errors import PrecisionWarning
+    from pyclog.hopper.expected_warnings import noted_precision_warnings
+
+    with pytest.warns(UserWarning, match="another"):
+        with noted_precision_warnings("the checks' own scenes"):
+            for _ in range(3):
+                warnings.warn("float32 cannot resolve this overlap", PrecisionWarning, stacklevel=1)
+            warnings.warn("another warning", UserWarning, stacklevel=1)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("note: 3 float32 precision warnings about the checks' own scenes")
+    assert "site-packages" not in err and ".py" not in err
+
+
+def test_snapshots_without_vtk_are_refused_before_any_work(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "vtkmodules.vtkIOXML", None)  # as if VTK were not installed
+    code = cli.main(["run", "--preset", "small", "--snapshots", str(tmp_path / "s"), "--out", str(tmp_path / "r.h5")])
+    err = capsys.readouterr().err
+    assert code == 2 and "pip install vtk" in err and "pyclog-dem[vtk]" in err and "estimate" not in err
+    assert not (tmp_path / "r.h5").exists()
