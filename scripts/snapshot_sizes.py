@@ -4,6 +4,7 @@ through VTK's writer in its ASCII mode, which is what pyclog wrote before), and 
 
     python scripts/snapshot_sizes.py [--preset small] [--every 2000] [--set KEY=VALUE ...]
                                      [--plot docs/snapshots/sizes.png] [--json docs/snapshots/sizes.json]
+    python scripts/snapshot_sizes.py --replot docs/snapshots/sizes.json --plot docs/snapshots/sizes.png
 """
 
 from __future__ import annotations
@@ -39,7 +40,12 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--plot")
     ap.add_argument("--json")
+    ap.add_argument("--replot", metavar="JSON", help="only draw --plot again from the numbers of an earlier --json")
     args = ap.parse_args(argv)
+    if args.replot:
+        done = json.loads(Path(args.replot).read_text())
+        figure(done["bytes_per_1000_grains_per_frame"], done["grains"], done["frames"], args.plot)
+        return 0
 
     from pyclog.hopper import presets
     from pyclog.hopper.config import parse_set
@@ -97,6 +103,7 @@ def figure(per: dict, n: int, frames: int, path: str):
         ax.bar_label(bars, fmt="%.0f", fontsize=8)
     ax.set_xticks(x, [f"{c}_*.vtp" for c in kinds])
     ax.set_ylabel("kB per 1000 grains per frame")
+    ax.set_ylim(0, 1.3 * max(v["ascii"] for v in per.values()) / 1e3)  # room for the legend above the bars
     ax.set_title(f"snapshot size: one run of {n} grains, {frames} frames")
     ax.legend()
     fig.tight_layout()
