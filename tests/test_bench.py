@@ -94,6 +94,7 @@ def test_peer_benchmark_quick_chain_runs(tmp_path):
     assert all(r["s_per_step"] > 0 for r in rows)
 
 
+@pytest.mark.slow  # a minute of CPU: CI's slow set
 def test_device_check_quick_runs_every_section(tmp_path):
     """The GPU script is run rarely and by others: its --quick mode must keep working on a CPU."""
     out = tmp_path / "dc.json"

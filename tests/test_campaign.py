@@ -203,6 +203,7 @@ def test_dask_gives_the_same_results(reference, cluster, tmp_path):
     assert {r["worker"] for r in got.values()} <= {"dask-worker-0", "dask-worker-1"}
 
 
+@pytest.mark.slow  # CI's slow set
 def test_dask_worker_killed_mid_campaign(reference, cluster, tmp_path):
     """One of two worker processes is killed while tasks run: Dask reruns its task elsewhere and the
     campaign still ends with every run exactly once."""

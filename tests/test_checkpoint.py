@@ -265,6 +265,7 @@ def run_reference(tmp_path_factory):
     return rows(out)
 
 
+@pytest.mark.slow  # CI's slow set
 def test_pyclog_run_killed_at_random_moments_resumes_bitwise(run_reference, tmp_path):
     """kill -9 of `pyclog run` at random moments, some while OUT.checkpoint.tmp is being written, and
     reruns with the same arguments until one ends: every run once, bitwise the uninterrupted runs,

@@ -38,7 +38,8 @@ def scene_for(clusters, friction, damping, attractive, walls, seed=0):
                  normal_force="attractive" if attractive else "clamped")
 
 
-@pytest.mark.parametrize("walls", [False, True], ids=["no-walls", "all-walls"])
+# without walls: in the slow set (the all-walls case exercises the same physics with the walls too)
+@pytest.mark.parametrize("walls", [pytest.param(False, marks=pytest.mark.slow), True], ids=["no-walls", "all-walls"])
 def test_every_physics_combination_builds_and_matches_reference(device, precision, clusters, state_errors, walls):
     """2^3 physics flags (friction, damping, attractive) x walls off / all four kinds on. Each scene is
     made so that Features.of(scene) is exactly that combination; its specialised program builds, runs

@@ -92,4 +92,4 @@ def test_cli_snapshots_and_picture(tmp_path, device):
     assert "grains_at_opening.vtp" in files and "outlet.png" in files and "grains.pvd" in files
     assert any(f.startswith("grains_0") for f in files)
     head = (snaps / "seed1" / "grains_at_opening.vtp").read_bytes()[:200]
-    assert head.startswith(b'<?xml version="1.0"?>') and b'type="PolyData"' in head
+    assert head.startswith(b'<VTKFile type="PolyData"') and b'compressor="vtkZLibDataCompressor"' in head  # VTK's writer
