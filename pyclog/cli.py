@@ -427,7 +427,7 @@ def cmd_schema(args):
 
 def cmd_bench(args):
     from pyclog.core.device import default_precision, select_device
-    from pyclog.hopper.expected_warnings import noted_precision_warnings
+    from pyclog.hopper.precision_note import noted_precision_warnings
 
     dev = select_device(args.device)
     precisions = {"both": ["float32", "float64"], "all": ["float32", "mixed", "float64"]}.get(

@@ -2,7 +2,7 @@
 (the checks and the report live in the package pyclog/validation/). The engine's precision warnings
 about the checks' own float32 scenes are summed up in one note."""
 
-from pyclog.hopper.expected_warnings import noted_precision_warnings
+from pyclog.hopper.precision_note import noted_precision_warnings
 
 
 def main(argv=None) -> int:

@@ -194,7 +194,7 @@ def test_expected_precision_warnings_become_one_note_and_others_pass(capsys):
     import warnings
 
     from pyclog.errors import PrecisionWarning
-    from pyclog.hopper.expected_warnings import noted_precision_warnings
+    from pyclog.hopper.precision_note import noted_precision_warnings
 
     with pytest.warns(UserWarning, match="another"):
         with noted_precision_warnings("the checks' own scenes"):
