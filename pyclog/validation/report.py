@@ -243,9 +243,7 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
             continue
         st = res[sc.name]
         yp = st["yade_parameters"]
-        from pyclog.hopper import config
-
-        cfg = config.load(sc.toml)
+        cfg = sc.config()
         dd = yp["d"]
         ledge = 0.5 * (yp["hopper_diameter"] - yp["outlet_diameter"]) / dd
         L += [f"## {sc.number}. Avalanche-size histograms of {sc.title}", "",
