@@ -1,4 +1,4 @@
-"""The `pyclog` command: devices, presets, schema, run, campaign, analyze, validate, tradeoff, bench.
+"""The `pyclog` command: devices, presets, schema, run, fill, campaign, analyze, validate, tradeoff, bench.
 
 Over 600 lines on purpose: every subcommand's options and their checks before any work (exit 2 with
 a message naming the option) read together here, so one option means the same in every command; the
@@ -11,7 +11,9 @@ import argparse
 import contextlib
 import json
 import os
+import socket
 import sys
+import time
 from pathlib import Path
 
 from pyclog import __version__
@@ -25,7 +27,9 @@ PROGRESS_EVERY_S = (0.1, 86400.0)  # the range of --progress-every, s
 LARGE_SCENE = 20_000  # grains from which the measurement itself is announced
 
 
-def _load_config(args):
+def _load_config(args, bed=None):
+    """The scene of the command: a file, a preset, the bed's own scene (--from-bed), else the default;
+    then --set and --precision."""
     from pyclog.hopper import config, presets
 
     if args.scene and args.preset:
@@ -34,6 +38,8 @@ def _load_config(args):
         cfg = presets.get(args.preset)
     elif args.scene:
         cfg = config.load(args.scene)
+    elif bed is not None:
+        cfg = bed.config()
     else:
         cfg = config.default_scene()
     changes = parse_set(args.set)
@@ -199,12 +205,20 @@ def cmd_run(args):
 def _cmd_run(args, held):
     from pyclog.hopper.checkpoint import checkpoint_bytes, seed_span
     from pyclog.hopper.estimate import describe, measure, plural
-    from pyclog.hopper.protocol import Hooks, Progress, run_batch
+    from pyclog.hopper.interrupt import Interrupted, SaveOnInterrupt
+    from pyclog.hopper.progress import Progress, RunWork
+    from pyclog.hopper.protocol import Hooks, run_batch
     from pyclog.hopper.snapshots import OutputFiles
     from pyclog.results.model_check import RUN_OPTIONS
     from pyclog.results.store import Writer, bytes_for_runs, check_models, check_target, config_digest, config_entry, make_run_id, run_rows
 
-    cfg = _load_config(args)
+    bed = _load_bed(args)
+    cfg = _load_config(args, bed)
+    if bed is not None:
+        from pyclog.hopper.bed import check_scene, restart_config
+
+        check_scene(bed, cfg)  # before any work: the bed's grains and walls are fixed
+        cfg = restart_config(cfg)
     seeds = _check_run_options(args, cfg)
     o = cfg["output"]
     every = o["snapshot_every"] or (2000 if args.snapshots else 0)
@@ -213,6 +227,10 @@ def _cmd_run(args, held):
     out_dir = args.snapshots or o["directory"]
     if every or at_events or picture:
         _check_output_folder("--snapshots" if args.snapshots else "output.directory", out_dir)
+    if every or at_events:
+        from pyclog.hopper.snapshots import require_writer
+
+        require_writer()
     on_existing = "replace" if args.replace else "keep-both" if args.keep_both else "refuse"
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
     writer = None
@@ -224,7 +242,7 @@ def _cmd_run(args, held):
     ckpt, start0, pending = None, 0, None
     if writer is not None:
         state = writer.state
-        digest = config_digest(cfg)
+        digest = config_digest(cfg) if bed is None else _bed_digest(cfg, bed, args)
         if on_existing == "refuse":  # runs of another contact model: never mixed in silently
             check_models(args.out, state, RUN_OPTIONS)
         if o["checkpoint_minutes"] > 0:  # a killed command resumes: from its next batch, or its batch's checkpoint
@@ -251,7 +269,9 @@ def _cmd_run(args, held):
         hooks = Hooks()
     named = _NamedFiles(out_dir, quiet=args.quiet)
     progress = Progress(stream=sys.stderr, mode="none" if args.quiet else args.progress, every=args.progress_every)
-    failures, finished_wall = 0, []
+    failures, done_units, done_seeds = 0, 0.0, []
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    t_command = time.perf_counter()
     if start0 and log:
         log(f"resuming the interrupted command: seeds {seed_span(seeds[:start0])} are already in {args.out}")
 
@@ -269,10 +289,11 @@ def _cmd_run(args, held):
                       f"{r.open_time_s:.3f} s; {r.steps} steps in {r.wall_s:.1f} s on {r.device}, {r.precision}"
                       + ("" if r.conservation_ok else "  [CONSERVATION FAILED]"), flush=True)
 
-    with contextlib.nullcontext(writer) as store:  # closed below, or by `held` on an error
+    stop = SaveOnInterrupt()
+    with stop, contextlib.nullcontext(writer) as store:  # closed below, or by `held` on an error
         if pending:  # the batch ended before the kill, its commit may not have: committed (again) by run id
             rows = pending
-            store.commit(rows, [config_entry(cfg, digest=digest)])
+            store.commit(rows, [config_entry(cfg, digest=digest) if bed is None else _bed_entry(cfg, bed, args)])
             ckpt.after_commit(start0 + args.batch)
             if log:
                 log(f"resuming the interrupted command: seeds {seed_span([r['seed'] for r in rows])} ended before "
@@ -281,28 +302,120 @@ def _cmd_run(args, held):
             start0 += args.batch
         for start in range(start0, len(seeds), args.batch):
             batch = seeds[start:start + args.batch]
-            per_run = sum(finished_wall) / len(finished_wall) if finished_wall else est.typical_s
             label = (f"run {start + 1} of {len(seeds)}" if len(batch) == 1 else
                      f"runs {start + 1}-{start + len(batch)} of {len(seeds)}")
-            progress.set_label(label, per_run * (len(seeds) - start))
-            results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every,
-                                checkpoint=None if ckpt is None else ckpt.batch(start))
+            progress.set_work(label, RunWork(est.typical_steps, est.s_per_step, len(batch), len(seeds) - start - len(batch),
+                                             done_units, time.perf_counter() - t_command))
+            try:
+                results = run_batch(cfg, batch, device=args.device, progress=progress, hooks=hooks, snapshot_every=every,
+                                    checkpoint=stop.checkpoint(None if ckpt is None else ckpt.batch(start)),
+                                    scene=None if bed is None else _bed_scene(cfg, bed, batch, args))
+            except KeyboardInterrupt:
+                progress.close()
+                raise Interrupted(_interrupted_text(args, done_seeds, batch, stop.saved)) from None
+            if store is not None and bed is not None:
+                from pyclog.bed_runs import bed_rows
+
+                rows, entry = bed_rows(store, _bed_entry(cfg, bed, args), results, on_existing, worker)
+            elif store is not None:
+                rows, entry = run_rows(store, cfg, results, on_existing, worker)
             if store is not None:
-                rows, entry = run_rows(store, cfg, results, on_existing)
                 if ckpt is not None:  # the rows first, so that a kill in the commit neither loses nor doubles them
                     ckpt.before_commit(start, rows)
                 store.commit(rows, [entry])
                 if ckpt is not None:
                     ckpt.after_commit(start + args.batch)
-            finished_wall += [r.wall_s / len(batch) for r in results]
+            done_units += len(batch) * max(r.steps for r in results)
+            done_seeds += batch
             report(results)
             named.report()
+            if stop.requested:  # Ctrl-C came as the batch ended: its runs are committed, the rest waits
+                raise Interrupted(_interrupted_text(args, done_seeds, [], None))
     held.close()  # the store closed: compacted and unlocked
     if ckpt is not None:
         ckpt.remove()  # every batch committed, and the store closed
     if args.out and not args.quiet:
         print(f"wrote {args.out} (the runs; `pyclog analyze {args.out}` for the statistics)", file=sys.stderr)
     return 1 if failures else 0
+
+
+def _load_bed(args):
+    """The bed of --from-bed (None without it); its jitter checked before any work."""
+    if not getattr(args, "from_bed", None):
+        if getattr(args, "bed_jitter", None) is not None:
+            raise PyclogError("--bed-jitter needs --from-bed")
+        return None
+    from pyclog.hopper.bed import Bed
+
+    if args.bed_jitter is not None and not args.bed_jitter >= 0:
+        raise ParameterError("--bed-jitter", args.bed_jitter, "must be a speed >= 0 (m/s)")
+    return Bed.load(args.from_bed)
+
+
+def _jitter(cfg, args) -> float:
+    from pyclog.hopper.bed import default_jitter
+
+    return default_jitter(cfg) if args.bed_jitter is None else args.bed_jitter
+
+
+def _bed_digest(cfg, bed, args) -> str:
+    from pyclog.hopper.bed import bed_digest
+
+    return bed_digest(cfg, bed, _jitter(cfg, args))
+
+
+def _bed_entry(cfg, bed, args):
+    from pyclog.bed_runs import bed_entry
+    from pyclog.hopper.bed import bed_grid
+
+    jitter = _jitter(cfg, args)
+    return bed_entry(cfg, bed, jitter, bed_grid(bed, jitter, args.from_bed))
+
+
+def _bed_scene(cfg, bed, seeds, args):
+    from pyclog.hopper.bed import bed_scene
+
+    return bed_scene(cfg, bed, seeds, _jitter(cfg, args))
+
+
+def cmd_fill(args):
+    """`pyclog fill`: one seed's fill, settled, saved as a bed for `pyclog run --from-bed`."""
+    from pyclog.hopper.bed import fill_bed
+    from pyclog.hopper.progress import Progress
+    from pyclog.results.store import check_writable_folder
+
+    cfg = _load_config(args)
+    _check_count("--seed", args.seed, 0, SEED_MAX)
+    seed = cfg["protocol"]["seed"] if args.seed is None else args.seed
+    out = Path(args.out)
+    if out.is_dir():
+        raise PyclogError(f"--out {out} is a folder: give a file name such as {out / 'bed.h5'}")
+    check_writable_folder(out, "--out")
+    _check_device(args.device)
+    progress = Progress(stream=sys.stderr, mode="none" if args.quiet else args.progress, every=args.progress_every)
+    progress.set_label(f"filling (seed {seed})")
+    bed = fill_bed(cfg, seed, device=args.device, progress=progress)
+    bed.save(out)
+    state = "at rest" if bed.settled else "NOT at rest (protocol.max_fill_time came first)"
+    print(f"bed: {len(bed.diameters)} grains, {state} at t = {bed.time_s:.3f} s after {bed.steps} steps (seed {seed}, "
+          f"{bed.precision} on {bed.device}); wrote {out} (`pyclog run --from-bed {out}`)")
+    return 0
+
+
+def _interrupted_text(args, done_seeds: list[int], running: list[int], saved) -> str:
+    """What a Ctrl-C kept of `pyclog run`, and how to go on."""
+    from pyclog.hopper.checkpoint import seed_span
+    from pyclog.hopper.estimate import plural
+
+    if not args.out:
+        kept = "nothing kept (--out '' stores no runs)"
+    else:
+        kept = (f"{plural(len(done_seeds), 'run')} of this command (seeds {seed_span(done_seeds)}) in {args.out}"
+                if done_seeds else f"no run of this command finished, so none was added to {args.out}")
+        if saved is not None:
+            kept += f"; the running batch (seeds {seed_span(running)}) saved in {saved}"
+        kept += "; run the same command again to resume"
+    return kept
 
 
 def _run_checkpoint(args, cfg, digest, seeds, on_existing, device, out):
@@ -330,12 +443,13 @@ def _result_of_row(row: dict):
 
 
 def cmd_schema(args):
-    from pyclog.hopper.config import schema_rows, schema_table
+    from pyclog.hopper.config import schema_rows
+    from pyclog.hopper.schema_doc import schema_markdown
 
     if args.json:
         print(json.dumps(schema_rows(), indent=1))
     elif args.markdown:
-        print(schema_table())
+        print(schema_markdown())
     else:
         for r in schema_rows():
             rng = f", range {r['range']}" if r["range"] else ""  # ranges are in the unit
@@ -345,8 +459,8 @@ def cmd_schema(args):
 
 
 def cmd_bench(args):
-    from pyclog.bench import bench
     from pyclog.core.device import default_precision, select_device
+    from pyclog.hopper.precision_note import noted_precision_warnings
 
     dev = select_device(args.device)
     precisions = {"both": ["float32", "float64"], "all": ["float32", "mixed", "float64"]}.get(
@@ -354,6 +468,13 @@ def cmd_bench(args):
     if default_precision(dev) != "float64":
         precisions = [p for p in precisions if p == "float32"]
         print("note: this device has no fp64; float64 and mixed skipped", file=sys.stderr)
+    with noted_precision_warnings("the benchmark's own float32 beds"):
+        return _bench_rows(args, dev, precisions)
+
+
+def _bench_rows(args, dev, precisions):
+    from pyclog.bench import bench
+
     if args.scaling:
         return _bench_scaling(args, dev, precisions)
     if args.replicas:
@@ -429,6 +550,31 @@ def _campaign_estimate(campaign, done, device):
     return total, first
 
 
+LONG_CAMPAIGN_S = 86400.0  # an estimate over a day comes with what to do about it
+
+
+def estimate_advice(seconds: float) -> str:
+    """What to do about a campaign estimated over a day on this device ("" below that)."""
+    if seconds <= LONG_CAMPAIGN_S:
+        return ""
+    from pyclog.datafiles import stored_campaigns
+
+    small = ", ".join(stored_campaigns()) or "small-fig5"
+    return (". That is work for a GPU (`pyclog devices` lists this machine's; `--device`) or for many of them "
+            "(`--executor dask` or `jobqueue`); on a CPU, a scaled-down campaign runs in about an hour: "
+            f"{small} (`pyclog campaign --list`)")
+
+
+def _leading_comment(text: str) -> str:
+    """The comment lines a campaign file opens with, as one sentence (its description)."""
+    lines = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line.lstrip("#").strip())
+    return " ".join(lines)
+
+
 def cmd_campaign(args):
     with contextlib.ExitStack() as held:  # the store's lock: from before any expensive work to the end
         return _cmd_campaign(args, held)
@@ -436,15 +582,16 @@ def cmd_campaign(args):
 
 def _cmd_campaign(args, held):
     from pyclog.hopper.estimate import duration, plural
-    from pyclog.results.campaign import CampaignProgress, campaign_presets, load, run_campaign, store_bytes
+    from pyclog.hopper.interrupt import Interrupted
+    from pyclog.hopper.progress import CampaignProgress
+    from pyclog.results.campaign import campaign_presets, load, run_campaign, store_bytes
     from pyclog.results.campaign_store import CampaignStore, check_matches, done_runs
     from pyclog.results.executors import WORKERS_MAX, check_spec, make_executor
     from pyclog.results.store import check_target
 
     if args.list:
         for name, path in campaign_presets().items():
-            first = path.read_text().splitlines()[0].lstrip("# ")
-            print(f"{name:<14} {first}")
+            print(f"{name:<14} {_leading_comment(path.read_text())}")
         return 0
     if not args.campaign:
         raise PyclogError("give a campaign file or preset name (`pyclog campaign --list`)")
@@ -481,7 +628,7 @@ def _cmd_campaign(args, held):
         estimate_s, first = _campaign_estimate(campaign, done, args.device)
         where = "this device, one worker" if spec.get("kind", "local") == "local" else "this machine's device, one worker"
         line = (f"estimate: about {duration(estimate_s)} for {plural(left, 'run')} on {where} "
-                f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration)")
+                f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration){estimate_advice(estimate_s)}")
         if args.estimate:
             print(line)
             return 0
@@ -494,8 +641,13 @@ def _cmd_campaign(args, held):
         return 0
     progress = CampaignProgress(campaign.total_runs, len(done), mode="none" if args.quiet else args.progress,
                                 every=args.progress_every, estimate_s=estimate_s)
-    summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log,
-                           on_stale=on_stale, store=writer)
+    try:
+        summary = run_campaign(campaign, args.out, make_executor(spec, device=args.device), progress, log=log,
+                               on_stale=on_stale, store=writer)
+    except KeyboardInterrupt:
+        progress.close()
+        raise Interrupted(f"the runs committed so far are in {args.out}; run the same command again to resume "
+                          "(a task under way resumes from its last checkpoint)") from None
     print(json.dumps(summary) if args.json else
           f"{summary['runs_in_store']}/{summary['total']} runs in {args.out} ({summary['runs_written']} new)")
     return 0
@@ -542,10 +694,14 @@ def build_parser():
     p.add_argument("--version", action="version", version=f"pyclog {__version__}")
     sub = p.add_subparsers(dest="command")
 
-    d = sub.add_parser("devices", help="list OpenCL platforms and devices (fp64 support shown)")
+    d = sub.add_parser("devices", help="list OpenCL platforms and devices (fp64 support shown)",
+                       description="List the OpenCL platforms and devices pyclog can use, with their fp64 support "
+                                   "and whether each builds pyclog's kernels; `--device N` picks one by index or name.")
     d.set_defaults(func=cmd_devices)
 
-    pr = sub.add_parser("presets", help="list the named scenes and their cost")
+    pr = sub.add_parser("presets", help="list the named scenes and their cost",
+                        description="List the named scenes (`pyclog run --preset NAME`) with their grains and the "
+                                    "largest number of steps and particle-steps of a run.")
     pr.set_defaults(func=cmd_presets)
 
     r = sub.add_parser("run", help="run the hopper experiment (default: the embedded default scene)")
@@ -568,8 +724,31 @@ def build_parser():
                    help="only measure this device's speed on the scene and print the estimated time (once)")
     _add_work_options(r)
     r.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
-    r.add_argument("--precision", choices=["float32", "float64", "mixed"])
+    r.add_argument("--from-bed", metavar="BED.h5",
+                   help="start every run from a settled bed saved by `pyclog fill` (its scene, unless SCENE or --preset "
+                        "is given); the runs are stored as runs from that bed, not as independent fills")
+    r.add_argument("--bed-jitter", type=float, metavar="M_PER_S",
+                   help="with --from-bed: each run's seed adds a random velocity of speed below this to every grain, "
+                        "so that discharges from one bed differ (default 1e-3 sqrt(g d); 0: every run the same)")
+    r.add_argument("--precision", choices=["float32", "float64", "mixed"],
+                   help="floating-point precision (numerics.precision; default float64 where the device has it): "
+                        "mixed keeps float64 positions with float32 contact arithmetic")
     r.set_defaults(func=cmd_run)
+
+    f = sub.add_parser("fill", help="fill the hopper with one seed, let it settle, and save the bed (for run --from-bed)")
+    f.add_argument("scene", nargs="?", help="scene file (TOML); default: the embedded default scene")
+    f.add_argument("--preset", help="a named scene (see `pyclog presets`)")
+    f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="change a scene value")
+    f.add_argument("--seed", type=int, help="seed of the fill (default: protocol.seed)")
+    f.add_argument("--out", required=True, help="the bed file to write (HDF5)")
+    f.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    f.add_argument("--progress", choices=MODES, default="auto", help="auto (default): a bar on a terminal, else lines; "
+                   "bar; lines; none")
+    f.add_argument("--progress-every", type=float, default=DEFAULT_EVERY_S, metavar="SECONDS",
+                   help=f"seconds between progress lines in 'lines' mode (default {DEFAULT_EVERY_S:g})")
+    f.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
+    f.add_argument("--precision", choices=["float32", "float64", "mixed"], help="floating-point precision of the fill")
+    f.set_defaults(func=cmd_fill)
 
     c = sub.add_parser("campaign", help="a grid of scenes x seeds, resumable, in-process or on Dask")
     c.add_argument("campaign", nargs="?", help="campaign file (TOML) or preset name (--list)")
@@ -616,7 +795,7 @@ def build_parser():
     b.add_argument("--n", type=int, action="append", help="grains (repeatable; default 1000, 5000, 20000)")
     b.add_argument("--precision", choices=["float32", "float64", "mixed", "both", "all"], default="both",
                    help="both: float32 and float64; all: also mixed")
-    b.add_argument("--steps", type=int, default=2000)
+    b.add_argument("--steps", type=int, default=2000, help="timed steps per row (default 2000; with --replicas at most 200)")
     b.add_argument("--replicas", type=int, action="append",
                    help="batches of R hopper replicas instead of the packed bed (repeatable: 1, 4, 16, 64)")
     b.add_argument("--scene", action="append", help="with --replicas: preset(s) (default: default, paper-flat-D3)")
@@ -628,9 +807,12 @@ def build_parser():
     b.add_argument("--max-grains", type=int, default=1_000_000, help="with --scaling: skip rows of more grains (default 1e6)")
     b.add_argument("--plot", help="with --scaling: write the cost per particle-step figure here (PNG)")
     b.add_argument("--save", help="with --scaling: write the rows and the machine here (JSON)")
-    b.add_argument("--device")
-    b.add_argument("--json", action="store_true")
+    b.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")
+    b.add_argument("--json", action="store_true", help="one JSON object per row on stdout")
     b.set_defaults(func=cmd_bench)
+    for choice in sub._choices_actions:  # `pyclog CMD --help` opens with the line `pyclog --help` lists
+        command = sub.choices[choice.dest]
+        command.description = command.description or choice.help[0].upper() + choice.help[1:] + "."
     return p
 
 
@@ -658,16 +840,17 @@ def _main(argv=None):
             return 2
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
+    if not getattr(args, "func", None):  # no command: the list of commands, and a failure
+        parser.print_help(sys.stderr)
+        print("\npyclog: error: give a command, e.g. `pyclog run` (the default job) or `pyclog presets`", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except PyclogError as exc:
         print(f"pyclog: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("\npyclog: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # Interrupted says what was kept; a plain one, nothing to say
+        print(f"\npyclog: interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
         return 130
     except BrokenPipeError:  # an OSError too, but not a file problem: main() ends quietly
         raise

@@ -1,35 +1,14 @@
-"""`pyclog analyze`: every statistic of the paper's figures 2-6 from run records, figures and report.md.
-
-analyze(records, out_dir) groups the runs by configuration (D, theta, N), computes the per-configuration
-numbers (summary.summarize_sample), the <s>(D) fits of the flat series, the collapse, the cone-angle
-series and the critical angle, draws the figures, writes report.md (each number beside the paper's) and
-analysis.json, and returns the same numbers as a JSON-ready dict (non-finite values as None).
-
-Over 600 lines: the report's sections (one per figure of the paper) each compute, state and compare
-their numbers in one function, in the order the report reads; the statistics themselves are in
-summary, fits, distributions, tails and survival, the drawing in figures.
-"""
+"""report.md of `pyclog analyze`: every number of the analysis (pyclog.analysis.pipeline.analyze) beside
+the paper's, one section per figure of the paper, in the order the report reads."""
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import json
-import math
-import os
-import sys
 from pathlib import Path
 
-import numpy as np
-
-from pyclog.analysis import figures
-from pyclog.analysis.arches import arch_distributions, arch_section
-from pyclog.analysis.distributions import LEVEL, size_histogram
-from pyclog.analysis.records import Configuration, _as_dict, group_runs, load_records
-from pyclog.analysis.summary import RARE_ABOVE, angle_series, collapse_consistency, mean_size_series, summarize_sample
-from pyclog.analysis.tails import compare_groups, render_tails, survival_figure, tail_summaries
+from pyclog.analysis.arches import arch_section
+from pyclog.analysis.summary import RARE_ABOVE
+from pyclog.analysis.tails import render_tails
 from pyclog.core.constants import PAPER_CRITICAL_ANGLE, PAPER_DIVERGENCE, PAPER_PEAK, PAPER_SECOND_PEAK
-from pyclog.datafiles import is_packaged, stored_campaigns
 from pyclog.hopper.estimate import plural
 
 PAPER = {"peak": PAPER_PEAK, **PAPER_DIVERGENCE, "theta_c": PAPER_CRITICAL_ANGLE, "second_peak": PAPER_SECOND_PEAK}
@@ -41,229 +20,6 @@ PAPER_TENSION = (f"the paper's own fit, {PAPER_FIT}, gives <s> = "
                  "D; the rows above compare with each statement separately")
 FIGURE_FILES = {"fig2": "fig2_ps_linear.png", "fig3": "fig3_ps_tails.png", "fig4": "fig4_collapse.png",
                 "fig5": "fig5_mean_size_vs_D.png", "fig6": "fig6_ps_theta.png", "fig7": "fig7_critical_angle.png"}
-
-
-# ---- choosing the configurations of each figure ---------------------------------------------------
-
-
-def _flat(cfg: Configuration) -> bool:
-    return abs(cfg.theta_deg) < 1e-6
-
-
-def _reference(samples) -> Configuration | None:
-    """The flat configuration closest to D = 3 d (most runs on ties): the one of figures 2 and 3."""
-    flat = [c for c in samples if _flat(c) and samples[c].n_runs > 0]
-    if not flat:
-        return None
-    return min(flat, key=lambda c: (abs(c.outlet_d - REFERENCE_D), -samples[c].n_runs))
-
-
-def _series(samples, fixed, varying):
-    """Configurations grouped by the fields `fixed`, keeping groups with >= 2 values of `varying`."""
-    groups: dict[tuple, list] = {}
-    for cfg in samples:
-        groups.setdefault(tuple(getattr(cfg, f) for f in fixed), []).append(cfg)
-    return {k: sorted(v, key=lambda c: getattr(c, varying)) for k, v in groups.items()
-            if len({getattr(c, varying) for c in v}) >= 2}
-
-
-def _flat_series(samples) -> list[Configuration] | None:
-    """The flat-hopper configurations of one N with the most outlet sizes (figures 4 and 5)."""
-    flat = {k: v for k, v in _series(samples, ("theta_deg", "n_grains"), "outlet_d").items() if abs(k[0]) < 1e-6}
-    if not flat:
-        return None
-    return max(flat.values(), key=lambda v: (len(v), sum(samples[c].n_runs for c in v)))
-
-
-def _clean(x):
-    """JSON-ready copy: numpy to Python, non-finite floats to None, tuples to lists."""
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    if isinstance(x, np.bool_ | bool):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    return x
-
-
-# ---- the analysis ---------------------------------------------------------------------------------
-
-
-def analyze(records, out_dir, *, n_boot: int = 2000, seed: int = 1, level: float = LEVEL,
-            angle_threshold: int | None = None, draw: bool = True, tail_threshold: int | None = None,
-            compare_records=None, labels=("A", "B")) -> dict:
-    """Analyse run records; write the figures, report.md and analysis.json into out_dir.
-
-    records: run dicts as from pyclog.results.store.read_runs (or objects with as_dict()). n_boot: bootstrap
-    replicas per configuration; seed: of the bootstrap streams; level: confidence of every interval;
-    angle_threshold: with it, a clog after more than this many grains also counts as "no clog" in the
-    critical-angle fit. tail_threshold: a tail size T (grains) reported beside N/3 (tails.py).
-    compare_records: a second set of run records; every configuration in both is compared, body and tail
-    (labels: the names of the two sets). Returns the results as a JSON-ready dict (also written to analysis.json):
-
-    input (records read, used, left out and why), settings, configurations (one summary per (D, theta,
-    N): see summary.summarize_sample), reference (the flat configuration of figures 2-3), mean_size_vs_D
-    (points, the two fitted forms, AIC/BIC, bootstrap parameter intervals), collapse (the curves of
-    figure 4 and the agreement of their tail slopes), angle (one entry per (D, N) series with >= 2
-    angles: per-angle fractions, peaks, Kaplan-Meier medians, the logistic theta_c), figures (name:
-    path or None), skipped (name: why), report (path of report.md).
-    """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    records = list(records or [])
-    samples, excluded, n_records = group_runs(records)
-    summaries, boots = {}, {}
-    for cfg, smp in samples.items():
-        summaries[cfg], boots[cfg] = summarize_sample(smp, n_boot, seed, level)
-    res: dict = {"input": {"n_records": n_records, "n_used": sum(s.n_runs for s in samples.values()),
-                           "excluded": excluded, "n_configurations": len(samples)},
-                 "settings": {"n_boot": n_boot, "seed": seed, "level": level, "angle_threshold": angle_threshold},
-                 "configurations": [summaries[c] for c in samples], "figures": {}, "skipped": {},
-                 "notes": [PAPER_TENSION]}
-    res["settings"]["tail_threshold"] = tail_threshold
-    res["input"]["models"] = models = model_counts(records)
-    if len(models) > 1:
-        res["notes"].append(f"the runs were computed under {len(models)} contact models ("
-                            + ", ".join(f"{m}: {plural(n, 'run')}" for m, n in models.items())
-                            + "); each configuration pools them. Analyse the runs of one model at a time to "
-                            "compare them (the model is the stored column `model`; unknown: stored before "
-                            "pyclog recorded it).")
-    res["tails"] = tail_summaries(samples, tail_threshold, level)
-    others = None
-    if compare_records is not None:
-        others, _, _ = group_runs(list(compare_records))
-        res["comparison"] = compare_groups(samples, others, tail_threshold, level)
-        res["comparison_labels"] = list(labels)
-
-    ref = _reference(samples)
-    res["reference"] = None if ref is None else {"label": ref.label(), "config": ref.as_dict(),
-                                                  "is_paper_configuration": abs(ref.outlet_d - REFERENCE_D) < 1e-6}
-
-    flat = _flat_series(samples)
-    if flat is None:
-        res["mean_size_vs_D"] = {"status": "fewer than 2 outlet sizes in a flat-hopper series: no <s>(D)"}
-        res["collapse"] = {"status": "fewer than 2 outlet sizes in a flat-hopper series", "curves": []}
-    else:
-        ser = mean_size_series([samples[c] for c in flat], summaries, boots, level)
-        ser["theta_deg"], ser["n_grains"] = flat[0].theta_deg, flat[0].n_grains
-        res["mean_size_vs_D"] = ser
-        curves = []
-        for c in flat:
-            m = summaries[c]["mean_size"]["value"]
-            if not m:
-                continue
-            h = size_histogram(samples[c].sizes, samples[c].clogged, width=max(1, round(m / 10)), level=level)
-            curves.append({"outlet_d": c.outlet_d, "mean_size": m, "n_runs": samples[c].n_runs, "bin_width": h.width,
-                           **{k: v.tolist() for k, v in h.scaled(m).items()}})
-        res["collapse"] = {"status": "ok" if len(curves) >= 2 else "fewer than 2 outlet sizes with a clog",
-                           "curves": curves, "consistency": collapse_consistency([summaries[c] for c in flat])}
-
-    angle = _series(samples, ("outlet_d", "n_grains"), "theta_deg")
-    res["angle"] = [angle_series([samples[c] for c in cfgs], summaries, angle_threshold, level)
-                    for _, cfgs in sorted(angle.items())]
-    primary = None
-    if angle:
-        primary = min(angle.values(), key=lambda v: (abs(v[0].outlet_d - REFERENCE_D), -len(v)))
-    res["angle_primary"] = None if primary is None else {"outlet_d": primary[0].outlet_d,
-                                                         "n_grains": primary[0].n_grains}
-
-    res["arches"] = arch_distributions(records)
-    if draw:
-        _draw(res, summaries, ref, primary, out)
-        _draw_survival(res, samples, others, labels, out)
-    res["report"] = str(out / "report.md")
-    clean = _clean(res)
-    _write_whole(out / "report.md", render_report(clean))
-    _write_whole(out / "analysis.json", json.dumps(clean, indent=1))
-    return clean
-
-
-def _write_whole(path: Path, text: str):
-    """Write a file whole or not at all (PATH.tmp, then renamed over PATH): a full disk leaves no
-    empty or cut file, and a reader never sees half of one."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-
-
-def model_counts(records) -> dict[str, int]:
-    """{contact model identity: runs} of the records (pyclog.core.model_id); "unknown" for runs stored
-    before the model was recorded."""
-    out: dict[str, int] = {}
-    for record in records:
-        try:
-            m = _as_dict(record).get("model") or "unknown"
-        except (TypeError, ValueError):
-            continue
-        out[m] = out.get(m, 0) + 1
-    return dict(sorted(out.items()))
-
-
-def _draw(res, summaries, ref, primary, out: Path):
-    figs, skipped = res["figures"], res["skipped"]
-
-    def attempt(name, ok, why, fn, *args):
-        if not ok:
-            skipped[name] = why
-            figs[name] = None
-            return
-        try:
-            figs[name] = fn(*args, out / FIGURE_FILES[name])
-        except Exception as exc:  # a figure must never stop the report
-            skipped[name] = f"drawing failed: {type(exc).__name__}: {exc}"
-            figs[name] = None
-
-    has_ref = ref is not None and summaries[ref]["n_clogged"] > 0
-    why_ref = "no flat-hopper configuration" if ref is None else f"no clog in {ref.label()}"
-    attempt("fig2", has_ref, why_ref, figures.fig2_distribution, summaries.get(ref))
-    attempt("fig3", has_ref, why_ref, figures.fig3_tails, summaries.get(ref))
-    col = res["collapse"]
-    attempt("fig4", len(col["curves"]) >= 2, col["status"], figures.fig4_collapse, col["curves"])
-    ms = res["mean_size_vs_D"]
-    n_pts = sum(p["mean_size"] is not None for p in ms.get("points", []))
-    attempt("fig5", n_pts >= 2, ms.get("status") if n_pts < 2 else "", figures.fig5_mean_size, ms)
-    prim_sum = [] if primary is None else [summaries[c] for c in primary]
-    attempt("fig6", primary is not None, "fewer than 2 cone angles at one D and N", figures.fig6_angles, prim_sum)
-    prim_ser = None
-    if primary is not None:
-        prim_ser = next(a for a in res["angle"] if a["outlet_d"] == primary[0].outlet_d
-                        and a["n_grains"] == primary[0].n_grains)
-    attempt("fig7", prim_ser is not None, "fewer than 2 cone angles at one D and N", figures.fig7_critical_angle,
-            prim_ser)
-
-
-def _draw_survival(res, samples, others, labels, out: Path):
-    """Survival on log axes: every configuration (fig8) and, with a comparison, one figure per shared one."""
-    def safe(name, fn):
-        try:
-            res["figures"][name] = fn()
-        except Exception as exc:  # a figure must never stop the report
-            res["skipped"][name] = f"drawing failed: {type(exc).__name__}: {exc}"
-            res["figures"][name] = None
-
-    shown = list(samples)[:8]
-    if shown:
-        thresholds = sorted({x["threshold"] for t in res["tails"] for x in t["fractions"]})
-        safe("fig8_survival", lambda: survival_figure({c.label(): (samples[c].sizes, samples[c].clogged) for c in shown},
-                                                      out / "fig8_survival.png", thresholds,
-                                                      "survival of the flow" + (" (first 8 configurations)"
-                                                                                if len(samples) > 8 else "")))
-    for k, c in enumerate([c for c in samples if others and c in others][:6]):
-        thresholds = [t["threshold"] for t in res["comparison"][k]["tails"]]
-        safe(f"compare_survival_{k + 1}", lambda c=c, k=k, th=thresholds: survival_figure(
-            {labels[0]: (samples[c].sizes, samples[c].clogged), labels[1]: (others[c].sizes, others[c].clogged)},
-            out / f"compare_survival_{k + 1}.png", th, c.label()))
 
 
 # ---- report.md ------------------------------------------------------------------------------------
@@ -308,6 +64,14 @@ def _config_of(res, cfg):
     return None
 
 
+def model_text(model: str, runs: int) -> str:
+    """A contact model of the runs in words ("unknown": stored before pyclog recorded the model)."""
+    if model == "unknown":
+        return (f"not recorded ({plural(runs, 'run')} stored before pyclog recorded it: the contact law before the "
+                "sliding rule was fixed, hertz-mindlin-1)")
+    return f"{model} ({plural(runs, 'run')})"
+
+
 def render_report(res: dict) -> str:
     """report.md from the (cleaned) results of analyze()."""
     lv = f"{100 * res['settings']['level']:g} %"
@@ -319,7 +83,7 @@ def render_report(res: dict) -> str:
     for why, n in (inp["excluded"] or {}).items():
         L.append(f"- left out: {n} record(s): {why}")
     if inp.get("models"):
-        L.append("- contact model: " + ", ".join(f"{m} ({n})" for m, n in inp["models"].items()))
+        L.append("- contact model: " + ", ".join(model_text(m, n) for m, n in inp["models"].items()))
     L.append("")
     if inp["n_used"] == 0:
         L += ["**No usable run: nothing to analyse.** No figure and no fitted number.", ""]
@@ -617,110 +381,3 @@ def _angle_section(res, lv) -> list[str]:
     return L
 
 
-# ---- command line ---------------------------------------------------------------------------------
-
-
-def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("results", nargs="+", help="results file(s): `pyclog run --out` files or a campaign store; "
-                   f"or the name of a store shipped with pyclog ({', '.join(stored_campaigns()) or 'none'})")
-    p.add_argument("--out", help="folder for report.md, analysis.json and the figures "
-                                 "(default: <first results file>_analysis beside it)")
-    p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicas per configuration (default 2000)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the bootstrap (default 1)")
-    p.add_argument("--angle-threshold", type=int, default=None,
-                   help="also count a clog after more than this many grains as 'no clog' for the critical angle")
-    p.add_argument("--tail-threshold", type=int, default=None,
-                   help="a tail size T (grains): the fraction of runs with s >= T is reported (and compared) beside N/3")
-    p.add_argument("--compare", nargs="+", metavar="RESULTS", default=None,
-                   help="a second set of results files: each configuration in both is compared (KS, Anderson-Darling, "
-                        "tail fractions with Fisher's exact test, survival figures)")
-    p.add_argument("--labels", nargs=2, default=("A", "B"), metavar=("FIRST", "SECOND"),
-                   help="names of the two result sets in the comparison (default A B)")
-    p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
-    return p
-
-
-def _stored_or_path(name: str) -> Path:
-    """A results file, or the name of a campaign store shipped with pyclog (small-fig5, small-fig6)."""
-    stored = stored_campaigns()
-    return stored[name] if name in stored and not Path(name).exists() else Path(name)
-
-
-BOOTSTRAP_MAX = 1_000_000  # bootstrap replicas per configuration
-OUTPUT_FILES = ("report.md", "analysis.json")
-
-
-def _input_problem(paths) -> str | None:
-    """Why a results file cannot be read (None: each is a regular file), said before any work: a folder,
-    a FIFO or a device would otherwise fail deep in HDF5, or wait for ever."""
-    for p in map(Path, paths):
-        if not p.exists():
-            return f"{p}: no such results file"
-        if p.is_dir():
-            return f"{p} is a folder, not a results file: give the .h5 file `pyclog run --out` or `pyclog campaign --out` wrote"
-        if not p.is_file():
-            return f"{p} is not a regular file (a pipe or a device): give a results file (.h5)"
-    return None
-
-
-def _output_problem(out: Path) -> str | None:
-    """Why the output folder cannot take the report (None: it can): a file by that name, a folder
-    where files cannot be created (read-only, no permission), or report files that are not files."""
-    from pyclog.results.store import StoreError, check_writable_folder
-
-    if out.exists() and not out.is_dir():
-        return f"--out {out} is a file; the report, analysis.json and the figures go into a folder: give a folder name"
-    try:
-        check_writable_folder(out / "x", "--out")
-    except StoreError as exc:
-        return str(exc)
-    for name in OUTPUT_FILES:
-        p = out / name
-        if (p.exists() or p.is_symlink()) and not p.is_file():
-            return f"{p} exists and is not a regular file (a folder, a pipe, a device): move it away or give another --out"
-    return None
-
-
-def main(argv=None) -> int:
-    """`pyclog analyze RESULTS.h5 [RESULTS.h5 ...] [--out DIR]`; returns the exit status."""
-    args = add_arguments(argparse.ArgumentParser(prog="pyclog analyze", description=__doc__.splitlines()[0])) \
-        .parse_args(argv)
-    args.results = [str(_stored_or_path(r)) for r in args.results]
-    first = Path(args.results[0])
-    # beside the results file, unless that is a store shipped inside the package: then here
-    out = Path(args.out) if args.out else (Path(first.stem + "_analysis") if is_packaged(first)
-                                           else first.with_name(first.stem + "_analysis"))
-    if args.tail_threshold is not None and args.tail_threshold < 1:
-        print(f"pyclog analyze: --tail-threshold {args.tail_threshold}: must be a size of at least 1 grain", file=sys.stderr)
-        return 2
-    if not 1 <= args.bootstrap <= BOOTSTRAP_MAX:
-        print(f"pyclog analyze: --bootstrap {args.bootstrap}: must be a number of replicas in [1, {BOOTSTRAP_MAX}]",
-              file=sys.stderr)
-        return 2
-    problem = _input_problem([*args.results, *(args.compare or [])]) or _output_problem(out)
-    if problem:
-        print(f"pyclog analyze: {problem}", file=sys.stderr)
-        return 2
-    paths = list(args.results)
-    try:
-        records = load_records(paths)
-        paths = list(args.compare or [])
-        other = load_records(paths) if args.compare else None
-    except (OSError, KeyError, ValueError) as exc:
-        print(f"pyclog analyze: cannot read {', '.join(str(p) for p in paths)}: {exc}", file=sys.stderr)
-        return 2
-    try:
-        res = analyze(records, out, n_boot=args.bootstrap, seed=args.seed, angle_threshold=args.angle_threshold,
-                      tail_threshold=args.tail_threshold, compare_records=other, labels=tuple(args.labels))
-    except OSError as exc:  # a full disk, a file system turned read-only meanwhile
-        where = f" {exc.filename}" if getattr(exc, "filename", None) else f" into {out}"
-        print(f"pyclog analyze: cannot write{where} ({exc.strerror or exc}); report.md and analysis.json are "
-              "written whole or not at all: free some space and run it again", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps(res))
-    else:
-        n_fig = sum(1 for v in res["figures"].values() if v)
-        print(f"{plural(res['input']['n_used'], 'run')} in {plural(res['input']['n_configurations'], 'configuration')}: "
-              f"report {res['report']}, {plural(n_fig, 'figure')} in {out}")
-    return 0

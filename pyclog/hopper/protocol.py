@@ -137,7 +137,7 @@ class Hooks:
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
               hooks: Hooks | None = None, snapshot_every: int | None = None,
               watch: dict[str, Criterion] | None = None, checkpoint=None,
-              reorder_every: int | None = None) -> list[RunResult]:
+              reorder_every: int | None = None, scene=None) -> list[RunResult]:
     """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
 
     snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
@@ -150,12 +150,14 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     time, at the end of a poll; the results are bitwise those of an uninterrupted batch (wall_s
     counts the time before the checkpoint too).
     reorder_every: the engine's reordering of the grains in memory (Simulation's; no result depends on it).
+    scene: the engine Scene to start from (one replica per seed) instead of the seeds' random fills,
+    e.g. a settled bed (pyclog.hopper.bed).
     """
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
     progress = progress or Progress(False)
     wall0 = time.perf_counter()
-    scene = build_scene(cfg, seeds)
+    scene = build_scene(cfg, seeds) if scene is None else scene
     sim = Simulation(scene, device=device, reorder_every=reorder_every)
     n, n_rep = cfg["grains"]["count"], len(seeds)
     p = cfg["protocol"]
@@ -240,9 +242,12 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             watches = [[_watch_from(criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
             steps_done_at_last_snap = host["snapshot_step"]
             wall0 = time.perf_counter() - host["wall_s"]
-            checkpoint.log(f"resuming seeds {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
+            which = "seed" if len(seeds) == 1 else "seeds"
+            checkpoint.log(f"resuming {which} {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
                            f"{sim.step_count:,} ({checkpoint.path})")
 
+    if snap_every and sim.step_count == 0:  # the series starts with the fill at t = 0
+        hooks.every(sim, 0, seeds)
     while any(ph != "done" for ph in phase):
         sim.step(poll)
         t = sim.time
@@ -300,6 +305,8 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                     finish(r, main.reason, main.restarts)
         states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
         rate = sim.step_count / max(time.perf_counter() - wall0, 1e-9)
+        if hasattr(progress, "advance"):  # a bar with a total (pyclog.hopper.progress.Progress) counts steps
+            progress.advance(sim.step_count)
         progress.update(f"t = {t:.3f} s | filling {states['filling']}, flowing {states['flowing']}, "
                         f"done {states['done']}/{n_rep} | exited {int(counts.sum())} | {rate:,.0f} steps/s")
         # at the end of a poll the host and the device agree: the batch can be saved whole here
