@@ -109,7 +109,7 @@ def test_campaign_list_gives_whole_descriptions(capsys):
 
 
 def test_a_long_campaign_estimate_says_what_to_do():
-    from pyclog.cli import estimate_advice
+    from pyclog.cli_campaign import estimate_advice
 
     assert estimate_advice(3600) == ""
     advice = estimate_advice(1703.7 * 86400)
@@ -120,7 +120,7 @@ def test_interrupted_text_says_what_was_kept_and_how_to_resume():
     from argparse import Namespace
     from pathlib import Path
 
-    from pyclog.cli import _interrupted_text
+    from pyclog.cli_run import interrupted_text as _interrupted_text
 
     args = Namespace(out="runs.h5")
     text = _interrupted_text(args, [1, 2], [3], Path("runs.h5.checkpoint"))

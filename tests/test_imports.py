@@ -32,7 +32,8 @@ LAYERS: dict[str, tuple[str, ...]] = {  # the folders of pyclog/ (and the few mo
     "core": ("__init__", "errors", "datafiles", "core"),
     "hopper": ("hopper",),
     "results": ("results",),
-    "above": ("analysis", "validation", "validate", "tradeoff", "clogstudy", "bench", "bed_runs", "cli", "__main__"),
+    "above": ("analysis", "validation", "validate", "tradeoff", "clogstudy", "bench", "bed_runs", "cli", "cli_checks",
+              "cli_run", "cli_campaign", "__main__"),
 }
 ORDER = tuple(LAYERS)
 

@@ -10,10 +10,11 @@ from pathlib import Path
 
 from pyclog.validation.chung_ooi import check_chung_ooi
 from pyclog.validation.common import DEFAULT_REPORT, HOPPER_SCENES, Context
+from pyclog.validation.common import fmt as _fmt
 from pyclog.validation.forces import check_contact_forces
 from pyclog.validation.hopper import TAIL_THRESHOLD, check_hopper, scene_of
 from pyclog.validation.oblique_elastic import check_oblique_elastic
-from pyclog.validation.report import _fmt, hopper_discussion, write_report
+from pyclog.validation.report import hopper_discussion, write_report
 from pyclog.validation.restitution import check_restitution
 from pyclog.validation.yade import regenerate
 

@@ -153,3 +153,21 @@ def impacts_on(ctx: Context, impacts, dt, normal_force, damping_map, precision=N
     from pyclog.core.impact import run_impacts
 
     return run_impacts(impacts, dt, normal_force, damping_map, device=ctx.device, precision=precision, max_speed=1e3, **kw)
+
+
+def fmt(x, unit=""):
+    """A number as the validation report prints it: 4 significant digits, or e-notation far from 1."""
+    if x is None:
+        return "-"
+    if isinstance(x, float) and (x == 0 or 1e-3 <= abs(x) < 1e4):
+        return f"{x:.4g}"
+    if isinstance(x, float):
+        return f"{x:.2e}"
+    return str(x)
+
+
+def md_table(header, rows):
+    """A Markdown table of the header and the rows."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)

@@ -26,6 +26,8 @@ from pyclog.core.constants import SPHERE_INERTIA
 from pyclog.core.impact import Impact
 from pyclog.validation.chung_ooi import co_material
 from pyclog.validation.common import Context, impacts_on, load_json, rows_of
+from pyclog.validation.common import fmt as _fmt
+from pyclog.validation.common import md_table as _table
 
 SPRINGS = ("total", "incremental", "rescaled")  # numerics.tangential_spring
 SOUND = ("rescaled",)  # the options offered as energy-consistent (docs/model.md)
@@ -138,7 +140,6 @@ def plot_oblique_elastic(res: dict, d) -> list[str]:
 
 def report_lines(res: dict) -> list[str]:
     """The report's table: e_t, spin and tangential energy gain per option at a few angles (t_H/500)."""
-    from pyclog.validation.report import _fmt, _table
 
     ang = res["angle"]
     coarse = str(STEPS[0])

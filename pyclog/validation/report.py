@@ -11,28 +11,14 @@ import sys
 
 from pyclog.validation.chung_ooi import RIGID
 from pyclog.validation.common import HOPPER_SCENES, REPO, Context, load_json
+from pyclog.validation.common import fmt as _fmt
+from pyclog.validation.common import md_table as _table
 from pyclog.validation.oblique_elastic import plot_oblique_elastic
 from pyclog.validation.oblique_elastic import report_lines as oblique_report_lines
 from pyclog.validation.plots import _pairs, plot_chung_ooi, plot_forces, plot_hopper, plot_restitution
 
 
 # ---- the report ------------------------------------------------------------------------------------------------
-def _fmt(x, unit=""):
-    if x is None:
-        return "-"
-    if isinstance(x, float) and (x == 0 or 1e-3 <= abs(x) < 1e4):
-        return f"{x:.4g}"
-    if isinstance(x, float):
-        return f"{x:.2e}"
-    return str(x)
-
-
-def _table(header, rows):
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
 def in_clone() -> bool:
     """Whether pyclog runs from its repository (where validation/ and docs/ are), not from a wheel."""
     return (REPO / "validation" / "README.md").exists()
