@@ -20,7 +20,7 @@ from pyclog.cli_checks import (
     DEFAULT_CONFIRM_ABOVE,
 )
 from pyclog.cli_run import cmd_fill, cmd_run
-from pyclog.errors import PyclogError
+from pyclog.errors import PyclogError, in_range
 from pyclog.hopper.progress import DEFAULT_EVERY_S, MODES
 
 
@@ -285,19 +285,22 @@ def build_parser():
     v.set_defaults(func=cmd_validate)
 
     b = sub.add_parser("bench", help="particle-steps per second on a random packed bed")
-    b.add_argument("--n", type=int, action="append", help="grains (repeatable; default 1000, 5000, 20000)")
+    b.add_argument("--n", type=in_range(int, 1, 10**8), action="append", help="grains (repeatable; default 1000, 5000, 20000)")
     b.add_argument("--precision", choices=["float32", "float64", "mixed", "both", "all"], default="both",
                    help="both: float32 and float64; all: also mixed")
-    b.add_argument("--steps", type=int, default=2000, help="timed steps per row (default 2000; with --replicas at most 200)")
-    b.add_argument("--replicas", type=int, action="append",
+    b.add_argument("--steps", type=in_range(int, 1, 10**9), default=2000,
+                   help="timed steps per row (default 2000; with --replicas at most 200)")
+    b.add_argument("--replicas", type=in_range(int, 1, 4096), action="append",
                    help="batches of R hopper replicas instead of the packed bed (repeatable: 1, 4, 16, 64)")
     b.add_argument("--scene", action="append", help="with --replicas: preset(s) (default: default, paper-flat-D3)")
     b.add_argument("--scaling", action="store_true",
                    help="cost per particle-step over packed beds of N = 1e3 ... 1e6 grains and R = 1 ... 256 replicas "
                         "of the smallest (--n and --replicas choose others)")
     b.add_argument("--quick", action="store_true", help="with --scaling: N = 1e3, 1e4; R = 1, 4; about 1 s a row")
-    b.add_argument("--seconds", type=float, help="with --scaling: timed seconds per row (default 5; steps at most --steps)")
-    b.add_argument("--max-grains", type=int, default=1_000_000, help="with --scaling: skip rows of more grains (default 1e6)")
+    b.add_argument("--seconds", type=in_range(float, 0.01, 86400.0, "s"),
+                   help="with --scaling: timed seconds per row (default 5; steps at most --steps)")
+    b.add_argument("--max-grains", type=in_range(int, 1, 10**8), default=1_000_000,
+                   help="with --scaling: skip rows of more grains (default 1e6)")
     b.add_argument("--plot", help="with --scaling: write the cost per particle-step figure here (PNG)")
     b.add_argument("--save", help="with --scaling: write the rows and the machine here (JSON)")
     b.add_argument("--device", help="OpenCL device index or name (default: $PYCLOG_DEVICE, else GPU, else CPU)")

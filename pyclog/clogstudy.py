@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyclog.errors import ParameterError, PyclogError
+from pyclog.errors import ParameterError, PyclogError, in_range
 from pyclog.hopper.clog_criteria import Criterion
 
 CLOG_TIMES = (0.05, 0.1, 0.2)
@@ -235,14 +235,16 @@ def main(argv=None) -> int:
     ap.add_argument("scene", nargs="?", help="scene file (TOML); default: the embedded default scene")
     ap.add_argument("--preset", help="a named scene (see `pyclog presets`)")
     ap.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="change a scene value")
-    ap.add_argument("--runs", type=int, default=300, help="seeds (default 300: several hundred resolve a tail near 5%%)")
-    ap.add_argument("--seed", type=int, default=None, help="first seed (default: protocol.seed)")
-    ap.add_argument("--batch", type=int, default=50, help="replicas per device batch (default 50)")
+    ap.add_argument("--runs", type=in_range(int, 1, 10**7), default=300,
+                    help="seeds (default 300: several hundred resolve a tail near 5%%)")
+    ap.add_argument("--seed", type=in_range(int, 0, 2**62), default=None, help="first seed (default: protocol.seed)")
+    ap.add_argument("--batch", type=in_range(int, 1, 4096), default=50, help="replicas per device batch (default 50)")
     ap.add_argument("--clog-times", default=",".join(f"{x:g}" for x in CLOG_TIMES), help="s, comma list")
     ap.add_argument("--rest-speeds", default=",".join(f"{x:g}" for x in REST_SPEEDS), help="m/s ('local'), comma list")
     ap.add_argument("--clog-energies", default=",".join(f"{x:g}" for x in CLOG_ENERGIES), help="x m g d ('global'), comma list")
-    ap.add_argument("--confirm-time", type=float, default=None, help="s: confirm every setting's clogs (default: none)")
-    ap.add_argument("--tail-threshold", type=int, default=None, help="a tail size T (grains) beside N/3")
+    ap.add_argument("--confirm-time", type=in_range(float, 0.0, 1e4, "s"), default=None,
+                    help="s: confirm every setting's clogs (default: none)")
+    ap.add_argument("--tail-threshold", type=in_range(int, 1, 10**8), default=None, help="a tail size T (grains) beside N/3")
     ap.add_argument("--out", default="clogstudy", help="output folder (clogstudy.json, clogstudy.md, figures)")
     ap.add_argument("--resume", action="store_true", help="keep the runs in OUT/clogstudy.json and run the missing seeds")
     ap.add_argument("--report-only", action="store_true",

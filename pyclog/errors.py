@@ -40,3 +40,28 @@ class DeviceError(PyclogError):
 
 class PrecisionWarning(UserWarning):
     """The chosen floating-point precision cannot resolve part of the scene's physics (see pyclog.core.precision)."""
+
+
+def in_range(kind: type, lo: float | None = None, hi: float | None = None, unit: str = ""):
+    """An argparse `type=` that also checks the range [lo, hi] (None: unbounded on that side), so that a
+    command-line number out of range is refused at parsing, before any work, with the option's name
+    and the allowed range (argparse: "argument --steps: must be an integer in [1, 1e+09]")."""
+    import argparse
+
+    what = "an integer" if kind is int else "a number"
+    def shown(v, none):
+        return none if v is None else f"{int(v):,}" if kind is int else f"{v:g}"
+
+    span = f"[{shown(lo, '-inf')}, {shown(hi, 'inf')}]" + (f" {unit}" if unit else "")
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}; must be {what} in {span}") from None
+        if value != value or (lo is not None and value < lo) or (hi is not None and value > hi):  # NaN: never
+            raise argparse.ArgumentTypeError(f"{text}: must be {what} in {span}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse

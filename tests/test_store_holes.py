@@ -503,3 +503,21 @@ def test_the_fault_list_of_the_docs_names_tests_that_exist():
     assert len(named) >= 30
     for file, name in named:
         assert re.search(rf"^def {name}\(", (repo / "tests" / file).read_text(), re.M), f"{file}::{name}"
+
+
+@pytest.mark.parametrize("command", [
+    ["bench", "--steps", "0"], ["bench", "--n", "-5"], ["bench", "--replicas", "5000"], ["bench", "--seconds", "nan"],
+    ["bench", "--max-grains", "0"], ["analyze", "small-fig5", "--seed", "-1"],
+    ["analyze", "small-fig5", "--angle-threshold", "-3"], ["analyze", "small-fig5", "--tail-threshold", "0"],
+    ["validate", "--hopper-batch", "0"], ["validate", "--tail-threshold", "-1"], ["clogstudy", "--runs", "0"],
+    ["clogstudy", "--seed", "-2"], ["clogstudy", "--batch", "99999"], ["clogstudy", "--confirm-time", "-1"],
+    ["clogstudy", "--runs", "1e400"],
+])
+def test_every_number_of_the_other_commands_is_range_checked_at_parsing(command, capsys):
+    """bench, analyze, validate and clogstudy refuse a number out of range at parsing, before any
+    work: exit 2, the option named with its allowed range."""
+    with pytest.raises(SystemExit) as stop:
+        cli.main(command)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {command[-2]}" in err and "must be" in err and "in [" in err, err

@@ -11,6 +11,7 @@ from pathlib import Path
 from pyclog.analysis.pipeline import analyze
 from pyclog.analysis.records import load_records
 from pyclog.datafiles import is_packaged, stored_campaigns
+from pyclog.errors import in_range
 from pyclog.hopper.estimate import plural
 
 # ---- command line ---------------------------------------------------------------------------------
@@ -22,10 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for report.md, analysis.json and the figures "
                                  "(default: <first results file>_analysis beside it)")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap replicas per configuration (default 2000)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the bootstrap (default 1)")
-    p.add_argument("--angle-threshold", type=int, default=None,
+    p.add_argument("--seed", type=in_range(int, 0, 2**32 - 1), default=1, help="seed of the bootstrap (default 1)")
+    p.add_argument("--angle-threshold", type=in_range(int, 0, 10**8), default=None,
                    help="also count a clog after more than this many grains as 'no clog' for the critical angle")
-    p.add_argument("--tail-threshold", type=int, default=None,
+    p.add_argument("--tail-threshold", type=in_range(int, 1, 10**8), default=None,
                    help="a tail size T (grains): the fraction of runs with s >= T is reported (and compared) beside N/3")
     p.add_argument("--compare", nargs="+", metavar="RESULTS", default=None,
                    help="a second set of results files: each configuration in both is compared (KS, Anderson-Darling, "

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pyclog.errors import in_range
+
 
 def fake_results(task, rng) -> list[dict]:
     from pyclog.hopper.protocol import RunResult
@@ -83,8 +85,8 @@ def bench(runs: int, batch: int, out: Path, log=print) -> dict:
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m pyclog.results.store_bench", description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", type=int, default=100_000)
-    p.add_argument("--batch", type=int, default=16, help="runs per task (one commit)")
+    p.add_argument("--runs", type=in_range(int, 1, 10**7), default=100_000)
+    p.add_argument("--batch", type=in_range(int, 1, 10**6), default=16, help="runs per task (one commit)")
     p.add_argument("--out", help="folder for the store (default: a temporary folder, removed after)")
     args = p.parse_args(argv)
     folder = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="pyclog-store-bench-"))

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from pyclog.errors import in_range
 from pyclog.validation.chung_ooi import check_chung_ooi
 from pyclog.validation.common import DEFAULT_REPORT, HOPPER_SCENES, Context
 from pyclog.validation.common import fmt as _fmt
@@ -38,11 +39,11 @@ def main(argv=None) -> int:
     ap.add_argument("--hopper-from", type=Path, nargs="+", action="extend", default=[], metavar="JSON",
                     help="take pyclog's hopper runs from these JSON files (a report's hopper_pyclog.json, "
                          "hopper_tail_pyclog.json) instead of running them; each is matched to its scene")
-    ap.add_argument("--hopper-batch", type=int, default=50, help="replicas per pyclog hopper batch (default 50)")
+    ap.add_argument("--hopper-batch", type=in_range(int, 1, 4096), default=50, help="replicas per pyclog hopper batch (default 50)")
     ap.add_argument("--hopper-compare", type=Path, nargs="+", action="extend", default=[], metavar="JSON",
                     help="other pyclog samples of a hopper scene (a report's hopper_pyclog.json, e.g. from an earlier "
                          "build, as in validation/hopper_samples/) to compare with YADE and with this run, for information")
-    ap.add_argument("--tail-threshold", type=int, default=None,
+    ap.add_argument("--tail-threshold", type=in_range(int, 1, 10**8), default=None,
                     help=f"avalanche size (grains) of the tail compared beside s >= N/3 (default {TAIL_THRESHOLD})")
     args = ap.parse_args(argv)
     if args.tail_threshold is not None and args.tail_threshold < 1:
