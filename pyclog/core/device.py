@@ -136,6 +136,12 @@ def device_label(dev) -> str:
     return f"{dev.name.strip()} ({dev.platform.name.strip()})"
 
 
+def device_description(dev) -> str:
+    """device_label with the driver's version, as a run records its device: the same seed gives the same
+    bits only on the same device, precision and driver."""
+    return f"{device_label(dev)}, driver {dev.driver_version.strip()}"
+
+
 def default_precision(dev) -> str:
     """float64 where the device supports it, else float32."""
     return "float64" if dev.double_fp_config else "float32"

@@ -37,7 +37,7 @@ import numpy as np
 
 from pyclog import __version__
 from pyclog.core.constants import GRAVITY as G
-from pyclog.core.device import device_label
+from pyclog.core.device import device_description, device_label
 from pyclog.core.engine import Simulation
 from pyclog.core.model_id import model_identity
 from pyclog.errors import ParameterError
@@ -108,7 +108,9 @@ class RunResult:
 
 @lru_cache(maxsize=1)
 def git_commit() -> str:
-    """The commit of the code this process loaded (read once, at the first run)."""
+    """The commit of the code this process loaded (read once, at the first run); outside a git
+    repository (an installed wheel) "source-" and a digest of the installed code, which names the
+    exact code as a commit does (the same digest for the same pyclog and kernels)."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
                              capture_output=True, text=True, timeout=5)
@@ -118,7 +120,22 @@ def git_commit() -> str:
             return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         pass
-    return "unknown"
+    return f"source-{source_digest()}"
+
+
+def source_digest() -> str:
+    """SHA-256 (first 16 hex digits) of the pyclog modules and kernels this process loaded, by path."""
+    import hashlib
+
+    from pyclog.core.device import kernel_dir
+
+    package = Path(__file__).resolve().parent.parent
+    files = sorted(package.rglob("*.py")) + sorted(kernel_dir().glob("*.[ch]*"))
+    h = hashlib.sha256()
+    for f in files:
+        name = f.relative_to(package).as_posix() if f.is_relative_to(package) else f"clkernels/{f.name}"
+        h.update(name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
 class Hooks:
@@ -197,7 +214,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
             open_time_s=(o or 0) * scene.dt if o is not None else float("nan"), settled=settled[r],
             end_time_s=sim.time, exit_times_s=times.tolist(), n_grains=n, exited=exited, remaining=remaining,
             conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
-            theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_label(sim.device),
+            theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_description(sim.device),
             steps=sim.step_count, wall_s=time.perf_counter() - wall0, restarts=restarts, git_commit=commit,
             arch_load_grains=None if arch is None else len(arch["load_grains"]), model=model, arch=arch)
         results[r] = res

@@ -42,11 +42,12 @@ COLUMN_DOCS = {  # name: (units, description); every field of protocol.RunResult
     "outlet_d": ("grain diameters", "outlet diameter D / d"),
     "theta_deg": ("deg", "cone angle from the horizontal"),
     "precision": ("", "floating-point precision of the run (float32, float64, mixed)"),
-    "device": ("", "OpenCL device that ran it"),
+    "device": ("", "OpenCL device that ran it, with its platform and driver version"),
     "steps": ("", "time steps of the batch when the run ended"),
     "wall_s": ("s", "wall-clock time from the start of the batch to the end of the run"),
     "version": ("", "pyclog version"),
-    "git_commit": ("", "git commit of the code (-dirty: with local changes)"),
+    "git_commit": ("", "git commit of the code (-dirty: with local changes); from an installed wheel "
+                       "source-<digest of the installed modules and kernels>"),
     "restarts": ("", "flow restarts seen during protocol.confirm_time after a detected stop (0 when not confirmed)"),
     "arch_load_grains": ("grains", "grains carrying the arch's load onto the outlet rim at the first clog "
                          "(pyclog.hopper.arch; -1 when the run did not clog)"),
