@@ -19,7 +19,9 @@ flags buffer, and read best together.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -94,13 +96,15 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
     """
 
     def __init__(self, scene, device=None, precision: str | None = None, features: Features | None = None,
-                 block_steps: int | None = None, reorder_every: int | None = None):
+                 block_steps: int | None = None, reorder_every: int | None = None, profile=False):
         """block_steps: steps enqueued between two reads of the flags (default BLOCK_STEPS). Any value
         gives the same trajectory, bitwise; larger ones cost fewer host round trips, and an
         instability stops the block where it happens, so they cost nothing when a run fails.
         reorder_every: neighbour-list builds between two reorderings of the grains in memory by cell
         (pyclog.core.memory_order; default REORDER_EVERY, 0 never). Any value gives the same
-        trajectory, bitwise; it only changes how well the caches hold neighbours."""
+        trajectory, bitwise; it only changes how well the caches hold neighbours.
+        profile: True or a pyclog.core.profile.StepProfile to fill: time every launch with OpenCL
+        profiling events and the host's tasks, per phase (self.profile; results are the same)."""
         import pyopencl as cl
 
         from pyclog.errors import ParameterError
@@ -137,6 +141,12 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
                 warnings.warn(f"float32 precision: {problem}. Use precision 'mixed' (float64 positions, float32 "
                               "contacts) or 'float64'.", PrecisionWarning, stacklevel=2)
         self.ctx, self.queue = devmod.context_and_queue(self.device)
+        self.profile = None
+        if profile:
+            from pyclog.core.profile import StepProfile
+
+            self.profile = profile if isinstance(profile, StepProfile) else StepProfile()
+            self.queue = cl.CommandQueue(self.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
         self.program = devmod.build_program(self.device, self.features)
         self.n = scene.n_grains
         self.n_replicas = scene.n_replicas
@@ -370,6 +380,11 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
 
     def _rebuild(self):
         """Rebuild the neighbour lists now, from the host."""
+        with self._timed("host build"):
+            self._rebuild_now()
+            self.finish()
+
+    def _rebuild_now(self):
         if self.k_step:
             self._refresh_work()
         self._settle()
@@ -399,24 +414,42 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         cl, q = self.cl, self.queue
         target = self.step_count + int(n_steps)
         kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_step)] for parity in (0, 1)]
+        prof = self.profile
+        names = [k.function_name for k in kernels[0]]
         while self.step_count < target:
             if self._reorder_due():
-                self.reorder()
+                with self._timed("reorder"):
+                    self.reorder()
+            t0, steps0, rebuilds0 = (time.perf_counter(), self.step_count, self.rebuilds) if prof else (0, 0, 0)
             for s in range(self.step_count + 1, min(self.step_count + self.block_steps, target) + 1):
-                for kernel in kernels[s % 2]:
-                    cl.enqueue_nd_range_kernel(q, kernel, self._global, None)
-            flags = self._read_flags()
+                for name, kernel in zip(names, kernels[s % 2], strict=True):
+                    ev = cl.enqueue_nd_range_kernel(q, kernel, self._global, None)
+                    if prof:
+                        prof.launched(name, ev)
+            with self._timed("read flags"):
+                flags = self._read_flags()
+            if prof:
+                prof.collect()
+                prof.counted(self.step_count - steps0, self.rebuilds - rebuilds0, time.perf_counter() - t0)
             # an instability flagged by a step's forces halts the block at the next drift (the host
             # always reported it there, after that drift); at the end of the call, at once
             if flags[FLAG_HALT]:
                 self._raise_instability()
             if flags[FLAG_OVERFLOW]:
-                self._resume_after_overflow()
+                with self._timed("overflow"):
+                    self._resume_after_overflow()
             # shorten the work list once a sixteenth of it has sunk (reading the states costs O(N))
             if flags[FLAG_SUNK] - self._sunk_at_refresh > self.n_work // 16:
-                self._refresh_work()
+                with self._timed("work list"):
+                    self._refresh_work()
         if self._flags[FLAG_STATUS] & UNSTABLE:
             self._raise_instability()
+
+    def _timed(self, task):
+        """A host task, timed when profiling (its device work finished inside it)."""
+        if self.profile is None:
+            return contextlib.nullcontext()
+        return self.profile.host(task)
 
     def _resume_after_overflow(self):
         """The build of step step_count overflowed a capacity (the drift of that step is done, its

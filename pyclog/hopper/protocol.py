@@ -137,7 +137,7 @@ class Hooks:
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
               hooks: Hooks | None = None, snapshot_every: int | None = None,
               watch: dict[str, Criterion] | None = None, checkpoint=None,
-              reorder_every: int | None = None) -> list[RunResult]:
+              reorder_every: int | None = None, profile=None) -> list[RunResult]:
     """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
 
     snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
@@ -150,13 +150,14 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     time, at the end of a poll; the results are bitwise those of an uninterrupted batch (wall_s
     counts the time before the checkpoint too).
     reorder_every: the engine's reordering of the grains in memory (Simulation's; no result depends on it).
+    profile: a pyclog.core.profile.StepProfile to fill with the engine's times (Simulation's profile).
     """
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
     progress = progress or Progress(False)
     wall0 = time.perf_counter()
     scene = build_scene(cfg, seeds)
-    sim = Simulation(scene, device=device, reorder_every=reorder_every)
+    sim = Simulation(scene, device=device, reorder_every=reorder_every, profile=profile or False)
     n, n_rep = cfg["grains"]["count"], len(seeds)
     p = cfg["protocol"]
     grain = material_of(cfg)
