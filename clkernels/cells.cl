@@ -6,7 +6,8 @@
  * list is sorted by neighbour grain id afterwards, so the lists, and every force sum over them, are
  * deterministic. Lists hold memory slots; grain_id maps a slot to its grain's id (the host reorders
  * the grains in memory from time to time, pyclog/core/memory_order.py), and sorting and merging by
- * id keeps every result independent of that order. Capacities are fixed; overflow is flagged with the size needed and the host rebuilds
+ * id keeps every result independent of that order. Each pair's history is kept once, by its grain of
+ * smaller id (see common.h). Capacities are fixed; overflow is flagged with the size needed and the host rebuilds
  * with larger buffers (the old lists and their history are untouched until a build succeeds).
  *
  * Both kernels run every step and do nothing unless the step's drift asked for a rebuild (see
@@ -31,7 +32,11 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
                          const preal inv_cell, const int nx, const int ny, const int nz,
                          __global int *cell_count, __global int *cell_grains, const int cell_cap,
                          __global int *flags, const int parity) {
-    if (get_global_id(0) == 0) flags[FLAG_HALT_DRIFT] = flags[FLAG_HALT];
+    if (get_global_id(0) == 0) {
+        flags[FLAG_HALT_DRIFT] = flags[FLAG_HALT];
+        /* the contacts the build hands out count from zero (build_neighbours, the next launch) */
+        if (!flags[FLAG_HALT] && flags[rebuild_slot(parity)]) flags[FLAG_PAIRS] = 0;
+    }
     if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[rebuild_slot(parity)]) return;
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) return;
@@ -44,75 +49,133 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
     atomic_max(&flags[FLAG_CELL_NEEDED], slot + 1);
 }
 
-__kernel void build_neighbours(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
-                               __global const int *state, const preal lo_x, const preal lo_y,
-                               const preal lo_z, const preal inv_cell, const int nx, const int ny,
-                               const int nz, __global const int *cell_count,
-                               __global const int *cell_grains, const int cell_cap, const preal skin,
-                               __global int *count_0, __global int *index_0,
-                               __global real4 *shear_0, const int cap_0,
-                               __global int *count_1, __global int *index_1,
-                               __global real4 *shear_1, const int cap_1,
-                               __global preal4 *pos_at_build, __global const int *grain_id,
-                               __global int *flags, const int parity) {
-    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[rebuild_slot(parity)]) return;
+/* Each build also sorts every list by neighbour id, splits it at lower (the neighbours of smaller id first),
+ * and gives each grain its block of contacts for its upper entries (see common.h): the blocks of a
+ * work-group are packed in work-item order at a base that one integer atomic per group takes from
+ * FLAG_PAIRS (reset by bin_grains). Where a block lands changes no result: every sum runs over the
+ * sorted lists, and the read-backs and checkpoints go by grain id. */
+__kernel __attribute__((reqd_work_group_size(BUILD_GROUP, 1, 1)))
+void build_neighbours(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
+                      __global const int *state, const preal lo_x, const preal lo_y,
+                      const preal lo_z, const preal inv_cell, const int nx, const int ny,
+                      const int nz, __global const int *cell_count,
+                      __global const int *cell_grains, const int cell_cap, const preal skin,
+                      NB_SET_PARAMS(0), NB_SET_PARAMS(1),
+                      __global preal4 *pos_at_build, __global const int *grain_id,
+                      __global int *flags, const int parity) {
+    __local int up[BUILD_GROUP];  /* the group's upper counts, then their prefix sum */
+    __local int base;             /* where the group's contacts start */
+    /* the same decision in every work-item; every work-item reaches the barriers below (PoCL's CPU
+     * driver mishandles a return before a barrier, even one taken by the whole group) */
+    const int go = !flags[FLAG_HALT] && flags[rebuild_slot(parity)];
     const int to_1 = !flags[FLAG_NB_CUR];
-    __global const int *old_count = to_1 ? count_0 : count_1;
-    __global const int *old_index = to_1 ? index_0 : index_1;
-    __global const real4 *old_shear = to_1 ? shear_0 : shear_1;
-    const int old_cap = to_1 ? cap_0 : cap_1;
-    __global int *new_count = to_1 ? count_1 : count_0;
-    __global int *new_index = to_1 ? index_1 : index_0;
-    __global real4 *new_shear = to_1 ? shear_1 : shear_0;
-    const int nb_cap = to_1 ? cap_1 : cap_0;
-    const int i = work[get_global_id(0)];
-    if (state[i] != GRAIN_ACTIVE) { new_count[i] = 0; return; }
-    const preal4 xi = pos[i];
-    const int rep = replica[i];
-    const int cx = cell_coord(xi.x, lo_x, inv_cell, nx), cy = cell_coord(xi.y, lo_y, inv_cell, ny),
-              cz = cell_coord(xi.z, lo_z, inv_cell, nz);
-    __global int *list = new_index + (size_t)i * nb_cap;
-    int count = 0;
-    for (int z = max(cz - 1, 0); z <= min(cz + 1, nz - 1); ++z)
-        for (int y = max(cy - 1, 0); y <= min(cy + 1, ny - 1); ++y)
-            for (int x = max(cx - 1, 0); x <= min(cx + 1, nx - 1); ++x) {
-                const int c = cell_key(rep, x, y, z, nx, ny, nz);
-                const int m = min(cell_count[c], cell_cap);
-                for (int s = 0; s < m; ++s) {
-                    const int j = cell_grains[c * cell_cap + s];
-                    if (j == i) continue;
-                    const preal4 xj = pos[j];
-                    preal4 d = xi - xj;
-                    d.w = (preal)0;
-                    const preal cut = xi.w + xj.w + skin;
-                    if (NORM2_3(d) < cut * cut) {
-                        if (count < nb_cap) list[count] = j;
-                        ++count;
+    const NbSet old = pick_set(!to_1, NB_SET_ARGS(0), NB_SET_ARGS(1));
+    const NbSet nb = pick_set(to_1, NB_SET_ARGS(0), NB_SET_ARGS(1));
+    const int g = (int)get_global_id(0);
+    const int i = go && g < n_work ? work[g] : -1;
+    const int listed = i >= 0 && state[i] == GRAIN_ACTIVE;
+    int count = 0, lower = 0;
+    preal4 xi = (preal4)(0);
+    __global int *list = nb.index + (size_t)(listed ? i : 0) * nb.cap;
+    if (listed) {
+        xi = pos[i];
+        const int rep = replica[i];
+        const int cx = cell_coord(xi.x, lo_x, inv_cell, nx), cy = cell_coord(xi.y, lo_y, inv_cell, ny),
+                  cz = cell_coord(xi.z, lo_z, inv_cell, nz);
+        for (int z = max(cz - 1, 0); z <= min(cz + 1, nz - 1); ++z)
+            for (int y = max(cy - 1, 0); y <= min(cy + 1, ny - 1); ++y)
+                for (int x = max(cx - 1, 0); x <= min(cx + 1, nx - 1); ++x) {
+                    const int c = cell_key(rep, x, y, z, nx, ny, nz);
+                    const int m = min(cell_count[c], cell_cap);
+                    for (int s = 0; s < m; ++s) {
+                        const int j = cell_grains[c * cell_cap + s];
+                        if (j == i) continue;
+                        const preal4 xj = pos[j];
+                        preal4 d = xi - xj;
+                        d.w = (preal)0;
+                        const preal cut = xi.w + xj.w + skin;
+                        if (NORM2_3(d) < cut * cut) {
+                            if (count < nb.cap) list[count] = j;
+                            ++count;
+                        }
                     }
                 }
-            }
-    atomic_max(&flags[FLAG_NB_NEEDED], count);
-    if (count > nb_cap) { flag_overflow(flags, STATUS_NB_OVERFLOW); count = nb_cap; }
-    /* insertion sort by neighbour id: a fixed order for the force sum, whatever the memory order */
-    for (int a = 1; a < count; ++a) {
-        const int v = list[a], id_v = grain_id[v];
-        int b = a - 1;
-        while (b >= 0 && grain_id[list[b]] > id_v) { list[b + 1] = list[b]; --b; }
-        list[b + 1] = v;
+        atomic_max(&flags[FLAG_NB_NEEDED], count);
+        if (count > nb.cap) { flag_overflow(flags, STATUS_NB_OVERFLOW); count = nb.cap; }
+        /* insertion sort by neighbour id: a fixed order for the force sum, whatever the memory order */
+        const int id_i = grain_id[i];
+        for (int a = 1; a < count; ++a) {
+            const int v = list[a], id_v = grain_id[v];
+            int b = a - 1;
+            while (b >= 0 && grain_id[list[b]] > id_v) { list[b + 1] = list[b]; --b; }
+            list[b + 1] = v;
+        }
+        while (lower < count && grain_id[list[lower]] < id_i) ++lower;
+    } else if (i >= 0) {
+        nb.count[i] = 0;
+        nb.lower[i] = 0;
     }
-    /* carry each surviving pair's history (its HISTORY_REAL4S real4); new pairs start from zero (the old list
-     * is sorted by id too, its slots in the current memory order: a reorder remaps them) */
-    const int n_old = old_count[i];
-    __global const int *old = old_index + (size_t)i * old_cap;
-    int p = 0;
-    for (int a = 0; a < count; ++a) {
+    /* the group's blocks of contacts: a prefix sum of the upper counts in local memory */
+    const int lid = (int)get_local_id(0);
+    up[lid] = count - lower;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (lid == 0) {
+        int sum = 0;
+        for (int a = 0; a < BUILD_GROUP; ++a) { const int u = up[a]; up[a] = sum; sum += u; }
+        base = sum ? atomic_add(&flags[FLAG_PAIRS], sum) : 0;
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (!listed) return;
+    const int offset = base + up[lid];
+    if (offset + (count - lower) > nb.pair_cap) { flag_overflow(flags, STATUS_PAIR_OVERFLOW); return; }
+    /* carry each surviving pair's history (its HISTORY_REAL4S real4) from the old set, where it sat with
+     * the same grain (the lower id owns a pair in any set); new pairs start from zero. The old upper entries
+     * are sorted by id too, their slots in the current memory order (a reorder remaps them) */
+    const int n_old = old.count[i];
+    const int old_lower = clamp(old.lower[i], 0, n_old), old_offset = old.offset[i];
+    __global const int *old_list = old.index + (size_t)i * old.cap;
+    int p = old_lower;
+    for (int a = lower; a < count; ++a) {
         const int j = list[a], id_j = grain_id[j];
-        while (p < n_old && grain_id[old[p]] < id_j) ++p;
-        const int kept = p < n_old && old[p] == j;
-        for (int h = 0; h < HISTORY_REAL4S; ++h)
-            new_shear[((size_t)i * nb_cap + a) * HISTORY_REAL4S + h] =
-                kept ? old_shear[((size_t)i * old_cap + p) * HISTORY_REAL4S + h] : (real4)(0);
+        while (p < n_old && grain_id[old_list[p]] < id_j) ++p;
+        const int kept = p < n_old && old_list[p] == j;
+        const size_t to = (size_t)(offset + a - lower) * HISTORY_REAL4S;
+        const size_t from = (size_t)(old_offset + p - old_lower) * HISTORY_REAL4S;
+        for (int h = 0; h < HISTORY_REAL4S; ++h) nb.shear[to + h] = kept ? old.shear[from + h] : (real4)(0);
     }
-    new_count[i] = count;
+    nb.count[i] = count;
+    nb.lower[i] = lower;
+    nb.offset[i] = offset;
     pos_at_build[i] = xi;
+}
+
+/* For each lower entry of grain i's list (partner j of smaller id), the contact number of the pair in
+ * j's block: i's place among j's upper entries, found by bisection (j's list is sorted by id); -1 if
+ * absent (the lists are symmetric, so only after an overflow that the host then redoes). */
+inline void link_lower(const int i, const NbSet nb, __global const int *grain_id) {
+    const int id_i = grain_id[i], lower = nb.lower[i];
+    __global const int *list = nb.index + (size_t)i * nb.cap;
+    __global int *pair = nb.pair + (size_t)i * nb.cap;
+    for (int a = 0; a < lower; ++a) {
+        const int j = list[a];
+        __global const int *other = nb.index + (size_t)j * nb.cap;
+        const int count_j = nb.count[j], lower_j = nb.lower[j];
+        int lo = lower_j, hi = count_j;
+        while (lo < hi) {
+            const int mid = (lo + hi) / 2;
+            if (grain_id[other[mid]] < id_i) lo = mid + 1;
+            else hi = mid;
+        }
+        pair[a] = (lo < count_j && other[lo] == i) ? nb.offset[j] + (lo - lower_j) : -1;
+    }
+}
+
+/* link_lower for every grain of set link_set, after a build the host asked for (the device loop's
+ * builds are linked by forces_and_kick in the same step) */
+__kernel void link_pairs(const int n_work, __global const int *work, __global const int *state,
+                         NB_SET_PARAMS(0), NB_SET_PARAMS(1), __global const int *grain_id, const int link_set) {
+    if ((int)get_global_id(0) >= n_work) return;
+    const int i = work[get_global_id(0)];
+    if (state[i] != GRAIN_ACTIVE) return;
+    link_lower(i, pick_set(link_set, NB_SET_ARGS(0), NB_SET_ARGS(1)), grain_id);
 }

@@ -64,6 +64,41 @@ inline void flag_overflow(__global int *flags, int status) {
 #define HISTORY_REAL4S (1 + PYCLOG_ROLLING)
 #define PAIR_REAL4S (1 + PYCLOG_ROLLING)
 
+/* Each contact is evaluated once (forces.cl: pair_forces) and its results are added to both grains in a
+ * second pass. A neighbour-list set holds, per grain i, the full list of its neighbours (index: slots,
+ * sorted by neighbour id; count) in which the first lower[i] have a smaller id than i (its "lower" entries) and the
+ * rest a larger one ("upper"). The pair (i, j) with id_i < id_j belongs to i: its history and its results
+ * sit once, at contact number offset[i] + (k - lower[i]) for i's upper entry k, in arrays of pair_cap
+ * contacts (one block of contacts per grain, the blocks packed by the build); j reaches it through
+ * pair[j's entry of i], filled after each build (link_lower). Per contact the pass leaves OUT_REAL4S
+ * real4 in pair_out: (F, delta) with F the force on i, (C, 1) with C = F_t x n for i's tangential force and
+ * normal (the torque on either grain about its centre is a C, a = R - delta/2 of that grain) or (0, 0, 0, 0) when the pair does
+ * not touch, and with rolling resistance the rolling torque on i (minus it on j). */
+#define OUT_REAL4S (2 + PYCLOG_ROLLING)
+#define NB_SET_PARAMS(s) __global int *count_##s, __global int *index_##s, __global int *lower_##s, \
+    __global int *offset_##s, __global int *pair_##s, __global real4 *shear_##s, const int cap_##s, const int pair_cap_##s
+#define NB_SET_ARGS(s) count_##s, index_##s, lower_##s, offset_##s, pair_##s, shear_##s, cap_##s, pair_cap_##s
+
+typedef struct {
+    __global int *count, *index, *lower, *offset, *pair;
+    __global real4 *shear;
+    int cap, pair_cap;
+} NbSet;
+
+/* set 1 when one, else set 0 */
+inline NbSet pick_set(const int one, NB_SET_PARAMS(0), NB_SET_PARAMS(1)) {
+    NbSet s;
+    s.count = one ? count_1 : count_0;
+    s.index = one ? index_1 : index_0;
+    s.lower = one ? lower_1 : lower_0;
+    s.offset = one ? offset_1 : offset_0;
+    s.pair = one ? pair_1 : pair_0;
+    s.shear = one ? shear_1 : shear_0;
+    s.cap = one ? cap_1 : cap_0;
+    s.pair_cap = one ? pair_cap_1 : pair_cap_0;
+    return s;
+}
+
 inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
 inline preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }
 /* squared length of the xyz part, summed in the order dot3 uses */

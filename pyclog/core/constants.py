@@ -46,6 +46,7 @@ FLAG_REBUILDS = 10  # neighbour-list builds decided on the device
 FLAG_SUNK = 11  # grains removed below the sink (the host then shortens the work list)
 FLAG_OVERFLOW = 12  # the STATUS_OVERFLOW bits again, in a slot that only the builds write
 FLAG_REBUILD_ODD = 13  # FLAG_REBUILD of the odd steps
+FLAG_PAIRS = 14  # contacts (pairs) handed out by the last build: the size its pair arrays need
 N_FLAGS = 16
 NO_GRAIN = 2**31 - 1  # FLAG_GRAIN before any grain is flagged: the largest int32, which atomic_min lowers
 
@@ -57,8 +58,13 @@ STATUS_NB_OVERFLOW = 8  # a neighbour list longer than its capacity (the host gr
 STATUS_CELL_OVERFLOW = 16  # a cell fuller than its capacity (likewise)
 STATUS_DAMPING = 32  # gamma_n dt / m* > 1: the explicit step cannot follow the damping
 STATUS_UNRESOLVED = 64  # omega dt above the limit: the step cannot follow the contact's oscillation
+STATUS_PAIR_OVERFLOW = 128  # more contacts than the pair arrays hold (the host grows them and resumes)
 STATUS_UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
-STATUS_OVERFLOW = STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW
+STATUS_OVERFLOW = STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW | STATUS_PAIR_OVERFLOW
+
+# work-items per work-group of the neighbour-list build (its blocks of contacts are packed per group)
+# and of every other launch's global size
+BUILD_GROUP = 64
 
 # what the tangential force of a contact did in its last step, kept with u_t (shear.w = 4 x stuck
 # steps + mode) so that the host can rebuild each contact's force (pyclog.core.contacts)
@@ -82,9 +88,9 @@ KERNEL_SHARED = (
     "GRAIN_ACTIVE", "GRAIN_REMOVED", "GRAIN_LEAVING",
     "FLAG_REBUILD", "FLAG_STATUS", "FLAG_GRAIN", "FLAG_NB_NEEDED", "FLAG_CELL_NEEDED", "FLAG_OMEGA_DT",
     "FLAG_STEP", "FLAG_HALT", "FLAG_HALT_DRIFT", "FLAG_NB_CUR", "FLAG_REBUILDS", "FLAG_SUNK", "FLAG_OVERFLOW",
-    "FLAG_REBUILD_ODD",
+    "FLAG_REBUILD_ODD", "FLAG_PAIRS",
     "STATUS_NAN", "STATUS_OVERLAP", "STATUS_SPEED", "STATUS_NB_OVERFLOW", "STATUS_CELL_OVERFLOW",
-    "STATUS_DAMPING", "STATUS_UNRESOLVED",
+    "STATUS_DAMPING", "STATUS_UNRESOLVED", "STATUS_PAIR_OVERFLOW", "BUILD_GROUP",
     "SHEAR_STICKS", "SHEAR_SLIDES", "STUCK_STEPS",
     "EDGE_LOW", "EDGE_HIGH", "EDGE_LOW_GUARDED", "REALS_PER_WALL", "INTS_PER_WALL",
 )

@@ -29,6 +29,7 @@ import numpy as np
 
 from pyclog.core import device as devmod
 from pyclog.core.cell_grid import cell_grid
+from pyclog.core.constants import BUILD_GROUP as GROUP
 from pyclog.core.constants import (
     FLAG_CELL_NEEDED,
     FLAG_GRAIN,
@@ -36,6 +37,7 @@ from pyclog.core.constants import (
     FLAG_NB_CUR,
     FLAG_NB_NEEDED,
     FLAG_OVERFLOW,
+    FLAG_PAIRS,
     FLAG_REBUILD,
     FLAG_REBUILD_ODD,
     FLAG_REBUILDS,
@@ -49,6 +51,7 @@ from pyclog.core.constants import (
     NO_GRAIN,
     STATUS_CELL_OVERFLOW,
     STATUS_NB_OVERFLOW,
+    STATUS_PAIR_OVERFLOW,
 )
 from pyclog.core.constants import STATUS_UNSTABLE as UNSTABLE
 from pyclog.core.diagnostics import instability_error
@@ -64,7 +67,6 @@ from pyclog.errors import PrecisionWarning
 REBUILD_SLOT = (FLAG_REBUILD, FLAG_REBUILD_ODD)  # the rebuild request of even and odd steps
 # the slots the device keeps from block to block; the host rewrites the others when it resets the flags
 KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FLAG_REBUILD_ODD)
-GROUP = 64
 # steps enqueued per read of the flags. Measured on PoCL (2-core Xeon, float64, one 600-grain
 # replica of the small preset filling, machine shared, load 9-11; best of 4 x 500 steps, process CPU
 # time per step): 1 step a block 1.4e-4 s, 10 to 200 steps 7.3-7.6e-5 s (flat), wall time still
@@ -133,6 +135,9 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         # reals of history per contact (HISTORY_REAL4S real4 in the kernels): u_t and its Coulomb mode,
         # then the rolling spring torque when rolling resistance is compiled in
         self.history_width = 4 * (1 + int(self.features.rolling))
+        # reals of pair_forces' results per contact (OUT_REAL4S real4): (F, delta), (C, touching), and
+        # the rolling torque with rolling resistance
+        self.out_width = 4 * (2 + int(self.features.rolling))
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
         self.real = np.float64 if self.precision == "float64" else np.float32
         self.preal = np.float32 if self.precision == "float32" else np.float64
@@ -242,15 +247,33 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.cell_count = self._empty(4 * self.n_cells)
         self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
         self.nb_cap = 16
-        self._nb = [self._nb_buffers(self.nb_cap), self._nb_buffers(self.nb_cap)]
+        # contacts each set's pair arrays hold (one per pair, owned by its grain of smaller id): half
+        # the list capacity to start with, grown on overflow as the list capacity is
+        self.pair_cap = self.n * self.nb_cap // 2
+        self._nb = [self._nb_buffers(self.nb_cap, self.pair_cap), self._nb_buffers(self.nb_cap, self.pair_cap)]
         self._nb_cur = 0
-        zero = np.zeros(self.n, np.int32)
-        for nb in self._nb:
-            self.cl.enqueue_copy(self.queue, nb["count"], zero)
+        self._pair_out_cap = 0
+        self._ensure_pair_out()
 
-    def _nb_buffers(self, cap):
-        return {"cap": cap, "count": self._empty(4 * self.n), "index": self._empty(4 * self.n * cap),
-                "shear": self._empty(self.history_width * self.real().itemsize * self.n * cap)}
+    def _nb_buffers(self, cap, pair_cap):
+        """One neighbour-list set (clkernels/common.h): per grain count, half, offset; per list entry
+        index and pair; per contact the history. Counts and halves start at zero (no lists yet)."""
+        n = self.n
+        nb = {"cap": cap, "pair_cap": pair_cap, "count": self._empty(4 * n), "lower": self._empty(4 * n),
+              "offset": self._empty(4 * n), "index": self._empty(4 * n * cap), "pair": self._empty(4 * n * cap),
+              "shear": self._empty(self.history_width * self.real().itemsize * pair_cap)}
+        for what in ("count", "lower"):
+            self.cl.enqueue_fill_buffer(self.queue, nb[what], np.int32(0), 0, 4 * n)
+        return nb
+
+    def _ensure_pair_out(self):
+        """The per-contact results of pair_forces, one array for both sets, as large as the larger."""
+        need = max(nb["pair_cap"] for nb in self._nb)
+        if need > self._pair_out_cap:
+            self._pair_out_cap = need
+            self.pair_out = self._empty(self.out_width * self.real().itemsize * need)
+            if hasattr(self, "kernel_args"):
+                self.kernel_args.update(pair_out=self.pair_out)
 
     def _kernels(self):
         """The step's kernels, bound by name to one argument table (set_arg costs more than a launch):
@@ -272,21 +295,27 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
             "max_omega_dt": R(sc.max_omega_dt), "max_speed": R(sc.max_speed), "exit_z": self.exit_z,
             "sink_z": self.sink_z, "exit_step": self.exit_step, "exit_count": self.exit_count,
             "n_replicas": i32(self.n_replicas), "rep_start": self.rep_start, "rep_grains": self.rep_grains,
-            "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary,
+            "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary, "pair_out": self.pair_out,
         })
         p = self.program
         self.k_force = self.cl.Kernel(p, "contact_forces")
+        self.k_pair_eval = self.cl.Kernel(p, "pair_forces")  # with its own dt_shear, outside the step loop
+        self.k_link = self.cl.Kernel(p, "link_pairs")
         self.k_summary = self.cl.Kernel(p, "replica_summary")
         self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = (
             [self.kernel_args.bind(self.cl.Kernel(p, name), parity=i32(parity)) for parity in (0, 1)]
             for name in ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
+        self.k_pair = [self.kernel_args.bind(self.cl.Kernel(p, "pair_forces"), parity=i32(parity), dt_shear=R(self.dt))
+                       for parity in (0, 1)]
 
     def _nb_args(self):
-        """Both neighbour-list sets (count, index, shear, capacity): the device picks the current one."""
-        return {f"{what}_{k}": (np.int32(nb["cap"]) if what == "cap" else nb[what])
-                for k, nb in enumerate(self._nb) for what in ("count", "index", "shear", "cap")}
+        """Both neighbour-list sets (their arrays and capacities): the device picks the current one."""
+        return {f"{what}_{k}": (np.int32(nb[what]) if what in ("cap", "pair_cap") else nb[what])
+                for k, nb in enumerate(self._nb)
+                for what in ("count", "index", "lower", "offset", "pair", "shear", "cap", "pair_cap")}
 
     def _set_nb_args(self):
+        self._ensure_pair_out()
         self.kernel_args.update(**self._nb_args())
 
     # ---- neighbour lists -----------------------------------------------------------------------
@@ -353,13 +382,13 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         cl, q = self.cl, self.queue
         new = 1 - int(self._flags[FLAG_NB_CUR])
         while True:
-            if self._nb[new]["cap"] < self.nb_cap:
-                self._nb[new] = self._nb_buffers(self.nb_cap)
+            if self._nb[new]["cap"] < self.nb_cap or self._nb[new]["pair_cap"] < self.pair_cap:
+                self._nb[new] = self._nb_buffers(self.nb_cap, self.pair_cap)
                 self._set_nb_args()
             self._write_flags(build_parity=parity)
             cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
             cl.enqueue_nd_range_kernel(q, self.k_bin[parity], self._global, None)
-            cl.enqueue_nd_range_kernel(q, self.k_nb[parity], self._global, None)
+            cl.enqueue_nd_range_kernel(q, self.k_nb[parity], self._global, (GROUP,))
             cl.enqueue_copy(q, self._flags, self.flags, is_blocking=True)
             status = int(self._flags[FLAG_STATUS])
             if status & STATUS_CELL_OVERFLOW:
@@ -370,13 +399,23 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
             if status & STATUS_NB_OVERFLOW:
                 self.nb_cap = int(self._flags[FLAG_NB_NEEDED] * 1.25) + 1
                 continue
+            if status & STATUS_PAIR_OVERFLOW:
+                self.pair_cap = int(self._flags[FLAG_PAIRS] * 1.25) + 1
+                continue
             break
+        # the lower entries of the new lists find their pairs (device loop builds: in forces_and_kick)
+        self._link(new)
         old = 1 - new
-        if self._nb[old]["cap"] < self.nb_cap:  # the next build writes the old set: as large as the new
-            self._nb[old] = self._nb_buffers(self.nb_cap)
+        if self._nb[old]["cap"] < self.nb_cap or self._nb[old]["pair_cap"] < self.pair_cap:
+            # the next build writes the old set: as large as the new
+            self._nb[old] = self._nb_buffers(self.nb_cap, self.pair_cap)
             self._set_nb_args()
         # device builds start from empty cells
         cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
+
+    def _link(self, which):
+        k = self.k_link
+        k(self.queue, self._global, None, *self.kernel_args.args_for(k, link_set=np.int32(which)))
 
     def _rebuild(self):
         """Rebuild the neighbour lists now, from the host."""
@@ -403,17 +442,19 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
 
     # ---- the step ------------------------------------------------------------------------------
     def _compute_forces(self, dt_shear):
-        nb = self._nb[self._nb_cur]
-        self.k_force(self.queue, self._global, None,
-                     *self.kernel_args.args_for(self.k_force, dt_shear=self.real(dt_shear), nb_count=nb["count"],
-                                         nb_index=nb["index"], nb_shear=nb["shear"], nb_cap=np.int32(nb["cap"])))
+        """Evaluate the forces of the current lists now (no step; the flags name the current set)."""
+        own = {"dt_shear": self.real(dt_shear), "parity": np.int32(0)}
+        for k in (self.k_pair_eval, self.k_force):
+            k(self.queue, self._global, None, *self.kernel_args.args_for(k, **own))
 
     def step(self, n_steps: int = 1):
         """Advance every replica by n_steps time steps (in blocks of block_steps, one read of the
         flags per block)."""
         cl, q = self.cl, self.queue
         target = self.step_count + int(n_steps)
-        kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_step)] for parity in (0, 1)]
+        kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_pair, self.k_step)]
+                   for parity in (0, 1)]
+        local = [None, None, (GROUP,), None, None]  # the build packs its contacts per work-group
         prof = self.profile
         names = [k.function_name for k in kernels[0]]
         while self.step_count < target:
@@ -422,8 +463,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
                     self.reorder()
             t0, steps0, rebuilds0 = (time.perf_counter(), self.step_count, self.rebuilds) if prof else (0, 0, 0)
             for s in range(self.step_count + 1, min(self.step_count + self.block_steps, target) + 1):
-                for name, kernel in zip(names, kernels[s % 2], strict=True):
-                    ev = cl.enqueue_nd_range_kernel(q, kernel, self._global, None)
+                for name, kernel, size in zip(names, kernels[s % 2], local, strict=True):
+                    ev = cl.enqueue_nd_range_kernel(q, kernel, self._global, size)
                     if prof:
                         prof.launched(name, ev)
             with self._timed("read flags"):
@@ -459,7 +500,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self._build(parity)  # the request stays: forces_and_kick uses the new set, the next drift settles it
         self._write_flags()
         self._nb_cur = int(self._flags[FLAG_NB_CUR] ^ 1)
-        self.cl.enqueue_nd_range_kernel(self.queue, self.k_step[parity], self._global, None)
+        for k in (self.k_pair[parity], self.k_step[parity]):
+            self.cl.enqueue_nd_range_kernel(self.queue, k, self._global, None)
 
     def _check_flags(self, at_start=False):
         self._read_flags()

@@ -43,7 +43,9 @@ class EngineState:
         listed = (np.arange(nb["cap"])[None, :] < np.clip(count, 0, nb["cap"])[:, None])
         listed &= (rows(self.state, (), np.int32) == GRAIN_ACTIVE)[:, None]
         index = self.grain_of[rows(nb["index"], (nb["cap"],), np.int32)[listed]]  # the listed slots' ids
-        shear = rows(nb["shear"], (nb["cap"], self.history_width), self.real)
+        # one history row per listed entry, the partner's copy of a pair mirrored from its owner's
+        # (pyclog.core.pair_lists), as if each grain kept its own
+        _, _, shear = self._entries_by_id()
         cells = self._read(self.cell_count, (self.n_cells,), np.int32)
         full = np.flatnonzero(cells)
         grains_in = self._read(self.cell_grains, (self.n_cells, self.cell_cap), np.int32)[full] if full.size else \
@@ -121,19 +123,28 @@ class EngineState:
         # the neighbour-list sets at their saved capacities (buffers kept where they fit), the one in use
         # written back
         self.nb_cap = nb_cap
-        self._nb = [nb if nb["cap"] == int(c) else self._nb_buffers(int(c)) for nb, c in zip(self._nb, s["nb_caps"],
-                                                                                           strict=True)]
-        nb = self._nb[nb_cur]
-        index = np.zeros((self.n, nb["cap"]), np.int32)
-        shear = np.zeros((self.n, nb["cap"], self.history_width), self.real)
         listed = np.asarray(s["nb_listed"], bool)
+        index = np.zeros((self.n, listed.shape[1]), np.int32)
+        shear = np.zeros((self.n, listed.shape[1], self.history_width), self.real)
         index[listed] = self.slot_of[np.asarray(s["nb_index"], np.int64)]  # ids -> their slots
         shear[listed] = s["nb_shear"]
+        # the set in use as the device keeps it: each pair's history once, with its grain of smaller id
+        from pyclog.core.pair_lists import pack
+
+        count = np.where(listed.any(1), listed.sum(1), 0).astype(np.int32)  # the listed entries of active grains
+        half, offset, pair, history = pack(slots(count), slots(index), self.grain_of, slots(shear))
+        self.pair_cap = max(self.pair_cap, len(history))
+        self._nb = [nb if nb["cap"] == int(c) and nb["pair_cap"] >= self.pair_cap else self._nb_buffers(int(c), self.pair_cap)
+                    for nb, c in zip(self._nb, s["nb_caps"], strict=True)]
+        nb = self._nb[nb_cur]
         cl.enqueue_copy(q, nb["count"], np.ascontiguousarray(slots(np.asarray(s["nb_count"], np.int32))))
-        cl.enqueue_copy(q, nb["index"], np.ascontiguousarray(slots(index)))
-        cl.enqueue_copy(q, nb["shear"], np.ascontiguousarray(slots(shear)))
+        for what, values in (("index", slots(index)), ("lower", half), ("offset", offset), ("pair", pair)):
+            cl.enqueue_copy(q, nb[what], np.ascontiguousarray(values))
+        if len(history):
+            cl.enqueue_copy(q, nb["shear"], np.ascontiguousarray(history))
         zero = np.zeros(self.n, np.int32)
-        cl.enqueue_copy(q, self._nb[1 - nb_cur]["count"], zero)
+        for what in ("count", "lower"):
+            cl.enqueue_copy(q, self._nb[1 - nb_cur][what], zero)
         # the cells at the saved capacity (empty between builds; any listed grains written back)
         if cell_cap != self.cell_cap:
             self.cell_cap = cell_cap

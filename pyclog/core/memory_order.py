@@ -15,7 +15,8 @@ clkernels/cells.cl keys them; ties by id; removed grains last) between two block
 and device agree. The host reads the positions and states (O(N) bytes) and works out the order; the
 device copies every per-grain buffer that carries state (positions, velocities, spins and their
 predicted values, forces, torques, positions at the last build, states, exit steps, the grain-wall
-history and the neighbour lists in use, their entries renamed) into the new order (clkernels/reorder.cl);
+history and the neighbour lists in use, their entries renamed; each contact's history stays where it is,
+its grain's block offset moving with the grain) into the new order (clkernels/reorder.cl);
 the host writes the per-grain constants, the work list and the summary's slot list. The cells are
 empty between steps, and the other neighbour-list set is written whole by the next build before
 anything reads it. Simulation inherits these methods.
@@ -123,7 +124,9 @@ class MemoryOrder:
         h = self.history_width * self.real().itemsize  # bytes of one contact's history
         rows = [(self.pos, p4), (self.pos_at_build, p4), (self.vel, r4), (self.omega, r4), (self.vel_pred, r4),
                 (self.omega_pred, r4), (self.force, r4), (self.torque, r4), (self.state, 4), (self.exit_step, 4),
-                (self.wall_shear, max(self.n_walls, 1) * h), (nb["shear"], nb["cap"] * h)]
+                (self.wall_shear, max(self.n_walls, 1) * h), (nb["pair"], 4 * nb["cap"]), (nb["lower"], 4),
+                (nb["offset"], 4)]
+        # the contacts themselves (history) stay where they are: offset and pair name them, not slots
         need = max(n * max(b for _, b in rows), 4 * n * nb["cap"])
         if getattr(self, "_scratch_bytes", 0) < need:
             self._scratch = self._empty(need)
@@ -147,4 +150,5 @@ class MemoryOrder:
             launch(k_rows, n * words, i32(n), i32(words), come_from_buf, buf, self._scratch)
             cl.enqueue_copy(q, buf, self._scratch, byte_count=n * row_bytes)
         # the other set: written whole by the next build; no stale count points at the old order
-        cl.enqueue_fill_buffer(q, self._nb[1 - self._nb_cur]["count"], np.int32(0), 0, 4 * n)
+        for what in ("count", "lower"):
+            cl.enqueue_fill_buffer(q, self._nb[1 - self._nb_cur][what], np.int32(0), 0, 4 * n)

@@ -66,17 +66,34 @@ class ReadBack:
     def _lists_by_id(self):
         """(count (N,), index (N, cap), shear (N, cap, 4)) of the current neighbour lists in grain-id
         order, the entries grain ids (-1 past each count), the Coulomb mode kept in shear's w slot."""
-        nb = self._nb[self._nb_cur]
-        cap = nb["cap"]
-        count = self._read_rows(nb["count"], (), np.int32)
-        count[~self.active()] = 0  # a removed grain's last list is stale (kept until the work list shrinks)
-        index = self._read_rows(nb["index"], (cap,), np.int32)
-        history = self._read_rows(nb["shear"], (cap, self.history_width), self.real)
+        count, index, history = self._entries_by_id()
+        cap = index.shape[1]
         unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
         index = np.where(unused, -1, self.grain_of[np.where(unused, 0, index)]).astype(np.int32)
-        history[unused] = 0
         self._rolling_lists = history[:, :, 4:8].astype(float) if self.history_width > 4 else None
         return count, index, history[:, :, :4].astype(float)
+
+    def _entries_by_id(self):
+        """(count (N,), index (N, cap) slots, history (N, cap, history_width)) of the current lists in
+        grain-id order, one history row per list entry as if each grain kept its own copy
+        (pyclog.core.pair_lists.expand); inactive grains' counts 0, unused rows 0, and the rows of a
+        removed partner 0 (one leaving at the sink this step still counts, as in the forces)."""
+        from pyclog.core.pair_lists import expand
+
+        nb = self._nb[self._nb_cur]
+        n, cap = self.n, nb["cap"]
+        read = self._read
+        count = read(nb["count"], (n,), np.int32)
+        state = read(self.state, (n,), np.int32)  # by slot
+        active = state == GRAIN_ACTIVE
+        count[~active] = 0  # a removed grain's last list is stale (kept until the work list shrinks)
+        count = np.clip(count, 0, cap)
+        index = read(nb["index"], (n, cap), np.int32)
+        listed = np.arange(cap)[None, :] < count[:, None]
+        pairs = read(nb["shear"], (nb["pair_cap"], self.history_width), self.real)
+        history = expand(count, read(nb["lower"], (n,), np.int32), read(nb["offset"], (n,), np.int32), index,
+                         read(nb["pair"], (n, cap), np.int32), pairs, listed, state != GRAIN_REMOVED)
+        return self._by_id(count), self._by_id(index), self._by_id(history)
 
     def neighbour_lists(self):
         """(count (N,), index (N, cap), shear (N, cap, 3)) of the current neighbour lists, by grain id
