@@ -32,11 +32,11 @@ def test_every_kernel_argument_is_in_the_table(device):
 
 
 def test_the_force_kernels_share_one_argument_list(device):
-    """contact_forces and forces_and_kick take the contact arguments under the same names (CONTACT_PARAMS)."""
+    """contact_forces and forces_and_kick take the contact arguments under the same names (SUM_PARAMS)."""
     sim = small_sim(device)
     kernels = {k.function_name: set(arg_names(k)) for k in sim.program.all_kernels()}
     shared = {"grain_id", "mass", "material", "replica", "pair_table", "n_materials", "n_walls", "wall_real", "wall_int",
-              "wall_enabled", "wall_shear", "max_overlap_fraction", "max_omega_dt", "force", "torque", "flags"}
+              "wall_enabled", "wall_shear", "max_overlap_fraction", "max_omega_dt", "pair_out", "force", "torque", "flags"}
     assert shared <= kernels["contact_forces"] and shared <= kernels["forces_and_kick"]
 
 

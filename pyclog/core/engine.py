@@ -73,6 +73,9 @@ KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FL
 # falling slowly up to 200 (1.4-1.6e-4 s under that load). 100 also hides a GPU's round trip of
 # tens of microseconds, and an instability then costs at most 99 idle steps of launches.
 BLOCK_STEPS = 100
+# contacts per grain that a list set's pair arrays hold to start with (a packing has about 3 pairs a grain
+# within the skin); the first build that needs more grows them to 1.25 times its count
+PAIRS_PER_GRAIN = 4
 
 
 @dataclass(frozen=True)
@@ -247,9 +250,9 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.cell_count = self._empty(4 * self.n_cells)
         self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
         self.nb_cap = 16
-        # contacts each set's pair arrays hold (one per pair, owned by its grain of smaller id): half
-        # the list capacity to start with, grown on overflow as the list capacity is
-        self.pair_cap = self.n * self.nb_cap // 2
+        # contacts each set's pair arrays hold (one per pair, owned by its grain of smaller id), grown
+        # on overflow as the list capacity is
+        self.pair_cap = PAIRS_PER_GRAIN * self.n + GROUP
         self._nb = [self._nb_buffers(self.nb_cap, self.pair_cap), self._nb_buffers(self.nb_cap, self.pair_cap)]
         self._nb_cur = 0
         self._pair_out_cap = 0
@@ -586,6 +589,16 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.nb_cap = max(self.nb_cap, int(neighbours))
         self._set_nb_args()
         self._rebuild()
+
+    def device_bytes(self, layout: str = "pairs") -> dict[str, int]:
+        """The device memory of this batch's buffers at its current capacities, by group
+        (pyclog.core.memory.device_bytes; the reorder scratch counted as allocated at the first reorder)."""
+        from pyclog.core.memory import device_bytes
+
+        return device_bytes(self.n, self.precision, rolling=self.features.rolling, n_walls=self.n_walls,
+                            n_replicas=self.n_replicas, n_materials=self.n_materials, n_cells=self.n_cells,
+                            cell_cap=self.cell_cap, nb_cap=max(nb["cap"] for nb in self._nb),
+                            pair_cap=max(nb["pair_cap"] for nb in self._nb), layout=layout)
 
     def force_rebuild(self):
         """Rebuild the neighbour lists now (tests use this to check that history survives)."""

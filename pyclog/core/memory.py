@@ -1,0 +1,79 @@
+"""Device memory of a Simulation, buffer by buffer, from its sizes: what a batch of N grains needs.
+
+device_bytes() states every buffer the engine allocates (pyclog.core.engine, memory_order), from the
+sizes that fix them: grains, replicas, walls, materials, cells and their capacity, the neighbour-list
+capacity per grain and the contacts each list set holds. Simulation.device_bytes() calls it with its
+own sizes (a test holds it to the buffers actually allocated). "full_lists" gives the layout before
+each contact was evaluated once (each grain kept its own copy of every pair's history), for the
+comparison. largest_n() inverts it: the most grains that fit a memory size, at given sizes per grain.
+"""
+
+from __future__ import annotations
+
+from pyclog.core.constants import INTS_PER_WALL, N_FLAGS, REALS_PER_WALL
+
+LAYOUTS = ("pairs", "full_lists")
+
+
+def device_bytes(n: int, precision: str = "float64", *, rolling: bool = False, n_walls: int = 1, n_replicas: int = 1,
+                 n_materials: int = 1, n_cells: int, cell_cap: int, nb_cap: int, pair_cap: int | None = None,
+                 layout: str = "pairs") -> dict[str, int]:
+    """{buffer group: bytes} for a batch of n grains (the reorder scratch included; the OpenCL program
+    and the driver's own memory not). pair_cap: contacts per list set ("pairs" layout)."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}")
+    r = 8 if precision == "float64" else 4  # real
+    p = 4 if precision == "float32" else 8  # preal
+    s = 4 if precision == "float32" else 8  # the summary's reals
+    hist = 4 * (1 + int(rolling)) * r  # one contact's history
+    out = 4 * (2 + int(rolling)) * r  # one contact's pair_forces results
+    w = max(n_walls, 1)
+    grains = {
+        "positions (pos, pos_at_build)": 2 * 4 * p * n,
+        "velocities, spins, predicted, forces, torques": 6 * 4 * r * n,
+        "mass": r * n,
+        "ints per grain (material, replica, state, work, exit_step, grain_id, summary order)": 7 * 4 * n,
+        "summary masses and radii": 2 * s * n,
+        "grain-wall history": w * hist * n,
+    }
+    small = (4 * n_replicas + 4 * N_FLAGS + 4 * (1 + int(rolling)) * r * n_materials ** 2 + REALS_PER_WALL * p * w
+             + INTS_PER_WALL * 4 * w + 4 * n_replicas * w + 4 * (n_replicas + 1) + 4 * s * n_replicas)
+    cells = 4 * n_cells + 4 * n_cells * cell_cap
+    if layout == "pairs":
+        if pair_cap is None:
+            raise ValueError("the pairs layout needs pair_cap")
+        per_set = 3 * 4 * n + 2 * 4 * n * nb_cap + hist * pair_cap
+        lists = {"neighbour lists (2 sets: count, lower, offset, index, pair)": 2 * (3 * 4 * n + 2 * 4 * n * nb_cap),
+                 "contact history (2 sets, once per pair)": 2 * hist * pair_cap,
+                 "pair results (pair_out)": out * pair_cap}
+        assert sum(lists.values()) == 2 * per_set + out * pair_cap
+        rows = [4 * p, 4 * r, 4, w * hist, 4 * nb_cap]
+    else:
+        lists = {"neighbour lists (2 sets: count, index)": 2 * (4 * n + 4 * n * nb_cap),
+                 "contact history (2 sets, both grains of a pair)": 2 * hist * n * nb_cap}
+        rows = [4 * p, 4 * r, 4, w * hist, hist * nb_cap]
+    scratch = max(n * max(rows), 4 * n * nb_cap)
+    return {**grains, "small tables": small, "cells": cells, **lists, "reorder scratch": scratch}
+
+
+def bytes_per_grain(n: int, **sizes) -> float:
+    return sum(device_bytes(n, **sizes).values()) / n
+
+
+def largest_n(memory_bytes: float, per_grain: dict, precision: str = "float64", rolling: bool = False,
+              n_walls: int = 1, layout: str = "pairs") -> int:
+    """The most grains whose buffers fit memory_bytes, with the sizes per grain of per_grain: {"cells",
+    "neighbours" (list capacity), "contacts" (pair_cap / N)} and the cell capacity "cell_cap" (the
+    sizes of a measured batch, scaled with N). Bisection on device_bytes (linear in N)."""
+    def total(n):
+        return sum(device_bytes(n, precision, rolling=rolling, n_walls=n_walls, n_cells=int(per_grain["cells"] * n) + 1,
+                                cell_cap=int(per_grain["cell_cap"]), nb_cap=int(per_grain["neighbours"]),
+                                pair_cap=int(per_grain.get("contacts", 0) * n) + 1, layout=layout).values())
+
+    lo, hi = 0, 1
+    while total(hi) <= memory_bytes:
+        lo, hi = hi, hi * 2
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if total(mid) <= memory_bytes else (lo, mid)
+    return lo
