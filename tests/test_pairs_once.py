@@ -135,3 +135,17 @@ def test_profile_changes_no_result_and_counts_every_launch(device):
     assert {k: v["launches"] for k, v in s["kernels"].items()} == {
         name: 250 for name in ("kick_drift", "bin_grains", "build_neighbours", "pair_forces", "forces_and_kick")}
     assert s["device_s"] > 0 and abs(sum(k["share"] for k in s["kernels"].values()) - 1) < 1e-9
+
+
+def test_no_result_depends_on_the_skin(device):
+    """Every touching pair is listed whatever the skin and listed pairs that do not touch add nothing,
+    so the skin trades builds against list length alone: two skins, the same bits (bench/skin.py)."""
+    scene = converging_cloud()
+    runs = []
+    for skin in (0.05, 0.3):
+        sim = Simulation(scene.replace(skin=skin * 2 * float(scene.radii.max())), device=device)
+        sim.step(1000)
+        runs.append((sim, {k: v for k, v in state_of(sim).items() if k not in ("nb_count", "nb_shear", "rebuilds")}))
+    assert runs[0][0].rebuilds > 2 * runs[1][0].rebuilds  # the small skin builds far more often
+    assert_same(runs[0][1], runs[1][1])
+    assert runs[0][0].contact_history().keys() == runs[1][0].contact_history().keys()
