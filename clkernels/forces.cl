@@ -143,12 +143,13 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
     const preal4 xi = pos[i];
     const real Ri = (real)xi.w;
     real4 f = (real4)(0), t = (real4)(0);
-    const int count = nb.count[i], lower = nb.lower[i], first = nb.offset[i] - lower;
+    const int count = nb.count[i], lower = nb.lower[i];
     __global const int *list = nb.index + (size_t)i * nb.cap;
     __global const int *link = nb.pair + (size_t)i * nb.cap;
-    for (int k = 0; k < count; ++k) {
-        const int upper = k >= lower;
-        const int c = upper ? first + k : link[k];
+    /* the lower entries first (they come first in the list), each pair through its link; a partner removed
+     * before this step left its results stale: skipped */
+    for (int k = 0; k < lower; ++k) {
+        const int c = link[k];
         if (c < 0 || state[list[k]] == GRAIN_REMOVED) continue;
         __global const real4 *out = pair_out + (size_t)c * OUT_REAL4S;
         const real4 lever_c = out[1];
@@ -157,12 +158,24 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         /* each term as its own statement, as the sum of a pass over every pair had them (no contraction
          * of a product into the sum) */
         const real4 torque = (Ri - (real)0.5 * f_pair.w) * xyz(lever_c);
-        if (upper) f += xyz(f_pair);
-        else f -= xyz(f_pair);
+        f -= xyz(f_pair);
         t += torque;
 #if PYCLOG_ROLLING
-        if (upper) t += out[2];
-        else t -= out[2];
+        t -= out[2];
+#endif
+    }
+    /* then the grain's own pairs, in its block (pair_forces marked those with a removed partner) */
+    __global const real4 *own = pair_out + (size_t)nb.offset[i] * OUT_REAL4S;
+    for (int k = lower; k < count; ++k) {
+        __global const real4 *out = own + (size_t)(k - lower) * OUT_REAL4S;
+        const real4 lever_c = out[1];
+        if (lever_c.w == (real)0) continue;
+        const real4 f_pair = out[0];
+        const real4 torque = (Ri - (real)0.5 * f_pair.w) * xyz(lever_c);
+        f += xyz(f_pair);
+        t += torque;
+#if PYCLOG_ROLLING
+        t += out[2];
 #endif
     }
 

@@ -20,7 +20,7 @@ import numpy as np
 def mirrored(history: np.ndarray) -> np.ndarray:
     """History rows (..., width, width a multiple of 4) as the partner sees them: each real4's xyz negated."""
     out = np.array(history, copy=True)
-    view = out.reshape(*out.shape[:-1], -1, 4)
+    view = out.reshape(*out.shape[:-1], out.shape[-1] // 4, 4)
     view[..., :3] = -view[..., :3]
     return out
 
