@@ -50,11 +50,16 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
 }
 
 /* Each build also sorts every list by neighbour id, splits it at lower (the neighbours of smaller id first),
- * and gives each grain its block of contacts for its upper entries (see common.h): the blocks of a
- * work-group are packed in work-item order at a base that one integer atomic per group takes from
- * FLAG_PAIRS (reset by bin_grains). Where a block lands changes no result: every sum runs over the
- * sorted lists, and the read-backs and checkpoints go by grain id. */
+ * and gives each grain its block of contacts for its upper entries (see common.h), counted by FLAG_PAIRS
+ * (reset by bin_grains): with PYCLOG_GROUP_PACK the blocks of a work-group are packed in work-item order
+ * at a base that one integer atomic per group takes (GPUs), else each grain takes its own (CPUs). Where
+ * a block lands changes no result: every sum runs over the sorted lists, and the read-backs and
+ * checkpoints go by grain id. */
+#if PYCLOG_GROUP_PACK
 __kernel __attribute__((reqd_work_group_size(BUILD_GROUP, 1, 1)))
+#else
+__kernel
+#endif
 void build_neighbours(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
                       __global const int *state, const preal lo_x, const preal lo_y,
                       const preal lo_z, const preal inv_cell, const int nx, const int ny,
@@ -63,11 +68,16 @@ void build_neighbours(const int n_work, __global const int *work, __global const
                       NB_SET_PARAMS(0), NB_SET_PARAMS(1),
                       __global preal4 *pos_at_build, __global const int *grain_id,
                       __global int *flags, const int parity) {
+#if PYCLOG_GROUP_PACK
     __local int up[BUILD_GROUP];  /* the group's upper counts, then their prefix sum */
     __local int base;             /* where the group's contacts start */
-    /* the same decision in every work-item; every work-item reaches the barriers below (PoCL's CPU
-     * driver mishandles a return before a barrier, even one taken by the whole group) */
+#endif
+    /* the same decision in every work-item; with PYCLOG_GROUP_PACK every work-item reaches the barriers
+     * below (PoCL's CPU driver mishandles a return before a barrier, even one the whole group takes) */
     const int go = !flags[FLAG_HALT] && flags[rebuild_slot(parity)];
+#if !PYCLOG_GROUP_PACK
+    if (!go) return;
+#endif
     const int to_1 = !flags[FLAG_NB_CUR];
     const NbSet old = pick_set(!to_1, NB_SET_ARGS(0), NB_SET_ARGS(1));
     const NbSet nb = pick_set(to_1, NB_SET_ARGS(0), NB_SET_ARGS(1));
@@ -115,6 +125,7 @@ void build_neighbours(const int n_work, __global const int *work, __global const
         nb.count[i] = 0;
         nb.lower[i] = 0;
     }
+#if PYCLOG_GROUP_PACK
     /* the group's blocks of contacts: a prefix sum of the upper counts in local memory */
     const int lid = (int)get_local_id(0);
     up[lid] = count - lower;
@@ -127,6 +138,10 @@ void build_neighbours(const int n_work, __global const int *work, __global const
     barrier(CLK_LOCAL_MEM_FENCE);
     if (!listed) return;
     const int offset = base + up[lid];
+#else
+    if (!listed) return;
+    const int offset = atomic_add(&flags[FLAG_PAIRS], count - lower);
+#endif
     if (offset + (count - lower) > nb.pair_cap) { flag_overflow(flags, STATUS_PAIR_OVERFLOW); return; }
     /* carry each surviving pair's history (its HISTORY_REAL4S real4) from the old set, where it sat with
      * the same grain (the lower id owns a pair in any set); new pairs start from zero. The old upper entries

@@ -48,7 +48,10 @@ TARGETS = {
 # over every precision x damping x attractive. Rolling resistance is a torque beside the friction
 # branch, in the grain and the wall loops: compiled with friction on, over damping x attractive x no
 # walls / every wall shape.
+# Packing a build's contacts per grain (CPUs) instead of per work-group touches only the build: compiled
+# with friction on, in every precision.
 OTHER_VALUES = {
+    "group_pack": ((False,), {"friction": (True,)}),
     "sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)}),
     "rolling": ((True,), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
                           "walls": ((), tuple(SHAPES))}),

@@ -149,3 +149,19 @@ def test_no_result_depends_on_the_skin(device):
     assert runs[0][0].rebuilds > 2 * runs[1][0].rebuilds  # the small skin builds far more often
     assert_same(runs[0][1], runs[1][1])
     assert runs[0][0].contact_history().keys() == runs[1][0].contact_history().keys()
+
+
+def test_packing_per_group_or_per_grain_gives_the_same_bits(device):
+    """The two ways a build hands out blocks of contacts (Features.group_pack: per work-group on GPUs, per
+    grain on CPUs) put the contacts elsewhere in memory and change nothing else."""
+    import dataclasses
+
+    from pyclog.core.features import Features
+
+    scene = converging_cloud()
+    runs = []
+    for group in (False, True):
+        sim = Simulation(scene, device=device, features=dataclasses.replace(Features.of(scene), group_pack=group))
+        sim.step(1000)
+        runs.append(state_of(sim))
+    assert_same(*runs)

@@ -20,6 +20,7 @@ flags buffer, and read best together.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import time
 import warnings
@@ -133,7 +134,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         needed = Features.of(scene, precision)
         if features is not None:
             check_build(features, needed)
-        self.features = features or needed
+        # the builds hand out contacts per work-group on GPUs, per grain elsewhere (Features.group_pack)
+        self.features = features or dataclasses.replace(needed, group_pack=bool(self.device.type & cl.device_type.GPU))
         self.precision = self.features.precision
         # reals of history per contact (HISTORY_REAL4S real4 in the kernels): u_t and its Coulomb mode,
         # then the rolling spring torque when rolling resistance is compiled in
@@ -391,7 +393,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
             self._write_flags(build_parity=parity)
             cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
             cl.enqueue_nd_range_kernel(q, self.k_bin[parity], self._global, None)
-            cl.enqueue_nd_range_kernel(q, self.k_nb[parity], self._global, (GROUP,))
+            cl.enqueue_nd_range_kernel(q, self.k_nb[parity], self._global, (GROUP,) if self.features.group_pack else None)
             cl.enqueue_copy(q, self._flags, self.flags, is_blocking=True)
             status = int(self._flags[FLAG_STATUS])
             if status & STATUS_CELL_OVERFLOW:
@@ -457,7 +459,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         target = self.step_count + int(n_steps)
         kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_pair, self.k_step)]
                    for parity in (0, 1)]
-        local = [None, None, (GROUP,), None, None]  # the build packs its contacts per work-group
+        build_local = (GROUP,) if self.features.group_pack else None  # a build packing per work-group
+        local = [None, None, build_local, None, None]
         prof = self.profile
         names = [k.function_name for k in kernels[0]]
         while self.step_count < target:

@@ -21,6 +21,12 @@ class Features:
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
     sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
     walls: tuple[str, ...] = ()  # the wall shapes compiled in, by kind (pyclog.core.walls.SHAPES), sorted
+    # how a neighbour-list build hands out each grain's block of contacts: per work-group (a prefix sum in
+    # local memory and one integer atomic a group: GPUs, where a million atomics on one counter would
+    # queue) or per grain (one atomic a grain, no barrier: CPUs, where the build's idle launch of every
+    # step then costs nothing; measured on PoCL: 7 instead of 34-80 us a step, docs/bench/profile.md).
+    # Where a block lands changes no result; the engine picks it by device kind.
+    group_pack: bool = True
 
     @classmethod
     def of(cls, scene, precision: str | None = None) -> Features:
@@ -61,6 +67,7 @@ class Features:
             "PYCLOG_ATTRACTIVE": self.attractive,
             "PYCLOG_SLIDING_YADE": self.sliding == "yade",
             "PYCLOG_WALLS": self.has_walls,
+            "PYCLOG_GROUP_PACK": self.group_pack,
             **{f"PYCLOG_WALL_{kind.upper()}": kind in self.walls for kind in SHAPES},
         }
         return {k: int(bool(v)) for k, v in d.items()}
