@@ -3,9 +3,11 @@ a specialised build gives the all-features build's results to rounding."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
+import pyopencl as cl
 import pytest
 
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
@@ -50,7 +52,8 @@ def test_every_physics_combination_builds_and_matches_reference(device, precisio
                             walls=tuple(SHAPES) if walls else ())
         assert Features.of(scene, precision) == expected
         sim = Simulation(scene, device=device, precision=precision)
-        assert sim.features == expected
+        # the physics switches are the scene's; how builds pack contacts follows the device (group_pack)
+        assert sim.features == dataclasses.replace(expected, group_pack=bool(device.type & cl.device_type.GPU))
         ref = ReferenceSimulation(scene)
         sim.step(3)
         sim.force_rebuild()
