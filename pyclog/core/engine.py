@@ -1,18 +1,21 @@
 """The OpenCL engine: device buffers for a batch of replicas and the velocity-Verlet step loop.
 
 One step: kick_drift -> [bin_grains, build_neighbours: a rebuild of the neighbour lists, when a grain
-moved more than half the skin; otherwise they return at once] -> forces_and_kick (the forces and the
-closing half kick). The rebuild is decided on the device, so the host enqueues a block of ``block_steps`` steps and
-reads the small flags buffer once per block: the step counter, the rebuild count, and the status that
-stops a block early (an instability, reported with its step and grains; or a neighbour-list or cell
-capacity overflow, after which the host grows the buffers and resumes the same step, with the same
-result as if the capacity had been large enough). Everything else stays on the device until asked for.
+moved more than half the skin; otherwise they return at once] -> pair_forces (the law once per contact)
+-> forces_and_kick (each grain's sum of its contacts and walls, and the closing half kick). The rebuild
+is decided on the device, so the host enqueues a block of ``block_steps`` steps and reads the small
+flags buffer once per block: the step counter, the rebuild count, and the status that stops a block
+early (an instability, reported with its step and grains; or a capacity overflow of the neighbour
+lists, the cells or the contacts, after which the host grows the buffers and resumes the same step,
+with the same result as if the capacity had been large enough). Everything else stays on the device
+until asked for.
 
 Beside this module: the kernels' shared constants (constants.py), the argument table the kernels are
 bound by name to (kernel_args.py), the cell grid (cell_grid.py), the read-back methods Simulation
 inherits (readback.py), the checkpoint state (engine_state.py), the memory order of the grains and
-their reordering by cell (memory_order.py) and the diagnosis of an unstable run (diagnostics.py).
-Still ~500 lines, above the ~400 of the other modules: the block loop, the neighbour-list builds
+their reordering by cell (memory_order.py), the host's view of the half lists (pair_lists.py), the
+device memory (memory.py), the profile (profile.py) and the diagnosis of an unstable run
+(diagnostics.py). Still ~600 lines, above the ~400 of the other modules: the block loop, the neighbour-list builds
 (two sets alternating by step parity) and the overflow recovery are one state machine over the
 flags buffer, and read best together.
 """
@@ -261,8 +264,9 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self._ensure_pair_out()
 
     def _nb_buffers(self, cap, pair_cap):
-        """One neighbour-list set (clkernels/common.h): per grain count, half, offset; per list entry
-        index and pair; per contact the history. Counts and halves start at zero (no lists yet)."""
+        """One neighbour-list set (clkernels/common.h): per grain count, lower (its entries of smaller id)
+        and offset (its block of contacts); per list entry index and pair (the link of a lower entry);
+        per contact the history. Counts and lowers start at zero (no lists yet)."""
         n = self.n
         nb = {"cap": cap, "pair_cap": pair_cap, "count": self._empty(4 * n), "lower": self._empty(4 * n),
               "offset": self._empty(4 * n), "index": self._empty(4 * n * cap), "pair": self._empty(4 * n * cap),
