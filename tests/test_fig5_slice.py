@@ -27,11 +27,18 @@ def test_the_slice_is_the_paper_grid():
 def test_plan_fits_the_budget(device):
     p = plan(5.0, outlets=["3 d", "4 d"], scene="preset:small", changes=TINY, device=device, max_batch=2,
              probe_steps=20)
-    assert p.seeds_per_outlet >= 1 and p.s_per_step > 0
-    assert p.estimate_s <= 5.0 or p.seeds_per_outlet == 1
-    more = plan(50.0, outlets=["3 d", "4 d"], scene="preset:small", changes=TINY, device=device, max_batch=2,
+    assert p is not None and p.seeds_per_outlet >= 1 and p.s_per_step > 0 and p.batch in (1, 2)
+    assert p.estimate_s <= 5.0
+    more = plan(60.0, outlets=["3 d", "4 d"], scene="preset:small", changes=TINY, device=device, max_batch=2,
                 probe_steps=20)
-    assert more.seeds_per_outlet >= p.seeds_per_outlet
+    assert more.seeds_per_outlet > p.seeds_per_outlet and more.outlets == ("3 d", "4 d")
+    # a budget below one run of each outlet keeps the first outlets; below one run, nothing
+    one_run = p.run_steps * p.s_per_step
+    fewer = plan(1.5 * one_run, outlets=["3 d", "3.5 d", "4 d"], scene="preset:small", changes=TINY, device=device,
+                 max_batch=1, probe_steps=20)
+    assert fewer is None or len(fewer.outlets) < 3
+    assert plan(1e-6, outlets=["3 d"], scene="preset:small", changes=TINY, device=device, max_batch=1,
+                probe_steps=20) is None
 
 
 def test_paper_fig5_command_fills_a_store_that_analyze_reads(tmp_path):

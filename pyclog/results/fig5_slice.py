@@ -2,9 +2,10 @@
 
 The paper's figure 5 is <s>(D) of the flat hopper at N = 5000 (campaign preset paper-fig5: D = 3 ...
 4 d, 10,000 seeds each). A slice keeps the paper's scene and outlets and takes as many seeds per
-outlet as the budget allows: the seconds per step of a batch of `batch` replicas are measured on the
-device (a short fill after a warm-up), each run is given its typical length (pyclog.hopper.estimate:
-the fill, then the Beverloo time of the typical avalanche), and the seeds are what fits. The runs go
+outlet as the budget allows: the seconds per step of batches of 1, 2, 4 ... replicas are measured on
+the device (a short fill after a warm-up), each run is given its typical length (pyclog.hopper.estimate:
+the fill, then the Beverloo time of the typical avalanche), and the seeds are what fits (the first
+outlets only, when not one seed of each fits: the paper's runs are 2e6 steps of fill alone). The runs go
 into a campaign store (the same layout as `pyclog campaign`), so `pyclog analyze STORE` reads them and a
 later call with a larger budget adds seeds to the same store (the seeds run from first_seed on).
 """
@@ -14,17 +15,20 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from pyclog.errors import PyclogError
+
 OUTLETS = ("3 d", "3.25 d", "3.5 d", "3.75 d", "4 d")
 SCENE = "preset:paper-flat-D3"
 
 
 @dataclass(frozen=True)
 class SlicePlan:
+    outlets: tuple  # the outlets that fit (the first ones of those asked for)
     seeds_per_outlet: int
-    batch: int
+    batch: int  # replicas per batch
     s_per_step: float  # of a batch of `batch` replicas, measured
-    run_s: float  # estimated device seconds of one run inside such a batch
-    estimate_s: float  # of the whole slice
+    run_steps: float  # typical steps of a run (the longest of the outlets')
+    estimate_s: float  # device seconds of the whole slice
 
 
 def campaign_of(seeds: int, batch: int, outlets=OUTLETS, scene: str = SCENE, changes: dict | None = None,
@@ -55,20 +59,30 @@ def measure_batch(cfg, replicas: int, device=None, steps: int = 200) -> float:
 
 
 def plan(budget_s: float, outlets=OUTLETS, scene: str = SCENE, changes: dict | None = None, device=None,
-         max_batch: int = 64, probe_steps: int = 200, max_seeds: int | None = None) -> SlicePlan:
-    """Seeds per outlet that fit budget_s on the device: a batch of max_batch replicas timed on the first
-    outlet, each run costing its typical steps at that rate (at least one seed per outlet)."""
+         max_batch: int = 64, probe_steps: int = 200, max_seeds: int | None = None) -> SlicePlan | None:
+    """The most seeds per outlet that fit budget_s on the device. Batches of 1, 2, 4, ... max_batch
+    replicas are timed (a GPU's step costs nearly the same for 1 and 64 replicas, so the batch matters);
+    a batch of b replicas runs its typical steps at its measured rate, and an outlet's seeds run in
+    ceil(seeds / b) batches, one outlet after the other (a batch holds one scene). When not even one seed
+    of every outlet fits, the first outlets that do; None when not even one run fits."""
     from pyclog.hopper.estimate import run_model
 
     probe = campaign_of(1, 1, outlets, scene, changes)
     cfg = probe.configs[0]
-    s_per_step = measure_batch(cfg, max_batch, device, probe_steps)
-    run_s = max(run_model(c).typical_steps for c in probe.configs) * s_per_step / max_batch
-    seeds = max(1, int(budget_s / (run_s * len(probe.configs))))
-    if max_seeds:
-        seeds = min(seeds, max_seeds)
-    return SlicePlan(seeds_per_outlet=seeds, batch=min(seeds, max_batch), s_per_step=s_per_step, run_s=run_s,
-                     estimate_s=seeds * len(probe.configs) * run_s)
+    steps = max(run_model(c).typical_steps for c in probe.configs)
+    sizes = sorted({min(2**k, max_batch) for k in range(max_batch.bit_length() + 1)})
+    rate = {b: measure_batch(cfg, b, device, probe_steps) for b in sizes}
+    for k in range(len(outlets), 0, -1):
+        best = None
+        for b in sizes:
+            batches = int(budget_s // (k * steps * rate[b]))  # per outlet
+            seeds = min(batches * b, max_seeds or batches * b)
+            if seeds >= 1 and (best is None or seeds > best.seeds_per_outlet):
+                cost = k * -(-seeds // b) * steps * rate[b]
+                best = SlicePlan(tuple(outlets[:k]), seeds, min(b, seeds), rate[b], steps, cost)
+        if best is not None:
+            return best
+    return None
 
 
 def run_slice(out, budget_s: float, outlets=OUTLETS, scene: str = SCENE, changes: dict | None = None, device=None,
@@ -80,12 +94,15 @@ def run_slice(out, budget_s: float, outlets=OUTLETS, scene: str = SCENE, changes
 
     if seeds is None:
         p = plan(budget_s, outlets, scene, changes, device, max_batch)
-        seeds, batch = p.seeds_per_outlet, p.batch
+        if p is None:
+            raise PyclogError(f"not even one run of the first outlet fits {budget_s:.0f} s on this device "
+                              "(give a larger --budget, or --seeds to run anyway)")
+        seeds, batch, outlets = p.seeds_per_outlet, p.batch, list(p.outlets)
         if log:
-            log(f"plan: {seeds} seeds per outlet x {len(outlets)} outlets in batches of {batch}; a batch of "
-                f"{max_batch} replicas {p.s_per_step * 1e3:.3g} ms/step, about {p.run_s:.3g} s a run, "
+            log(f"plan: {seeds} seeds per outlet x {len(outlets)} outlets ({', '.join(outlets)}) in batches of "
+                f"{batch}: {p.s_per_step * 1e3:.3g} ms/step, {p.run_steps:.3g} steps a run, about "
                 f"{p.estimate_s:.0f} s in all (budget {budget_s:.0f} s)")
-        planned = p.__dict__
+        planned = {**p.__dict__, "outlets": list(p.outlets)}
     else:
         batch, planned = min(seeds, max_batch), None
     campaign = campaign_of(seeds, batch, outlets, scene, changes)
