@@ -50,7 +50,10 @@ TARGETS = {
 # attractive x each sliding rule. Rolling resistance is a torque beside the friction
 # branch, in the grain and the wall loops: compiled with friction on, over damping x attractive x no
 # walls / every wall shape.
+# Packing a build's contacts per grain (CPUs) instead of per work-group touches only the build: compiled
+# with friction on, in every precision.
 OTHER_VALUES = {
+    "group_pack": ((False,), {"friction": (True,)}),
     "sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)}),
     "spring": (("incremental", "rescaled"), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
                                              "sliding": ("elastic_cap", "yade")}),

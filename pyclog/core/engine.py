@@ -1,25 +1,31 @@
 """The OpenCL engine: device buffers for a batch of replicas and the velocity-Verlet step loop.
 
 One step: kick_drift -> [bin_grains, build_neighbours: a rebuild of the neighbour lists, when a grain
-moved more than half the skin; otherwise they return at once] -> forces_and_kick (the forces and the
-closing half kick). The rebuild is decided on the device, so the host enqueues a block of ``block_steps`` steps and
-reads the small flags buffer once per block: the step counter, the rebuild count, and the status that
-stops a block early (an instability, reported with its step and grains; or a neighbour-list or cell
-capacity overflow, after which the host grows the buffers and resumes the same step, with the same
-result as if the capacity had been large enough). Everything else stays on the device until asked for.
+moved more than half the skin; otherwise they return at once] -> pair_forces (the law once per contact)
+-> forces_and_kick (each grain's sum of its contacts and walls, and the closing half kick). The rebuild
+is decided on the device, so the host enqueues a block of ``block_steps`` steps and reads the small
+flags buffer once per block: the step counter, the rebuild count, and the status that stops a block
+early (an instability, reported with its step and grains; or a capacity overflow of the neighbour
+lists, the cells or the contacts, after which the host grows the buffers and resumes the same step,
+with the same result as if the capacity had been large enough). Everything else stays on the device
+until asked for.
 
 Beside this module: the kernels' shared constants (constants.py), the argument table the kernels are
 bound by name to (kernel_args.py), the cell grid (cell_grid.py), the read-back methods Simulation
 inherits (readback.py), the checkpoint state (engine_state.py), the memory order of the grains and
-their reordering by cell (memory_order.py) and the diagnosis of an unstable run (diagnostics.py).
-Still ~500 lines, above the ~400 of the other modules: the block loop, the neighbour-list builds
+their reordering by cell (memory_order.py), the host's view of the half lists (pair_lists.py), the
+device memory (memory.py), the profile (profile.py) and the diagnosis of an unstable run
+(diagnostics.py). Still ~600 lines, above the ~400 of the other modules: the block loop, the neighbour-list builds
 (two sets alternating by step parity) and the overflow recovery are one state machine over the
 flags buffer, and read best together.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -27,6 +33,7 @@ import numpy as np
 
 from pyclog.core import device as devmod
 from pyclog.core.cell_grid import cell_grid
+from pyclog.core.constants import BUILD_GROUP as GROUP
 from pyclog.core.constants import (
     FLAG_CELL_NEEDED,
     FLAG_GRAIN,
@@ -34,6 +41,7 @@ from pyclog.core.constants import (
     FLAG_NB_CUR,
     FLAG_NB_NEEDED,
     FLAG_OVERFLOW,
+    FLAG_PAIRS,
     FLAG_REBUILD,
     FLAG_REBUILD_ODD,
     FLAG_REBUILDS,
@@ -47,6 +55,7 @@ from pyclog.core.constants import (
     NO_GRAIN,
     STATUS_CELL_OVERFLOW,
     STATUS_NB_OVERFLOW,
+    STATUS_PAIR_OVERFLOW,
 )
 from pyclog.core.constants import STATUS_UNSTABLE as UNSTABLE
 from pyclog.core.diagnostics import instability_error
@@ -62,13 +71,15 @@ from pyclog.errors import PrecisionWarning
 REBUILD_SLOT = (FLAG_REBUILD, FLAG_REBUILD_ODD)  # the rebuild request of even and odd steps
 # the slots the device keeps from block to block; the host rewrites the others when it resets the flags
 KEPT_FLAGS = (FLAG_STEP, FLAG_NB_CUR, FLAG_REBUILDS, FLAG_SUNK, FLAG_REBUILD, FLAG_REBUILD_ODD)
-GROUP = 64
 # steps enqueued per read of the flags. Measured on PoCL (2-core Xeon, float64, one 600-grain
 # replica of the small preset filling, machine shared, load 9-11; best of 4 x 500 steps, process CPU
 # time per step): 1 step a block 1.4e-4 s, 10 to 200 steps 7.3-7.6e-5 s (flat), wall time still
 # falling slowly up to 200 (1.4-1.6e-4 s under that load). 100 also hides a GPU's round trip of
 # tens of microseconds, and an instability then costs at most 99 idle steps of launches.
 BLOCK_STEPS = 100
+# contacts per grain that a list set's pair arrays hold to start with (a packing has about 3 pairs a grain
+# within the skin); the first build that needs more grows them to 1.25 times its count
+PAIRS_PER_GRAIN = 4
 
 
 @dataclass(frozen=True)
@@ -94,13 +105,15 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
     """
 
     def __init__(self, scene, device=None, precision: str | None = None, features: Features | None = None,
-                 block_steps: int | None = None, reorder_every: int | None = None):
+                 block_steps: int | None = None, reorder_every: int | None = None, profile=False):
         """block_steps: steps enqueued between two reads of the flags (default BLOCK_STEPS). Any value
         gives the same trajectory, bitwise; larger ones cost fewer host round trips, and an
         instability stops the block where it happens, so they cost nothing when a run fails.
         reorder_every: neighbour-list builds between two reorderings of the grains in memory by cell
         (pyclog.core.memory_order; default REORDER_EVERY, 0 never). Any value gives the same
-        trajectory, bitwise; it only changes how well the caches hold neighbours."""
+        trajectory, bitwise; it only changes how well the caches hold neighbours.
+        profile: True or a pyclog.core.profile.StepProfile to fill: time every launch with OpenCL
+        profiling events and the host's tasks, per phase (self.profile; results are the same)."""
         import pyopencl as cl
 
         from pyclog.errors import ParameterError
@@ -124,11 +137,15 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         needed = Features.of(scene, precision)
         if features is not None:
             check_build(features, needed)
-        self.features = features or needed
+        # the builds hand out contacts per work-group on GPUs, per grain elsewhere (Features.group_pack)
+        self.features = features or dataclasses.replace(needed, group_pack=bool(self.device.type & cl.device_type.GPU))
         self.precision = self.features.precision
         # reals of history per contact (HISTORY_REAL4S real4 in the kernels): u_t and its Coulomb mode,
         # then the rolling spring torque when rolling resistance is compiled in
         self.history_width = 4 * (1 + int(self.features.rolling))
+        # reals of pair_forces' results per contact (OUT_REAL4S real4): (F, delta), (C, touching), and
+        # the rolling torque with rolling resistance
+        self.out_width = 4 * (2 + int(self.features.rolling))
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
         self.real = np.float64 if self.precision == "float64" else np.float32
         self.preal = np.float32 if self.precision == "float32" else np.float64
@@ -137,6 +154,12 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
                 warnings.warn(f"float32 precision: {problem}. Use precision 'mixed' (float64 positions, float32 "
                               "contacts) or 'float64'.", PrecisionWarning, stacklevel=2)
         self.ctx, self.queue = devmod.context_and_queue(self.device)
+        self.profile = None
+        if profile:
+            from pyclog.core.profile import StepProfile
+
+            self.profile = profile if isinstance(profile, StepProfile) else StepProfile()
+            self.queue = cl.CommandQueue(self.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
         self.program = devmod.build_program(self.device, self.features)
         self.n = scene.n_grains
         self.n_replicas = scene.n_replicas
@@ -232,15 +255,34 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.cell_count = self._empty(4 * self.n_cells)
         self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
         self.nb_cap = 16
-        self._nb = [self._nb_buffers(self.nb_cap), self._nb_buffers(self.nb_cap)]
+        # contacts each set's pair arrays hold (one per pair, owned by its grain of smaller id), grown
+        # on overflow as the list capacity is
+        self.pair_cap = PAIRS_PER_GRAIN * self.n + GROUP
+        self._nb = [self._nb_buffers(self.nb_cap, self.pair_cap), self._nb_buffers(self.nb_cap, self.pair_cap)]
         self._nb_cur = 0
-        zero = np.zeros(self.n, np.int32)
-        for nb in self._nb:
-            self.cl.enqueue_copy(self.queue, nb["count"], zero)
+        self._pair_out_cap = 0
+        self._ensure_pair_out()
 
-    def _nb_buffers(self, cap):
-        return {"cap": cap, "count": self._empty(4 * self.n), "index": self._empty(4 * self.n * cap),
-                "shear": self._empty(self.history_width * self.real().itemsize * self.n * cap)}
+    def _nb_buffers(self, cap, pair_cap):
+        """One neighbour-list set (clkernels/common.h): per grain count, lower (its entries of smaller id)
+        and offset (its block of contacts); per list entry index and pair (the link of a lower entry);
+        per contact the history. Counts and lowers start at zero (no lists yet)."""
+        n = self.n
+        nb = {"cap": cap, "pair_cap": pair_cap, "count": self._empty(4 * n), "lower": self._empty(4 * n),
+              "offset": self._empty(4 * n), "index": self._empty(4 * n * cap), "pair": self._empty(4 * n * cap),
+              "shear": self._empty(self.history_width * self.real().itemsize * pair_cap)}
+        for what in ("count", "lower"):
+            self.cl.enqueue_fill_buffer(self.queue, nb[what], np.int32(0), 0, 4 * n)
+        return nb
+
+    def _ensure_pair_out(self):
+        """The per-contact results of pair_forces, one array for both sets, as large as the larger."""
+        need = max(nb["pair_cap"] for nb in self._nb)
+        if need > self._pair_out_cap:
+            self._pair_out_cap = need
+            self.pair_out = self._empty(self.out_width * self.real().itemsize * need)
+            if hasattr(self, "kernel_args"):
+                self.kernel_args.update(pair_out=self.pair_out)
 
     def _kernels(self):
         """The step's kernels, bound by name to one argument table (set_arg costs more than a launch):
@@ -262,21 +304,27 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
             "max_omega_dt": R(sc.max_omega_dt), "max_speed": R(sc.max_speed), "exit_z": self.exit_z,
             "sink_z": self.sink_z, "exit_step": self.exit_step, "exit_count": self.exit_count,
             "n_replicas": i32(self.n_replicas), "rep_start": self.rep_start, "rep_grains": self.rep_grains,
-            "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary,
+            "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary, "pair_out": self.pair_out,
         })
         p = self.program
         self.k_force = self.cl.Kernel(p, "contact_forces")
+        self.k_pair_eval = self.cl.Kernel(p, "pair_forces")  # with its own dt_shear, outside the step loop
+        self.k_link = self.cl.Kernel(p, "link_pairs")
         self.k_summary = self.cl.Kernel(p, "replica_summary")
         self.k_kick_drift, self.k_bin, self.k_nb, self.k_step = (
             [self.kernel_args.bind(self.cl.Kernel(p, name), parity=i32(parity)) for parity in (0, 1)]
             for name in ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
+        self.k_pair = [self.kernel_args.bind(self.cl.Kernel(p, "pair_forces"), parity=i32(parity), dt_shear=R(self.dt))
+                       for parity in (0, 1)]
 
     def _nb_args(self):
-        """Both neighbour-list sets (count, index, shear, capacity): the device picks the current one."""
-        return {f"{what}_{k}": (np.int32(nb["cap"]) if what == "cap" else nb[what])
-                for k, nb in enumerate(self._nb) for what in ("count", "index", "shear", "cap")}
+        """Both neighbour-list sets (their arrays and capacities): the device picks the current one."""
+        return {f"{what}_{k}": (np.int32(nb[what]) if what in ("cap", "pair_cap") else nb[what])
+                for k, nb in enumerate(self._nb)
+                for what in ("count", "index", "lower", "offset", "pair", "shear", "cap", "pair_cap")}
 
     def _set_nb_args(self):
+        self._ensure_pair_out()
         self.kernel_args.update(**self._nb_args())
 
     # ---- neighbour lists -----------------------------------------------------------------------
@@ -343,13 +391,13 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         cl, q = self.cl, self.queue
         new = 1 - int(self._flags[FLAG_NB_CUR])
         while True:
-            if self._nb[new]["cap"] < self.nb_cap:
-                self._nb[new] = self._nb_buffers(self.nb_cap)
+            if self._nb[new]["cap"] < self.nb_cap or self._nb[new]["pair_cap"] < self.pair_cap:
+                self._nb[new] = self._nb_buffers(self.nb_cap, self.pair_cap)
                 self._set_nb_args()
             self._write_flags(build_parity=parity)
             cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
             cl.enqueue_nd_range_kernel(q, self.k_bin[parity], self._global, None)
-            cl.enqueue_nd_range_kernel(q, self.k_nb[parity], self._global, None)
+            cl.enqueue_nd_range_kernel(q, self.k_nb[parity], self._global, (GROUP,) if self.features.group_pack else None)
             cl.enqueue_copy(q, self._flags, self.flags, is_blocking=True)
             status = int(self._flags[FLAG_STATUS])
             if status & STATUS_CELL_OVERFLOW:
@@ -360,16 +408,31 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
             if status & STATUS_NB_OVERFLOW:
                 self.nb_cap = int(self._flags[FLAG_NB_NEEDED] * 1.25) + 1
                 continue
+            if status & STATUS_PAIR_OVERFLOW:
+                self.pair_cap = int(self._flags[FLAG_PAIRS] * 1.25) + 1
+                continue
             break
+        # the lower entries of the new lists find their pairs (device loop builds: in forces_and_kick)
+        self._link(new)
         old = 1 - new
-        if self._nb[old]["cap"] < self.nb_cap:  # the next build writes the old set: as large as the new
-            self._nb[old] = self._nb_buffers(self.nb_cap)
+        if self._nb[old]["cap"] < self.nb_cap or self._nb[old]["pair_cap"] < self.pair_cap:
+            # the next build writes the old set: as large as the new
+            self._nb[old] = self._nb_buffers(self.nb_cap, self.pair_cap)
             self._set_nb_args()
         # device builds start from empty cells
         cl.enqueue_fill_buffer(q, self.cell_count, np.int32(0), 0, 4 * self.n_cells)
 
+    def _link(self, which):
+        k = self.k_link
+        k(self.queue, self._global, None, *self.kernel_args.args_for(k, link_set=np.int32(which)))
+
     def _rebuild(self):
         """Rebuild the neighbour lists now, from the host."""
+        with self._timed("host build"):
+            self._rebuild_now()
+            self.finish()
+
+    def _rebuild_now(self):
         if self.k_step:
             self._refresh_work()
         self._settle()
@@ -388,35 +451,56 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
 
     # ---- the step ------------------------------------------------------------------------------
     def _compute_forces(self, dt_shear):
-        nb = self._nb[self._nb_cur]
-        self.k_force(self.queue, self._global, None,
-                     *self.kernel_args.args_for(self.k_force, dt_shear=self.real(dt_shear), nb_count=nb["count"],
-                                         nb_index=nb["index"], nb_shear=nb["shear"], nb_cap=np.int32(nb["cap"])))
+        """Evaluate the forces of the current lists now (no step; the flags name the current set)."""
+        own = {"dt_shear": self.real(dt_shear), "parity": np.int32(0)}
+        for k in (self.k_pair_eval, self.k_force):
+            k(self.queue, self._global, None, *self.kernel_args.args_for(k, **own))
 
     def step(self, n_steps: int = 1):
         """Advance every replica by n_steps time steps (in blocks of block_steps, one read of the
         flags per block)."""
         cl, q = self.cl, self.queue
         target = self.step_count + int(n_steps)
-        kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_step)] for parity in (0, 1)]
+        kernels = [[k[parity] for k in (self.k_kick_drift, self.k_bin, self.k_nb, self.k_pair, self.k_step)]
+                   for parity in (0, 1)]
+        build_local = (GROUP,) if self.features.group_pack else None  # a build packing per work-group
+        local = [None, None, build_local, None, None]
+        prof = self.profile
+        names = [k.function_name for k in kernels[0]]
         while self.step_count < target:
             if self._reorder_due():
-                self.reorder()
+                with self._timed("reorder"):
+                    self.reorder()
+            t0, steps0, rebuilds0 = (time.perf_counter(), self.step_count, self.rebuilds) if prof else (0, 0, 0)
             for s in range(self.step_count + 1, min(self.step_count + self.block_steps, target) + 1):
-                for kernel in kernels[s % 2]:
-                    cl.enqueue_nd_range_kernel(q, kernel, self._global, None)
-            flags = self._read_flags()
+                for name, kernel, size in zip(names, kernels[s % 2], local, strict=True):
+                    ev = cl.enqueue_nd_range_kernel(q, kernel, self._global, size)
+                    if prof:
+                        prof.launched(name, ev)
+            with self._timed("read flags"):
+                flags = self._read_flags()
+            if prof:
+                prof.collect()
+                prof.counted(self.step_count - steps0, self.rebuilds - rebuilds0, time.perf_counter() - t0)
             # an instability flagged by a step's forces halts the block at the next drift (the host
             # always reported it there, after that drift); at the end of the call, at once
             if flags[FLAG_HALT]:
                 self._raise_instability()
             if flags[FLAG_OVERFLOW]:
-                self._resume_after_overflow()
+                with self._timed("overflow"):
+                    self._resume_after_overflow()
             # shorten the work list once a sixteenth of it has sunk (reading the states costs O(N))
             if flags[FLAG_SUNK] - self._sunk_at_refresh > self.n_work // 16:
-                self._refresh_work()
+                with self._timed("work list"):
+                    self._refresh_work()
         if self._flags[FLAG_STATUS] & UNSTABLE:
             self._raise_instability()
+
+    def _timed(self, task):
+        """A host task, timed when profiling (its device work finished inside it)."""
+        if self.profile is None:
+            return contextlib.nullcontext()
+        return self.profile.host(task)
 
     def _resume_after_overflow(self):
         """The build of step step_count overflowed a capacity (the drift of that step is done, its
@@ -426,7 +510,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self._build(parity)  # the request stays: forces_and_kick uses the new set, the next drift settles it
         self._write_flags()
         self._nb_cur = int(self._flags[FLAG_NB_CUR] ^ 1)
-        self.cl.enqueue_nd_range_kernel(self.queue, self.k_step[parity], self._global, None)
+        for k in (self.k_pair[parity], self.k_step[parity]):
+            self.cl.enqueue_nd_range_kernel(self.queue, k, self._global, None)
 
     def _check_flags(self, at_start=False):
         self._read_flags()
@@ -511,6 +596,16 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.nb_cap = max(self.nb_cap, int(neighbours))
         self._set_nb_args()
         self._rebuild()
+
+    def device_bytes(self, layout: str = "pairs") -> dict[str, int]:
+        """The device memory of this batch's buffers at its current capacities, by group
+        (pyclog.core.memory.device_bytes; the reorder scratch counted as allocated at the first reorder)."""
+        from pyclog.core.memory import device_bytes
+
+        return device_bytes(self.n, self.precision, rolling=self.features.rolling, n_walls=self.n_walls,
+                            n_replicas=self.n_replicas, n_materials=self.n_materials, n_cells=self.n_cells,
+                            cell_cap=self.cell_cap, nb_cap=max(nb["cap"] for nb in self._nb),
+                            pair_cap=max(nb["pair_cap"] for nb in self._nb), layout=layout)
 
     def force_rebuild(self):
         """Rebuild the neighbour lists now (tests use this to check that history survives)."""
