@@ -6,7 +6,7 @@
 Each entry is a SHA-256 of the raw bytes of a result: a dense cluster with every wall kind stepped on
 the device in each precision (positions, velocities, spins, forces, torques, both histories), the
 same scene in the NumPy reference, the host read-back of its contacts, and whole tiny-hopper runs
-(flat and conical, a batch of two, every RunResult field but the wall-clock time and the commit,
+(flat and conical, a batch of two, every RunResult field but the wall-clock time, the commit and the device's name,
 and the arch record; and batches of three, clogging and draining, under the local and the global
 criterion in each precision, with two more criteria watching them, their decisions included). Same
 device, same precision: the same bits, so any difference is a change of arithmetic or of protocol,
@@ -110,9 +110,10 @@ def fingerprints() -> dict[str, str]:
 
 
 def hopper_digest(results, watched=False) -> str:
-    """Every RunResult field but the wall-clock time and the code's commit, the arch records and (watched)
-    the watched decisions."""
-    rows = [json.dumps({k: v for k, v in dataclasses.asdict(r).items() if k not in ("wall_s", "git_commit", "arch")},
+    """Every RunResult field but the wall-clock time, the code's commit and the device's name (provenance,
+    not results), the arch records and (watched) the watched decisions."""
+    skip = ("wall_s", "git_commit", "device", "arch")
+    rows = [json.dumps({k: v for k, v in dataclasses.asdict(r).items() if k not in skip},
                        sort_keys=True, default=str) for r in results]
     rows += [digest(*[np.asarray(v) for _, v in sorted((r.arch or {}).items())]) for r in results]
     if watched:
