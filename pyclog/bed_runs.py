@@ -7,8 +7,7 @@ from __future__ import annotations
 
 from pyclog.hopper.bed import bed_scene_text
 from pyclog.hopper.config import scene_text_digest
-from pyclog.results.model_check import RUN_OPTIONS
-from pyclog.results.store import Config, StoreError, check_models, free_run_id, make_run_id, result_row
+from pyclog.results.store import Config, entry_rows
 
 
 def bed_entry(cfg, bed, jitter: float, grid: dict) -> Config:
@@ -20,19 +19,4 @@ def bed_entry(cfg, bed, jitter: float, grid: dict) -> Config:
 def bed_rows(writer, entry: Config, results, on_existing: str, worker: str):
     """(rows, configuration entry) for Writer.commit, as pyclog.results.store.run_rows makes them for
     independent fills, under the bed's configuration entry (bed_entry)."""
-    digest = entry.digest
-    if on_existing == "refuse" and any(getattr(res, "model", "") for res in results):
-        check_models(writer.path, writer.state, RUN_OPTIONS)
-    k = writer.state.config_index(entry.digest)
-    k = len(writer.state.configs) if k is None else k
-    rows = []
-    for res in results:
-        rid = make_run_id(digest, res.seed)
-        if rid in writer.runs:
-            if on_existing == "refuse":
-                raise StoreError(f"{writer.path} already holds run {rid} (seed {res.seed} from this bed); "
-                                 "--replace overwrites it, --keep-both keeps both")
-            if on_existing == "keep-both":
-                rid = free_run_id(writer.runs, rid)
-        rows.append(result_row(res, rid, k, worker))
-    return rows, entry
+    return entry_rows(writer, entry, results, on_existing, worker, "from this bed")

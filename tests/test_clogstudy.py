@@ -48,6 +48,14 @@ def test_summary_paired_test_finds_a_shifted_tail_and_not_a_copy():
 @pytest.mark.parametrize("argv, field", [(["--runs", "0"], "--runs"), (["--clog-times", "0.1,-1"], "--clog-times"),
                                          (["--rest-speeds", "fast"], "--rest-speeds"),
                                          (["--tail-threshold", "0"], "--tail-threshold")])
-def test_bad_arguments_name_the_option(argv, field, tmp_path):
-    with pytest.raises(ParameterError, match=field):
+def test_bad_arguments_name_the_option(argv, field, tmp_path, capsys):
+    """Refused before any work, naming the option: by the study's checks (ParameterError) or, for a number
+    out of its range, at parsing (exit 2, pyclog.errors.in_range)."""
+    try:
         main([*argv, "--out", str(tmp_path)])
+    except ParameterError as exc:
+        assert field in str(exc)
+    except SystemExit as stop:
+        assert stop.code == 2 and f"argument {field}" in capsys.readouterr().err
+    else:
+        pytest.fail(f"{argv} was accepted")

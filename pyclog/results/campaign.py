@@ -28,7 +28,6 @@ import contextlib
 import hashlib
 import itertools
 import json
-import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,8 +35,8 @@ from pathlib import Path
 from pyclog.errors import ParameterError
 from pyclog.hopper import config as config_mod
 from pyclog.hopper import presets
-from pyclog.hopper.estimate import duration, plural
-from pyclog.hopper.progress import DEFAULT_EVERY_S, Progress
+from pyclog.hopper.estimate import plural
+from pyclog.hopper.progress import CampaignProgress
 from pyclog.results.campaign_store import CampaignStore
 from pyclog.results.store import config_digest, make_run_id
 
@@ -213,68 +212,6 @@ def campaign_presets() -> dict[str, Path]:
     return {p.stem: p for p in sorted(d.glob("*.toml"))}
 
 
-class CampaignProgress:
-    """Runs done / total, runs per hour, ETA and runs per worker, and the running task's own status
-    (in-process executor); a bar on a terminal, whole lines every `every` seconds in a log."""
-
-    def __init__(self, total: int, done: int, stream=None, enabled: bool | None = None, mode: str | None = None,
-                 every: float = DEFAULT_EVERY_S, estimate_s: float | None = None):
-        self.status = Progress(enabled, stream=stream, mode=mode, every=every)
-        self.enabled = self.status.enabled
-        self.total, self.done0, self.done = total, done, done
-        self.t0 = time.perf_counter()
-        self.per_worker: dict[str, int] = {}
-        self.estimate_s = estimate_s  # the whole campaign's estimate, until runs finish
-        self.task = ""
-
-    def add(self, n: int, worker: str):
-        self.done += n
-        self.per_worker[worker] = self.per_worker.get(worker, 0) + n
-        self.task = ""
-        self.status.update(self.line(), force=True)
-
-    def task_status(self, text: str):
-        """The running task's status line (from run_batch): shown after the campaign's counts."""
-        self.task = text
-        self.status.update(self.line())
-
-    def line(self) -> str:
-        elapsed = time.perf_counter() - self.t0
-        new = self.done - self.done0
-        rate = new / elapsed * 3600 if elapsed > 0 and new else 0.0
-        if rate:
-            eta = (self.total - self.done) / rate * 3600
-        elif self.estimate_s is not None:
-            eta = max(self.estimate_s - elapsed, 0.0) or float("inf")
-        else:
-            eta = float("inf")
-        workers = ", ".join(f"{w}: {n}" for w, n in sorted(self.per_worker.items()))
-        parts = [f"runs {self.done}/{self.total} ({100 * self.done / max(self.total, 1):.0f}%)",
-                 f"{rate:,.0f} runs/h" if rate else "", f"ETA {duration(eta)}", workers,
-                 f"task: {self.task}" if self.task else ""]
-        return " | ".join(p for p in parts if p)
-
-    def task_progress(self):
-        """A progress object for run_batch that feeds task_status()."""
-        return _TaskStatus(self)
-
-    def close(self):
-        self.status.close()
-
-
-class _TaskStatus:
-    enabled = True
-
-    def __init__(self, campaign_progress: CampaignProgress):
-        self.cp = campaign_progress
-
-    def update(self, text: str, force=False):
-        self.cp.task_status(text)
-
-    def close(self):
-        pass
-
-
 def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: CampaignProgress | None = None,
                  log=None, on_stale: str = "refuse", store=None) -> dict:
     """Run every missing run of the campaign and write it to the store at out. Returns a summary.
@@ -291,7 +228,7 @@ def run_campaign(campaign: Campaign, out: str | Path, executor=None, progress: C
     with contextlib.nullcontext(store) if store is not None else CampaignStore(out, log).writer(campaign, on_stale) as store:
         done = store.done
         tasks = campaign.tasks(done)
-        progress = progress or CampaignProgress(campaign.total_runs, len(done), enabled=False)
+        progress = progress or CampaignProgress(campaign.total_runs, len(done), mode="none")
         if log:
             log(f"campaign {campaign.name}: {plural(len(campaign.configs), 'configuration')} x "
                 f"{plural(len(campaign.seeds), 'seed')} = {plural(campaign.total_runs, 'run')}; {len(done)} already in "

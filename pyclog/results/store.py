@@ -457,7 +457,12 @@ def add_runs(writer: Writer, cfg: HopperConfig, results, on_existing: str = "ref
 def run_rows(writer: Writer, cfg: HopperConfig, results, on_existing: str = "refuse",
              worker: str = "") -> tuple[list[dict], Config]:
     """The rows (run ids chosen by on_existing) and the configuration entry that add_runs commits."""
-    entry = config_entry(cfg)
+    return entry_rows(writer, config_entry(cfg), results, on_existing, worker, "of this scene")
+
+
+def entry_rows(writer: Writer, entry: Config, results, on_existing: str = "refuse", worker: str = "",
+               what: str = "of this configuration") -> tuple[list[dict], Config]:
+    """run_rows for a given configuration entry (what: how a refusal names it, e.g. "of this scene")."""
     if on_existing == "refuse" and any(getattr(res, "model", "") for res in results):
         check_models(writer.path, writer.state, RUN_OPTIONS)
     k = writer.state.config_index(entry.digest)
@@ -467,7 +472,7 @@ def run_rows(writer: Writer, cfg: HopperConfig, results, on_existing: str = "ref
         rid = make_run_id(entry.digest, res.seed)
         if rid in writer.runs:
             if on_existing == "refuse":
-                raise StoreError(f"{writer.path} already holds run {rid} (seed {res.seed} of this scene); "
+                raise StoreError(f"{writer.path} already holds run {rid} (seed {res.seed} {what}); "
                                  "--replace overwrites it, --keep-both keeps both")
             if on_existing == "keep-both":
                 rid = free_run_id(writer.runs, rid)
