@@ -227,6 +227,7 @@ def test_dask_worker_killed_mid_campaign(reference, cluster, tmp_path):
         assert r["avalanche_size"] == want[r["run_id"]]["avalanche_size"]
 
 
+@pytest.mark.slow  # a robustness run of over 10 s: CI runs it with the slow set
 def test_unreachable_scheduler_is_a_clear_error_and_creates_nothing(reference, tmp_path):
     campaign, _, _ = reference
     store = tmp_path / "never.h5"

@@ -144,6 +144,7 @@ def test_a_store_being_written_by_another_process_is_refused(folder, capsys):
         assert len(f["runs/seed"]) == 1
 
 
+@pytest.mark.slow  # a robustness run of over 10 s: CI runs it with the slow set
 def test_campaign_options_and_devices_are_checked_before_any_store_is_made(folder, capsys):
     out = str(folder / "c.h5")
     refused(capsys, ["campaign", "small-fig5", "--quiet", "--out", out, "--workers", "0"], folder, "--workers")

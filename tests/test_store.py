@@ -239,6 +239,7 @@ while True:  # a commit, then (every 5) a compaction: kills land in both
 """
 
 
+@pytest.mark.slow  # a robustness run of over 10 s: CI runs it with the slow set
 def test_kill_minus_9_while_committing_loses_no_committed_run(tmp_path):
     path = tmp_path / "r.h5"
     rng = random.Random(14)

@@ -108,6 +108,7 @@ def test_pyclog_run_through_a_link_is_refused_while_the_real_store_is_written(fo
 
 
 # ---- 2. a disk that fills: the documented resume -----------------------------------------------------------
+@pytest.mark.slow  # a robustness run of over 10 s: CI runs it with the slow set
 def test_pyclog_run_stopped_by_a_full_disk_resumes_once_space_is_freed(folder, tmpfs, capsys, monkeypatch, device):
     """Fault: the disk fills right after the first batch's commit; the checkpoint writes and the next
     commit fail. The rerun after freeing space resumes: every seed once, bitwise the uninterrupted runs."""

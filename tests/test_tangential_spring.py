@@ -132,6 +132,7 @@ def elastic(device):
     return {(spring, steps): elastic_impacts(ctx, spring, steps) for spring in SPRINGS for steps in (500, 4000)}
 
 
+@pytest.mark.slow  # 89 angles x 3 springs x 2 steps (16 s): CI runs it with the slow set
 def test_no_elastic_oblique_impact_gains_energy_under_the_rescaled_spring(elastic):
     """Chung & Ooi's alumina sphere on a rigid plane at 3.9 m/s, e = 1, every degree from 1 to 89, at t_H/500
     and t_H/4000 (float64): with the rescaled spring no impact leaves with more tangential energy than it
