@@ -27,16 +27,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-from conftest import _dense_cluster  # noqa: E402
+from test_determinism import mixed_cluster_scene  # noqa: E402
 from tiny_hopper import tiny  # noqa: E402
 
-from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation  # noqa: E402
+from pyclog import Scene, Simulation  # noqa: E402
 from pyclog.core.reference import ReferenceSimulation  # noqa: E402
-
-R = 0.5e-3
-WALLS = (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),
-         Cylinder(radius=4 * R, z_low=-3 * R, z_high=2 * R, lower_edge=True, upper_edge=True),
-         Cone(r_low=1.5 * R, z_low=-4 * R, r_high=5 * R, z_high=2 * R, upper_edge=True), Plane(point=(0, 0, -4 * R)))
 
 
 def digest(*arrays) -> str:
@@ -47,14 +42,7 @@ def digest(*arrays) -> str:
 
 
 def cluster_scene(**changes) -> Scene:
-    rng = np.random.default_rng(17)
-    x, r = _dense_cluster(rng, 120, radius=R, walls=WALLS)
-    n = len(r)
-    materials = (Material(young=70e6, restitution=0.5, friction=0.4),
-                 Material("b", young=120e6, density=2000.0, restitution=0.8, friction=0.2))
-    scene = Scene(positions=x, radii=r, materials=materials, material=rng.integers(0, 2, n),
-                  velocities=rng.normal(0, 0.3, (n, 3)), angular_velocities=rng.normal(0, 300, (n, 3)),
-                  walls=WALLS, dt=2e-6)
+    scene = mixed_cluster_scene()
     return scene.replace(**changes) if changes else scene
 
 

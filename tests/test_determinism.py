@@ -4,6 +4,7 @@ which grains land in a cell varies from run to run; each list is sorted, so noth
 from __future__ import annotations
 
 import numpy as np
+from conftest import _dense_cluster
 
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
 
@@ -13,15 +14,21 @@ WALLS = (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),
          Cone(r_low=1.5 * R, z_low=-4 * R, r_high=5 * R, z_high=2 * R, upper_edge=True), Plane(point=(0, 0, -4 * R)))
 
 
-def test_same_scene_twice_is_bitwise_identical(device, precision, dense_cluster):
+def mixed_cluster_scene() -> Scene:
+    """120 dense polydisperse grains of two materials, spinning, among every wall kind (also the scene
+    of scripts/fingerprint.py)."""
     rng = np.random.default_rng(17)
-    x, r = dense_cluster(rng, 120, radius=R, walls=WALLS)
+    x, r = _dense_cluster(rng, 120, radius=R, walls=WALLS)
     n = len(r)
     materials = (Material(young=70e6, restitution=0.5, friction=0.4),
                  Material("b", young=120e6, density=2000.0, restitution=0.8, friction=0.2))
-    scene = Scene(positions=x, radii=r, materials=materials, material=rng.integers(0, 2, n),
-                  velocities=rng.normal(0, 0.3, (n, 3)), angular_velocities=rng.normal(0, 300, (n, 3)),
-                  walls=WALLS, dt=2e-6)
+    return Scene(positions=x, radii=r, materials=materials, material=rng.integers(0, 2, n),
+                 velocities=rng.normal(0, 0.3, (n, 3)), angular_velocities=rng.normal(0, 300, (n, 3)),
+                 walls=WALLS, dt=2e-6)
+
+
+def test_same_scene_twice_is_bitwise_identical(device, precision):
+    scene = mixed_cluster_scene()
     runs = []
     for _ in range(2):
         sim = Simulation(scene, device=device, precision=precision)

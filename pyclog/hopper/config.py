@@ -205,22 +205,6 @@ def schema_rows() -> list[dict]:
             for s, fields in SCHEMA.items() for k, f in fields.items()]
 
 
-def schema_table() -> str:
-    """SCHEMA as Markdown (docs/schema.md is this text)."""
-    lines = ["# Scene keys", "",
-             "Generated from `pyclog/hopper/config.py` (`SCHEMA`) by `pyclog schema --markdown`; every key of a scene "
-             "file, its unit, allowed range, default and meaning. Lengths are stored in metres and may be written "
-             "as a number (m) or a string with a unit: `\"3 d\"` (grain diameters), `\"1.5 mm\"`, `\"0.2 cm\"`, "
-             "`\"0.002 m\"`. A range `(a, b]` excludes a and includes b.", ""]
-    for section, fields in SCHEMA.items():
-        lines += [f"## [{section}]", "", "| key | unit | range | default | meaning |", "|---|---|---|---|---|"]
-        for key, f in fields.items():
-            lines.append(f"| `{section}.{key}` | {unit_of(f)} | {_range_text(f)} | `{_default_text(f)}` | "
-                         f"{f.doc.replace('|', '/')} |")
-        lines.append("")
-    return "\n".join(lines)
-
-
 def parse_length(field: str, value, d: float) -> float:
     if isinstance(value, bool):
         raise ParameterError(field, value, "a length: a number in m or a string like '3 d', '1.5 mm'")
