@@ -124,15 +124,90 @@ __kernel void pair_forces(const int n_work, __global const int *work, const real
     watch_flags(watch, grain_id[i], dt_shear, max_omega_dt, flags);
 }
 
+#if PYCLOG_WALL_MESH
+/* the mesh walls' arguments (clkernels/mesh.h): triangles, their cell bins, the contacts' history, the
+ * start steps of the walls' motion, the cell grid (lo x, y, z, 1 / side) and its cells per axis */
+#define MESH_PARAMS , __global const int4 *mesh_tri, __global const preal4 *mesh_vertex, \
+    __global const int *mesh_cell_start, __global const int *mesh_cell_tri, __global real4 *mesh_shear, \
+    __global const int *wall_start, __global const preal *mesh_grid, __global const int *mesh_dims, const real mesh_dt
+#define MESH_ARGS , mesh_tri, mesh_vertex, mesh_cell_start, mesh_cell_tri, mesh_shear, wall_start, mesh_grid, \
+    mesh_dims, mesh_dt
+#else
+#define MESH_PARAMS
+#define MESH_ARGS
+#endif
+
 /* The arguments every per-grain sum needs, shared by grain_sum and both kernels that call it (the host
  * binds kernel arguments by name, pyclog/core/kernel_args.py: their order is free) */
 #define SUM_PARAMS __global const int *grain_id, __global const real *mass, __global const int *material, \
     __global const int *replica, __global const real4 *pair_table, const int n_materials, const int n_walls, \
     __global const preal *wall_real, __global const int *wall_int, __global const int *wall_enabled, \
     __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt, \
-    __global const real4 *pair_out, __global real4 *force, __global real4 *torque, __global int *flags
+    __global const real4 *pair_out, __global real4 *force, __global real4 *torque, __global int *flags MESH_PARAMS
 #define SUM_ARGS grain_id, mass, material, replica, pair_table, n_materials, n_walls, wall_real, wall_int, \
-    wall_enabled, wall_shear, max_overlap_fraction, max_omega_dt, pair_out, force, torque, flags
+    wall_enabled, wall_shear, max_overlap_fraction, max_omega_dt, pair_out, force, torque, flags MESH_ARGS
+
+#if PYCLOG_WALL_MESH
+/* Grain i's contacts with mesh wall k (switched on or not: `on`): the law of the analytic walls for each
+ * (the wall's velocity in the relative one), each contact's history taken over from the last step's
+ * contact of the nearest normal (mesh_match), added to f and t in triangle order. */
+inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const real4 vi, const real4 wi, const real mi,
+                             const int mat_i, const int on, const real dt_shear, const real omega2_limit, const int n_walls,
+                             __global const preal *wall_real, __global const int *wall_int,
+                             __global const real4 *pair_table, const int n_materials, const real max_overlap_fraction,
+                             const int rep, __global int *flags, __global const int *grain_id MESH_PARAMS, Watch *watch,
+                             real4 *f, real4 *t) {
+    __global real4 *slots = mesh_shear + ((size_t)i * n_walls + k) * (MESH_CONTACTS * MESH_SLOT_REAL4S);
+    real4 n_c[MESH_CONTACTS];
+    real delta_c[MESH_CONTACTS];
+    int count = 0;
+    real4 v_wall = (real4)(0);
+    if (on) {
+        const preal4 shift = mesh_shift(wall_real + REALS_PER_WALL * k, wall_start[(size_t)rep * n_walls + k],
+                                        flags[FLAG_STEP], mesh_dt, &v_wall);
+        const int cell = (cell_coord(xi.z, mesh_grid[2], mesh_grid[3], mesh_dims[2]) * mesh_dims[1] +
+                          cell_coord(xi.y, mesh_grid[1], mesh_grid[3], mesh_dims[1])) * mesh_dims[0] +
+                         cell_coord(xi.x, mesh_grid[0], mesh_grid[3], mesh_dims[0]);
+        count = mesh_wall_contacts(k, cell, n_walls, xi, xi.w, shift, mesh_tri, mesh_vertex, mesh_cell_start,
+                                   mesh_cell_tri, n_c, delta_c);
+        if (count > MESH_CONTACTS) {
+            flag_instability(flags, STATUS_MESH_CONTACTS, grain_id[i]);
+            count = MESH_CONTACTS;
+        }
+    }
+    int from[MESH_CONTACTS];
+    mesh_match(count, n_c, slots, from);
+    const real Ri = (real)xi.w;
+    __global const real4 *pair = pair_table + PAIR_REAL4S * (mat_i * n_materials + wall_int[INTS_PER_WALL * k + 2]);
+    real4 kept[MESH_CONTACTS * MESH_SLOT_REAL4S];
+    for (int c = 0; c < count; ++c) {
+        const real delta = delta_c[c];
+        const real4 n_w = n_c[c];
+        if (delta > max_overlap_fraction * Ri) watch->unstable = 1;
+        const real a_i = Ri - (real)0.5 * delta;
+        const real4 u_old = from[c] >= 0 ? slots[from[c] * MESH_SLOT_REAL4S] : (real4)(0);
+        const ContactResult res = hertz_mindlin(
+            n_w, delta, Ri, mi, xyz(vi) - v_wall, a_i * wi, a_i, (real)0, pair[0], u_old, dt_shear);
+        const ContactStability s = contact_stability(res, mi, u_old, omega2_limit);
+        *f += res.force;
+        *t += res.torque;
+#if PYCLOG_ROLLING
+        const real4 m_old = from[c] >= 0 ? slots[from[c] * MESH_SLOT_REAL4S + 1] : (real4)(0);
+        const RollingTorque roll = rolling_resistance(n_w, delta, res.f_n, Ri, xyz(wi), pair[0], pair[1].x, m_old, dt_shear);
+        *t += roll.torque;
+        kept[c * MESH_SLOT_REAL4S + 1] = roll.spring;
+#endif
+        watch->damping_rate = fmax(watch->damping_rate, s.damping_rate);
+        watch->omega2 = fmax(watch->omega2, s.omega2);
+        kept[c * MESH_SLOT_REAL4S] = kept_shear(res, s);
+        real4 n_kept = n_w;
+        n_kept.w = (real)1;
+        kept[c * MESH_SLOT_REAL4S + HISTORY_REAL4S] = n_kept;
+    }
+    for (int j = 0; j < MESH_CONTACTS * MESH_SLOT_REAL4S; ++j)
+        slots[j] = j < count * MESH_SLOT_REAL4S ? kept[j] : (real4)(0);
+}
+#endif
 
 /* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned):
  * its pairs' results from pair_out in the order of its list, then its walls, flagging what the
@@ -193,6 +268,14 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
     __global const int *wall_on = wall_enabled + (size_t)replica[i] * n_walls;
     for (int k = 0; k < n_walls; ++k) {
         const size_t slot = (size_t)i * n_walls + k;
+#if PYCLOG_WALL_MESH
+        if (wall_int[INTS_PER_WALL * k] == WALL_KIND_MESH) {
+            mesh_wall_forces(i, k, xi, vi, wi, mi, mat_i, wall_on[k], dt_shear, omega2_limit, n_walls, wall_real, wall_int,
+                             pair_table, n_materials, max_overlap_fraction,
+                             replica[i], flags, grain_id MESH_ARGS, &watch, &f, &t);
+            continue;
+        }
+#endif
         real4 n_w;
         real delta;
         if (!wall_on[k] || !wall_contact(k, wall_real, wall_int, wall_on, xi, xi.w, &n_w, &delta)) {

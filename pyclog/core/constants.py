@@ -59,7 +59,8 @@ STATUS_CELL_OVERFLOW = 16  # a cell fuller than its capacity (likewise)
 STATUS_DAMPING = 32  # gamma_n dt / m* > 1: the explicit step cannot follow the damping
 STATUS_UNRESOLVED = 64  # omega dt above the limit: the step cannot follow the contact's oscillation
 STATUS_PAIR_OVERFLOW = 128  # more contacts than the pair arrays hold (the host grows them and resumes)
-STATUS_UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED
+STATUS_MESH_CONTACTS = 256  # a grain touches one mesh wall at more than MESH_CONTACTS places
+STATUS_UNSTABLE = STATUS_NAN | STATUS_OVERLAP | STATUS_SPEED | STATUS_DAMPING | STATUS_UNRESOLVED | STATUS_MESH_CONTACTS
 STATUS_OVERFLOW = STATUS_NB_OVERFLOW | STATUS_CELL_OVERFLOW | STATUS_PAIR_OVERFLOW
 
 # work-items per work-group of the neighbour-list build (its blocks of contacts are packed per group)
@@ -81,6 +82,13 @@ EDGE_HIGH = 2  # outer edge of an annulus, upper edge of a cylinder or cone
 EDGE_LOW_GUARDED = 4  # the low edge counts only while the guard wall is off
 REALS_PER_WALL = 8
 INTS_PER_WALL = 4
+# mesh walls (pyclog.core.mesh_contact): the contacts kept per (grain, mesh wall), the least n . n_old by
+# which a contact takes over the spring of the last step's one, and the closest-point features
+MESH_CONTACTS = 4
+MESH_MATCH_COS = 0.5
+MESH_FACE = 0
+MESH_EDGE = 1
+MESH_VERTEX = 2
 
 # the names the kernels read (the others above are the host's alone)
 KERNEL_SHARED = (
@@ -93,6 +101,7 @@ KERNEL_SHARED = (
     "STATUS_DAMPING", "STATUS_UNRESOLVED", "STATUS_PAIR_OVERFLOW", "BUILD_GROUP",
     "SHEAR_STICKS", "SHEAR_SLIDES", "STUCK_STEPS",
     "EDGE_LOW", "EDGE_HIGH", "EDGE_LOW_GUARDED", "REALS_PER_WALL", "INTS_PER_WALL",
+    "STATUS_MESH_CONTACTS", "MESH_CONTACTS", "MESH_MATCH_COS", "MESH_FACE", "MESH_EDGE", "MESH_VERTEX",
 )
 
 

@@ -63,6 +63,7 @@ from pyclog.core.engine_state import EngineState
 from pyclog.core.features import Features, check_build
 from pyclog.core.kernel_args import ArgumentTable
 from pyclog.core.memory_order import REORDER_EVERY, MemoryOrder
+from pyclog.core.mesh_engine import MeshWalls
 from pyclog.core.precision import float32_problems
 from pyclog.core.readback import ReadBack
 from pyclog.core.walls import pack_walls
@@ -96,7 +97,7 @@ class ReplicaSummary:
     over_hole: np.ndarray  # how many active, not exited grains have their axis distance < hole_radius - R
 
 
-class Simulation(ReadBack, EngineState, MemoryOrder):
+class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
     """A scene living on an OpenCL device.
 
     >>> sim = Simulation(scene)          # default device, float64 where supported
@@ -172,6 +173,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self._flags[FLAG_GRAIN] = NO_GRAIN
         self._upload(scene)
         self._setup_cells(scene)
+        self._setup_mesh(scene)
         self._kernels()
         self._rebuild()
         self._compute_forces(dt_shear=0.0)
@@ -305,6 +307,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
             "sink_z": self.sink_z, "exit_step": self.exit_step, "exit_count": self.exit_count,
             "n_replicas": i32(self.n_replicas), "rep_start": self.rep_start, "rep_grains": self.rep_grains,
             "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary, "pair_out": self.pair_out,
+            **self._mesh_arg_values,
         })
         p = self.program
         self.k_force = self.cl.Kernel(p, "contact_forces")

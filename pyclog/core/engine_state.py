@@ -69,6 +69,7 @@ class EngineState:
             "wall_shear": rows(self.wall_shear, (max(self.n_walls, 1), self.history_width),
                                self.real).reshape(-1, self.history_width),
             "flags": self._flags.copy(),
+            **self._mesh_state(rows),
             "nb_count": count, "nb_listed": listed, "nb_index": index, "nb_shear": shear[listed],
             "nb_caps": np.array([s["cap"] for s in self._nb], np.int64),
             "cells_full": full.astype(np.int64), "cells_count": cells[full], "cells_grains": grains_in,
@@ -113,6 +114,7 @@ class EngineState:
         cl.enqueue_copy(q, self.exit_count, np.ascontiguousarray(s["exit_count"]))
         wall_shear = np.asarray(s["wall_shear"]).reshape(self.n, w, self.history_width)
         cl.enqueue_copy(q, self.wall_shear, np.ascontiguousarray(slots(wall_shear)))
+        self._restore_mesh_state(s, slots)
         self._wall_on = np.array(s["wall_on"], np.int32)
         cl.enqueue_copy(q, self.wall_enabled, self._wall_on)
         if n_work:

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pyclog.core.constants import GRAIN_ACTIVE
+from pyclog.core.constants import GRAIN_ACTIVE, MESH_CONTACTS
 
 # neighbour-list builds between two reorderings (Simulation(reorder_every=...)); 0: never reorder.
 # A build follows a grain's move by half the skin (0.05 d by default), so the fastest grain crosses a cell
@@ -126,6 +126,8 @@ class MemoryOrder:
                 (self.omega_pred, r4), (self.force, r4), (self.torque, r4), (self.state, 4), (self.exit_step, 4),
                 (self.wall_shear, max(self.n_walls, 1) * h), (nb["pair"], 4 * nb["cap"]), (nb["lower"], 4),
                 (nb["offset"], 4)]
+        if self.has_mesh:
+            rows.append((self.mesh_shear, max(self.n_walls, 1) * MESH_CONTACTS * self.mesh_slot_width * self.real().itemsize))
         # the contacts themselves (history) stay where they are: offset and pair name them, not slots
         need = max(n * max(b for _, b in rows), 4 * n * nb["cap"])
         if getattr(self, "_scratch_bytes", 0) < need:

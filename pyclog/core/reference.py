@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 
 from pyclog.core.constants import SPHERE_INERTIA
 from pyclog.core.law import hertz_mindlin, rolling_resistance, term
+from pyclog.core.mesh_reference import ReferenceMesh
 from pyclog.core.walls import pack_walls, reference_wall_contact
 
 
@@ -50,6 +51,10 @@ class ReferenceSimulation:
         self.attractive = s.normal_force == "attractive"
         self.sliding = s.sliding
         self.spring = s.tangential_spring
+        # mesh walls (pyclog.core.mesh_reference), by wall index; eval_step: the step of the positions
+        # the forces are evaluated at (the step about to complete)
+        self.meshes = {k: ReferenceMesh(w, self.n, s.n_replicas) for k, w in enumerate(s.walls) if w.kind == "mesh"}
+        self.eval_step = 0
         self.f, self.t = self.contact_forces(0.0)
 
     def pairs(self):
@@ -98,6 +103,11 @@ class ReferenceSimulation:
         for i in np.flatnonzero(self.active):
             on = self.wall_on[self.scene.replica[i]]
             for k in range(self.n_walls):
+                if k in self.meshes:
+                    fm, tm = self.meshes[k].forces(self, i, bool(on[k]), self.eval_step, dt_shear)
+                    f[i] += fm
+                    t[i] += tm
+                    continue
                 hit = reference_wall_contact(self.wall_real[k], self.wall_int[k], on, self.x[i], self.r[i]) if on[k] else None
                 if hit is None:
                     self.wall_history[i, k] = 0.0
@@ -131,6 +141,7 @@ class ReferenceSimulation:
             self.x = np.where(on, self.x + dt * self.v, self.x)
             self.v_pred = np.where(on, self.v + 0.5 * dt * a, self.v_pred)
             self.w_pred = np.where(on, self.w + 0.5 * dt * alpha, self.w_pred)
+            self.eval_step = self.step_count + 1
             self.f, self.t = self.contact_forces(dt)
             self.step_count += 1
             a = self.f / self.m[:, None] + self.g
@@ -143,3 +154,8 @@ class ReferenceSimulation:
             self.v[sunk] = 0.0
             self.w[sunk] = 0.0
             on = self.active[:, None]
+
+    def start_wall_motion(self, k: int, replicas=None):
+        """Start mesh wall k's translation now (Simulation.start_wall_motion)."""
+        rows = slice(None) if replicas is None else np.atleast_1d(replicas)
+        self.meshes[k].start[rows] = self.step_count

@@ -48,6 +48,7 @@ class Wall:
     kind: ClassVar[str]
     kind_id: ClassVar[int]
     guard: ClassVar[int] = -1  # shapes with a guarded edge make it a field
+    dispatched: ClassVar[bool] = True  # one contact a wall through WALL_SHAPE_CONTACT (all but meshes)
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -290,6 +291,82 @@ class Cone(Wall):
         return _band(self.center, self.r_low, self.z_low, self.r_high, self.z_high, segments)
 
 
+@dataclass(frozen=True)
+class MeshWall(Wall):
+    """A wall of triangles (pyclog.core.mesh.TriangleMesh), two-sided like the sheets above; its contacts
+    follow the one-contact-per-feature rule of pyclog.core.mesh_contact. It may translate: from the step
+    at which the engine starts its motion (Simulation.start_wall_motion; the hopper protocol does at
+    opening), at ``velocity`` (m/s) over ``travel`` (m), then it stays.
+
+    >>> MeshWall(mesh=mesh_from_stl("silo.stl", units="mm", is_open=True), name="silo")
+    """
+
+    mesh: object = None  # a TriangleMesh
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    travel: float = 0.0
+    digest: str = field(default="", init=False)
+
+    kind = "mesh"
+    kind_id = 4
+    dispatched = False  # its contacts are not one per wall: forces.cl calls mesh.h itself
+
+    def __post_init__(self):
+        from pyclog.core.mesh import TriangleMesh
+
+        if not isinstance(self.mesh, TriangleMesh):
+            raise ParameterError(f"wall '{self.name}'.mesh", type(self.mesh).__name__,
+                                 "must be a TriangleMesh (pyclog.core.mesh.from_arrays, from_soup or mesh_from_stl)")
+        object.__setattr__(self, "digest", self.mesh.digest)
+
+    @property
+    def speed(self) -> float:
+        return float(np.linalg.norm(self.velocity))
+
+    def params(self):
+        v = [float(c) for c in self.velocity]
+        if len(v) != 3 or not all(math.isfinite(c) for c in v) or not (math.isfinite(self.travel) and self.travel >= 0):
+            raise ParameterError(f"wall '{self.name}'", (self.velocity, self.travel),
+                                 "needs a finite velocity (3, m/s) and a travel >= 0 (m)")
+        if self.travel > 0 and not self.speed > 0:
+            raise ParameterError(f"wall '{self.name}'.velocity", self.velocity, "must be non-zero for a travel > 0")
+        duration = self.travel / self.speed if self.travel > 0 else 0.0
+        return [*v, duration, 0.0, 0.0, 0.0, 0.0], 0
+
+    def path(self) -> np.ndarray:
+        """The whole displacement of the motion, m (zero for a wall that stays)."""
+        s = self.speed
+        return np.asarray(self.velocity, float) * (self.travel / s) if self.travel > 0 and s > 0 else np.zeros(3)
+
+    def shift_at(self, elapsed_s: float) -> np.ndarray:
+        """The displacement (m) elapsed_s seconds after the motion started (negative: not started)."""
+        s = self.speed
+        if elapsed_s <= 0 or s == 0 or self.travel == 0:
+            return np.zeros(3)
+        return np.asarray(self.velocity, float) * min(elapsed_s, self.travel / s)
+
+    @staticmethod
+    def reference_contact(p, low_on, high_on, x, radius):
+        raise TypeError("mesh walls have several contacts a grain: see pyclog.core.mesh_contact.mesh_contacts")
+
+    def extent(self):
+        lo, hi = self.mesh.bounds()
+        d = self.path()
+        return np.minimum(lo, lo + d), np.maximum(hi, hi + d)
+
+    def surface(self, extent, segments, shift=(0.0, 0.0, 0.0)):
+        return self.mesh.vertices + np.asarray(shift, float), self.mesh.triangles.astype(np.int64)
+
+
+def mesh_from_stl(path, units: str = "m", name: str = "mesh", is_open: bool = False):
+    """The checked TriangleMesh of an STL file (binary or ASCII) whose lengths are in units (mesh.UNITS)."""
+    from pyclog.core import mesh, stl
+
+    if units not in mesh.UNITS:
+        raise ParameterError(f"wall '{name}'.units", units, f"must be one of {', '.join(mesh.UNITS)}")
+    corners, normals = stl.read_stl(path)
+    return mesh.from_soup(corners * mesh.UNITS[units], name=name, is_open=is_open, stored_normals=normals)
+
+
 SHAPE_OF_ID = {cls.kind_id: cls for cls in SHAPES.values()}
 
 
@@ -319,7 +396,7 @@ def kernel_dispatch(kinds) -> str:
     """The prelude macro that calls the contact function of each compiled shape (kinds: their names):
     ``WALL_SHAPE_CONTACT(kind_id, p, low_on, high_on, x, radius, n, delta)`` is 1 when they touch."""
     calls = "".join(f"(kind) == WALL_KIND_{k.upper()} ? {k}_contact(p, low_on, high_on, x, radius, n, delta) : "
-                    for k in SHAPES if k in kinds)
+                    for k, cls in SHAPES.items() if k in kinds and cls.dispatched)
     return f"#define WALL_SHAPE_CONTACT(kind, p, low_on, high_on, x, radius, n, delta) ({calls}0)\n"
 
 

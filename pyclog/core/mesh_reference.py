@@ -1,0 +1,74 @@
+"""Mesh walls in the float64 NumPy reference (pyclog.core.reference): the contacts of
+pyclog.core.mesh_contact, the law of the analytic walls, and the history carried from contact to contact.
+
+Candidates come from a k-d tree of the triangles' centroids (each triangle within its circumradius of
+its centroid), independently of the device's cell bins (pyclog.core.mesh_grid), so that a bin that
+misses a triangle shows up as a difference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pyclog.core.constants import MESH_CONTACTS
+from pyclog.core.law import hertz_mindlin, rolling_resistance
+from pyclog.core.mesh_contact import match_history, mesh_contacts
+
+
+class ReferenceMesh:
+    """One mesh wall's triangles and the kept contacts of every grain with it."""
+
+    def __init__(self, wall, n_grains: int, n_replicas: int):
+        self.wall = wall
+        m = wall.mesh
+        self.triangles = m.triangles
+        corners = m.vertices[m.triangles]
+        self.centroids = corners.mean(axis=1)
+        self.reach = float(np.linalg.norm(corners - self.centroids[:, None], axis=2).max())
+        self.tree = cKDTree(self.centroids)
+        # per grain: [(normal, u_t, rolling spring)] of the last step's contacts, in their order
+        self.kept: list[list] = [[] for _ in range(n_grains)]
+        self.start = np.full(n_replicas, -1)  # the step the motion started at, per replica (-1: not yet)
+
+    def shift_velocity(self, replica: int, step: int, dt: float):
+        """(displacement m, velocity m/s) of the wall at step, as mesh_shift in mesh.h."""
+        s0 = self.start[replica]
+        if s0 < 0 or self.wall.travel == 0:
+            return np.zeros(3), np.zeros(3)
+        elapsed = (step - s0) * dt
+        moving = elapsed < self.wall.travel / self.wall.speed
+        return self.wall.shift_at(elapsed), (np.asarray(self.wall.velocity, float) if moving else np.zeros(3))
+
+    def forces(self, sim, i, on: bool, step: int, dt_shear: float):
+        """(force, torque) on grain i from this wall, updating its kept contacts; sim: the reference."""
+        f, t = np.zeros(3), np.zeros(3)
+        if not on:
+            self.kept[i] = []
+            return f, t
+        shift, v_wall = self.shift_velocity(int(sim.scene.replica[i]), step, sim.scene.dt)
+        x, radius = sim.x[i] - shift, sim.r[i]  # the grain in the wall's frame
+        cand = self.tree.query_ball_point(x, radius + self.reach)
+        hits = mesh_contacts(self.wall.mesh.vertices, self.triangles, cand, x, radius)[:MESH_CONTACTS]
+        old = self.kept[i]
+        take = match_history([n for _t, n, _d in hits], [o[0] for o in old], [True] * len(old))
+        mat, wall_mat = sim.scene.material[i], self.wall.material
+        pair = sim.table[mat, wall_mat]
+        new = []
+        for (_tri, n, delta), j in zip(hits, take, strict=True):
+            u_old = old[j][1] if j >= 0 else np.zeros(3)
+            m_old = old[j][2] if j >= 0 else np.zeros(3)
+            lever = radius - 0.5 * delta
+            c = hertz_mindlin(n, delta, radius, sim.m[i], sim.v_pred[i] - v_wall, lever * sim.w_pred[i], lever, 0.0,
+                              pair, u_old, dt_shear, sim.attractive, sim.sliding, sim.spring)
+            f += c.force
+            t += c.torque
+            m_new = np.zeros(3)
+            if sim.rolling:
+                roll = rolling_resistance(n, delta, c.f_n, radius, sim.w_pred[i], pair,
+                                          sim.rolling_mu[mat, wall_mat], m_old, dt_shear)
+                t += roll.torque
+                m_new = roll.spring
+            new.append((n, c.shear, m_new))
+        self.kept[i] = new
+        return f, t
