@@ -15,6 +15,13 @@
  */
 #if PYCLOG_WALL_MESH
 #define MESH_SLOT_REAL4S (HISTORY_REAL4S + 1)
+/* the snapping distance of closest points onto edges and vertices, in grain radii: far above the
+ * rounding of the positions (float64: ~1e-16 |x|; float32: ~1e-7 |x|), far below any overlap */
+#if PYCLOG_DOUBLE || PYCLOG_MIXED
+#define MESH_SNAP 1e-9
+#else
+#define MESH_SNAP 1e-4
+#endif
 
 inline preal pdot3(preal4 a, preal4 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
@@ -49,6 +56,31 @@ inline int mesh_closest_point(preal4 x, preal4 a, preal4 b, preal4 c, preal4 *q,
     return MESH_FACE;
 }
 
+/* Snap a closest point within tol of an edge onto it, and within tol of a corner onto the corner: each
+ * triangle sharing an edge or vertex then names the same feature (a vertex exactly, with the same
+ * distance), whatever the rounding. The distance changes by ~tol^2 / d, far below rounding. */
+inline preal4 corner_point(int j, preal4 a, preal4 b, preal4 c) { return j == 0 ? a : (j == 1 ? b : c); }
+
+inline int mesh_snap(int kind, preal4 a, preal4 b, preal4 c, preal tol, preal4 *q, int *j0, int *j1) {
+    if (kind == MESH_FACE) {
+        for (int e = 0; e < 3 && kind == MESH_FACE; ++e) {
+            const int k0 = e == 2 ? 0 : e, k1 = e == 0 ? 1 : 2;  /* edges (0, 1), (1, 2), (0, 2) */
+            const preal4 p0 = corner_point(k0, a, b, c), d = corner_point(k1, a, b, c) - p0;
+            const preal t = fmin(fmax(pdot3(*q - p0, d) / pdot3(d, d), (preal)0), (preal)1);
+            const preal4 p = p0 + t * d;
+            const preal4 r = *q - p;
+            if (pdot3(r, r) < tol * tol) { *q = p; *j0 = k0; *j1 = k1; kind = MESH_EDGE; }
+        }
+    }
+    if (kind == MESH_EDGE) {
+        const preal4 p0 = corner_point(*j0, a, b, c), p1 = corner_point(*j1, a, b, c);
+        const preal4 r0 = *q - p0, r1 = *q - p1;
+        if (pdot3(r0, r0) < tol * tol) { *q = p0; *j1 = -1; kind = MESH_VERTEX; }
+        else if (pdot3(r1, r1) < tol * tol) { *q = p1; *j0 = *j1; *j1 = -1; kind = MESH_VERTEX; }
+    }
+    return kind;
+}
+
 inline int corner_of(int4 tri, int j) { return j == 0 ? tri.x : (j == 1 ? tri.y : tri.z); }
 inline int tri_has(int4 tri, int v) { return tri.x == v || tri.y == v || tri.z == v; }
 
@@ -58,8 +90,9 @@ inline int mesh_touch(int t, __global const int4 *mesh_tri, __global const preal
                       preal4 x, preal radius, preal4 *q, preal *d, int *v0, int *v1) {
     const int4 tri = mesh_tri[t];
     int j0, j1;
-    const int kind = mesh_closest_point(x, mesh_vertex[tri.x] + shift, mesh_vertex[tri.y] + shift,
-                                        mesh_vertex[tri.z] + shift, q, &j0, &j1);
+    const preal4 a = mesh_vertex[tri.x] + shift, b = mesh_vertex[tri.y] + shift, c = mesh_vertex[tri.z] + shift;
+    const int kind = mesh_snap(mesh_closest_point(x, a, b, c, q, &j0, &j1), a, b, c, (preal)MESH_SNAP * radius,
+                               q, &j0, &j1);
     preal4 r = x - *q;
     r.w = (preal)0;
     *d = sqrt(NORM2_3(r));

@@ -13,8 +13,10 @@ from pyclog.core.constants import (
     FLAG_GRAIN,
     FLAG_OMEGA_DT,
     FLAG_STATUS,
+    MESH_CONTACTS,
     NO_GRAIN,
     STATUS_DAMPING,
+    STATUS_MESH_CONTACTS,
     STATUS_NAN,
     STATUS_OVERLAP,
     STATUS_SPEED,
@@ -45,6 +47,9 @@ def instability_error(sim, at_start: bool = False) -> InstabilityError:
                        f"{sim.scene.max_omega_dt:g}: a normal impact then lasts only ~{4.0 / omega_dt:.1f} steps "
                        "and its restitution is wrong, above 1 too; or a sticking tangential spring has stayed "
                        f"that stiff for {STUCK_STEPS} steps, and its motion drifts)")
+    if status & STATUS_MESH_CONTACTS:
+        reasons.append(f"a grain touching one mesh wall at more than {MESH_CONTACTS} places (a mesh with "
+                       "folds or pockets narrower than a grain: smooth the mesh or split it into walls)")
     grains = bad_grains(sim, status, grain)
     return InstabilityError(" and ".join(reasons), sim.step_count, sim.time, grains,
                             advice(sim, status, at_start, omega_dt, grains))

@@ -4,6 +4,9 @@ A grain (centre x, radius R) and a triangle touch when the triangle's closest po
 R: n = (x - q) / |x - q|, delta = R - |x - q|, as for the analytic sheets. q lies inside the face, on an
 edge or on a vertex (the feature, found with the regions of Ericson, Real-Time Collision Detection 5.1.5).
 
+A closest point within MESH_SNAP grain radii of an edge or a corner is moved onto it (snap), so that
+triangles sharing a feature name the same one whatever the rounding.
+
 One contact per feature (the usual rule, as in LIGGGHTS): a face contact always counts; an edge or
 vertex contact of triangle T is dropped when another touching triangle T' of the same mesh contains
 that edge (both its vertices) or that vertex and T' wins: T' touches at its face, or closer, or
@@ -22,9 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pyclog.core.constants import MESH_CONTACTS, MESH_MATCH_COS
+from pyclog.core.constants import MESH_CONTACTS, MESH_EDGE, MESH_FACE, MESH_MATCH_COS, MESH_VERTEX
 
-FACE, EDGE, VERTEX = 0, 1, 2
+FACE, EDGE, VERTEX = MESH_FACE, MESH_EDGE, MESH_VERTEX
+MESH_SNAP = 1e-9  # grain radii: the snapping distance onto edges and vertices (float64; mesh.h)
 
 
 def closest_point(x, a, b, c):
@@ -55,6 +59,23 @@ def closest_point(x, a, b, c):
     return a + ab * (vb * denom) + ac * (vc * denom), FACE, ()
 
 
+def snap(q, kind, local, corners, tol):
+    """A closest point within tol of an edge moved onto it, within tol of a corner onto the corner
+    (mesh_snap in mesh.h): triangles sharing a feature then name the same one, whatever the rounding."""
+    if kind == FACE:
+        for k0, k1 in ((0, 1), (1, 2), (0, 2)):
+            p0, d = corners[k0], corners[k1] - corners[k0]
+            p = p0 + min(max(float((q - p0) @ d) / float(d @ d), 0.0), 1.0) * d
+            if float((q - p) @ (q - p)) < tol * tol:
+                q, kind, local = p, EDGE, (k0, k1)
+                break
+    if kind == EDGE:
+        for j in local:
+            if float((q - corners[j]) @ (q - corners[j])) < tol * tol:
+                return corners[j].copy(), VERTEX, (j,)
+    return q, kind, local
+
+
 def mesh_contacts(vertices, triangles, candidates, x, radius):
     """[(triangle, n, delta)] of the grain (x m, radius m) with a mesh (vertices (V, 3) m at their current
     position, triangles (T, 3)), in triangle order, after the one-contact-per-feature rule; candidates:
@@ -63,7 +84,8 @@ def mesh_contacts(vertices, triangles, candidates, x, radius):
     hits = {}
     for t in cand:
         corner = triangles[t]
-        q, kind, local = closest_point(x, *vertices[corner])
+        corners = vertices[corner]
+        q, kind, local = snap(*closest_point(x, *corners), corners, MESH_SNAP * radius)
         d = float(np.linalg.norm(x - q))
         if d < radius and d > 0:
             hits[t] = (q, kind, tuple(int(corner[j]) for j in local), d)

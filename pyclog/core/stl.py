@@ -80,8 +80,8 @@ def write_stl(path, corners, binary: bool = True):
         return p
     lines = ["solid pyclog"]
     for n, c in zip(nrm, corners, strict=True):
-        lines += [f"facet normal {n[0]!r} {n[1]!r} {n[2]!r}", " outer loop"]
-        lines += [f"  vertex {v[0]!r} {v[1]!r} {v[2]!r}" for v in c]
+        lines += ["facet normal " + " ".join(repr(float(a)) for a in n), " outer loop"]
+        lines += ["  vertex " + " ".join(repr(float(a)) for a in v) for v in c]
         lines += [" endloop", "endfacet"]
     lines.append("endsolid pyclog")
     p.write_text("\n".join(lines) + "\n")
