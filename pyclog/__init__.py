@@ -7,8 +7,8 @@ __version__ = "0.1.0"
 
 from pyclog.core.engine import Simulation  # noqa: E402
 from pyclog.core.materials import Material  # noqa: E402
-from pyclog.core.scene import Scene  # noqa: E402
 from pyclog.core.mesh import from_arrays as mesh_from_arrays  # noqa: E402
+from pyclog.core.scene import Scene  # noqa: E402
 from pyclog.core.walls import Annulus, Cone, Cylinder, MeshWall, Plane, mesh_from_stl  # noqa: E402
 from pyclog.errors import DeviceError, InstabilityError, ParameterError, PrecisionWarning, PyclogError  # noqa: E402
 

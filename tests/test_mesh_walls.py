@@ -9,8 +9,8 @@ import pytest
 
 from pyclog import Material, MeshWall, ParameterError, Plane, Scene, Simulation, mesh_from_arrays, mesh_from_stl
 from pyclog.core import mesh as meshmod
-from pyclog.core.features import Features
 from pyclog.core.device import program_source
+from pyclog.core.features import Features
 from pyclog.core.reference import ReferenceSimulation
 from pyclog.core.stl import write_stl
 from pyclog.core.tessellate import tessellate
