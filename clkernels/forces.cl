@@ -148,11 +148,11 @@ __kernel void pair_forces(const int n_work, __global const int *work, const real
     wall_enabled, wall_shear, max_overlap_fraction, max_omega_dt, pair_out, force, torque, flags MESH_ARGS
 
 #if PYCLOG_WALL_MESH
-/* Grain i's contacts with mesh wall k (switched on or not: `on`): the law of the analytic walls for each
+/* Grain i's contacts with mesh wall k (wall_on: the replica's switches): the law of the analytic walls for each
  * (the wall's velocity in the relative one), each contact's history taken over from the last step's
  * contact of the nearest normal (mesh_match), added to f and t in triangle order. */
 inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const real4 vi, const real4 wi, const real mi,
-                             const int mat_i, const int on, const real dt_shear, const real omega2_limit, const int n_walls,
+                             const int mat_i, __global const int *wall_on, const real dt_shear, const real omega2_limit, const int n_walls,
                              __global const preal *wall_real, __global const int *wall_int,
                              __global const real4 *pair_table, const int n_materials, const real max_overlap_fraction,
                              const int rep, __global int *flags, __global const int *grain_id MESH_PARAMS, Watch *watch,
@@ -162,13 +162,16 @@ inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
     real delta_c[MESH_CONTACTS];
     int count = 0;
     real4 v_wall = (real4)(0);
-    if (on) {
+    if (wall_on[k]) {
         const preal4 shift = mesh_shift(wall_real + REALS_PER_WALL * k, wall_start[(size_t)rep * n_walls + k],
                                         flags[FLAG_STEP], mesh_dt, &v_wall);
         const int cell = (cell_coord(xi.z, mesh_grid[2], mesh_grid[3], mesh_dims[2]) * mesh_dims[1] +
                           cell_coord(xi.y, mesh_grid[1], mesh_grid[3], mesh_dims[1])) * mesh_dims[0] +
                          cell_coord(xi.x, mesh_grid[0], mesh_grid[3], mesh_dims[0]);
-        count = mesh_wall_contacts(k, cell, n_walls, xi, xi.w, shift, mesh_tri, mesh_vertex, mesh_cell_start,
+        const int guard = wall_int[INTS_PER_WALL * k + 3];
+        /* the rim is guarded while the guard wall is there and has not started to move */
+        const int guarded = guard >= 0 && wall_on[guard] && wall_start[(size_t)rep * n_walls + guard] < 0;
+        count = mesh_wall_contacts(k, cell, n_walls, xi, xi.w, shift, guarded, mesh_tri, mesh_vertex, mesh_cell_start,
                                    mesh_cell_tri, n_c, delta_c);
         if (count > MESH_CONTACTS) {
             flag_instability(flags, STATUS_MESH_CONTACTS, grain_id[i]);
@@ -270,7 +273,7 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         const size_t slot = (size_t)i * n_walls + k;
 #if PYCLOG_WALL_MESH
         if (wall_int[INTS_PER_WALL * k] == WALL_KIND_MESH) {
-            mesh_wall_forces(i, k, xi, vi, wi, mi, mat_i, wall_on[k], dt_shear, omega2_limit, n_walls, wall_real, wall_int,
+            mesh_wall_forces(i, k, xi, vi, wi, mi, mat_i, wall_on, dt_shear, omega2_limit, n_walls, wall_real, wall_int,
                              pair_table, n_materials, max_overlap_fraction,
                              replica[i], flags, grain_id MESH_ARGS, &watch, &f, &t);
             continue;

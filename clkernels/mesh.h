@@ -1,12 +1,15 @@
 /* mesh.h: the contact geometry of triangle-mesh walls (the twin of pyclog/core/mesh_contact.py, whose
  * docstring states the rule), compiled when PYCLOG_WALL_MESH is set.
  *
- * The triangles of every mesh wall are in mesh_tri (int4: vertex a, b, c, wall), their vertices in
+ * The triangles of every mesh wall are in mesh_tri (int4: vertex a, b, c, rim bits), their vertices in
  * mesh_vertex (preal4, m, at the wall's start position). The host bins each triangle, over the whole
  * path of its wall's motion and grown by the largest grain radius, into the cells of the neighbour grid
  * (pyclog/core/mesh_grid.py): the triangles of wall k that may touch a grain in spatial cell c are
  * mesh_cell_tri[mesh_cell_start[c * n_walls + k] .. mesh_cell_start[c * n_walls + k + 1]), ascending.
  * A grain looks only at its own cell's list, so the cost is linear in grains and in triangles.
+ * A mesh wall guarded by another (the plate under an outlet) has no contacts on its rim (its edges of
+ * one triangle, rim bits: edges (0,1), (1,2), (0,2) = 1, 2, 4; corners 0, 1, 2 = 8, 16, 32) while the
+ * guard is on, as the guarded edge of an analytic wall.
  *
  * A mesh wall's reals: its velocity (3, m/s) and the duration of its translation (s); it moves from the
  * step wall_start[replica * n_walls + k] on (-1: not yet). Each (grain, mesh wall) keeps MESH_CONTACTS
@@ -87,7 +90,7 @@ inline int tri_has(int4 tri, int v) { return tri.x == v || tri.y == v || tri.z =
 /* grain (x, radius) and triangle t of a wall shifted by `shift`: 1 when they touch, with the closest
  * point q, its distance d, the feature kind and its global vertices (v0, v1; v1 = -1 for a vertex) */
 inline int mesh_touch(int t, __global const int4 *mesh_tri, __global const preal4 *mesh_vertex, preal4 shift,
-                      preal4 x, preal radius, preal4 *q, preal *d, int *v0, int *v1) {
+                      preal4 x, preal radius, int guarded, preal4 *q, preal *d, int *v0, int *v1) {
     const int4 tri = mesh_tri[t];
     int j0, j1;
     const preal4 a = mesh_vertex[tri.x] + shift, b = mesh_vertex[tri.y] + shift, c = mesh_vertex[tri.z] + shift;
@@ -96,6 +99,10 @@ inline int mesh_touch(int t, __global const int4 *mesh_tri, __global const preal
     preal4 r = x - *q;
     r.w = (preal)0;
     *d = sqrt(NORM2_3(r));
+    if (guarded && kind != MESH_FACE) {  /* a rim feature while the guard is on: no contact */
+        const int bit = kind == MESH_VERTEX ? 8 << j0 : (j0 == 0 ? (j1 == 1 ? 1 : 4) : 2);
+        if (tri.w & bit) return 0;
+    }
     *v0 = j0 >= 0 ? corner_of(tri, j0) : -1;
     *v1 = j1 >= 0 ? corner_of(tri, j1) : -1;
     return (*d < radius && *d > (preal)0) ? kind + 1 : 0;  /* kind + 1: 0 means no contact */
@@ -114,7 +121,7 @@ inline preal4 mesh_shift(__global const preal *p, int start, int step, real dt, 
 /* The contacts of grain (x, radius) in spatial cell `cell` with mesh wall k, in triangle order, after
  * the one-contact-per-feature rule: their normals and overlaps; returns how many (more than
  * MESH_CONTACTS: the first MESH_CONTACTS are kept and the count says the rest were dropped). */
-inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radius, preal4 shift,
+inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radius, preal4 shift, int guarded,
                               __global const int4 *mesh_tri, __global const preal4 *mesh_vertex,
                               __global const int *mesh_cell_start, __global const int *mesh_cell_tri,
                               real4 *n_out, real *delta_out) {
@@ -125,7 +132,7 @@ inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radi
         preal4 q;
         preal d;
         int v0, v1;
-        const int touch = mesh_touch(t, mesh_tri, mesh_vertex, shift, x, radius, &q, &d, &v0, &v1);
+        const int touch = mesh_touch(t, mesh_tri, mesh_vertex, shift, x, radius, guarded, &q, &d, &v0, &v1);
         if (!touch) continue;
         if (touch - 1 != MESH_FACE) {  /* an edge or vertex: does a touching triangle holding it win? */
             int beaten = 0;
@@ -136,7 +143,7 @@ inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radi
                 preal4 q2;
                 preal d2;
                 int w0, w1;
-                const int touch2 = mesh_touch(t2, mesh_tri, mesh_vertex, shift, x, radius, &q2, &d2, &w0, &w1);
+                const int touch2 = mesh_touch(t2, mesh_tri, mesh_vertex, shift, x, radius, guarded, &q2, &d2, &w0, &w1);
                 beaten = touch2 && (touch2 - 1 == MESH_FACE || d2 < d || (d2 == d && t2 < t));
             }
             if (beaten) continue;

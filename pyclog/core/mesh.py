@@ -42,6 +42,22 @@ class TriangleMesh:
     def bounds(self):
         return self.vertices.min(axis=0), self.vertices.max(axis=0)
 
+    def boundary_bits(self) -> np.ndarray:
+        """(T,) per triangle, which of its features lie on the mesh's rim (edges of one triangle only):
+        edges (0, 1), (1, 2), (0, 2) as bits 1, 2, 4; corners 0, 1, 2 on a rim edge as bits 8, 16, 32
+        (clkernels/mesh.h switches them off while a guard wall is on)."""
+        t = self.triangles
+        pairs = ((0, 1), (1, 2), (0, 2))
+        edges = np.concatenate([np.sort(t[:, list(p)], axis=1) for p in pairs])
+        _, inv, count = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+        rim = (count[inv.reshape(-1)] == 1).reshape(3, -1).T  # (T, 3) per edge
+        rim_vertex = np.zeros(len(self.vertices), bool)
+        for e, (j0, j1) in enumerate(pairs):
+            rim_vertex[t[rim[:, e], j0]] = True
+            rim_vertex[t[rim[:, e], j1]] = True
+        bits = (rim * np.array([1, 2, 4])).sum(axis=1) + (rim_vertex[t] * np.array([8, 16, 32])).sum(axis=1)
+        return bits.astype(np.int32)
+
     def normals(self) -> np.ndarray:
         """(T, 3) unit normals by the winding (right hand: a, b, c counter-clockwise seen from the normal side)."""
         v = self.vertices[self.triangles]

@@ -76,16 +76,29 @@ def snap(q, kind, local, corners, tol):
     return q, kind, local
 
 
-def mesh_contacts(vertices, triangles, candidates, x, radius):
+RIM_EDGE_BIT = {(0, 1): 1, (1, 2): 2, (0, 2): 4}
+
+
+def on_rim(kind, local, bits) -> bool:
+    """Is the feature (kind, local corners) on the mesh's rim, by the triangle's rim bits (boundary_bits)?"""
+    if kind == VERTEX:
+        return bool(bits & (8 << local[0]))
+    return kind == EDGE and bool(bits & RIM_EDGE_BIT[local])
+
+
+def mesh_contacts(vertices, triangles, candidates, x, radius, rim_bits=None):
     """[(triangle, n, delta)] of the grain (x m, radius m) with a mesh (vertices (V, 3) m at their current
     position, triangles (T, 3)), in triangle order, after the one-contact-per-feature rule; candidates:
-    the triangle indices that may touch (any superset of those within radius of x)."""
+    the triangle indices that may touch (any superset of those within radius of x); rim_bits (T,): given
+    while a guard wall is on, the triangles' rim bits, whose features then make no contact."""
     cand = sorted(int(t) for t in candidates)
     hits = {}
     for t in cand:
         corner = triangles[t]
         corners = vertices[corner]
         q, kind, local = snap(*closest_point(x, *corners), corners, MESH_SNAP * radius)
+        if rim_bits is not None and on_rim(kind, local, int(rim_bits[t])):
+            continue
         d = float(np.linalg.norm(x - q))
         if d < radius and d > 0:
             hits[t] = (q, kind, tuple(int(corner[j]) for j in local), d)

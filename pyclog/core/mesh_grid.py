@@ -15,7 +15,7 @@ import numpy as np
 
 
 def mesh_tables(walls, cell: float, lo, dims, reach: float):
-    """(vertices (V, 4) m, triangles (T, 4) int32 = corners and wall index, cell_start (cells * n_walls + 1),
+    """(vertices (V, 4) m, triangles (T, 4) int32 = corners and rim bits (TriangleMesh.boundary_bits), cell_start (cells * n_walls + 1),
     cell_tri) for the scene's walls (its non-mesh walls have empty bins); reach: the largest grain radius, m."""
     n_walls = max(len(walls), 1)
     dims = np.asarray(dims, np.int64)
@@ -29,7 +29,7 @@ def mesh_tables(walls, cell: float, lo, dims, reach: float):
         m = w.mesh
         verts.append(m.vertices)
         t = m.triangles + v_base
-        tris.append(np.column_stack([t, np.full(len(t), k)]))
+        tris.append(np.column_stack([t, m.boundary_bits()]))
         corners = m.vertices[m.triangles]
         path = w.path()
         box_lo = np.minimum(corners.min(axis=1), corners.min(axis=1) + path) - margin

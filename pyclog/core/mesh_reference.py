@@ -19,14 +19,15 @@ from pyclog.core.mesh_contact import match_history, mesh_contacts
 class ReferenceMesh:
     """One mesh wall's triangles and the kept contacts of every grain with it."""
 
-    def __init__(self, wall, n_grains: int, n_replicas: int):
-        self.wall = wall
+    def __init__(self, index: int, wall, n_grains: int, n_replicas: int):
+        self.index, self.wall = index, wall
         m = wall.mesh
         self.triangles = m.triangles
         corners = m.vertices[m.triangles]
         self.centroids = corners.mean(axis=1)
         self.reach = float(np.linalg.norm(corners - self.centroids[:, None], axis=2).max())
         self.tree = cKDTree(self.centroids)
+        self.rim_bits = m.boundary_bits()
         # per grain: [(normal, u_t, rolling spring)] of the last step's contacts, in their order
         self.kept: list[list] = [[] for _ in range(n_grains)]
         self.start = np.full(n_replicas, -1)  # the step the motion started at, per replica (-1: not yet)
@@ -40,16 +41,21 @@ class ReferenceMesh:
         moving = elapsed < self.wall.travel / self.wall.speed
         return self.wall.shift_at(elapsed), (np.asarray(self.wall.velocity, float) if moving else np.zeros(3))
 
-    def forces(self, sim, i, on: bool, step: int, dt_shear: float):
-        """(force, torque) on grain i from this wall, updating its kept contacts; sim: the reference."""
+    def forces(self, sim, i, on, step: int, dt_shear: float):
+        """(force, torque) on grain i from this wall, updating its kept contacts; sim: the reference; on:
+        the replica's wall switches."""
         f, t = np.zeros(3), np.zeros(3)
-        if not on:
+        k = self.index
+        g = self.wall.guard
+        guarded = g >= 0 and bool(on[g]) and (g not in sim.meshes or sim.meshes[g].start[sim.scene.replica[i]] < 0)
+        if not on[k]:
             self.kept[i] = []
             return f, t
         shift, v_wall = self.shift_velocity(int(sim.scene.replica[i]), step, sim.scene.dt)
         x, radius = sim.x[i] - shift, sim.r[i]  # the grain in the wall's frame
         cand = self.tree.query_ball_point(x, radius + self.reach)
-        hits = mesh_contacts(self.wall.mesh.vertices, self.triangles, cand, x, radius)[:MESH_CONTACTS]
+        hits = mesh_contacts(self.wall.mesh.vertices, self.triangles, cand, x, radius,
+                             self.rim_bits if guarded else None)[:MESH_CONTACTS]
         old = self.kept[i]
         take = match_history([n for _t, n, _d in hits], [o[0] for o in old], [True] * len(old))
         mat, wall_mat = sim.scene.material[i], self.wall.material

@@ -53,7 +53,7 @@ class ReferenceSimulation:
         self.spring = s.tangential_spring
         # mesh walls (pyclog.core.mesh_reference), by wall index; eval_step: the step of the positions
         # the forces are evaluated at (the step about to complete)
-        self.meshes = {k: ReferenceMesh(w, self.n, s.n_replicas) for k, w in enumerate(s.walls) if w.kind == "mesh"}
+        self.meshes = {k: ReferenceMesh(k, w, self.n, s.n_replicas) for k, w in enumerate(s.walls) if w.kind == "mesh"}
         self.eval_step = 0
         self.f, self.t = self.contact_forces(0.0)
 
@@ -104,7 +104,7 @@ class ReferenceSimulation:
             on = self.wall_on[self.scene.replica[i]]
             for k in range(self.n_walls):
                 if k in self.meshes:
-                    fm, tm = self.meshes[k].forces(self, i, bool(on[k]), self.eval_step, dt_shear)
+                    fm, tm = self.meshes[k].forces(self, i, on, self.eval_step, dt_shear)
                     f[i] += fm
                     t[i] += tm
                     continue

@@ -304,6 +304,7 @@ class MeshWall(Wall):
     mesh: object = None  # a TriangleMesh
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     travel: float = 0.0
+    guard: int = -1  # a wall (the plate): while it is on and not moving, the mesh's rim makes no contact
     digest: str = field(default="", init=False)
 
     kind = "mesh"

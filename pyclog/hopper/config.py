@@ -127,6 +127,35 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                    omit_at_default=True),
         "poll_steps": Field("int", 200, 1, 1_000_000, "steps between protocol checks on the host"),
     },
+    "walls": {
+        "segments": Field("int", 0, 0, 4096, "> 0: the hopper's walls as triangle meshes of this many facets around "
+                          "(the plate, and the bottom and cylinder as one body; docs/mesh-walls.md); 0: the exact "
+                          "analytic walls", omit_at_default=True),
+        "mesh": Field("str", "none", doc="an STL file (binary or ASCII) of the hopper's walls, all but the plate, as one "
+                      "mesh (a path relative to the scene file's folder); \"none\": the analytic walls",
+                      omit_at_default=True),
+        "plate": Field("str", "none", doc="an STL file of the plate closing the outlet during filling (with walls.mesh); "
+                       "\"none\": a disk of diameter hopper.outlet at the outlet", omit_at_default=True),
+        "units": Field("str", "m", doc="the length unit of the STL files", choices=("m", "cm", "mm", "um", "in"),
+                       omit_at_default=True),
+        "open": Field("bool", False, doc="the wall mesh is a sheet with a rim (an outlet, an open top): edges of one "
+                      "triangle allowed; false: it must be closed", omit_at_default=True),
+        "outlet_x": Field("length", 0.0, None, None, "x of the outlet centre in the files' coordinates (moved to the "
+                          "origin: the outlet region of the clog tests is a hole of diameter hopper.outlet there)",
+                          omit_at_default=True),
+        "outlet_y": Field("length", 0.0, None, None, "y of the outlet centre in the files' coordinates",
+                          omit_at_default=True),
+        "outlet_z": Field("length", 0.0, None, None, "z of the outlet plane in the files' coordinates",
+                          omit_at_default=True),
+        "plate_opening": Field("str", "remove", doc="how a mesh plate opens: removed at once, or slid away (a gate) at "
+                               "plate_speed over plate_travel", choices=("remove", "slide"), omit_at_default=True),
+        "plate_speed": Field("float", 0.1, 0.0, SPEED_MAX, "speed of a sliding plate", lo_open=True, unit="m/s",
+                             omit_at_default=True),
+        "plate_travel": Field("length", "10 d", 0.0, None, "distance a sliding plate moves", lo_open=True,
+                              omit_at_default=True),
+        "plate_direction": Field("str", "+x", doc="direction a sliding plate moves in", choices=("+x", "-x", "+y", "-y"),
+                                 omit_at_default=True),
+    },
     "output": {
         "snapshot_every": Field("int", 0, 0, STEPS_MAX, "steps between VTK snapshots (0: none)"),
         "snapshots_at_events": Field("bool", False, doc="VTK snapshots of the packing at opening and at the end, and the arch at a clog"),
@@ -308,6 +337,7 @@ class HopperConfig:
                           if not ((f := SCHEMA.get(section, {}).get(key)) is not None and f.omit_at_default
                                   and v == f.default)}
                 for section, fields in self.values.items()}
+        kept = {section: fields for section, fields in kept.items() if fields}  # [walls] when all at default
         return f"# pyclog hopper scene (validated, SI units) from {one_line(self.source)}\n\n" + tomli_w.dumps(kept)
 
     def flat(self) -> dict:
@@ -380,6 +410,9 @@ def _cross_checks(cfg: HopperConfig):
         raise ParameterError("protocol.sink_depth", p["sink_depth"], f"must be deeper than exit_depth = {p['exit_depth']:g} m")
     if p["max_fill_time"] < p["min_fill_time"]:
         raise ParameterError("protocol.max_fill_time", p["max_fill_time"], f"must be >= min_fill_time = {p['min_fill_time']:g} s")
+    from pyclog.hopper.mesh_walls import check_walls
+
+    check_walls(cfg)  # reads and checks the mesh files, if any
     fill_region(cfg)  # raises when the grains do not fit
     hopper_dt(cfg)  # raises when dt is beyond the stability limit
 

@@ -83,7 +83,13 @@ def hopper_dt(cfg: HopperConfig) -> float:
     return dt
 
 
-def walls(cfg: HopperConfig):
+def walls(cfg: HopperConfig, analytic: bool = False):
+    """The scene's walls: the plate, the bottom and the cylinder; with mesh walls in [walls] (and not
+    analytic), the plate and the body as meshes (pyclog.hopper.mesh_walls)."""
+    from pyclog.hopper.mesh_walls import mesh_walls, uses_meshes
+
+    if not analytic and uses_meshes(cfg):
+        return mesh_walls(cfg)
     h = cfg["hopper"]
     r0, r_out = 0.5 * h["diameter"], 0.5 * h["outlet"]
     hc = cone_height(cfg)

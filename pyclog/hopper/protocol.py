@@ -287,7 +287,10 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                     open_step[r] = sim.step_count
                     watches[r] = [ClogWatch(c, t) for c in criteria]
                     if p["open_plate"]:
-                        sim.set_wall(PLATE, False, replicas=[r])
+                        if cfg["walls"]["plate_opening"] == "slide":  # a gate: it slides away (mesh walls)
+                            sim.start_wall_motion(PLATE, replicas=[r])
+                        else:
+                            sim.set_wall(PLATE, False, replicas=[r])
                         phase[r] = "flowing"
                     else:
                         phase[r] = "closed"
