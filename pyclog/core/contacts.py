@@ -128,6 +128,9 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
         for i in np.flatnonzero(on):
             wall_on = sim.wall_enabled_for(int(sc.replica[i]))
             for k in range(sim.n_walls):
+                if sc.walls[k].kind == "mesh":
+                    rows += _mesh_rows(sim, k, i, wall_on, x, v, w, table, attractive, rule, spring)
+                    continue
                 hit = reference_wall_contact(reals[k], ints[k], wall_on, x[i], r[i]) if wall_on[k] else None
                 if hit is None:
                     continue
@@ -138,6 +141,24 @@ def simulation_contacts(sim, replica=None, grains=None) -> Contacts:
                                                    u, _slides(mode), attractive, rule, spring)
                 rows.append((i, -1, k, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u_t))
     return _pack(rows, sc.replica)
+
+
+def _mesh_rows(sim, k, i, wall_on, x, v, w, table, attractive, rule, spring):
+    """The contacts of grain i with mesh wall k, each with its kept history (Simulation.mesh_history)."""
+    if not wall_on[k]:
+        return []
+    sc = sim.scene
+    r, m = sc.radii[i], sc.masses[i]
+    hits, v_wall = sim.mesh_contact_geometry(k, x[i], r, int(sc.replica[i]), wall_on)
+    kept = sim.mesh_history()[i, k]
+    rows = []
+    for c, (n, delta) in enumerate(hits):
+        a_i = r - 0.5 * delta
+        u, mode = kept[c, :3], kept[c, 3]
+        f_n, f_t, v_t, u_t = contact_force(n, delta, r, m, v[i] - v_wall, a_i * w[i], table[sc.material[i], sc.walls[k].material],
+                                           u, _slides(mode), attractive, rule, spring)
+        rows.append((i, -1, k, delta, n, x[i] - a_i * n, f_n, f_t, _slides(mode), v_t, u_t))
+    return rows
 
 
 def _slides(mode_slot: float) -> bool:

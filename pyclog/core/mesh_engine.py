@@ -84,3 +84,29 @@ class MeshWalls:
         self.cl.enqueue_copy(self.queue, self.mesh_shear, np.ascontiguousarray(slots(np.asarray(s["mesh_shear"]))))
         self._wall_start = np.array(s["wall_start"], np.int32)
         self.cl.enqueue_copy(self.queue, self.wall_start, self._wall_start)
+
+    def mesh_contact_geometry(self, k: int, x, radius: float, replica: int, wall_on):
+        """([(n, delta)] of the grain (centre x m, radius m) with mesh wall k now, in the order of its kept
+        contacts (mesh_history), and the wall's velocity m/s): the host's twin of the kernel's geometry,
+        for the read-back of contacts (pyclog.core.contacts)."""
+        from scipy.spatial import cKDTree
+
+        from pyclog.core.mesh_contact import mesh_contacts
+
+        w = self.scene.walls[k]
+        trees = self.__dict__.setdefault("_mesh_trees", {})
+        if k not in trees:
+            c = w.mesh.vertices[w.mesh.triangles]
+            centre = c.mean(axis=1)
+            trees[k] = (cKDTree(centre), float(np.linalg.norm(c - centre[:, None], axis=2).max()), w.mesh.boundary_bits())
+        tree, reach, bits = trees[k]
+        shift = self.wall_shift(k, replica)
+        start = int(self._wall_start[replica, k])
+        moving = start >= 0 and w.travel > 0 and (self.step_count - start) * self.dt < w.travel / w.speed
+        g = w.guard
+        guarded = g >= 0 and bool(wall_on[g]) and self._wall_start[replica, g] < 0
+        local = np.asarray(x, float) - shift
+        hits = mesh_contacts(w.mesh.vertices, w.mesh.triangles, tree.query_ball_point(local, radius + reach), local,
+                             radius, bits if guarded else None)
+        v_wall = np.asarray(w.velocity, float) if moving else np.zeros(3)
+        return [(n, delta) for _t, n, delta in hits[:MESH_CONTACTS]], v_wall

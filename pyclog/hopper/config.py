@@ -335,7 +335,7 @@ class HopperConfig:
         (Field.omit_at_default) are left out."""
         kept = {section: {key: v for key, v in fields.items()
                           if not ((f := SCHEMA.get(section, {}).get(key)) is not None and f.omit_at_default
-                                  and v == f.default)}
+                                  and v == _convert(f"{section}.{key}", f.default, f, self.d))}
                 for section, fields in self.values.items()}
         kept = {section: fields for section, fields in kept.items() if fields}  # [walls] when all at default
         return f"# pyclog hopper scene (validated, SI units) from {one_line(self.source)}\n\n" + tomli_w.dumps(kept)

@@ -154,17 +154,19 @@ def contacts_vtp(path, sim, contacts, time_s=None):
         time_s=sim.time if time_s is None else time_s)
 
 
-def walls_vtp(path, walls, extent: float, segments: int = 96, enabled=None, time_s=None):
+def walls_vtp(path, walls, extent: float, segments: int = 96, enabled=None, time_s=None, shifts=None):
     """The walls (those where enabled is True, default all) as triangles, each drawn by its shape
     (Wall.surface: unbounded planes as squares of half-size extent, m, about their point; surfaces of
-    revolution with the given number of segments); cell data "wall" is the wall's index in the scene,
-    "name" its name."""
+    revolution with the given number of segments; meshes as their triangles, moved by shifts[k], m, where
+    given: Simulation.wall_shift); cell data "wall" is the wall's index in the scene, "name" its name."""
     pts, tris, index, names = [], [], [], []
     base = 0
     for k, w in enumerate(walls):
         if enabled is not None and not enabled[k]:
             continue
         p, t = w.surface(extent, segments)
+        if shifts is not None:
+            p = p + np.asarray(shifts[k], float)
         pts.append(p)
         tris.append(t + base)
         base += len(p)
@@ -173,6 +175,11 @@ def walls_vtp(path, walls, extent: float, segments: int = 96, enabled=None, time
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
     return write_vtp(path, points, polys=np.concatenate(tris) if tris else np.zeros((0, 3), np.int64),
                      cell_data={"wall": np.array(index, np.int32), "name": np.array(names, dtype=str)}, time_s=time_s)
+
+
+def wall_shifts(sim, replica: int):
+    """Each wall's displacement from its start position now, m (moving mesh walls; zero for the rest)."""
+    return [sim.wall_shift(k, replica) for k in range(sim.n_walls)]
 
 
 def snapshot(sim, path, replica: int = 0, contacts: bool = False, walls: bool = False,
@@ -190,7 +197,7 @@ def snapshot(sim, path, replica: int = 0, contacts: bool = False, walls: bool = 
             x = sim.positions()[sim.active()]
             wall_extent = float(np.abs(x).max()) if len(x) else 0.01
         out.append(walls_vtp(path.with_name(path.stem + "_walls.vtp"), sim.scene.walls, wall_extent,
-                             enabled=sim.wall_enabled_for(replica), time_s=sim.time))
+                             enabled=sim.wall_enabled_for(replica), time_s=sim.time, shifts=wall_shifts(sim, replica)))
     return out
 
 
@@ -256,13 +263,14 @@ class OutputFiles:
 
     def _walls_file(self, sim, r, seed, stem) -> str:
         """The walls of this frame: the file of the last frame while the same walls are on, else a new one."""
-        on = tuple(bool(x) for x in sim.wall_enabled_for(r))
+        shifts = wall_shifts(sim, r)
+        on = (tuple(bool(x) for x in sim.wall_enabled_for(r)), tuple(tuple(float(c) for c in s) for s in shifts))
         last = self._walls.get(seed)
         if last is not None and last[0] == on:
             return last[1]
         name = f"walls_{stem}.vtp"
         walls_vtp(self.dir / f"seed{seed}" / name, sim.scene.walls, 0.6 * self.cfg["hopper"]["diameter"],
-                  enabled=on, time_s=sim.time)
+                  enabled=on[0], time_s=sim.time, shifts=shifts)
         self._walls[seed] = (on, name)
         return name
 
