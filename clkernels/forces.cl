@@ -158,8 +158,8 @@ inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
                              const int rep, __global int *flags, __global const int *grain_id MESH_PARAMS, Watch *watch,
                              real4 *f, real4 *t) {
     __global real4 *slots = mesh_shear + ((size_t)i * n_walls + k) * (MESH_CONTACTS * MESH_SLOT_REAL4S);
-    real4 n_c[MESH_CONTACTS];
-    real delta_c[MESH_CONTACTS];
+    real4 n_c[MESH_GATHER];
+    real delta_c[MESH_GATHER];
     int count = 0;
     real4 v_wall = (real4)(0);
     if (wall_on[k]) {
@@ -173,6 +173,8 @@ inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
         const int guarded = guard >= 0 && wall_on[guard] && wall_start[(size_t)rep * n_walls + guard] < 0;
         count = mesh_wall_contacts(k, cell, n_walls, xi, xi.w, shift, guarded, mesh_tri, mesh_vertex, mesh_cell_start,
                                    mesh_cell_tri, n_c, delta_c);
+        if (count > MESH_GATHER) flag_instability(flags, STATUS_MESH_CONTACTS, grain_id[i]);
+        count = mesh_merge(min(count, MESH_GATHER), n_c, delta_c);
         if (count > MESH_CONTACTS) {
             flag_instability(flags, STATUS_MESH_CONTACTS, grain_id[i]);
             count = MESH_CONTACTS;

@@ -120,7 +120,7 @@ inline preal4 mesh_shift(__global const preal *p, int start, int step, real dt, 
 
 /* The contacts of grain (x, radius) in spatial cell `cell` with mesh wall k, in triangle order, after
  * the one-contact-per-feature rule: their normals and overlaps; returns how many (more than
- * MESH_CONTACTS: the first MESH_CONTACTS are kept and the count says the rest were dropped). */
+ * MESH_GATHER: the first MESH_GATHER are kept and the count says the rest were dropped). */
 inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radius, preal4 shift, int guarded,
                               __global const int4 *mesh_tri, __global const preal4 *mesh_vertex,
                               __global const int *mesh_cell_start, __global const int *mesh_cell_tri,
@@ -148,7 +148,7 @@ inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radi
             }
             if (beaten) continue;
         }
-        if (found < MESH_CONTACTS) {
+        if (found < MESH_GATHER) {
             preal4 r = x - q;
             r.w = (preal)0;
             n_out[found] = TO_REAL4(r / d);
@@ -157,6 +157,20 @@ inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radi
         ++found;
     }
     return found;
+}
+
+/* Of contacts whose normals are within MESH_MERGE_COS of each other (the facets either side of a shallow
+ * valley of a facetted curve), only the deepest stays (the first of equals): compacted in order,
+ * returns how many stay (merge_contacts in mesh_contact.py) */
+inline int mesh_merge(int count, real4 *n, real *delta) {
+    int kept = 0;
+    for (int c = 0; c < count; ++c) {
+        int beaten = 0;
+        for (int e = 0; e < count && !beaten; ++e)
+            beaten = e != c && dot3(n[c], n[e]) > (real)MESH_MERGE_COS && (delta[e] > delta[c] || (delta[e] == delta[c] && e < c));
+        if (!beaten) { n[kept] = n[c]; delta[kept] = delta[c]; ++kept; }
+    }
+    return kept;
 }
 
 /* which old contact each new one takes its spring from (-1: none), greedily in order: the unclaimed

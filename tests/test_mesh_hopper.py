@@ -63,11 +63,14 @@ def test_scenes_without_walls_keep_their_text_and_digest():
 
 
 def test_the_plate_guards_the_outlet_rim_of_a_mesh_hopper(device):
-    """A grain on the plate over the outlet rim feels the plate alone while the plate is there (the
-    body's rim edge is guarded), as in the analytic hopper; once the plate is gone, the rim holds it."""
-    cfg = tiny(outlet="3 d", angle=30.0)
+    """A flat-bottomed hopper: a grain on the plate whose sphere reaches over the outlet rim feels the
+    plate alone while the plate is there (the body's rim is guarded), as in the analytic hopper; once the
+    plate is gone it rests on the rim: an edge of the 96-gon next to its vertex at the grain's azimuth,
+    whose force is the analytic rim's within the polygon's departure from the circle (the edge's
+    midpoint lies r (1 - cos(pi / 96)) = 5e-4 r inside it: 2e-3 of the force)."""
+    cfg = tiny(outlet="3 d", angle=0.0)
     d = cfg.d
-    pos = np.array([[1.5 * d - 0.1 * d, 0.0, 0.4999 * d]])
+    pos = np.array([[1.49 * d, 0.0, 0.499 * d]])
     results = []
     for ws in (walls(cfg), walls(cfg.with_changes({"walls.segments": 96}))):
         sim = Simulation(Scene(positions=pos, radii=0.5 * d, walls=ws), device=device)
@@ -76,9 +79,10 @@ def test_the_plate_guards_the_outlet_rim_of_a_mesh_hopper(device):
         sim._compute_forces(0.0)
         results.append((before, sim.forces()[0]))
     (plate_a, rim_a), (plate_m, rim_m) = results
-    assert np.abs(plate_m - plate_a).max() <= 1e-9 * plate_a[2]  # the plate alone, flat in both
-    assert rim_a[2] > 0 and rim_m[2] > 0  # the rim holds it once the plate is gone
-    np.testing.assert_allclose(rim_m, rim_a, rtol=0.05)  # a 96-gon's rim is within 0.05 % of the circle's
+    assert plate_a[0] == 0 and plate_a[2] > 0  # the plate alone
+    assert np.abs(plate_m - plate_a).max() <= 1e-9 * plate_a[2]
+    assert rim_a[0] < 0 and rim_a[2] > 0  # the rim alone, pushing in and up
+    assert np.abs(rim_m - rim_a).max() <= 2e-3 * np.abs(rim_a).max()
 
 
 def test_a_sliding_gate_opens_the_tessellated_hopper_and_shows_in_the_snapshots(tmp_path, device):

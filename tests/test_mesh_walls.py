@@ -233,3 +233,24 @@ def test_a_missing_file_and_wrong_units_are_refused(tmp_path):
         meshmod.check_scale(mesh_from_stl(path, units="um"), "box", diameter=2e-3)
     with pytest.raises(ParameterError, match="units"):
         mesh_from_stl(path, units="furlong")
+
+
+def test_a_shallow_valley_touches_once_with_the_deeper_facet(device):
+    """Two facets meeting in a valley 10 deg deep (normals 10 deg apart, below the 20 deg of merging):
+    a grain over the valley touches once, with the force of the deeper facet's plane alone."""
+    s = np.tan(np.radians(10.0))
+    v = np.array([[-1e-2, -1e-2, 1e-2 * s], [0, -1e-2, 0], [0, 1e-2, 0], [-1e-2, 1e-2, 1e-2 * s],
+                  [1e-2, -1e-2, 0], [1e-2, 1e-2, 0]], float)
+    tris = np.array([(0, 1, 2), (0, 2, 3), (1, 4, 5), (1, 5, 2)])  # a slope down to x = 0, then flat
+    mesh = mesh_from_arrays(v, tris, is_open=True)
+    pos = np.array([[0.05e-3, 0.0, 0.999 * R]])  # over the flat side, its sphere reaching over the slope
+    sim = Simulation(Scene(positions=pos, radii=R, walls=(MeshWall(mesh=mesh),)), device=device)
+    n_slope = np.array([s, 0, 1.0]) / np.hypot(s, 1.0)
+    d_slope = float(pos[0] @ n_slope)
+    assert d_slope < R  # both facets overlap the grain
+    deeper = Plane(point=(0, 0, 0), normal=tuple(n_slope)) if d_slope < pos[0, 2] else Plane()
+    expected = Simulation(Scene(positions=pos, radii=R, walls=(deeper,)), device=device).forces()[0]
+    assert contacts_kept(sim) == 1
+    assert np.abs(sim.forces()[0] - expected).max() <= 1e-12 * np.abs(expected).max()
+    ref = ReferenceSimulation(Scene(positions=pos, radii=R, walls=(MeshWall(mesh=mesh),)))
+    assert np.abs(ref.f[0] - expected).max() <= 1e-12 * np.abs(expected).max()

@@ -83,9 +83,12 @@ EDGE_LOW_GUARDED = 4  # the low edge counts only while the guard wall is off
 REALS_PER_WALL = 8
 INTS_PER_WALL = 4
 # mesh walls (pyclog.core.mesh_contact): the contacts kept per (grain, mesh wall), the least n . n_old by
-# which a contact takes over the spring of the last step's one, and the closest-point features
+# which a contact takes over the spring of the last step's one, the merging of near-parallel contacts
+# (a facetted curve's valleys), and the closest-point features
 MESH_CONTACTS = 4
+MESH_GATHER = 8  # contacts a grain may have with one mesh before near-parallel ones merge
 MESH_MATCH_COS = 0.5
+MESH_MERGE_COS = 0.9396926207859084  # cos 20 deg: contacts of one mesh with normals closer than this merge
 MESH_FACE = 0
 MESH_EDGE = 1
 MESH_VERTEX = 2
@@ -101,7 +104,7 @@ KERNEL_SHARED = (
     "STATUS_DAMPING", "STATUS_UNRESOLVED", "STATUS_PAIR_OVERFLOW", "BUILD_GROUP",
     "SHEAR_STICKS", "SHEAR_SLIDES", "STUCK_STEPS",
     "EDGE_LOW", "EDGE_HIGH", "EDGE_LOW_GUARDED", "REALS_PER_WALL", "INTS_PER_WALL",
-    "STATUS_MESH_CONTACTS", "MESH_CONTACTS", "MESH_MATCH_COS", "MESH_FACE", "MESH_EDGE", "MESH_VERTEX",
+    "STATUS_MESH_CONTACTS", "MESH_CONTACTS", "MESH_GATHER", "MESH_MATCH_COS", "MESH_MERGE_COS", "MESH_FACE", "MESH_EDGE", "MESH_VERTEX",
 )
 
 

@@ -19,13 +19,18 @@ History: each (grain, mesh wall) keeps up to MESH_CONTACTS contacts with their t
 rolling) springs and normals. A contact of this step takes over the spring of the contact of the last
 step whose normal is the nearest to its own, if within MESH_MATCH_COS: a grain sliding or rolling
 from one triangle to its neighbour keeps its spring, since its normal turns continuously.
+
+Merging: of the contacts left, those whose normals lie within 20 deg of each other (MESH_MERGE_COS)
+become one, the deepest: a grain in a shallow valley between two facets of a tessellated curve touches
+it once, as it touches the curve once, rather than with the full overlap on both facets. A concave
+corner sharper than 20 deg between normals (a floor and a side) keeps its two contacts.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from pyclog.core.constants import MESH_CONTACTS, MESH_EDGE, MESH_FACE, MESH_MATCH_COS, MESH_VERTEX
+from pyclog.core.constants import MESH_CONTACTS, MESH_EDGE, MESH_FACE, MESH_GATHER, MESH_MATCH_COS, MESH_MERGE_COS, MESH_VERTEX
 
 FACE, EDGE, VERTEX = MESH_FACE, MESH_EDGE, MESH_VERTEX
 MESH_SNAP = 1e-9  # grain radii: the snapping distance onto edges and vertices (float64; mesh.h)
@@ -109,6 +114,17 @@ def mesh_contacts(vertices, triangles, candidates, x, radius, rim_bits=None):
             continue
         out.append((t, (x - q) / d, radius - d))
     return out
+
+
+def merge_contacts(hits):
+    """Of contacts [(triangle, n, delta)] whose normals are within MESH_MERGE_COS of each other, the
+    deepest only (the first of equals), in order (mesh_merge in mesh.h): the facets either side of a
+    shallow valley of a facetted curve touch a grain once, as the curve would; the first MESH_GATHER
+    are looked at, as on the device."""
+    hits = hits[:MESH_GATHER]
+    return [h for c, h in enumerate(hits)
+            if not any(e != c and float(h[1] @ g[1]) > MESH_MERGE_COS and (g[2] > h[2] or (g[2] == h[2] and e < c))
+                       for e, g in enumerate(hits))]
 
 
 def _wins(t2, hit2, t, d):

@@ -91,7 +91,7 @@ class MeshWalls:
         for the read-back of contacts (pyclog.core.contacts)."""
         from scipy.spatial import cKDTree
 
-        from pyclog.core.mesh_contact import mesh_contacts
+        from pyclog.core.mesh_contact import merge_contacts, mesh_contacts
 
         w = self.scene.walls[k]
         trees = self.__dict__.setdefault("_mesh_trees", {})
@@ -109,4 +109,4 @@ class MeshWalls:
         hits = mesh_contacts(w.mesh.vertices, w.mesh.triangles, tree.query_ball_point(local, radius + reach), local,
                              radius, bits if guarded else None)
         v_wall = np.asarray(w.velocity, float) if moving else np.zeros(3)
-        return [(n, delta) for _t, n, delta in hits[:MESH_CONTACTS]], v_wall
+        return [(n, delta) for _t, n, delta in merge_contacts(hits)[:MESH_CONTACTS]], v_wall

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 
 from pyclog.core.constants import MESH_CONTACTS
 from pyclog.core.law import hertz_mindlin, rolling_resistance
-from pyclog.core.mesh_contact import match_history, mesh_contacts
+from pyclog.core.mesh_contact import match_history, merge_contacts, mesh_contacts
 
 
 class ReferenceMesh:
@@ -54,8 +54,8 @@ class ReferenceMesh:
         shift, v_wall = self.shift_velocity(int(sim.scene.replica[i]), step, sim.scene.dt)
         x, radius = sim.x[i] - shift, sim.r[i]  # the grain in the wall's frame
         cand = self.tree.query_ball_point(x, radius + self.reach)
-        hits = mesh_contacts(self.wall.mesh.vertices, self.triangles, cand, x, radius,
-                             self.rim_bits if guarded else None)[:MESH_CONTACTS]
+        hits = merge_contacts(mesh_contacts(self.wall.mesh.vertices, self.triangles, cand, x, radius,
+                                            self.rim_bits if guarded else None))[:MESH_CONTACTS]
         old = self.kept[i]
         take = match_history([n for _t, n, _d in hits], [o[0] for o in old], [True] * len(old))
         mat, wall_mat = sim.scene.material[i], self.wall.material
