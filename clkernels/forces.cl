@@ -180,6 +180,9 @@ inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
             count = MESH_CONTACTS;
         }
     }
+    /* the slots are compacted: an empty first slot means no contact last step; nothing then to write */
+    const int had = slots[HISTORY_REAL4S].w != (real)0;
+    if (!count && !had) return;
     int from[MESH_CONTACTS];
     mesh_match(count, n_c, slots, from);
     const real Ri = (real)xi.w;

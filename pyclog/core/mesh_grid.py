@@ -2,14 +2,18 @@
 of the neighbour grid (pyclog.core.cell_grid), as clkernels/mesh.h reads them.
 
 A triangle goes into every spatial cell that its box reaches, the box taken over the whole path of its
-wall's motion and grown by the largest grain radius (and a hair more, for the rounding of the
-kernels' cell coordinate): a grain whose centre is in a cell finds there every triangle it can touch,
-and only those near it, so a step costs in proportion to the grains near walls and the triangles
-near each, never grains times triangles. Cells beyond the grid are clamped into its outer layer, on
-both sides alike. The bins never change: walls move only along their stated path.
+wall's motion and grown by the largest grain radius (and a hair more, for the rounding of the kernels'
+cell coordinate), except the cells whose centre lies farther from the triangle's plane than that reach
+and half a cell diagonal (and the path's travel across the plane): a grain whose centre is in a cell
+finds there every triangle it can touch, and only those near it, so a step costs in proportion to the
+grains near walls and the triangles near each, never grains times triangles. Cells beyond the grid are
+clamped into its outer layer, on both sides alike. The bins never change: walls move only along their
+stated path.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -36,10 +40,17 @@ def mesh_tables(walls, cell: float, lo, dims, reach: float):
         box_hi = np.maximum(corners.max(axis=1), corners.max(axis=1) + path) + margin
         c_lo = np.clip(np.floor((box_lo - lo) / cell).astype(np.int64), 0, dims - 1)
         c_hi = np.clip(np.floor((box_hi - lo) / cell).astype(np.int64), 0, dims - 1)
+        normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        # a cell is kept only if its centre lies within reach + half its diagonal of the plane of the
+        # triangle (swept along its path): long thin facets (a cone's) skip the cells beside them
+        slack = margin + 0.5 * math.sqrt(3.0) * cell + abs(path @ normal.T) if len(t) else 0.0
         for j in range(len(t)):
             ix, iy, iz = (np.arange(c_lo[j, a], c_hi[j, a] + 1) for a in range(3))
             cz, cy, cx = np.meshgrid(iz, iy, ix, indexing="ij")
-            spatial = ((cz * dims[1] + cy) * dims[0] + cx).reshape(-1)
+            centre = lo + (np.stack([cx, cy, cz], axis=-1).reshape(-1, 3) + 0.5) * cell
+            near = np.abs((centre - corners[j, 0]) @ normal[j]) <= (slack[j] if np.ndim(slack) else slack)
+            spatial = ((cz * dims[1] + cy) * dims[0] + cx).reshape(-1)[near]
             keys.append(spatial * n_walls + k)
             members.append(np.full(spatial.size, t_base + j))
         v_base += len(m.vertices)
