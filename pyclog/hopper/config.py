@@ -131,6 +131,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "segments": Field("int", 0, 0, 4096, "> 0: the hopper's walls as triangle meshes of this many facets around "
                           "(the plate, and the bottom and cylinder as one body; docs/mesh-walls.md); 0: the exact "
                           "analytic walls", omit_at_default=True),
+        "layout": Field("str", "revolution", doc="the facets of walls.segments: 'revolution' (rings of vertices on the "
+                        "analytic walls) or 'yade' (validation/yade/hopper.py's: polygons of the circles' areas, the floor's "
+                        "sectors and the cylinder's sides cut by YADE's diagonals; flat bottom only)",
+                        choices=("revolution", "yade"), omit_at_default=True),
         "mesh": Field("str", "none", doc="an STL file (binary or ASCII) of the hopper's walls, all but the plate, as one "
                       "mesh (a path relative to the scene file's folder); \"none\": the analytic walls",
                       omit_at_default=True),

@@ -13,6 +13,7 @@ normals, degenerate triangles, a size that is not 2 to 1e5 grain diameters: wron
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -61,10 +62,37 @@ def _tessellated(cfg, segments: int):
     return plate_m, body
 
 
+def yade_facets(cfg, segments: int):
+    """(plate, body) with the facets of validation/yade/hopper.py (YADE's hopper of the validation): regular
+    polygons of the circles' areas (circumradius r sqrt(2 pi / (N sin(2 pi / N)))), the floor's sectors cut
+    from inner k to outer k + 1, the plate a fan about the centre, the cylinder's sides cut from bottom k
+    to top k + 1 (wound to match the floor: contacts are two-sided, so the winding changes nothing else)."""
+    from pyclog.hopper.geometry import hopper_top
+
+    h = cfg["hopper"]
+    if h["angle"] != 0:
+        raise ParameterError("walls.layout", "yade", "YADE's facet hopper has a flat bottom: needs hopper.angle = 0")
+    scale = math.sqrt(2 * math.pi / (segments * math.sin(2 * math.pi / segments)))
+    ri, ro, top = 0.5 * h["outlet"] * scale, 0.5 * h["diameter"] * scale, hopper_top(cfg)
+    ang = 2 * math.pi * np.arange(segments + 1) / segments
+    ring = np.column_stack([np.cos(ang), np.sin(ang), np.zeros(segments + 1)])
+    inner, outer = ri * ring, ro * ring
+    up = np.array([0.0, 0.0, top])
+    floor, cyl, fan = [], [], []
+    for k in range(segments):
+        floor += [(inner[k], outer[k], outer[k + 1]), (inner[k], outer[k + 1], inner[k + 1])]
+        cyl += [(outer[k], outer[k + 1] + up, outer[k + 1]), (outer[k], outer[k] + up, outer[k + 1] + up)]
+        fan.append((np.zeros(3), inner[k], inner[k + 1]))
+    body = meshmod.from_soup(np.array(floor + cyl), name="body", is_open=True)
+    return meshmod.from_soup(np.array(fan), name="plate", is_open=True), body
+
+
 def mesh_walls(cfg):
     """(plate, body) MeshWalls of the scene (see the module docstring)."""
     w, h = cfg["walls"], cfg["hopper"]
-    if w["segments"] > 0:
+    if w["segments"] > 0 and w["layout"] == "yade":
+        plate_m, body = yade_facets(cfg, w["segments"])
+    elif w["segments"] > 0:
         plate_m, body = _tessellated(cfg, w["segments"])
     else:
         body = _from_file(cfg, "mesh", w["open"])
@@ -86,6 +114,8 @@ def check_walls(cfg):
     if w["segments"] > 0 and w["mesh"] != "none":
         raise ParameterError("walls.segments", w["segments"], "tessellates the paper's hopper: leave walls.mesh = "
                              "\"none\" with it (or set segments = 0 to use the mesh file)")
+    if w["layout"] != "revolution" and w["segments"] == 0:
+        raise ParameterError("walls.layout", w["layout"], "is the layout of walls.segments > 0 facets: set segments too")
     if w["plate"] != "none" and w["mesh"] == "none":
         raise ParameterError("walls.plate", w["plate"], "a plate file needs the hopper's own walls too (walls.mesh)")
     if w["plate_opening"] == "slide" and not uses_meshes(cfg):

@@ -31,6 +31,8 @@ class HopperScene:
     seeds: tuple[int, int]  # python range
     title: str
     tail_threshold: int = 40  # grains: the tail compared beside s >= N/3
+    # changes to the scene for pyclog's runs alone (the walls: YADE's facets), as (key, value) pairs
+    pyclog_changes: tuple = ()
 
     @property
     def name(self) -> str:
@@ -46,6 +48,11 @@ class HopperScene:
         """The scene file as the reports name it (in the repository's validation/ folder)."""
         return f"validation/{self.toml.name}"
 
+    def pyclog_config(self):
+        """The scene pyclog runs: config() with pyclog_changes."""
+        cfg = self.config()
+        return cfg.with_changes(dict(self.pyclog_changes)) if self.pyclog_changes else cfg
+
     def config(self):
         """The scene (a HopperConfig): the file in a clone; from a wheel, which has no validation/
         folder, the scene text stored with YADE's runs of it (data/yade/, the scene both codes ran)."""
@@ -60,7 +67,12 @@ HOPPER_SMALL = HopperScene("small", 4, REPO / "validation" / "hopper_small.toml"
                            "a small flat hopper")  # two YADE jobs of 250 seeds, ~1 h each on one core
 HOPPER_TAIL = HopperScene("tail", 5, REPO / "validation" / "hopper_tail.toml", "hopper_tail.json", (1, 301),
                           "a flat hopper whose bed can nearly drain")
-HOPPER_SCENES = (HOPPER_SMALL, HOPPER_TAIL)
+# the small hopper again, pyclog's walls made of YADE's own facets (validation/yade/hopper.py's 32-gons):
+# what remains between the codes once the faceting is the same
+HOPPER_FACETS = HopperScene("facets", 6, REPO / "validation" / "hopper_small.toml", "hopper_small.json", (1, 501),
+                            "the small flat hopper, pyclog with YADE's facet walls",
+                            pyclog_changes=(("walls.segments", 32), ("walls.layout", "yade")))
+HOPPER_SCENES = (HOPPER_SMALL, HOPPER_TAIL, HOPPER_FACETS)
 EPS64 = float(np.finfo(np.float64).eps)
 EPS32 = float(np.finfo(np.float32).eps)
 ZPAIR = 2e-3  # m: sphere-sphere pairs sit this high, clear of the plane at z = 0 (R = 0.5 mm)

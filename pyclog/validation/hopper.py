@@ -20,7 +20,7 @@ def run_pyclog_hopper(ctx, seeds, batch=50, progress=None, scene: HopperScene = 
     """pyclog's runs of the scene, one per seed, by run_batch in batches of replicas."""
     from pyclog.hopper.protocol import run_batch
 
-    cfg = scene.config()
+    cfg = scene.pyclog_config()
     runs = []
     t0 = time.perf_counter()
     for k in range(0, len(seeds), batch):
@@ -166,7 +166,7 @@ def scene_of(toml_text: str, scenes) -> HopperScene | None:
 
     key = scene_key(toml_text)
     for sc in scenes:
-        if scene_key(sc.config().to_toml()) == key:
+        if scene_key(sc.pyclog_config().to_toml()) == key:
             return sc
     return None
 
@@ -194,7 +194,7 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
         bad += int(rel_err([pos.sum(), vel.sum(), diam.sum()], r["fill_checksum"], 1e-300) > 1e-9)
     if hopper_from:
         py = json.loads(Path(hopper_from).read_text())
-        if scene_key(py["scene_toml"]) != this_scene:
+        if scene_key(py["scene_toml"]) != scene_key(scene.pyclog_config().to_toml()):
             raise RuntimeError(f"{hopper_from} was made from another scene than {toml_rel}")
         yade_seeds = set(seeds)
         missing = sorted(yade_seeds - {r["seed"] for r in py["runs"]})
@@ -214,7 +214,7 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
     st["other_samples"] = []
     for extra in map(Path, compare_with):
         other = json.loads(extra.read_text())
-        if scene_key(other["scene_toml"]) != this_scene:
+        if scene_key(other["scene_toml"]) != scene_key(scene.pyclog_config().to_toml()):
             raise RuntimeError(f"{extra} was made from another scene than {toml_rel}")
         vs_y = hopper_statistics(yruns, other["runs"], poll_s)
         vs_p = hopper_statistics(other["runs"], py["runs"], poll_s)
