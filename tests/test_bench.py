@@ -102,11 +102,13 @@ def test_device_check_quick_runs_every_section(tmp_path):
                           capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     report = json.loads(out.read_text())
-    for name in ("devices", "builds", "scaling", "replicas", "agreement", "reference", "profile"):
+    for name in ("devices", "builds", "scaling", "replicas", "agreement", "reference", "mesh", "profile"):
         assert name in report and "error" not in report[name] and "skipped" not in report[name], (name, report.get(name))
     assert all(r["ok"] for r in report["builds"]["rows"] if "skipped" not in r)
     f64 = [r for r in report["reference"]["rows"] if r["precision"] == "float64"]
     assert not f64 or f64[0]["within_1e-9_d"], report["reference"]
+    mesh64 = [r for r in report["mesh"]["rows"] if r["precision"] == "float64"]
+    assert not mesh64 or mesh64[0]["within_1e-9_m"], report["mesh"]
     shares = [sum(k["share"] for k in r["kernels"].values()) for r in report["profile"]["rows"] if "kernels" in r]
     assert shares and all(abs(s - 1) < 1e-3 for s in shares) and all("pair_forces" in r["kernels"]
                                                                   for r in report["profile"]["rows"] if "kernels" in r)

@@ -38,10 +38,12 @@ def contacts_kept(sim, k=0):
 
 
 # ---- features ------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("where", [(1.3e-3, 2.1e-3), (2.5e-3, 2.5e-3), (5e-3, 1.2e-3), (0.0, 0.0), (5e-3, -5e-3)],
-                         ids=["face", "diagonal-edge", "edge", "vertex-of-8", "vertex-of-4"])
+@pytest.mark.parametrize("where", [(1.3e-3, 2.1e-3), (2.5e-3, 2.5e-3), (5e-3, 1.2e-3), (0.0, 0.0), (5e-3, -5e-3),
+                                   (-1e-2, -1e-2)],
+                         ids=["face", "diagonal-edge", "edge", "vertex-of-6", "another-vertex-of-6", "mesh-corner-of-2"])
 def test_a_grain_on_each_feature_gets_the_planes_hertz_force(device, where):
-    """On a face, a shared edge (diagonal or grid line) and a vertex shared by 4 or 8 triangles, a resting
+    """On a face, a shared edge (diagonal or grid line), a vertex shared by 6 triangles and the mesh's
+    corner (a vertex of 2, on its rim: the closest point is still straight below), a resting
     grain touches the flat mesh once with the plane's Hertz force, to rounding (1e-12 relative: the
     closest point of an edge or vertex is computed, not read, and differs from the plane's in the
     last bits), on the device and in the reference."""
