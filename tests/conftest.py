@@ -190,6 +190,12 @@ def _wall_hit(wall, reals, ints, on, x, radius):
     if isinstance(wall, Plane):
         normal = np.asarray(wall.normal, float) / np.linalg.norm(wall.normal)
         return normal, radius - float((x - np.asarray(wall.point)) @ normal)
+    if wall.kind == "mesh":  # its deepest contact
+        from pyclog.core.mesh_contact import merge_contacts, mesh_contacts
+
+        hits = merge_contacts(mesh_contacts(wall.mesh.vertices, wall.mesh.triangles, range(len(wall.mesh.triangles)),
+                                            x, radius))
+        return max(((n, d) for _t, n, d in hits), key=lambda h: h[1], default=None)
     return reference_wall_contact(reals, ints, on, x, radius)
 
 
@@ -235,11 +241,24 @@ def _state_errors(sim, ref, length_scale, history_min_overlap=1e-2, active=None)
         on = ref.wall_on[0]
         for i in range(ref.n):
             for k in range(ref.n_walls):
+                if k in ref.meshes:  # mesh contacts keep their history apart (UM below)
+                    continue
                 hit = reference_wall_contact(ref.wall_real[k], ref.wall_int[k], on, x[i], r[i]) if on[k] else None
                 if hit is None or hit[1] < cut:
                     wk[i, k] = wr[i, k] = 0.0
+    # mesh walls: each kept contact's u_t, in the order both keep them (triangle order), deep ones only
+    mk, mr = [], []
+    if ref.meshes:
+        kept = sim.mesh_history()
+        for k, m in ref.meshes.items():
+            for i in range(ref.n):
+                for c, (_n, u, _roll) in enumerate(m.kept[i]):
+                    mk.append(kept[i, k, c, :3])
+                    mr.append(u)
+    mk, mr = np.array(mk).reshape(-1, 3), np.array(mr).reshape(-1, 3)
     a = np.ones(ref.n, bool) if active is None else np.asarray(active, bool)
     return {
+        "UM": _rel(mk, mr, np.abs(mr).max() if mr.size else 0.0),
         "F": _rel(sim.forces()[a], ref.f[a], np.abs(ref.f[a]).max()),
         "T": _rel(sim.torques()[a], ref.t[a], np.abs(ref.t[a]).max()),
         "X": _rel(sim.positions()[a], ref.x[a], length_scale),

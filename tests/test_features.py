@@ -13,13 +13,15 @@ import pytest
 from pyclog import Annulus, Cone, Cylinder, Material, Plane, Scene, Simulation
 from pyclog.core.features import Features
 from pyclog.core.reference import ReferenceSimulation
+from pyclog.core.tessellate import tessellate
 from pyclog.core.walls import SHAPES
 
 R = 0.5e-3
 WALLS = (Annulus(z=-R, r_inner=1.5 * R, r_outer=5 * R, outer_edge=True),
          Cylinder(radius=4 * R, z_low=-3 * R, z_high=2 * R, lower_edge=True, upper_edge=True),
          Cone(r_low=1.5 * R, z_low=-4 * R, r_high=5 * R, z_high=2 * R, upper_edge=True),
-         Plane(point=(0, 0, -4 * R)))
+         Plane(point=(0, 0, -4 * R)),
+         tessellate(Cone(r_low=R, z_low=-2 * R, r_high=4.5 * R, z_high=1.5 * R), segments=6))
 # as in test_contact_law: float64 agrees with the reference to rounding, float32 to 5e-4 (cancellation
 # in the overlaps of contacts that open or form during the run)
 TOL = {"float64": 1e-12, "float32": 5e-4, "mixed": 1e-5}
@@ -44,7 +46,7 @@ def scene_for(clusters, friction, damping, attractive, walls, seed=0):
 # without walls: in the slow set (the all-walls case exercises the same physics with the walls too)
 @pytest.mark.parametrize("walls", [pytest.param(False, marks=pytest.mark.slow), True], ids=["no-walls", "all-walls"])
 def test_every_physics_combination_builds_and_matches_reference(device, precision, clusters, state_errors, walls):
-    """2^3 physics flags (friction, damping, attractive) x walls off / all four kinds on. Each scene is
+    """2^3 physics flags (friction, damping, attractive) x walls off / every kind on (a mesh too). Each scene is
     made so that Features.of(scene) is exactly that combination; its specialised program builds, runs
     all five kernels (a rebuild included) and agrees with the reference."""
     for friction, damping, attractive in itertools.product([False, True], repeat=3):
@@ -62,7 +64,7 @@ def test_every_physics_combination_builds_and_matches_reference(device, precisio
         ref.step(6)
         err = state_errors(sim, ref, R)
         label = (friction, damping, attractive, walls)
-        for key in ("F", "T", "V", "U", "UW"):
+        for key in ("F", "T", "V", "U", "UW", "UM"):
             assert err[key] < TOL[precision], (label, key, err)
         if not friction:  # no rotation is integrated without friction: spins keep their values
             stored = np.float64 if precision == "float64" else np.float32  # spins are "real"
