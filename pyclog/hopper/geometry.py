@@ -89,7 +89,7 @@ def walls(cfg: HopperConfig, analytic: bool = False):
     from pyclog.hopper.mesh_walls import mesh_walls, uses_meshes
 
     if not analytic and uses_meshes(cfg):
-        return mesh_walls(cfg)
+        return mesh_walls(cfg, walls(cfg, analytic=True), hopper_top(cfg))
     h = cfg["hopper"]
     r0, r_out = 0.5 * h["diameter"], 0.5 * h["outlet"]
     hc = cone_height(cfg)

@@ -50,11 +50,10 @@ def _from_file(cfg, key: str, is_open: bool):
     return m
 
 
-def _tessellated(cfg, segments: int):
-    """(plate, body) of the paper's hopper cut into facets: the bottom and the cylinder welded into one body."""
-    from pyclog.hopper.geometry import walls as analytic_walls
-
-    plate, bottom, cylinder = analytic_walls(cfg, analytic=True)
+def _tessellated(analytic, segments: int):
+    """(plate, body) of the paper's hopper (its analytic walls) cut into facets: the bottom and the cylinder
+    welded into one body."""
+    plate, bottom, cylinder = analytic
     plate_m = tessellate(plate, segments).mesh
     parts = [tessellate(bottom, segments).mesh, tessellate(cylinder, segments).mesh]
     corners = np.concatenate([m.vertices[m.triangles] for m in parts])
@@ -62,18 +61,15 @@ def _tessellated(cfg, segments: int):
     return plate_m, body
 
 
-def yade_facets(cfg, segments: int):
+def yade_facets(cfg, segments: int, top: float):
     """(plate, body) with the facets of validation/yade/hopper.py (YADE's hopper of the validation): regular
     polygons of the circles' areas (circumradius r sqrt(2 pi / (N sin(2 pi / N)))), the floor's sectors cut
     from inner k to outer k + 1, the plate a fan about the centre, the cylinder's sides cut from bottom k
-    to top k + 1 (wound to match the floor: contacts are two-sided, so the winding changes nothing else)."""
-    from pyclog.hopper.geometry import hopper_top
-
+    to top k + 1 (wound to match the floor: contacts are two-sided, so the winding changes nothing else),
+    up to top (m)."""
     h = cfg["hopper"]
-    if h["angle"] != 0:
-        raise ParameterError("walls.layout", "yade", "YADE's facet hopper has a flat bottom: needs hopper.angle = 0")
     scale = math.sqrt(2 * math.pi / (segments * math.sin(2 * math.pi / segments)))
-    ri, ro, top = 0.5 * h["outlet"] * scale, 0.5 * h["diameter"] * scale, hopper_top(cfg)
+    ri, ro = 0.5 * h["outlet"] * scale, 0.5 * h["diameter"] * scale
     ang = 2 * math.pi * np.arange(segments + 1) / segments
     ring = np.column_stack([np.cos(ang), np.sin(ang), np.zeros(segments + 1)])
     inner, outer = ri * ring, ro * ring
@@ -87,13 +83,14 @@ def yade_facets(cfg, segments: int):
     return meshmod.from_soup(np.array(fan), name="plate", is_open=True), body
 
 
-def mesh_walls(cfg):
-    """(plate, body) MeshWalls of the scene (see the module docstring)."""
+def mesh_walls(cfg, analytic, top: float):
+    """(plate, body) MeshWalls of the scene (see the module docstring); analytic: its analytic walls (plate,
+    bottom, cylinder: pyclog.hopper.geometry.walls), top: the hopper's top, m."""
     w, h = cfg["walls"], cfg["hopper"]
     if w["segments"] > 0 and w["layout"] == "yade":
-        plate_m, body = yade_facets(cfg, w["segments"])
+        plate_m, body = yade_facets(cfg, w["segments"], top)
     elif w["segments"] > 0:
-        plate_m, body = _tessellated(cfg, w["segments"])
+        plate_m, body = _tessellated(analytic, w["segments"])
     else:
         body = _from_file(cfg, "mesh", w["open"])
         if w["plate"] == "none":
@@ -120,8 +117,12 @@ def check_walls(cfg):
         raise ParameterError("walls.plate", w["plate"], "a plate file needs the hopper's own walls too (walls.mesh)")
     if w["plate_opening"] == "slide" and not uses_meshes(cfg):
         raise ParameterError("walls.plate_opening", "slide", "only a mesh plate slides: give walls.mesh or walls.segments > 0")
-    if uses_meshes(cfg):
-        mesh_walls(cfg)
+    if w["layout"] == "yade" and cfg["hopper"]["angle"] != 0:
+        raise ParameterError("walls.layout", "yade", "YADE's facet hopper has a flat bottom: needs hopper.angle = 0")
+    if w["mesh"] != "none":
+        _from_file(cfg, "mesh", w["open"])
+    if w["plate"] != "none":
+        _from_file(cfg, "plate", True)
 
 
 
