@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     keys = [sc.key for sc in HOPPER_SCENES]
     ap.add_argument("--hopper-scenes", default=",".join(keys), metavar="LIST",
                     help=f"the hopper comparisons of a full run, comma-separated, of {', '.join(keys)} (default: all); "
-                         "small: validation/hopper_small.toml, 500 seeds; tail: validation/hopper_tail.toml, 300 seeds")
+                         "small: validation/hopper_small.toml, 500 seeds; tail: validation/hopper_tail.toml, 300 seeds; "
+                         "facets: the small hopper with pyclog's walls made of YADE's own facets (walls.layout = 'yade')")
     ap.add_argument("--hopper-from", type=Path, nargs="+", action="extend", default=[], metavar="JSON",
                     help="take pyclog's hopper runs from these JSON files (a report's hopper_pyclog.json, "
                          "hopper_tail_pyclog.json) instead of running them; each is matched to its scene")
