@@ -26,12 +26,13 @@ def test_the_kernels_type_no_copy_of_a_shared_constant_and_use_each():
 
 def test_the_kernel_reads_the_python_values_bitwise(device):
     """A kernel built with the engine's prelude writes back each shared constant: the integers and the
-    reals (as float64, so SQRT_5_6 = sqrt(5/6) and SPHERE_INERTIA must come back as the very doubles)."""
+    reals (as float64, so SQRT_5_6 = sqrt(5/6), SPHERE_INERTIA and the mesh walls' cosines must come back as
+    the very doubles)."""
     import pyopencl as cl
 
     ints = [n for n in constants.KERNEL_SHARED if isinstance(getattr(constants, n), int)]
     reals = [n for n in constants.KERNEL_SHARED if isinstance(getattr(constants, n), float)]
-    assert reals == ["SPHERE_INERTIA", "SQRT_5_6"]
+    assert reals == ["SPHERE_INERTIA", "SQRT_5_6", "MESH_MATCH_COS", "MESH_MERGE_COS"]
     prelude = devmod.program_source(Features(precision="float64")).split("/* ---- common.h")[0]
     body = "".join(f"i[{k}] = {n};\n" for k, n in enumerate(ints)) + "".join(
         f"r[{k}] = {n};\n" for k, n in enumerate(reals))

@@ -132,7 +132,11 @@ def test_stored_hopper_reference_is_the_validation_scene(scene):
     data = json.loads((common.DATA / scene.yade_json).read_text())
     cfg = config.load(scene.toml)
     assert hopper.scene_key(data["scene_toml"]) == hopper.scene_key(cfg.to_toml())
-    assert hopper.scene_of(data["scene_toml"], common.HOPPER_SCENES) is scene
+    # YADE's file is matched to the scene as YADE ran it; pyclog's sample of a scene with pyclog_changes
+    # (the facet walls) to that scene
+    base = [sc for sc in common.HOPPER_SCENES if not sc.pyclog_changes]
+    assert hopper.scene_of(data["scene_toml"], base) is (scene if not scene.pyclog_changes else common.HOPPER_SMALL)
+    assert hopper.scene_of(scene.pyclog_config().to_toml(), common.HOPPER_SCENES) is scene
     seeds = [r["seed"] for r in data["runs"]]
     assert seeds == list(range(scene.seeds[0], scene.seeds[1]))  # each seed once (the files join two jobs)
     for run in data["runs"][:3] + data["runs"][-3:]:
@@ -144,14 +148,16 @@ def test_validated_hopper_scenes_are_told_apart():
     """Each pyclog sample is matched to the scene it was made from; a changed scene matches none."""
     from pyclog.hopper import config
 
-    small, tail = (config.load(sc.toml) for sc in common.HOPPER_SCENES)
+    small, tail = (config.load(sc.toml) for sc in (common.HOPPER_SMALL, common.HOPPER_TAIL))
+    facets = common.HOPPER_FACETS.pyclog_config()
+    assert hopper.scene_of(facets.to_toml(), common.HOPPER_SCENES) is common.HOPPER_FACETS
     assert hopper.scene_of(small.to_toml(), common.HOPPER_SCENES) is common.HOPPER_SMALL
     assert hopper.scene_of(tail.to_toml(), common.HOPPER_SCENES) is common.HOPPER_TAIL
     assert hopper.scene_of(tail.to_toml(), [common.HOPPER_SMALL]) is None
     changed = small.with_changes({"protocol.clog_time": 0.1})
     assert hopper.scene_of(changed.to_toml(), common.HOPPER_SCENES) is None
-    assert [sc.name for sc in common.HOPPER_SCENES] == ["hopper", "hopper_tail"]
-    assert [sc.group for sc in common.HOPPER_SCENES] == ["4 hopper", "5 hopper tail"]
+    assert [sc.name for sc in common.HOPPER_SCENES] == ["hopper", "hopper_tail", "hopper_facets"]
+    assert [sc.group for sc in common.HOPPER_SCENES] == ["4 hopper", "5 hopper tail", "6 hopper facets"]
 
 
 def test_validate_refuses_unknown_hopper_scenes_and_foreign_samples(tmp_path, capsys):
@@ -162,7 +168,7 @@ def test_validate_refuses_unknown_hopper_scenes_and_foreign_samples(tmp_path, ca
 
     with pytest.raises(SystemExit) as exc:
         main(["--hopper-scenes", "small,big"])
-    assert exc.value.code == 2 and "unknown big (allowed: small, tail)" in capsys.readouterr().err
+    assert exc.value.code == 2 and "unknown big (allowed: small, tail, facets)" in capsys.readouterr().err
     sample = tmp_path / "sample.json"
     sample.write_text(json.dumps({"scene_toml": config.load(common.HOPPER_TAIL.toml).to_toml(), "runs": []}))
     assert main(["--hopper-scenes", "small", "--hopper-from", str(sample)]) == 2

@@ -228,10 +228,12 @@ def test_a_wall_kind_is_registered_once_and_an_unknown_one_is_an_error():
     from pyclog.core import walls as wallmod
     from pyclog.errors import ParameterError
 
-    assert set(wallmod.SHAPES) == {"plane", "annulus", "cylinder", "cone"}
+    assert set(wallmod.SHAPES) == {"plane", "annulus", "cylinder", "cone", "mesh"}
     assert len({c.kind_id for c in wallmod.SHAPES.values()}) == len(wallmod.SHAPES)
     src = (Path(wallmod.__file__).parent.parent.parent / "clkernels" / "walls.h").read_text()
-    for kind in wallmod.SHAPES:
+    mesh_src = (Path(wallmod.__file__).parent.parent.parent / "clkernels" / "mesh.h").read_text()
+    assert not wallmod.SHAPES["mesh"].dispatched and "#if PYCLOG_WALL_MESH" in mesh_src  # forces.cl calls mesh.h
+    for kind in (k for k, c in wallmod.SHAPES.items() if c.dispatched):
         assert f"inline int {kind}_contact(" in src and f"#if PYCLOG_WALL_{kind.upper()}" in src
     reals, ints = wallmod.pack_walls([Cone()], 1)
     ints[0, 0] = 99

@@ -144,12 +144,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
                        omit_at_default=True),
         "open": Field("bool", False, doc="the wall mesh is a sheet with a rim (an outlet, an open top): edges of one "
                       "triangle allowed; false: it must be closed", omit_at_default=True),
-        "outlet_x": Field("length", 0.0, None, None, "x of the outlet centre in the files' coordinates (moved to the "
+        "outlet_x": Field("length", 0.0, -LENGTH_MAX, LENGTH_MAX, "x of the outlet centre in the files' coordinates (moved to the "
                           "origin: the outlet region of the clog tests is a hole of diameter hopper.outlet there)",
                           omit_at_default=True),
-        "outlet_y": Field("length", 0.0, None, None, "y of the outlet centre in the files' coordinates",
+        "outlet_y": Field("length", 0.0, -LENGTH_MAX, LENGTH_MAX, "y of the outlet centre in the files' coordinates",
                           omit_at_default=True),
-        "outlet_z": Field("length", 0.0, None, None, "z of the outlet plane in the files' coordinates",
+        "outlet_z": Field("length", 0.0, -LENGTH_MAX, LENGTH_MAX, "z of the outlet plane in the files' coordinates",
                           omit_at_default=True),
         "plate_opening": Field("str", "remove", doc="how a mesh plate opens: removed at once, or slid away (a gate) at "
                                "plate_speed over plate_travel", choices=("remove", "slide"), omit_at_default=True),
