@@ -11,6 +11,7 @@ from pyclog import Material, MeshWall, ParameterError, Plane, Scene, Simulation,
 from pyclog.core import mesh as meshmod
 from pyclog.core.device import program_source
 from pyclog.core.features import Features
+from pyclog.core.materials import effective_young
 from pyclog.core.reference import ReferenceSimulation
 from pyclog.core.stl import write_stl
 from pyclog.core.tessellate import tessellate
@@ -90,27 +91,42 @@ def test_a_convex_ridge_gives_one_edge_contact(device):
 # ---- rolling across edges -----------------------------------------------------------------------------
 @pytest.mark.parametrize("direction", [(1.0, 0.0), (1.0, 1.0)], ids=["across-edges", "along-diagonal-through-vertex"])
 def test_a_grain_rolling_across_shared_edges_feels_no_bump(device, direction):
-    """A grain pressed on the flat mesh by gravity, rolling and sliding across grid edges, diagonal edges
-    and a vertex of 8 triangles, follows the plane's trajectory to rounding (positions within 1e-15 m,
-    spins within 1e-9 relative, over 400 steps): no extra contact, no jump of the normal force, and the
-    tangential spring carried from triangle to triangle."""
-    e = np.array([*direction, 0.0]) / np.linalg.norm(direction)
-    start = np.array([SPACING - 2e-4, SPACING - 2e-4 if direction[1] else 1.3e-3, 0.9999 * R]) - 0 * e
-    pos = start[None, :]
-    vel = (0.8 * e)[None, :]
-    spin = (0.5 * np.cross([0, 0, 1.0], e) / R)[None, :]  # half the rolling spin: the contact slips
+    """A grain rolling down a flat mesh tilted by 10 deg (started at its resting overlap, rolling without
+    slip at 0.8 m/s: static friction holds it to rolling, so its tangential spring is loaded) across grid
+    edges, diagonal edges and a vertex of 6 triangles follows its trajectory on the tilted plane to
+    rounding (positions within 1e-15 m; spins, forces and the spring within 1e-9 relative, over 400
+    steps): no extra contact, no jump of the normal force, and the loaded spring carried from triangle to
+    triangle (were it dropped at an edge, the friction would vanish there for a few steps)."""
+    theta = np.radians(10.0)
+    c, s_ = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]])  # local +x runs downhill
+    flat = flat_mesh()
+    mesh = mesh_from_arrays(flat.vertices @ rot.T, flat.triangles, is_open=True)
+    normal = rot @ [0, 0, 1.0]
+    glass = Material(friction=0.5)
+    g = 100.0  # m/s^2: a well-resolved resting overlap (~1e-8 m)
+    mass = glass.density * 4.0 / 3.0 * np.pi * R**3
+    delta_rest = (mass * g * c / (4.0 / 3.0 * effective_young(glass, glass) * np.sqrt(R))) ** (2.0 / 3.0)
+    e_local = np.array([*direction, 0.0]) / np.linalg.norm(direction)
+    start_local = np.array([SPACING - 2e-4, SPACING - 2e-4 if direction[1] else 1.3e-3, R - delta_rest])
+    pos = (rot @ start_local)[None, :]
+    v = 0.8 * (rot @ e_local)
+    spin = np.cross(normal, v) / R  # rolling without slip
     runs = []
-    for wall in (Plane(), MeshWall(mesh=flat_mesh())):
-        sc = Scene(positions=pos, radii=R, velocities=vel, angular_velocities=spin, walls=(wall,), dt=1e-6,
-                   materials=(Material(friction=0.5),))
+    for wall in (Plane(normal=tuple(normal)), MeshWall(mesh=mesh)):
+        sc = Scene(positions=pos, radii=R, velocities=v[None], angular_velocities=spin[None], walls=(wall,), dt=1e-6,
+                   materials=(glass,), gravity=(0.0, 0.0, -g))
         sim = Simulation(sc, device=device)
         seen = []
         for _ in range(8):
             sim.step(50)
-            seen.append((sim.positions()[0], sim.angular_velocities()[0], sim.forces()[0]))
+            spring = sim.wall_history()[0, 0] if wall.kind == "plane" else sim.mesh_history()[0, 0, 0, :3]
+            seen.append((sim.positions()[0], sim.angular_velocities()[0], sim.forces()[0], spring))
         runs.append(seen)
-    assert np.linalg.norm(runs[0][-1][0][:2] - start[:2]) > 3e-4  # it crossed the edges
-    for (x_p, w_p, f_p), (x_m, w_m, f_m) in zip(*runs, strict=True):
+    assert np.linalg.norm(runs[0][-1][0] - pos[0]) > 3e-4  # it crossed the edges
+    assert all(f @ normal > 0.5 * mass * g * c for _x, _w, f, _u in runs[0])  # pressed on the wall all along
+    for (x_p, w_p, f_p, u_p), (x_m, w_m, f_m, u_m) in zip(*runs, strict=True):
+        assert np.abs(u_p).max() > 0 and np.abs(u_m - u_p).max() <= 1e-9 * np.abs(u_p).max()  # the same spring
         assert np.abs(x_m - x_p).max() <= 1e-15, (x_m, x_p)
         assert np.abs(w_m - w_p).max() <= 1e-9 * np.abs(w_p).max()
         assert np.abs(f_m - f_p).max() <= 1e-9 * np.abs(f_p).max()
