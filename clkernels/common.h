@@ -58,11 +58,10 @@ inline void flag_overflow(__global int *flags, int status) {
     atomic_or(&flags[FLAG_OVERFLOW], status);
 }
 
-/* Each contact keeps HISTORY_REAL4S real4 of history (u_t with its Coulomb mode; with rolling
- * resistance, the rolling spring torque after it) and each material pair PAIR_REAL4S real4 of
- * parameters ((Y*, G*, beta, mu); with rolling resistance, (mu_r, 0, 0, 0) after them). */
-#define HISTORY_REAL4S (1 + PYCLOG_ROLLING)
-#define PAIR_REAL4S (1 + PYCLOG_ROLLING)
+/* Each contact keeps HISTORY_REAL4S real4 of history (u_t with its Coulomb mode, then each added term's
+ * of the law compiled in) and each material pair PAIR_REAL4S real4 of parameters ((Y*, G*, beta, mu),
+ * then each added term's columns): the prelude defines both from the terms' declarations
+ * (pyclog.core.law.kernel_prelude), and OUT_REAL4S below. */
 
 /* Each contact is evaluated once (forces.cl: pair_forces) and its results are added to both grains in a
  * second pass. A neighbour-list set holds, per grain i, the full list of its neighbours (index: slots,
@@ -73,8 +72,7 @@ inline void flag_overflow(__global int *flags, int status) {
  * pair[j's entry of i], filled after each build (link_lower). Per contact the pass leaves OUT_REAL4S
  * real4 in pair_out: (F, delta) with F the force on i, (C, 1) with C = F_t x n for i's tangential force and
  * normal (the torque on either grain about its centre is a C, a = R - delta/2 of that grain) or (0, 0, 0, 0) when the pair does
- * not touch, and with rolling resistance the rolling torque on i (minus it on j). */
-#define OUT_REAL4S (2 + PYCLOG_ROLLING)
+ * not touch, then each added term's torque on i (minus it on j). */
 #define NB_SET_PARAMS(s) __global int *count_##s, __global int *index_##s, __global int *lower_##s, \
     __global int *offset_##s, __global int *pair_##s, __global real4 *shear_##s, const int cap_##s, const int pair_cap_##s
 #define NB_SET_ARGS(s) count_##s, index_##s, lower_##s, offset_##s, pair_##s, shear_##s, cap_##s, pair_cap_##s

@@ -111,12 +111,9 @@ __kernel void pair_forces(const int n_work, __global const int *work, const real
         torque.w = (real)1;
         out[0] = f;
         out[1] = torque;
-#if PYCLOG_ROLLING
-        const RollingTorque roll = rolling_resistance(n_ij, delta, res.f_n, radius_eff, xyz(wi) - xyz(wj), pair[0],
-                                                      pair[1].x, nb.shear[c * HISTORY_REAL4S + 1], dt_shear);
-        out[2] = roll.torque;
-        nb.shear[c * HISTORY_REAL4S + 1] = roll.spring;
-#endif
+        /* the added terms compiled in (pyclog.core.law.kernel_prelude): their torques into out */
+        PAIR_TERMS(contact_site(n_ij, delta, radius_eff, res.f_n, xyz(wi) - xyz(wj), pair[0], dt_shear), pair,
+                   nb.shear + c * HISTORY_REAL4S, out);
         watch.damping_rate = fmax(watch.damping_rate, s.damping_rate);
         watch.omega2 = fmax(watch.omega2, s.omega2);
         nb.shear[c * HISTORY_REAL4S] = kept_shear(res, s);
@@ -160,9 +157,7 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         const real4 torque = (Ri - (real)0.5 * f_pair.w) * xyz(lever_c);
         f -= xyz(f_pair);
         t += torque;
-#if PYCLOG_ROLLING
-        t -= out[2];
-#endif
+        PAIR_TERMS_LOWER(t, out);
     }
     /* then the grain's own pairs, in its block (pair_forces marked those with a removed partner) */
     __global const real4 *own = pair_out + (size_t)nb.offset[i] * OUT_REAL4S;
@@ -174,9 +169,7 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         const real4 torque = (Ri - (real)0.5 * f_pair.w) * xyz(lever_c);
         f += xyz(f_pair);
         t += torque;
-#if PYCLOG_ROLLING
-        t += out[2];
-#endif
+        PAIR_TERMS_OWN(t, out);
     }
 
 #if PYCLOG_WALLS
@@ -208,12 +201,8 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         const ContactStability s = contact_stability(c, mi, u_old, omega2_limit);
         f += c.force;
         t += c.torque;
-#if PYCLOG_ROLLING
-        const RollingTorque roll = rolling_resistance(n_w, delta, c.f_n, Ri, xyz(wi), pair[0], pair[1].x,
-                                                      wall_shear[slot * HISTORY_REAL4S + 1], dt_shear);
-        t += roll.torque;
-        wall_shear[slot * HISTORY_REAL4S + 1] = roll.spring;
-#endif
+        WALL_TERMS(contact_site(n_w, delta, Ri, c.f_n, xyz(wi), pair[0], dt_shear), pair,
+                   wall_shear + slot * HISTORY_REAL4S, t);
         watch.damping_rate = fmax(watch.damping_rate, s.damping_rate);
         watch.omega2 = fmax(watch.omega2, s.omega2);
         wall_shear[slot * HISTORY_REAL4S] = kept_shear(c, s);

@@ -13,8 +13,9 @@
  * registered): hertz_normal (the normal force), viscous_damping (the damping of a spring, normal and
  * tangential), mindlin_stiffness, tangential_history (the tangential spring's update, chosen by
  * numerics.tangential_spring: PYCLOG_SPRING_INCREMENTAL, PYCLOG_SPRING_RESCALED) and mindlin_tangential (the
- * tangential force and Coulomb, docs/model-sliding.md), saturated_shear, rolling_resistance (compiled in when a scene has rolling
- * friction, PYCLOG_ROLLING), and, beside the law, contact_stability (the observer of
+ * tangential force and Coulomb, docs/model-sliding.md), saturated_shear, rolling_resistance (an added term: called at each
+ * contact by rolling_resistance_at, through the call-site macros the prelude defines for the added terms compiled in,
+ * pyclog.core.law.kernel_prelude), and, beside the law, contact_stability (the observer of
  * "Time step and the stability checks": whether the step still follows the contact). hertz_mindlin()
  * is the law: the terms together.
  */
@@ -216,6 +217,31 @@ inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real ma
     return out;
 }
 
+/* ---- what a contact's call site hands to an added term (pyclog.core.law.ContactSite; the terms compiled in
+ * are called by the macros of pyclog.core.law.kernel_prelude): the contact as hertz_mindlin saw it ---- */
+typedef struct {
+    real4 n;          /* unit normal from the partner to i */
+    real delta;       /* overlap, m */
+    real radius_eff;  /* R* (R_i for a wall), m */
+    real f_n;         /* the signed normal force along n (ContactResult.f_n), N */
+    real4 omega_rel;  /* w_i - w_j (w_i for a wall), rad/s */
+    real4 pair;       /* (Y*, G*, beta, mu) */
+    real dt_shear;    /* the step that advances the histories, s */
+} ContactSite;
+
+inline ContactSite contact_site(real4 n, real delta, real radius_eff, real f_n, real4 omega_rel, real4 pair,
+                                real dt_shear) {
+    ContactSite s;
+    s.n = n;
+    s.delta = delta;
+    s.radius_eff = radius_eff;
+    s.f_n = f_n;
+    s.omega_rel = omega_rel;
+    s.pair = pair;
+    s.dt_shear = dt_shear;
+    return s;
+}
+
 /* ---- rolling resistance: an elastic-plastic spring on the relative rolling (Ai et al. 2011, model C
  * without its dashpot; the rolling stiffness of Iwashita & Oda 1998) ---- */
 typedef struct {
@@ -242,6 +268,15 @@ inline RollingTorque rolling_resistance(real4 n, real delta, real f_n, real radi
     out.torque = m;
     out.spring = m;
     return out;
+}
+
+/* rolling_resistance at a contact's call site (forces.cl, through PAIR_TERMS and WALL_TERMS): its torque
+ * on i; pair: its columns (mu_r, 0, 0, 0); history: its spring torque M_r, replaced by the new one */
+inline real4 rolling_resistance_at(const ContactSite site, __global const real4 *pair, __global real4 *history) {
+    const RollingTorque roll = rolling_resistance(site.n, site.delta, site.f_n, site.radius_eff, site.omega_rel,
+                                                  site.pair, pair[0].x, history[0], site.dt_shear);
+    history[0] = roll.spring;
+    return roll.torque;
 }
 
 /* ---- the stability observer, beside the law: can the step follow this contact? ---- */

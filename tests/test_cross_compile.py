@@ -28,7 +28,7 @@ from pathlib import Path
 
 import pytest
 
-from pyclog.core import constants, walls
+from pyclog.core import constants, law, walls
 from pyclog.core import device as devmod
 from pyclog.core.features import Features
 from pyclog.core.scene import PRECISIONS
@@ -47,18 +47,20 @@ TARGETS = {
 # contact law, which no wall switch touches: each of its other values is compiled with friction on,
 # over every precision x damping x attractive. The tangential spring's update (incremental, rescaled) is
 # in the same friction branch, beside the sliding rule: compiled with friction on, over damping x
-# attractive x each sliding rule. Rolling resistance is a torque beside the friction
-# branch, in the grain and the wall loops: compiled with friction on, over damping x attractive x no
-# walls / every wall shape.
+# attractive x each sliding rule. The law's added terms (rolling resistance, ...: pyclog.core.law.added_terms)
+# are torques beside the friction branch, in the grain and the wall loops: every non-empty set of them
+# compiled with friction on, over damping x attractive x no walls / every wall shape (a new term is
+# covered the day it registers).
 # Packing a build's contacts per grain (CPUs) instead of per work-group touches only the build: compiled
 # with friction on, in every precision.
+ADDED = tuple(t.switch for t in law.added_terms())
 OTHER_VALUES = {
     "group_pack": ((False,), {"friction": (True,)}),
     "sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)}),
     "spring": (("incremental", "rescaled"), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
                                              "sliding": ("elastic_cap", "yade")}),
-    "rolling": ((True,), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
-                          "walls": ((), tuple(SHAPES))}),
+    "terms": (tuple(itertools.chain.from_iterable(itertools.combinations(ADDED, k) for k in range(1, len(ADDED) + 1))),
+              {"friction": (True,), "damping": (False, True), "attractive": (False, True), "walls": ((), tuple(SHAPES))}),
 }
 
 
@@ -137,7 +139,9 @@ def test_the_source_compiled_is_the_source_built():
     prelude = src[: len(src) - len(devmod.kernel_source())].splitlines()
     switches = [f"#define {k} {v}" for k, v in sorted(f.defines().items())]
     shared = [f"#define {k} {v}" for k, v in {**constants.kernel_defines(), **walls.kernel_defines()}.items()]
-    assert prelude == switches + shared + [walls.kernel_dispatch(("cone",)).rstrip("\n")]
-    assert "cone_contact" in prelude[-1] and "plane_contact" not in prelude[-1]
+    terms = law.kernel_prelude(()).rstrip("\n").splitlines()
+    dispatch = prelude[-1 - len(terms)]
+    assert prelude == switches + shared + [walls.kernel_dispatch(("cone",)).rstrip("\n")] + terms
+    assert "cone_contact" in dispatch and "plane_contact" not in dispatch
     assert "#define PYCLOG_MIXED 1" in prelude and "#define PYCLOG_FRICTION 0" in prelude
     assert "#define STATUS_UNRESOLVED 64" in prelude and "#define WALL_KIND_CONE 3" in prelude

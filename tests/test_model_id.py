@@ -30,9 +30,10 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # module's docstring); in either case record the new digest here.
 # (8ccf31f...: the law split into hertz_normal / mindlin_tangential / contact_stability, bitwise the same results;
 # then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results;
-# then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints)
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "e32c98300a13dbf4a04e0dc4d15aaa793453b850ea8325754025a82dcedf6583",
-               "pyclog/core/law.py": "9d5997af1e51e9bdd0c8af62776a6c33b20afb74fe2cd798ed9109636dbbe55c"}
+# then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
+# then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "aa727486980cfa502491a43cc5bd59e10ba01ff6c32e67c11a898cca444a7179",
+               "pyclog/core/law.py": "ffdf04b2695b442858247a1aea81b1bb9f9d4a1b7f1ae4e7edf21ed55829728c"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

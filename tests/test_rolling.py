@@ -105,12 +105,12 @@ def test_the_kernels_roll_as_the_reference_does(device, precision, dense_cluster
     tol = {"float64": 1e-9, "mixed": 2e-3, "float32": 2e-3}[precision]
     for key in ("F", "T", "V", "U"):
         assert err[key] < tol, (key, err)
-    pairs, walls_m = sim.rolling_history()
+    pairs, walls_m = sim.term_history("rolling")
     assert pairs and np.any(walls_m)  # the springs are loaded
-    scale = max(float(np.abs(v).max()) for v in ref.rolling_history.values())
-    common = [k for k in pairs if k in ref.rolling_history]
-    assert len(common) >= 0.9 * len(ref.rolling_history)
-    worst = max(float(np.abs(pairs[k] - ref.rolling_history[k]).max()) for k in common) / scale
+    scale = max(float(np.abs(v).max()) for v in ref.term_history["rolling"].values())
+    common = [k for k in pairs if k in ref.term_history["rolling"]]
+    assert len(common) >= 0.9 * len(ref.term_history["rolling"])
+    worst = max(float(np.abs(pairs[k] - ref.term_history["rolling"][k]).max()) for k in common) / scale
     assert worst < tol
     for (i, j), m in pairs.items():  # each pair's two sides hold exactly opposite springs
         if (j, i) in pairs:
@@ -156,7 +156,7 @@ def test_the_rolling_springs_follow_reorders_and_checkpoints_bitwise(device):
     assert Features.of(scene).rolling
 
     def state(sim):
-        pairs, walls = sim.rolling_history()
+        pairs, walls = sim.term_history("rolling")
         return (sim.positions(), sim.angular_velocities(), sim.torques(), walls,
                 sorted((k, tuple(v)) for k, v in pairs.items()))
 

@@ -16,7 +16,7 @@ from functools import cache, lru_cache
 from pathlib import Path
 
 from pyclog import datafiles
-from pyclog.core import constants, walls
+from pyclog.core import constants, law, walls
 from pyclog.errors import DeviceError
 
 KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "cells.cl", "integrate.cl", "forces.cl", "observe.cl", "reorder.cl")
@@ -178,12 +178,14 @@ def constants_prelude() -> str:
 
 def program_source(features) -> str:
     """The OpenCL program text built for features: one `#define` line per switch, the shared
-    constants, then the kernels.
+    constants, the wall shapes' dispatch and the added terms' call sites (pyclog.core.law.kernel_prelude),
+    then the kernels.
 
     The one place the build text is assembled: the cross-compile test (NVIDIA and AMD targets) compiles
     exactly this string, and the program cache key is its digest."""
     prelude = "".join(f"#define {k} {v}\n" for k, v in sorted(features.defines().items()))
-    return prelude + constants_prelude() + walls.kernel_dispatch(features.walls) + kernel_source()
+    return (prelude + constants_prelude() + walls.kernel_dispatch(features.walls) + law.kernel_prelude(features.terms)
+            + kernel_source())
 
 
 # -cl-kernel-arg-info: the kernels report their parameter names, by which the host binds them (kernel_args.py)

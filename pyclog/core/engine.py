@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pyclog.core import device as devmod
+from pyclog.core import law
 from pyclog.core.cell_grid import cell_grid
 from pyclog.core.constants import BUILD_GROUP as GROUP
 from pyclog.core.constants import (
@@ -141,11 +142,10 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.features = features or dataclasses.replace(needed, group_pack=bool(self.device.type & cl.device_type.GPU))
         self.precision = self.features.precision
         # reals of history per contact (HISTORY_REAL4S real4 in the kernels): u_t and its Coulomb mode,
-        # then the rolling spring torque when rolling resistance is compiled in
-        self.history_width = 4 * (1 + int(self.features.rolling))
-        # reals of pair_forces' results per contact (OUT_REAL4S real4): (F, delta), (C, touching), and
-        # the rolling torque with rolling resistance
-        self.out_width = 4 * (2 + int(self.features.rolling))
+        # then each compiled added term's; of pair_forces' results per contact (OUT_REAL4S real4):
+        # (F, delta), (C, touching), then each added term's torque (pyclog.core.law)
+        self.history_width = 4 * law.history_real4s(self.features.terms)
+        self.out_width = 4 * law.out_real4s(self.features.terms)
         # real: velocities, forces, contact law; preal: positions and walls (float64 in "mixed")
         self.real = np.float64 if self.precision == "float64" else np.float32
         self.preal = np.float32 if self.precision == "float32" else np.float64
@@ -215,14 +215,10 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.exit_step = self._buf(np.full(self.n, -1, np.int32))
         self.exit_count = self._buf(np.zeros(self.n_replicas, np.int32))
         self.flags = self._buf(self._flags)
-        table = s.pair_table()
+        # PAIR_REAL4S real4 per material pair: (Y*, G*, beta, mu), then the compiled terms' columns
+        table = s.pair_table(self.features.terms)
         self.n_materials = table.shape[0]
-        pairs = table.reshape(-1, 4)
-        if self.features.rolling:  # PAIR_REAL4S = 2: (Y*, G*, beta, mu), (mu_r, 0, 0, 0)
-            extra = np.zeros_like(pairs)
-            extra[:, 0] = s.rolling_table().reshape(-1)
-            pairs = np.concatenate([pairs, extra], axis=1)
-        self.pair_table = self._buf(pairs.astype(R))
+        self.pair_table = self._buf(table.reshape(self.n_materials ** 2, -1).astype(R))
         reals, ints = pack_walls(list(s.walls), self.n_materials)
         self.wall_real = self._buf(reals.astype(P))
         self.wall_int = self._buf(ints)
@@ -602,7 +598,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         (pyclog.core.memory.device_bytes; the reorder scratch counted as allocated at the first reorder)."""
         from pyclog.core.memory import device_bytes
 
-        return device_bytes(self.n, self.precision, rolling=self.features.rolling, n_walls=self.n_walls,
+        return device_bytes(self.n, self.precision, terms=self.features.terms, n_walls=self.n_walls,
                             n_replicas=self.n_replicas, n_materials=self.n_materials, n_cells=self.n_cells,
                             cell_cap=self.cell_cap, nb_cap=max(nb["cap"] for nb in self._nb),
                             pair_cap=max(nb["pair_cap"] for nb in self._nb), layout=layout)

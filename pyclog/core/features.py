@@ -17,7 +17,9 @@ class Features:
     precision: str = "float64"  # "float64", "float32", or "mixed" (float64 positions, float32 contacts)
     friction: bool = True  # tangential Mindlin spring, its history, torques and rotation
     damping: bool = True  # viscous normal and tangential damping (off when every e = 1)
-    rolling: bool = False  # rolling resistance and its spring history (a material with rolling_friction > 0)
+    # the added terms of the law compiled in, by switch (pyclog.core.law.added_terms: rolling resistance,
+    # ...), in registry order; features.<switch> says whether one is (features.rolling)
+    terms: tuple[str, ...] = ()
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
     sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
     spring: str = "total"  # the tangential spring's update (Scene.tangential_spring): "total", "incremental", "rescaled"
@@ -35,7 +37,7 @@ class Features:
             precision=precision or scene.precision or "float64",
             friction=law.term("tangential").needed(scene),
             damping=law.term("damping").needed(scene),
-            rolling=law.term("rolling").needed(scene),
+            terms=tuple(t.switch for t in law.added_terms() if t.needed(scene)),
             attractive=scene.normal_force == "attractive",
             sliding=scene.sliding,
             spring=scene.tangential_spring,
@@ -43,10 +45,17 @@ class Features:
         )
 
     def __post_init__(self):
-        if self.rolling and not self.friction:
+        switches = [t.switch for t in law.added_terms()]
+        if set(self.terms) - set(switches):
             from pyclog.errors import ParameterError
 
-            raise ParameterError("features.rolling", self.rolling, "needs friction (spins are integrated only with it)")
+            raise ParameterError("features.terms", sorted(set(self.terms) - set(switches)), f"must be added terms of {switches}")
+        object.__setattr__(self, "terms", tuple(s for s in switches if s in self.terms))
+        for t in law.added_terms(self.terms):
+            if t.friction and not self.friction:
+                from pyclog.errors import ParameterError
+
+                raise ParameterError(f"features.{t.switch}", True, "needs friction (spins are integrated only with it)")
         if self.spring not in law.term("spring").choices:
             from pyclog.errors import ParameterError
 
@@ -57,6 +66,12 @@ class Features:
 
             raise ParameterError("features.walls", sorted(unknown), f"must be wall shapes of {sorted(SHAPES)}")
         object.__setattr__(self, "walls", tuple(sorted(set(self.walls))))
+
+    def __getattr__(self, name):
+        """features.<switch> of an added term (features.rolling): whether it is compiled in."""
+        if name in {t.switch for t in law.added_terms()}:
+            return name in self.terms
+        raise AttributeError(name)
 
     @property
     def has_walls(self) -> bool:
@@ -69,7 +84,7 @@ class Features:
             "PYCLOG_MIXED": self.precision == "mixed",
             "PYCLOG_FRICTION": self.friction,
             "PYCLOG_DAMPING": self.damping,
-            "PYCLOG_ROLLING": self.rolling,
+            **{t.define: t.switch in self.terms for t in law.added_terms()},
             "PYCLOG_ATTRACTIVE": self.attractive,
             "PYCLOG_SLIDING_YADE": self.sliding == "yade",
             # the spring keeps its force (incremental, rescaled) rather than its displacement (total)
@@ -85,13 +100,15 @@ class Features:
     def everything(cls, precision: str = "float64", attractive: bool = True, sliding: str = "elastic_cap",
                    spring: str = "total") -> Features:
         """Every optional feature on (attractive, sliding and spring are physics, not options: match the scene's)."""
-        return cls(precision=precision, friction=True, damping=True, rolling=True, attractive=attractive,
+        return cls(precision=precision, friction=True, damping=True,
+                   terms=tuple(t.switch for t in law.added_terms()), attractive=attractive,
                    sliding=sliding, spring=spring, walls=tuple(SHAPES))
 
 
 def check_build(given: Features, needed: Features):
     """A build may have more features than the scene needs, never fewer, and the same physics."""
-    missing = [name for name in ("friction", "damping", "rolling") if getattr(needed, name) and not getattr(given, name)]
+    missing = [name for name in ("friction", "damping") if getattr(needed, name) and not getattr(given, name)]
+    missing += [name for name in needed.terms if name not in given.terms]
     missing += [f"{kind} walls" for kind in needed.walls if kind not in given.walls]
     if missing:
         from pyclog.errors import ParameterError

@@ -12,6 +12,12 @@ and parameters, in the same order, as OpenMM's reference interactions mirror its
     rolling_resistance  the elastic-plastic rolling spring, capped at mu_r R* |F_n| (with rolling friction)
     contact_stability   the observer beside the law: can the step follow this contact?
 
+An added term (rolling resistance) is evaluated beside hertz_mindlin at each contact through its call
+site (rolling_resistance_at, kernel and reference: the ContactSite in, its torque on i out) and declares
+in TERMS all the rest it needs: its material parameters (the Material fields and scene-file keys are
+made from them), its pair-table columns, its history and its build switch; kernel_prelude writes the
+kernels' call sites of the terms compiled in. Adding one touches hertz_mindlin.h and this file.
+
 A build switch of the kernels (PYCLOG_ATTRACTIVE, PYCLOG_SLIDING_YADE, PYCLOG_SPRING_INCREMENTAL with
 PYCLOG_SPRING_RESCALED) is a keyword argument of the twin (attractive, sliding, spring). TERMS registers
 each term once, with the build switch that compiles it, the scene option that chooses among its forms
@@ -31,6 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pyclog.core.constants import SHEAR_SLIDES, SHEAR_STICKS, SQRT_5_6, STUCK_STEPS
+from pyclog.errors import ParameterError
 
 
 class NormalForce(NamedTuple):
@@ -210,6 +217,27 @@ def rolling_resistance(n, delta, f_n, radius_eff, omega_rel, pair, mu_r, m_old, 
     return RollingTorque(m, m)
 
 
+class ContactSite(NamedTuple):
+    """What a contact's call site hands to an added term (twin of the kernels' ContactSite): the
+    contact as hertz_mindlin saw it."""
+
+    n: np.ndarray  # unit normal from the partner to i
+    delta: float  # overlap, m
+    radius_eff: float  # R* (R_i for a wall), m
+    f_n: float  # the signed normal force along n (ContactResult.f_n), N
+    omega_rel: np.ndarray  # w_i - w_j (w_i for a wall), rad/s
+    pair: tuple  # (Y*, G*, beta, mu)
+    dt_shear: float  # the step that advances the histories, s
+
+
+def rolling_resistance_at(site: ContactSite, columns, history):
+    """rolling_resistance at a contact's call site: (the torque on i, N m; the new spring torque M_r,
+    the term's history). columns: the term's pair-table columns (mu_r); history: M_r of the step before."""
+    roll = rolling_resistance(site.n, site.delta, site.f_n, site.radius_eff, site.omega_rel, site.pair, columns[0],
+                              history, site.dt_shear)
+    return roll.torque, roll.spring
+
+
 def contact_stability(c: ContactResult, mass_eff, stuck_before, omega2_limit, friction=True):
     """(damping rate gamma_n / m* in 1/s, omega^2 of the fastest mode in 1/s^2, stuck steps) of one
     contact (docs/model.md, "Time step and the stability checks"). The step follows the contact while
@@ -229,6 +257,48 @@ def contact_stability(c: ContactResult, mass_eff, stuck_before, omega2_limit, fr
 
 # ---- the registry: each term once, with its switch, its scene option and its part of the identity ------
 @dataclass(frozen=True)
+class MaterialParameter:
+    """A material property that a term adds: a field of pyclog.core.materials.Material, a key of the
+    [material] section of scene files (pyclog.hopper.config.SCHEMA, docs/schema.md), both checked
+    against the range [lo, hi] ((lo, hi] when lo_open) declared here. symbol: how messages name it."""
+
+    name: str
+    default: float
+    lo: float
+    hi: float
+    doc: str
+    symbol: str
+    unit: str = ""
+    lo_open: bool = False
+
+    @property
+    def range_text(self) -> str:
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]"
+
+    def check(self, where: str, value):
+        """value if it lies in the range, else a ParameterError naming where.name and the range."""
+        ok = (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+              and (value > self.lo if self.lo_open else value >= self.lo) and value <= self.hi)
+        if not ok:
+            raise ParameterError(f"{where}.{self.name}", value, f"{self.symbol} must lie in {self.range_text}")
+        return value
+
+
+@dataclass(frozen=True)
+class PairColumn:
+    """A column of the device's pair table that a term reads: name (its symbol) and mix(a, b), its
+    value for a contact of materials a and b."""
+
+    name: str
+    mix: Callable[[object, object], float]
+
+
+def mean_of(parameter: str) -> Callable[[object, object], float]:
+    """The mix 'the mean of the two materials' values' (one material: its own value)."""
+    return lambda a, b: 0.5 * (getattr(a, parameter) + getattr(b, parameter))
+
+
+@dataclass(frozen=True)
 class LawTerm:
     """One term of the contact law.
 
@@ -237,7 +307,16 @@ class LawTerm:
     whether a Scene needs it; option: the Scene field choosing its form, with
     its choices (the first is the default); identity: whether the option's value is part of the model
     identity (pyclog.core.model_id); identity_at_default=False for an option added after runs were stored
-    without it, so that those runs (computed under its default) keep their identity."""
+    without it, so that those runs (computed under its default) keep their identity.
+
+    An added term (site set) is evaluated beside hertz_mindlin at every grain-grain and grain-wall
+    contact and declares all it needs here: its material parameters (parameters), its pair-table
+    columns after (Y*, G*, beta, mu) (columns, packed in real4s), the real4s of history each contact
+    keeps for it after u_t (history_real4s), and its call site: the kernel function site in
+    hertz_mindlin.h, (ContactSite site, pair, history) -> its torque on i, that stores the term's new
+    history, and its twin site_reference(site, columns, history) -> (torque on i, new history).
+    Its switch is a name in Features.terms (the define PYCLOG_<SWITCH>); the kernel's call sites are the
+    macros kernel_prelude() writes. friction: it needs friction (the spins are integrated only with it)."""
 
     name: str
     kernel: str
@@ -248,6 +327,26 @@ class LawTerm:
     choices: tuple[str, ...] = ()
     identity: bool = False
     identity_at_default: bool = True  # False: the identity names the form only when it is not the default
+    title: str = ""
+    parameters: tuple[MaterialParameter, ...] = ()
+    columns: tuple[PairColumn, ...] = ()
+    history_real4s: int = 0
+    site: str | None = None
+    site_reference: Callable | None = None
+    friction: bool = False
+
+    @property
+    def pair_real4s(self) -> int:
+        return -(-len(self.columns) // 4)
+
+    @property
+    def define(self) -> str:
+        return f"PYCLOG_{self.switch.upper()}"
+
+
+def _uses_columns(name: str) -> Callable[[object], bool]:
+    """needed(scene) of an added term: a material pair gives one of its columns a value other than 0."""
+    return lambda scene: bool((scene.term_table(name) != 0).any())
 
 
 TERMS = (
@@ -261,8 +360,13 @@ TERMS = (
     LawTerm("spring", "tangential_history", tangential_history, switch="friction",
             needed=lambda scene: bool((scene.pair_table()[:, :, 3] > 0).any()), option="tangential_spring",
             choices=("total", "incremental", "rescaled"), identity=True, identity_at_default=False),
-    LawTerm("rolling", "rolling_resistance", rolling_resistance, switch="rolling",
-            needed=lambda scene: bool((scene.rolling_table() > 0).any())),
+    LawTerm("rolling", "rolling_resistance", rolling_resistance, switch="rolling", needed=_uses_columns("rolling"),
+            title="rolling resistance",
+            parameters=(MaterialParameter("rolling_friction", 0.0, 0.0, 1.0, "rolling resistance mu_r (grain-grain and "
+                                          "grain-wall): the spring torque on the relative rolling is capped at mu_r R* "
+                                          "F_n (0: none; needs friction > 0)", "rolling friction mu_r"),),
+            columns=(PairColumn("mu_r", mean_of("rolling_friction")),), history_real4s=1,
+            site="rolling_resistance_at", site_reference=rolling_resistance_at, friction=True),
 )
 
 
@@ -273,3 +377,65 @@ def term(name: str) -> LawTerm:
 def options() -> dict[str, tuple[str, ...]]:
     """{Scene field: its choices, the default first} of every term with a choice."""
     return {t.option: t.choices for t in TERMS if t.option}
+
+
+def added_terms(switches=None) -> tuple[LawTerm, ...]:
+    """The added terms (with a call site), in registry order; with switches, those compiled in by them."""
+    return tuple(t for t in TERMS if t.site and (switches is None or t.switch in switches))
+
+
+def material_parameters() -> tuple[MaterialParameter, ...]:
+    """Every material parameter the terms declare, in registry order."""
+    return tuple(p for t in TERMS for p in t.parameters)
+
+
+def term_table(t: LawTerm, materials) -> np.ndarray:
+    """(M, M, len(t.columns)) the term's pair-table columns for every pair of materials."""
+    return np.array([[[c.mix(a, b) for c in t.columns] for b in materials] for a in materials]).reshape(
+        len(materials), len(materials), len(t.columns))
+
+
+def history_real4s(switches) -> int:
+    """real4 of history per contact (HISTORY_REAL4S): u_t with its Coulomb mode, then each compiled term's."""
+    return 1 + sum(t.history_real4s for t in added_terms(switches))
+
+
+def pair_real4s(switches) -> int:
+    """real4 per material pair (PAIR_REAL4S): (Y*, G*, beta, mu), then each compiled term's columns."""
+    return 1 + sum(t.pair_real4s for t in added_terms(switches))
+
+
+def out_real4s(switches) -> int:
+    """real4 of pair_forces' results per contact (OUT_REAL4S): (F, delta), (C, touching), then each
+    compiled term's torque on i."""
+    return 2 + len(added_terms(switches))
+
+
+def kernel_prelude(switches) -> str:
+    """The prelude lines that size the contacts' arrays and call the compiled added terms (switches:
+    Features.terms), like pyclog.core.walls.kernel_dispatch for the wall shapes. forces.cl calls
+
+        PAIR_TERMS(site, pair, history, out)    in pair_forces: each term's torque on i into its out slot
+        PAIR_TERMS_LOWER(t, out)               in grain_sum: minus each term's torque, on the pair's partner
+        PAIR_TERMS_OWN(t, out)                 in grain_sum: each term's torque, on the pair's owner
+        WALL_TERMS(site, pair, history, t)      in grain_sum's wall loop: each term's torque added to t
+
+    with site a ContactSite, pair and history the contact's rows (the term's slots follow u_t and
+    (Y*, G*, beta, mu) in registry order); all empty when no term is compiled in."""
+    pair_calls, lower, own, wall_calls = [], [], [], []
+    h, p, o = 1, 1, 2
+    for t in added_terms(switches):
+        pair_calls.append(f"(out)[{o}] = {t.site}(s_, (pair) + {p}, (history) + {h}); ")
+        lower.append(f"(t) -= (out)[{o}]; ")
+        own.append(f"(t) += (out)[{o}]; ")
+        wall_calls.append(f"(t) += {t.site}(s_, (pair) + {p}, (history) + {h}); ")
+        h, p, o = h + t.history_real4s, p + t.pair_real4s, o + 1
+
+    def block(calls):
+        return "do { const ContactSite s_ = (site); " + "".join(calls) + "} while (0)" if calls else ""
+
+    return (f"#define HISTORY_REAL4S {history_real4s(switches)}\n#define PAIR_REAL4S {pair_real4s(switches)}\n"
+            f"#define OUT_REAL4S {out_real4s(switches)}\n"
+            f"#define PAIR_TERMS(site, pair, history, out) {block(pair_calls)}\n"
+            f"#define PAIR_TERMS_LOWER(t, out) {''.join(lower)}\n#define PAIR_TERMS_OWN(t, out) {''.join(own)}\n"
+            f"#define WALL_TERMS(site, pair, history, t) {block(wall_calls)}\n")

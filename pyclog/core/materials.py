@@ -9,17 +9,29 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+from pyclog.core import law
 from pyclog.errors import ParameterError
 
 
+def _with_term_parameters(cls):
+    """The class with a field for each material parameter the law's terms declare
+    (pyclog.core.law.material_parameters: name, default; checked against its range by __post_init__)."""
+    for q in law.material_parameters():
+        cls.__annotations__[q.name] = "float"
+        setattr(cls, q.name, q.default)
+        cls.__doc__ += f"    {q.name}: {q.doc}{', ' + q.unit if q.unit else ''}; {q.symbol} in {q.range_text}.\n"
+    return cls
+
+
 @dataclass(frozen=True)
+@_with_term_parameters
 class Material:
     """A grain or wall material.
 
     density: kg/m^3; young: Young's modulus Y in Pa; poisson: nu in (-1, 0.5);
-    restitution: e in (0, 1]; friction: Coulomb coefficient mu >= 0; rolling_friction: the rolling
-    resistance coefficient mu_r in [0, 1] (the lever arm of the normal force in units of R*, 0: none).
-    """
+    restitution: e in (0, 1]; friction: Coulomb coefficient mu >= 0. Then the parameters of the law's
+    added terms (pyclog.core.law.TERMS):
+"""
 
     name: str = "glass"
     density: float = 2500.0
@@ -27,7 +39,6 @@ class Material:
     poisson: float = 0.25
     restitution: float = 0.8
     friction: float = 0.2
-    rolling_friction: float = 0.0
 
     def __post_init__(self):
         where = f"material '{self.name}'"
@@ -39,9 +50,8 @@ class Material:
             raise ParameterError(f"{where}.restitution", self.restitution, "restitution e must lie in (0, 1]")
         if not (self.friction >= 0.0) or not math.isfinite(self.friction):
             raise ParameterError(f"{where}.friction", self.friction, "friction mu must be >= 0 and finite")
-        if not (0.0 <= self.rolling_friction <= 1.0):
-            raise ParameterError(f"{where}.rolling_friction", self.rolling_friction,
-                                 "rolling friction mu_r must lie in [0, 1]")
+        for q in law.material_parameters():
+            q.check(where, getattr(self, q.name))
 
     @property
     def shear_modulus(self) -> float:
@@ -75,11 +85,6 @@ def pair_restitution(a: Material, b: Material) -> float:
 def pair_friction(a: Material, b: Material) -> float:
     """Friction of an a-b contact: the mean of the two (one material: its own value)."""
     return 0.5 * (a.friction + b.friction)
-
-
-def pair_rolling_friction(a: Material, b: Material) -> float:
-    """Rolling friction of an a-b contact: the mean of the two (one material: its own value)."""
-    return 0.5 * (a.rolling_friction + b.rolling_friction)
 
 
 def beta_paper(e: float) -> float:

@@ -10,23 +10,25 @@ comparison. largest_n() inverts it: the most grains that fit a memory size, at g
 
 from __future__ import annotations
 
+from pyclog.core import law
 from pyclog.core.constants import INTS_PER_WALL, N_FLAGS, REALS_PER_WALL
 
 LAYOUTS = ("pairs", "full_lists")
 
 
-def device_bytes(n: int, precision: str = "float64", *, rolling: bool = False, n_walls: int = 1, n_replicas: int = 1,
+def device_bytes(n: int, precision: str = "float64", *, terms: tuple[str, ...] = (), n_walls: int = 1, n_replicas: int = 1,
                  n_materials: int = 1, n_cells: int, cell_cap: int, nb_cap: int, pair_cap: int | None = None,
                  layout: str = "pairs") -> dict[str, int]:
     """{buffer group: bytes} for a batch of n grains (the reorder scratch included; the OpenCL program
-    and the driver's own memory not). pair_cap: contacts per list set ("pairs" layout)."""
+    and the driver's own memory not). terms: the added terms of the law compiled in (Features.terms); pair_cap:
+    contacts per list set ("pairs" layout)."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}")
     r = 8 if precision == "float64" else 4  # real
     p = 4 if precision == "float32" else 8  # preal
     s = 4 if precision == "float32" else 8  # the summary's reals
-    hist = 4 * (1 + int(rolling)) * r  # one contact's history
-    out = 4 * (2 + int(rolling)) * r  # one contact's pair_forces results
+    hist = 4 * law.history_real4s(terms) * r  # one contact's history
+    out = 4 * law.out_real4s(terms) * r  # one contact's pair_forces results
     w = max(n_walls, 1)
     grains = {
         "positions (pos, pos_at_build)": 2 * 4 * p * n,
@@ -36,7 +38,7 @@ def device_bytes(n: int, precision: str = "float64", *, rolling: bool = False, n
         "summary masses and radii": 2 * s * n,
         "grain-wall history": w * hist * n,
     }
-    small = (4 * n_replicas + 4 * N_FLAGS + 4 * (1 + int(rolling)) * r * n_materials ** 2 + REALS_PER_WALL * p * w
+    small = (4 * n_replicas + 4 * N_FLAGS + 4 * law.pair_real4s(terms) * r * n_materials ** 2 + REALS_PER_WALL * p * w
              + INTS_PER_WALL * 4 * w + 4 * n_replicas * w + 4 * (n_replicas + 1) + 4 * s * n_replicas)
     cells = 4 * n_cells + 4 * n_cells * cell_cap
     if layout == "pairs":
@@ -60,13 +62,13 @@ def bytes_per_grain(n: int, **sizes) -> float:
     return sum(device_bytes(n, **sizes).values()) / n
 
 
-def largest_n(memory_bytes: float, per_grain: dict, precision: str = "float64", rolling: bool = False,
+def largest_n(memory_bytes: float, per_grain: dict, precision: str = "float64", terms: tuple[str, ...] = (),
               n_walls: int = 1, layout: str = "pairs") -> int:
     """The most grains whose buffers fit memory_bytes, with the sizes per grain of per_grain: {"cells",
     "neighbours" (list capacity), "contacts" (pair_cap / N)} and the cell capacity "cell_cap" (the
     sizes of a measured batch, scaled with N). Bisection on device_bytes (linear in N)."""
     def total(n):
-        return sum(device_bytes(n, precision, rolling=rolling, n_walls=n_walls, n_cells=int(per_grain["cells"] * n) + 1,
+        return sum(device_bytes(n, precision, terms=terms, n_walls=n_walls, n_cells=int(per_grain["cells"] * n) + 1,
                                 cell_cap=int(per_grain["cell_cap"]), nb_cap=int(per_grain["neighbours"]),
                                 pair_cap=int(per_grain.get("contacts", 0) * n) + 1, layout=layout).values())
 

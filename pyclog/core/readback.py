@@ -70,7 +70,7 @@ class ReadBack:
         cap = index.shape[1]
         unused = np.arange(cap)[None, :] >= count[:, None]  # slots past each count hold nothing
         index = np.where(unused, -1, self.grain_of[np.where(unused, 0, index)]).astype(np.int32)
-        self._rolling_lists = history[:, :, 4:8].astype(float) if self.history_width > 4 else None
+        self._term_lists = history[:, :, 4:].astype(float)  # the added terms' histories after u_t
         return count, index, history[:, :, :4].astype(float)
 
     def _entries_by_id(self):
@@ -123,16 +123,21 @@ class ReadBack:
         """(N, max(n_walls, 1), history_width) the whole grain-wall history, by grain id."""
         return self._read_rows(self.wall_shear, (max(self.n_walls, 1), self.history_width), self.real).astype(float)
 
-    def rolling_history(self):
-        """({(i, j): M_r} for every listed pair with a non-zero rolling spring torque, (N, n_walls, 3) the
-        grain-wall ones), N m; empty without rolling resistance."""
-        if self.history_width <= 4:
-            return {}, np.zeros((self.n, self.n_walls, 3))
+    def term_history(self, name: str):
+        """({(i, j): h} for every listed pair whose history h of the added term name (pyclog.core.law.TERMS)
+        is not zero, (N, n_walls, 3 x its real4s) the grain-wall ones), an xyz per real4 (rolling: the spring
+        torque M_r, N m); empty when the term is not compiled in."""
+        from pyclog.core import law
+
+        term, compiled = law.term(name), law.added_terms(self.features.terms)
+        if term not in compiled:
+            return {}, np.zeros((self.n, self.n_walls, 3 * term.history_real4s))
+        start = 4 * sum(t.history_real4s for t in compiled[: compiled.index(term)])
+        xyz = [start + 4 * h + c for h in range(term.history_real4s) for c in range(3)]
         count, index, _ = self._lists_by_id()
-        spring = self._rolling_lists
-        pairs = {(i, int(index[i, k])): spring[i, k, :3] for i in range(self.n) for k in range(count[i])
-                 if np.any(spring[i, k, :3])}
-        return pairs, self._wall_history_by_id()[:, : self.n_walls, 4:7].copy()
+        kept = self._term_lists[:, :, xyz]
+        pairs = {(i, int(index[i, k])): kept[i, k] for i in range(self.n) for k in range(count[i]) if np.any(kept[i, k])}
+        return pairs, self._wall_history_by_id()[:, : self.n_walls, [4 + j for j in xyz]].copy()
 
     def contacts(self, replica: int | None = None):
         """Every contact of one replica (or all), between steps: pair (grain, grain or wall), overlap,

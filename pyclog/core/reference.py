@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pyclog.core.constants import SPHERE_INERTIA
-from pyclog.core.law import hertz_mindlin, rolling_resistance, term
+from pyclog.core.law import ContactSite, added_terms, hertz_mindlin
 from pyclog.core.walls import pack_walls, reference_wall_contact
 
 
@@ -37,11 +37,13 @@ class ReferenceSimulation:
             self.wall_on[:, k] = wall.enabled
         self.history: dict[tuple[int, int], np.ndarray] = {}
         self.wall_history = np.zeros((self.n, max(self.n_walls, 1), 3))
-        # rolling resistance (pyclog.core.law.rolling_resistance): the spring torques, as u_t above
-        self.rolling = term("rolling").needed(s)
-        self.rolling_mu = s.rolling_table()
-        self.rolling_history: dict[tuple[int, int], np.ndarray] = {}
-        self.wall_rolling_history = np.zeros((self.n, max(self.n_walls, 1), 3))
+        # the law's added terms the scene needs (pyclog.core.law.added_terms: rolling resistance, ...): their
+        # pair-table columns and their histories by term name, kept as u_t is (an xyz per real4 of history)
+        self.terms = [term for term in added_terms() if term.needed(s)]
+        self.term_columns = {term.name: s.term_table(term.name) for term in self.terms}
+        self.term_history: dict[str, dict[tuple[int, int], np.ndarray]] = {term.name: {} for term in self.terms}
+        self.wall_term_history = {term.name: np.zeros((self.n, max(self.n_walls, 1), 3 * term.history_real4s))
+                                  for term in self.terms}
         self.active = np.ones(self.n, bool)
         self.exit_step = np.full(self.n, -1)
         self.step_count = 0
@@ -70,7 +72,7 @@ class ReferenceSimulation:
     def contact_forces(self, dt_shear):
         """Forces and torques at the current positions with the predicted velocities; advances u_t."""
         f, t = np.zeros((self.n, 3)), np.zeros((self.n, 3))
-        new_history, new_rolling = {}, {}
+        new_history, new_terms = {}, {term.name: {} for term in self.terms}
         mat = self.scene.material
         for i, j in self.pairs():
             for a, b in ((i, j), (j, i)):
@@ -88,20 +90,22 @@ class ReferenceSimulation:
                 f[a] += c.force
                 t[a] += c.torque
                 new_history[(a, b)] = c.shear
-                if self.rolling:
-                    roll = rolling_resistance(n, delta, c.f_n, radius_eff, self.w_pred[a] - self.w_pred[b],
-                                              self.table[mat[a], mat[b]], self.rolling_mu[mat[a], mat[b]],
-                                              self.rolling_history.get((a, b), np.zeros(3)), dt_shear)
-                    t[a] += roll.torque
-                    new_rolling[(a, b)] = roll.spring
-        self.history, self.rolling_history = new_history, new_rolling
+                site = ContactSite(n, delta, radius_eff, c.f_n, self.w_pred[a] - self.w_pred[b],
+                                   self.table[mat[a], mat[b]], dt_shear)
+                for term in self.terms:
+                    torque, new_terms[term.name][(a, b)] = term.site_reference(
+                        site, self.term_columns[term.name][mat[a], mat[b]],
+                        self.term_history[term.name].get((a, b), np.zeros(3 * term.history_real4s)))
+                    t[a] += torque
+        self.history, self.term_history = new_history, new_terms
         for i in np.flatnonzero(self.active):
             on = self.wall_on[self.scene.replica[i]]
             for k in range(self.n_walls):
                 hit = reference_wall_contact(self.wall_real[k], self.wall_int[k], on, self.x[i], self.r[i]) if on[k] else None
                 if hit is None:
                     self.wall_history[i, k] = 0.0
-                    self.wall_rolling_history[i, k] = 0.0
+                    for history in self.wall_term_history.values():
+                        history[i, k] = 0.0
                     continue
                 n, delta = hit
                 lever = self.r[i] - 0.5 * delta
@@ -111,13 +115,13 @@ class ReferenceSimulation:
                 f[i] += c.force
                 t[i] += c.torque
                 self.wall_history[i, k] = c.shear
-                if self.rolling:
-                    wall_mat = self.wall_int[k][2]
-                    roll = rolling_resistance(n, delta, c.f_n, self.r[i], self.w_pred[i], self.table[mat[i], wall_mat],
-                                              self.rolling_mu[mat[i], wall_mat], self.wall_rolling_history[i, k],
-                                              dt_shear)
-                    t[i] += roll.torque
-                    self.wall_rolling_history[i, k] = roll.spring
+                site = ContactSite(n, delta, self.r[i], c.f_n, self.w_pred[i], self.table[mat[i], self.wall_int[k][2]],
+                                   dt_shear)
+                for term in self.terms:
+                    history = self.wall_term_history[term.name]
+                    torque, history[i, k] = term.site_reference(
+                        site, self.term_columns[term.name][mat[i], self.wall_int[k][2]], history[i, k])
+                    t[i] += torque
         return f, t
 
     def step(self, n_steps=1):

@@ -148,11 +148,14 @@ class Scene:
         set_("gravity", g)
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ParameterError("precision", self.precision, f"must be one of {PRECISIONS} (or None for the default)")
-        rolling, friction = self.rolling_table(), self.pair_table()[:, :, 3]
-        if ((rolling > 0) & (friction <= 0)).any():
-            a, b = (int(k) for k in np.argwhere((rolling > 0) & (friction <= 0))[0])
-            raise ParameterError(f"materials[{a}], materials[{b}]", "rolling_friction > 0 with friction 0",
-                                 "rolling resistance needs friction > 0 (spins are integrated only with friction)")
+        friction = self.pair_table()[:, :, 3]
+        for t in law.added_terms():  # a term that turns the grains needs their spins, integrated only with friction
+            used = (self.term_table(t.name) != 0).any(axis=2) & (friction <= 0) if t.friction else np.zeros(1, bool)
+            if used.any():
+                a, b = (int(k) for k in np.argwhere(used)[0])
+                raise ParameterError(f"materials[{a}], materials[{b}]",
+                                     f"{', '.join(q.name for q in t.parameters)} > 0 with friction 0",
+                                     f"{t.title} needs friction > 0 (spins are integrated only with friction)")
         for option, choices in law.options().items():
             if getattr(self, option) not in choices:
                 raise ParameterError(option, getattr(self, option), f"must be one of {choices}")
@@ -192,8 +195,10 @@ class Scene:
                  for m in np.unique(self.material)]
         return min(times)
 
-    def pair_table(self) -> np.ndarray:
-        """(M, M, 4) table of Y*, G*, beta, mu for every material pair, computed once on the host."""
+    def pair_table(self, terms: tuple[str, ...] = ()) -> np.ndarray:
+        """(M, M, 4) table of Y*, G*, beta, mu for every material pair, computed once on the host; with
+        terms (Features.terms), each of those added terms' columns after them, in real4s (the device's
+        PAIR_REAL4S x 4 reals a pair: pyclog.core.law.kernel_prelude)."""
         m = len(self.materials)
         table = np.zeros((m, m, 4))
         clamped = self.normal_force == "clamped"
@@ -204,12 +209,15 @@ class Scene:
                 beta = mat.beta_paper(e) if self.damping_map == "paper" else mat.beta_calibrated(e, clamped)
                 table[a, b] = (mat.effective_young(ma, mb), mat.effective_shear(ma, mb), beta,
                                mat.pair_friction(ma, mb))
+        for t in law.added_terms(terms):
+            columns = np.zeros((m, m, 4 * t.pair_real4s))
+            columns[:, :, : len(t.columns)] = self.term_table(t.name)
+            table = np.concatenate([table, columns], axis=2)
         return table
 
-    def rolling_table(self) -> np.ndarray:
-        """(M, M) table of the rolling friction coefficient mu_r of every material pair."""
-        m = self.materials
-        return np.array([[mat.pair_rolling_friction(a, b) for b in m] for a in m])
+    def term_table(self, name: str) -> np.ndarray:
+        """(M, M, k) the k pair-table columns of the added term name for every material pair (its mixes)."""
+        return law.term_table(law.term(name), self.materials)
 
     def features(self):
         from pyclog.core.features import Features

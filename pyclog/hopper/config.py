@@ -20,6 +20,7 @@ from typing import Any
 
 import tomli_w
 
+from pyclog.core import law
 from pyclog.core.precision import REST_SPEED
 from pyclog.errors import ParameterError, PyclogError
 from pyclog.hopper.geometry import fill_region, hopper_dt
@@ -64,9 +65,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "poisson": Field("float", 0.25, -0.999, 0.499, "Poisson ratio nu of grains and walls"),
         "friction": Field("float", 0.2, 0.0, 100.0, "Coulomb friction mu (grain-grain and grain-wall)"),
         "restitution": Field("float", 0.8, 0.0, 1.0, "restitution e (grain-grain and grain-wall)", lo_open=True),
-        "rolling_friction": Field("float", 0.0, 0.0, 1.0, "rolling resistance mu_r (grain-grain and grain-wall): the "
-                                  "spring torque on the relative rolling is capped at mu_r R* F_n (0: none; "
-                                  "needs friction > 0)", omit_at_default=True),
+        # then the parameters of the law's added terms (pyclog.core.law.material_parameters), each left out
+        # of the scene text at its default (the term off), so that scenes stored before it keep their digests
+        **{q.name: Field("float", q.default, q.lo, q.hi, q.doc, lo_open=q.lo_open, omit_at_default=True, unit=q.unit)
+           for q in law.material_parameters()},
     },
     "hopper": {
         "diameter": Field("length", "15 d", 0, None, "hopper diameter D0", lo_open=True),

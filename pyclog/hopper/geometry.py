@@ -25,9 +25,8 @@ PLATE, BOTTOM, CYLINDER = 0, 1, 2
 
 
 def material_of(cfg: HopperConfig) -> mat.Material:
-    m = cfg["material"]
-    return mat.Material("grain", m["density"], m["young"], m["poisson"], m["restitution"], m["friction"],
-                        m["rolling_friction"])
+    """The grains' and walls' material: every key of the scene's [material] section is a Material field."""
+    return mat.Material("grain", **cfg["material"])
 
 
 def cone_height(cfg: HopperConfig) -> float:
