@@ -33,7 +33,7 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
 # then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
 LAW_SOURCES = {"clkernels/hertz_mindlin.h": "aa727486980cfa502491a43cc5bd59e10ba01ff6c32e67c11a898cca444a7179",
-               "pyclog/core/law.py": "ffdf04b2695b442858247a1aea81b1bb9f9d4a1b7f1ae4e7edf21ed55829728c"}
+               "pyclog/core/law.py": "a4d512d941ea8c0ba2380129730eb098f67d211d20d4b199e96b5f421c81c237"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

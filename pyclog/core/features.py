@@ -17,8 +17,8 @@ class Features:
     precision: str = "float64"  # "float64", "float32", or "mixed" (float64 positions, float32 contacts)
     friction: bool = True  # tangential Mindlin spring, its history, torques and rotation
     damping: bool = True  # viscous normal and tangential damping (off when every e = 1)
-    # the added terms of the law compiled in, by switch (pyclog.core.law.added_terms: rolling resistance,
-    # ...), in registry order; features.<switch> says whether one is (features.rolling)
+    # the added terms of the law compiled in, by switch (pyclog.core.law.added_terms), in registry order;
+    # features.<switch> says whether one is
     terms: tuple[str, ...] = ()
     attractive: bool = True  # the total normal force may turn attractive (paper); else clamped at 0
     sliding: str = "elastic_cap"  # Coulomb rule of a sliding contact: "elastic_cap" or "yade" (Scene.sliding)
@@ -68,7 +68,7 @@ class Features:
         object.__setattr__(self, "walls", tuple(sorted(set(self.walls))))
 
     def __getattr__(self, name):
-        """features.<switch> of an added term (features.rolling): whether it is compiled in."""
+        """features.<switch> of an added term: whether it is compiled in."""
         if name in {t.switch for t in law.added_terms()}:
             return name in self.terms
         raise AttributeError(name)

@@ -315,6 +315,8 @@ class LawTerm:
     keeps for it after u_t (history_real4s), and its call site: the kernel function site in
     hertz_mindlin.h, (ContactSite site, pair, history) -> its torque on i, that stores the term's new
     history, and its twin site_reference(site, columns, history) -> (torque on i, new history).
+    Its history is a vector quantity of the pair, an xyz per real4 that changes sign when i and j swap
+    (pyclog.core.pair_lists mirrors it so for the read-backs and checkpoints).
     Its switch is a name in Features.terms (the define PYCLOG_<SWITCH>); the kernel's call sites are the
     macros kernel_prelude() writes. friction: it needs friction (the spins are integrated only with it)."""
 

@@ -6,7 +6,7 @@ than the grain: "lower"), the grain's block of contacts `offset` for its upper e
 lower entry the contact number of the pair in the partner's block (`pair`); the history of contact c
 is `shear[c]` (clkernels/common.h). The read-backs and checkpoints speak of one history row per full
 list entry, as if both grains kept their own copy: the partner's copy is the owner's mirrored (u_t
-and the rolling spring torque change sign, the Coulomb mode in u_t's w does not), which is what the
+and each added term's history change sign; the Coulomb mode in u_t's w does not), which is what the
 law gives a grain that evaluates the pair from its side (hertz_mindlin() is exactly antisymmetric).
 
 expand() turns the device's set into those rows, pack() the rows back into a set (restore_state).

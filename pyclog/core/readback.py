@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pyclog.core import law
 from pyclog.core.constants import GRAIN_ACTIVE, GRAIN_LEAVING, GRAIN_REMOVED, SPHERE_INERTIA
 
 
@@ -125,10 +126,8 @@ class ReadBack:
 
     def term_history(self, name: str):
         """({(i, j): h} for every listed pair whose history h of the added term name (pyclog.core.law.TERMS)
-        is not zero, (N, n_walls, 3 x its real4s) the grain-wall ones), an xyz per real4 (rolling: the spring
-        torque M_r, N m); empty when the term is not compiled in."""
-        from pyclog.core import law
-
+        is not zero, (N, n_walls, 3 x its real4s) the grain-wall ones), an xyz per real4 (in the units
+        of the term's history); empty when the term is not compiled in."""
         term, compiled = law.term(name), law.added_terms(self.features.terms)
         if term not in compiled:
             return {}, np.zeros((self.n, self.n_walls, 3 * term.history_real4s))

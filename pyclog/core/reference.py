@@ -37,7 +37,7 @@ class ReferenceSimulation:
             self.wall_on[:, k] = wall.enabled
         self.history: dict[tuple[int, int], np.ndarray] = {}
         self.wall_history = np.zeros((self.n, max(self.n_walls, 1), 3))
-        # the law's added terms the scene needs (pyclog.core.law.added_terms: rolling resistance, ...): their
+        # the law's added terms the scene needs (pyclog.core.law.added_terms): their
         # pair-table columns and their histories by term name, kept as u_t is (an xyz per real4 of history)
         self.terms = [term for term in added_terms() if term.needed(s)]
         self.term_columns = {term.name: s.term_table(term.name) for term in self.terms}
