@@ -184,7 +184,7 @@ typedef struct {
     real4 torque;  /* on grain i about its centre, N m */
     real4 shear;   /* the spring's updated history (u_t, m, or F_e, N); its w: the SHEAR_* mode (contact_stability adds
                     * 4 x the steps stuck above the omega dt limit) */
-    real f_n;                /* the signed normal force along n, N (the rolling term's cap) */
+    real f_n;                /* the signed normal force along n, N (handed on to the added terms: ContactSite) */
     real k_n, gamma_n, k_t;  /* the contact's stiffnesses (N/m) and normal damping (kg/s), for the observer */
     int loaded;              /* the tangential spring is loaded (see TangentialForce) */
 } ContactResult;

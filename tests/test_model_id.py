@@ -32,7 +32,7 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results;
 # then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
 # then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "aa727486980cfa502491a43cc5bd59e10ba01ff6c32e67c11a898cca444a7179",
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "507645d2216ee11af4900ac2caf181134bb25f276480499a2a0193c837d5fc44",
                "pyclog/core/law.py": "a4d512d941ea8c0ba2380129730eb098f67d211d20d4b199e96b5f421c81c237"}
 
 
