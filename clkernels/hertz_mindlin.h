@@ -13,7 +13,9 @@
  * registered): hertz_normal (the normal force), viscous_damping (the damping of a spring, normal and
  * tangential), mindlin_stiffness, tangential_history (the tangential spring's update, chosen by
  * numerics.tangential_spring: PYCLOG_SPRING_INCREMENTAL, PYCLOG_SPRING_RESCALED) and mindlin_tangential (the
- * tangential force and Coulomb, docs/model-sliding.md), saturated_shear, and, beside the law, contact_stability (the observer of
+ * tangential force and Coulomb, docs/model-sliding.md), saturated_shear, rolling_resistance (an added term: called at each
+ * contact by rolling_resistance_at, through the call-site macros the prelude defines for the added terms compiled in,
+ * pyclog.core.law.kernel_prelude), and, beside the law, contact_stability (the observer of
  * "Time step and the stability checks": whether the step still follows the contact). hertz_mindlin()
  * is the law: the terms together.
  */
@@ -238,6 +240,43 @@ inline ContactSite contact_site(real4 n, real delta, real radius_eff, real f_n, 
     s.pair = pair;
     s.dt_shear = dt_shear;
     return s;
+}
+
+/* ---- rolling resistance: an elastic-plastic spring on the relative rolling (Ai et al. 2011, model C
+ * without its dashpot; the rolling stiffness of Iwashita & Oda 1998) ---- */
+typedef struct {
+    real4 torque;  /* on grain i about its centre, N m (the partner feels the opposite) */
+    real4 spring;  /* the new spring torque M_r, N m, kept as the contact's rolling history */
+} RollingTorque;
+
+/* n, delta, radius_eff, pair: as for hertz_mindlin; f_n: its normal force; omega_rel = w_i - w_j (w_i for a
+ * wall), rad/s; mu_r: the rolling friction coefficient; m_old: the spring torque of the previous step;
+ * dt_shear: the step that advances it. The spring winds with the rolling part of the relative rotation,
+ * M_r <- M_r - k_r w_r dt, k_r = k_t R*^2, is kept in the contact plane as the normal turns, and is capped
+ * at full mobilisation, |M_r| <= mu_r R* |F_n| (the cap of Coulomb's law, for torques) */
+inline RollingTorque rolling_resistance(real4 n, real delta, real f_n, real radius_eff, real4 omega_rel, real4 pair,
+                                        real mu_r, real4 m_old, real dt_shear) {
+    RollingTorque out;
+    const real4 w_r = omega_rel - dot3(omega_rel, n) * n; /* torsion about n is not rolling */
+    const real k_r = mindlin_stiffness(pair.y, sqrt(radius_eff * delta)) * radius_eff * radius_eff;
+    real4 m = m_old - (k_r * dt_shear) * w_r;
+    m.w = (real)0;
+    m -= dot3(m, n) * n;
+    const real m_max = mu_r * radius_eff * fabs(f_n);
+    const real m_len = sqrt(dot3(m, m));
+    if (m_len > m_max) m = m_len > (real)0 ? m * (m_max / m_len) : (real4)(0);
+    out.torque = m;
+    out.spring = m;
+    return out;
+}
+
+/* rolling_resistance at a contact's call site (forces.cl, through PAIR_TERMS and WALL_TERMS): its torque
+ * on i; pair: its columns (mu_r, 0, 0, 0); history: its spring torque M_r, replaced by the new one */
+inline real4 rolling_resistance_at(const ContactSite site, __global const real4 *pair, __global real4 *history) {
+    const RollingTorque roll = rolling_resistance(site.n, site.delta, site.f_n, site.radius_eff, site.omega_rel,
+                                                  site.pair, pair[0].x, history[0], site.dt_shear);
+    history[0] = roll.spring;
+    return roll.torque;
 }
 
 /* ---- the stability observer, beside the law: can the step follow this contact? ---- */

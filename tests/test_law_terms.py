@@ -19,7 +19,7 @@ from pyclog.core.scene import Scene
 from pyclog.errors import ParameterError
 from pyclog.hopper.config import SCHEMA, load_dict, schema_rows
 
-TWINS = ("hertz_normal", "viscous_damping", "mindlin_stiffness", "tangential_history", "spring_of_history",
+TWINS = ("rolling_resistance", "hertz_normal", "viscous_damping", "mindlin_stiffness", "tangential_history", "spring_of_history",
          "history_of_spring", "mindlin_tangential", "saturated_shear", "hertz_mindlin")
 
 

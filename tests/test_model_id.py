@@ -32,8 +32,8 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results;
 # then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
 # then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "41526e9fd650f25d2c711ee55d954f183dd034a308822d81d28b2a4935ec1947",
-               "pyclog/core/law.py": "7ff0acf98ec1796f0a4a5958af848b4172341bed7e863684f072b62ad195b407"}
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "507645d2216ee11af4900ac2caf181134bb25f276480499a2a0193c837d5fc44",
+               "pyclog/core/law.py": "a4d512d941ea8c0ba2380129730eb098f67d211d20d4b199e96b5f421c81c237"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

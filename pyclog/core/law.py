@@ -9,10 +9,11 @@ and parameters, in the same order, as OpenMM's reference interactions mirror its
     tangential_history  the spring's update: total u_t, YADE's incremental F_e, or F_e rescaled on unloading
     mindlin_tangential  the Mindlin spring k_t = 8 G* sqrt(R* delta) with damping, capped by Coulomb
     saturated_shear     a sticking contact's viscous shear saturating at mu |F_n|
+    rolling_resistance  the elastic-plastic rolling spring, capped at mu_r R* |F_n| (with rolling friction)
     contact_stability   the observer beside the law: can the step follow this contact?
 
-An added term is evaluated beside hertz_mindlin at each contact through its call
-site (kernel and reference: the ContactSite in, its torque on i out) and declares
+An added term (rolling resistance) is evaluated beside hertz_mindlin at each contact through its call
+site (rolling_resistance_at, kernel and reference: the ContactSite in, its torque on i out) and declares
 in TERMS all the rest it needs: its material parameters (the Material fields and scene-file keys are
 made from them), its pair-table columns, its history and its build switch; kernel_prelude writes the
 kernels' call sites of the terms compiled in. Adding one touches hertz_mindlin.h and this file.
@@ -52,6 +53,11 @@ class TangentialForce(NamedTuple):
     k_t: float  # 8 G* sqrt(R* delta), N/m
     loaded: bool  # the integrated spring carries a displacement (not a head-on contact)
     mode: int  # SHEAR_STICKS or SHEAR_SLIDES
+
+
+class RollingTorque(NamedTuple):
+    torque: np.ndarray  # on grain i about its centre, N m
+    spring: np.ndarray  # the new spring torque M_r, N m (the contact's rolling history)
 
 
 class ContactResult(NamedTuple):
@@ -191,6 +197,26 @@ def hertz_mindlin(n, delta, radius_eff, mass_eff, v_ij, spin, lever_i, inv_dist,
                          normal.gamma_n, t.k_t, t.loaded, normal.f_n)
 
 
+def rolling_resistance(n, delta, f_n, radius_eff, omega_rel, pair, mu_r, m_old, dt_shear) -> RollingTorque:
+    """Rolling resistance, an elastic-plastic spring on the relative rolling (Ai et al. 2011, model C
+    without its dashpot, with the rolling stiffness k_r = k_t R*^2 of Iwashita & Oda 1998).
+
+    n, delta, radius_eff, pair: as for hertz_mindlin; f_n: its normal force (N); omega_rel = w_i - w_j
+    (w_i for a wall), rad/s; mu_r: the rolling friction coefficient (1); m_old: the spring torque of the
+    previous step (N m). The spring winds with the rolling part of the relative rotation (torsion about n
+    excluded), M_r <- M_r - k_r w_r dt, stays in the contact plane as the normal turns, and is capped at
+    full mobilisation |M_r| <= mu_r R* |F_n|. The torque on i is M_r, on the partner -M_r."""
+    w_r = omega_rel - (omega_rel @ n) * n
+    k_r = mindlin_stiffness(pair[1], math.sqrt(radius_eff * delta)) * radius_eff * radius_eff
+    m = m_old - (k_r * dt_shear) * w_r
+    m = m - (m @ n) * n
+    m_max = mu_r * radius_eff * abs(f_n)
+    m_len = float(np.linalg.norm(m))
+    if m_len > m_max:
+        m = m * (m_max / m_len) if m_len > 0 else np.zeros(3)
+    return RollingTorque(m, m)
+
+
 class ContactSite(NamedTuple):
     """What a contact's call site hands to an added term (twin of the kernels' ContactSite): the
     contact as hertz_mindlin saw it."""
@@ -202,6 +228,14 @@ class ContactSite(NamedTuple):
     omega_rel: np.ndarray  # w_i - w_j (w_i for a wall), rad/s
     pair: tuple  # (Y*, G*, beta, mu)
     dt_shear: float  # the step that advances the histories, s
+
+
+def rolling_resistance_at(site: ContactSite, columns, history):
+    """rolling_resistance at a contact's call site: (the torque on i, N m; the new spring torque M_r,
+    the term's history). columns: the term's pair-table columns (mu_r); history: M_r of the step before."""
+    roll = rolling_resistance(site.n, site.delta, site.f_n, site.radius_eff, site.omega_rel, site.pair, columns[0],
+                              history, site.dt_shear)
+    return roll.torque, roll.spring
 
 
 def contact_stability(c: ContactResult, mass_eff, stuck_before, omega2_limit, friction=True):
@@ -328,6 +362,13 @@ TERMS = (
     LawTerm("spring", "tangential_history", tangential_history, switch="friction",
             needed=lambda scene: bool((scene.pair_table()[:, :, 3] > 0).any()), option="tangential_spring",
             choices=("total", "incremental", "rescaled"), identity=True, identity_at_default=False),
+    LawTerm("rolling", "rolling_resistance", rolling_resistance, switch="rolling", needed=_uses_columns("rolling"),
+            title="rolling resistance",
+            parameters=(MaterialParameter("rolling_friction", 0.0, 0.0, 1.0, "rolling resistance mu_r (grain-grain and "
+                                          "grain-wall): the spring torque on the relative rolling is capped at mu_r R* "
+                                          "F_n (0: none; needs friction > 0)", "rolling friction mu_r"),),
+            columns=(PairColumn("mu_r", mean_of("rolling_friction")),), history_real4s=1,
+            site="rolling_resistance_at", site_reference=rolling_resistance_at, friction=True),
 )
 
 
