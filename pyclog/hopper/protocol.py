@@ -30,6 +30,7 @@ import math
 import subprocess
 import time
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 from functools import lru_cache
 from pathlib import Path
 
@@ -151,6 +152,15 @@ class Hooks:
         pass
 
 
+class Phase(StrEnum):
+    """Where a replica stands in the protocol (its value is what a checkpoint keeps)."""
+
+    FILLING = "filling"
+    FLOWING = "flowing"
+    CLOSED = "closed"  # open_plate = false: the plate stays, the run waits out max_discharge_time
+    DONE = "done"
+
+
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
               hooks: Hooks | None = None, snapshot_every: int | None = None,
               watch: dict[str, Criterion] | None = None, checkpoint=None,
@@ -171,77 +181,182 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     e.g. a settled bed (pyclog.hopper.bed).
     profile: a pyclog.core.profile.StepProfile to fill with the engine's times (Simulation's profile).
     """
-    seeds = [int(s) for s in seeds]
-    hooks = hooks or Hooks()
+    batch = Batch(cfg, seeds, device, hooks or Hooks(), snapshot_every, watch, reorder_every, scene, profile)
     progress = progress or Progress(False)
-    wall0 = time.perf_counter()
-    scene = build_scene(cfg, seeds) if scene is None else scene
-    sim = Simulation(scene, device=device, reorder_every=reorder_every, profile=profile or False)
-    n, n_rep = cfg["grains"]["count"], len(seeds)
-    p = cfg["protocol"]
-    grain = material_of(cfg)
-    m_grain = grain.density * math.pi / 6 * cfg.d**3
-    settle_threshold = p["settle_energy"] * m_grain * G * cfg.d
-    outlet_diameter = cfg["hopper"]["outlet"]
-    # the device's outlet counts decide the local test only where they equal the host's bitwise (float64
-    # and mixed builds): a float32 summary could put a grain on the other side of a boundary
-    outlet_exact = summary_is_exact(sim.precision)
-    criteria = [Criterion.from_config(cfg), *(watch or {}).values()]
-    watches: list[list[ClogWatch]] = [[] for _ in range(n_rep)]
-    poll = cfg["numerics"]["poll_steps"]
-    snap_every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
-    replica_of = scene.replica
-    commit = git_commit()
-    model = model_identity(cfg)
+    tag = batch.resume(checkpoint) if checkpoint is not None else None
+    if batch.snap_every and batch.sim.step_count == 0:  # the series starts with the fill at t = 0
+        batch.hooks.every(batch.sim, 0, batch.seeds)
+    while not batch.done:
+        batch.poll()
+        batch.report(progress)
+        # at the end of a poll the host and the device agree: the batch can be saved whole here
+        if checkpoint is not None and checkpoint.due() and not batch.done:
+            batch.save(checkpoint, tag)
+    progress.close()
+    return batch.results
 
-    phase = ["filling"] * n_rep
-    open_step = [None] * n_rep
-    settled = [False] * n_rep
-    results: list[RunResult | None] = [None] * n_rep
-    steps_done_at_last_snap = 0
 
-    def record(r, reason, restarts=0):
-        exit_steps = sim.exit_steps()[replica_of == r]
-        state_on = sim.active()[replica_of == r]
+class Batch:
+    """One batch of replicas through the protocol (run_batch): the engine, and per replica its phase,
+    its clog watches (the scene's criterion first, then the watched ones) and its result."""
+
+    def __init__(self, cfg: HopperConfig, seeds, device, hooks: Hooks, snapshot_every, watch, reorder_every, scene,
+                 profile):
+        self.cfg, self.seeds, self.hooks, self.watch = cfg, [int(s) for s in seeds], hooks, watch
+        self.wall0 = time.perf_counter()
+        self.scene = build_scene(cfg, self.seeds) if scene is None else scene
+        self.sim = Simulation(self.scene, device=device, reorder_every=reorder_every, profile=profile or False)
+        self.n, self.n_rep = cfg["grains"]["count"], len(self.seeds)
+        self.p = cfg["protocol"]
+        grain = material_of(cfg)
+        m_grain = grain.density * math.pi / 6 * cfg.d**3
+        self.settle_threshold = self.p["settle_energy"] * m_grain * G * cfg.d
+        self.outlet_diameter = cfg["hopper"]["outlet"]
+        # the device's outlet counts decide the local test only where they equal the host's bitwise (float64
+        # and mixed builds): a float32 summary could put a grain on the other side of a boundary
+        self.outlet_exact = summary_is_exact(self.sim.precision)
+        self.criteria = [Criterion.from_config(cfg), *(watch or {}).values()]
+        self.watches: list[list[ClogWatch]] = [[] for _ in range(self.n_rep)]
+        self.poll_steps = cfg["numerics"]["poll_steps"]
+        self.snap_every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
+        self.replica_of = self.scene.replica
+        self.commit = git_commit()
+        self.model = model_identity(cfg)
+        self.phase = [Phase.FILLING] * self.n_rep
+        self.open_step: list[int | None] = [None] * self.n_rep
+        self.settled = [False] * self.n_rep
+        self.results: list[RunResult | None] = [None] * self.n_rep
+        self.steps_done_at_last_snap = 0
+        self.counts = np.zeros(self.n_rep, np.int64)
+
+    @property
+    def done(self) -> bool:
+        return all(ph == Phase.DONE for ph in self.phase)
+
+    # ---- a replica's end ------------------------------------------------------------------------------
+    def record(self, r, reason, restarts=0):
+        """Replica r's RunResult, now (its criterion decided; the watched ones may still follow it)."""
+        sim, scene, cfg = self.sim, self.scene, self.cfg
+        exit_steps = sim.exit_steps()[self.replica_of == r]
+        state_on = sim.active()[self.replica_of == r]
         exited = int((exit_steps >= 0).sum())
         remaining = int((state_on & (exit_steps < 0)).sum())
-        o = open_step[r]
+        o = self.open_step[r]
         times = np.sort((exit_steps[exit_steps >= 0] - (o or 0)) * scene.dt)
         clogged = reason == "clogged"
         arch = outlet_arch(sim, r, cfg["hopper"]["outlet"], cfg.d) if clogged else None
         res = RunResult(
-            seed=seeds[r], avalanche_size=exited, clogged=clogged, censored=not clogged, end_reason=reason,
+            seed=self.seeds[r], avalanche_size=exited, clogged=clogged, censored=not clogged, end_reason=reason,
             clog_time_s=(float(times[-1]) if exited else 0.0) if clogged else None,
-            open_time_s=(o or 0) * scene.dt if o is not None else float("nan"), settled=settled[r],
-            end_time_s=sim.time, exit_times_s=times.tolist(), n_grains=n, exited=exited, remaining=remaining,
-            conservation_ok=(exited + remaining == n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
+            open_time_s=(o or 0) * scene.dt if o is not None else float("nan"), settled=self.settled[r],
+            end_time_s=sim.time, exit_times_s=times.tolist(), n_grains=self.n, exited=exited, remaining=remaining,
+            conservation_ok=(exited + remaining == self.n), outlet_d=cfg["hopper"]["outlet"] / cfg.d,
             theta_deg=cfg["hopper"]["angle"], precision=sim.precision, device=device_description(sim.device),
-            steps=sim.step_count, wall_s=time.perf_counter() - wall0, restarts=restarts, git_commit=commit,
-            arch_load_grains=None if arch is None else len(arch["load_grains"]), model=model, arch=arch)
-        results[r] = res
-        hooks.ended(sim, r, res)
+            steps=sim.step_count, wall_s=time.perf_counter() - self.wall0, restarts=restarts, git_commit=self.commit,
+            arch_load_grains=None if arch is None else len(arch["load_grains"]), model=self.model, arch=arch)
+        self.results[r] = res
+        self.hooks.ended(sim, r, res)
 
-    def finish(r, reason, restarts=0):
-        if results[r] is None:
-            record(r, reason, restarts)
-        if watch:
-            results[r].watched = dict(zip(watch, (w.decision for w in watches[r][1:]), strict=True))
-        phase[r] = "done"
-        sim.remove_grains(replica_of == r)
+    def finish(self, r, reason, restarts=0):
+        """Replica r is done (every criterion decided): its grains leave the simulation."""
+        if self.results[r] is None:
+            self.record(r, reason, restarts)
+        if self.watch:
+            self.results[r].watched = dict(zip(self.watch, (w.decision for w in self.watches[r][1:]), strict=True))
+        self.phase[r] = Phase.DONE
+        self.sim.remove_grains(self.replica_of == r)
 
-    def replica_grains(r, state):
-        x, v, w, on = state
-        mine = on & (replica_of == r)
-        return Grains(x[mine], v[mine], scene.radii[mine], scene.masses[mine], w[mine])
+    # ---- one poll ---------------------------------------------------------------------------------------
+    def poll(self):
+        """poll_steps steps, then every replica's protocol checks."""
+        sim = self.sim
+        sim.step(self.poll_steps)
+        t = sim.time
+        if self.snap_every and sim.step_count - self.steps_done_at_last_snap >= self.snap_every:
+            self.steps_done_at_last_snap = sim.step_count
+            self.hooks.every(sim, sim.step_count, self.seeds)
+        # one small read per poll: exits, kinetic energy and outlet region of every replica (the grains
+        # themselves are read at most once per poll, and only when a clog test is due that the summary
+        # cannot answer: the global criterion, or any in a float32 build)
+        summary = sim.replica_summary(**summary_parameters(self.outlet_diameter))
+        self.counts = summary.exits
+        ke = summary.kinetic_energy / self.n
+        state = None
+        for r in range(self.n_rep):
+            if self.phase[r] == Phase.FILLING:
+                self._filling(r, t, ke[r])
+            elif self.phase[r] == Phase.CLOSED:
+                if t - self.open_step[r] * self.scene.dt >= self.p["max_discharge_time"]:
+                    self.finish(r, "plate_closed")
+            elif self.phase[r] == Phase.FLOWING:
+                state = self._flowing(r, t, summary, state)
 
-    tag = None
-    if checkpoint is not None:
+    def _filling(self, r, t, ke):
+        """Open replica r's plate once it has settled (or at max_fill_time)."""
+        p = self.p
+        calm = t >= p["min_fill_time"] and ke < self.settle_threshold
+        if calm or t >= p["max_fill_time"]:
+            self.settled[r] = bool(calm)
+            self.open_step[r] = self.sim.step_count
+            self.watches[r] = [ClogWatch(c, t) for c in self.criteria]
+            if p["open_plate"]:
+                self.sim.set_wall(PLATE, False, replicas=[r])
+                self.phase[r] = Phase.FLOWING
+            else:
+                self.phase[r] = Phase.CLOSED
+            self.hooks.opened(self.sim, r, self.seeds[r])
+
+    def _flowing(self, r, t, summary, state):
+        """Replica r's watches see this poll's exits and, when due, its outlet region or grains; returns the
+        grains read this poll (state: (x, v, w, on) of every grain, read once for all replicas, or None)."""
+        ws, count = self.watches[r], self.counts[r]
+        for w in ws:
+            w.exits(t, count)
+        if count >= self.n:
+            for w in ws:
+                w.end(t, "emptied")
+        else:
+            outlet = OutletSummary.of_replica(summary, r, self.outlet_diameter) if self.outlet_exact else None
+            if state is None and any(w.needs_grains(t, outlet) for w in ws):
+                sim = self.sim
+                state = (sim.positions(), sim.velocities(), sim.angular_velocities(),
+                         sim.active() & (sim.exit_steps() < 0))
+            grains = None
+            for w in ws:
+                if w.needs_grains(t, outlet) and grains is None:
+                    x, v, spin, on = state
+                    mine = on & (self.replica_of == r)
+                    grains = Grains(x[mine], v[mine], self.scene.radii[mine], self.scene.masses[mine], spin[mine])
+                w.poll(t, grains if w.needs_grains(t, outlet) else outlet if w.due(t) else None)
+            if t - self.open_step[r] * self.scene.dt >= self.p["max_discharge_time"]:
+                for w in ws:
+                    if not w.confirming:
+                        w.end(t, "max_discharge_time")
+        main = ws[0].decision
+        if main is not None and self.results[r] is None:
+            self.record(r, main.reason, main.restarts)
+        if all(w.decision is not None for w in ws):
+            self.finish(r, main.reason, main.restarts)
+        return state
+
+    def report(self, progress):
+        states = {ph: self.phase.count(ph) for ph in Phase}
+        rate = self.sim.step_count / max(time.perf_counter() - self.wall0, 1e-9)
+        if hasattr(progress, "advance"):  # a bar with a total (pyclog.hopper.progress.Progress) counts steps
+            progress.advance(self.sim.step_count)
+        progress.update(f"t = {self.sim.time:.3f} s | filling {states[Phase.FILLING]}, flowing {states[Phase.FLOWING]}, "
+                        f"done {states[Phase.DONE]}/{self.n_rep} | exited {int(self.counts.sum())} | {rate:,.0f} steps/s")
+
+    # ---- checkpoints ------------------------------------------------------------------------------------
+    def resume(self, checkpoint) -> dict:
+        """The batch's checkpoint tag; the batch's state restored from the checkpoint when it holds this batch."""
         from pyclog.hopper.checkpoint import make_tag, seed_span
         from pyclog.hopper.config import config_digest
 
-        tag = make_tag(config_digest(cfg), seeds, sim.precision, device_label(sim.device))
+        sim = self.sim
+        tag = make_tag(config_digest(self.cfg), self.seeds, sim.precision, device_label(sim.device))
         saved = checkpoint.load(tag)
-        if saved is not None and saved[0]["protocol"].get("criteria") != [repr(c) for c in criteria]:
+        if saved is not None and saved[0]["protocol"].get("criteria") != [repr(c) for c in self.criteria]:
             checkpoint.log(f"checkpoint {checkpoint.path} followed other clog criteria; ignored: the batch starts "
                            "from the beginning")
             saved = None
@@ -253,93 +368,29 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
                                "starts from the beginning")
                 saved = None
         if saved is not None:
-            meta = saved[0]
-            host = meta["protocol"]
-            phase[:], open_step[:], settled[:] = host["phase"], host["open_step"], host["settled"]
-            results[:] = [None if d is None else _result_from(d, saved[1], r) for r, d in enumerate(host["results"])]
-            watches = [[_watch_from(criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
-            steps_done_at_last_snap = host["snapshot_step"]
-            wall0 = time.perf_counter() - host["wall_s"]
-            which = "seed" if len(seeds) == 1 else "seeds"
-            checkpoint.log(f"resuming {which} {seed_span(seeds)} from checkpoint at t = {sim.time:.4f} s, step "
+            host = saved[0]["protocol"]
+            self.phase = [Phase(ph) for ph in host["phase"]]
+            self.open_step, self.settled = list(host["open_step"]), list(host["settled"])
+            self.results = [None if d is None else _result_from(d, saved[1], r) for r, d in enumerate(host["results"])]
+            self.watches = [[_watch_from(self.criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
+            self.steps_done_at_last_snap = host["snapshot_step"]
+            self.wall0 = time.perf_counter() - host["wall_s"]
+            which = "seed" if len(self.seeds) == 1 else "seeds"
+            checkpoint.log(f"resuming {which} {seed_span(self.seeds)} from checkpoint at t = {sim.time:.4f} s, step "
                            f"{sim.step_count:,} ({checkpoint.path})")
+        return tag
 
-    if snap_every and sim.step_count == 0:  # the series starts with the fill at t = 0
-        hooks.every(sim, 0, seeds)
-    while any(ph != "done" for ph in phase):
-        sim.step(poll)
-        t = sim.time
-        if snap_every and sim.step_count - steps_done_at_last_snap >= snap_every:
-            steps_done_at_last_snap = sim.step_count
-            hooks.every(sim, sim.step_count, seeds)
-        # one small read per poll: exits, kinetic energy and outlet region of every replica (the grains
-        # themselves are read at most once per poll, and only when a clog test is due that the summary
-        # cannot answer: the global criterion, or any in a float32 build)
-        summary = sim.replica_summary(**summary_parameters(outlet_diameter))
-        counts = summary.exits
-        ke = summary.kinetic_energy / n
-        state = None
-        for r in range(n_rep):
-            if phase[r] == "filling":
-                calm = t >= p["min_fill_time"] and ke[r] < settle_threshold
-                if calm or t >= p["max_fill_time"]:
-                    settled[r] = bool(calm)
-                    open_step[r] = sim.step_count
-                    watches[r] = [ClogWatch(c, t) for c in criteria]
-                    if p["open_plate"]:
-                        sim.set_wall(PLATE, False, replicas=[r])
-                        phase[r] = "flowing"
-                    else:
-                        phase[r] = "closed"
-                    hooks.opened(sim, r, seeds[r])
-            elif phase[r] == "closed":
-                if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
-                    finish(r, "plate_closed")
-            elif phase[r] == "flowing":
-                ws = watches[r]
-                for w in ws:
-                    w.exits(t, counts[r])
-                if counts[r] >= n:
-                    for w in ws:
-                        w.end(t, "emptied")
-                else:
-                    outlet = OutletSummary.of_replica(summary, r, outlet_diameter) if outlet_exact else None
-                    if state is None and any(w.needs_grains(t, outlet) for w in ws):
-                        state = (sim.positions(), sim.velocities(), sim.angular_velocities(),
-                                 sim.active() & (sim.exit_steps() < 0))
-                    grains = None
-                    for w in ws:
-                        if w.needs_grains(t, outlet) and grains is None:
-                            grains = replica_grains(r, state)
-                        w.poll(t, grains if w.needs_grains(t, outlet) else outlet if w.due(t) else None)
-                    if t - open_step[r] * scene.dt >= p["max_discharge_time"]:
-                        for w in ws:
-                            if not w.confirming:
-                                w.end(t, "max_discharge_time")
-                main = ws[0].decision
-                if main is not None and results[r] is None:
-                    record(r, main.reason, main.restarts)
-                if all(w.decision is not None for w in ws):
-                    finish(r, main.reason, main.restarts)
-        states = {k: phase.count(k) for k in ("filling", "flowing", "closed", "done")}
-        rate = sim.step_count / max(time.perf_counter() - wall0, 1e-9)
-        if hasattr(progress, "advance"):  # a bar with a total (pyclog.hopper.progress.Progress) counts steps
-            progress.advance(sim.step_count)
-        progress.update(f"t = {t:.3f} s | filling {states['filling']}, flowing {states['flowing']}, "
-                        f"done {states['done']}/{n_rep} | exited {int(counts.sum())} | {rate:,.0f} steps/s")
-        # at the end of a poll the host and the device agree: the batch can be saved whole here
-        if checkpoint is not None and checkpoint.due() and states["done"] < n_rep:
-            host = {"phase": phase, "open_step": open_step, "settled": settled, "snapshot_step": steps_done_at_last_snap,
-                    "results": [None if res is None else _result_state(res) for res in results],
-                    "watches": [[_watch_state(w) for w in ws] for ws in watches],
-                    "criteria": [repr(c) for c in criteria], "wall_s": time.perf_counter() - wall0}
-            arrays = sim.checkpoint_state()
-            for r, res in enumerate(results):  # the arch of a finished replica: arrays beside the engine's
-                if res is not None and res.arch is not None:
-                    arrays.update({f"{ARCH_KEY}{r}.{k}": v for k, v in res.arch.items()})
-            checkpoint.save(tag, host, arrays)
-    progress.close()
-    return results
+    def save(self, checkpoint, tag):
+        host = {"phase": [ph.value for ph in self.phase], "open_step": self.open_step, "settled": self.settled,
+                "snapshot_step": self.steps_done_at_last_snap,
+                "results": [None if res is None else _result_state(res) for res in self.results],
+                "watches": [[_watch_state(w) for w in ws] for ws in self.watches],
+                "criteria": [repr(c) for c in self.criteria], "wall_s": time.perf_counter() - self.wall0}
+        arrays = self.sim.checkpoint_state()
+        for r, res in enumerate(self.results):  # the arch of a finished replica: arrays beside the engine's
+            if res is not None and res.arch is not None:
+                arrays.update({f"{ARCH_KEY}{r}.{k}": v for k, v in res.arch.items()})
+        checkpoint.save(tag, host, arrays)
 
 
 # ---- the protocol's state in a checkpoint (JSON: Python floats round-trip exactly) ----------------------
