@@ -33,7 +33,7 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
 # then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
 LAW_SOURCES = {"clkernels/hertz_mindlin.h": "507645d2216ee11af4900ac2caf181134bb25f276480499a2a0193c837d5fc44",
-               "pyclog/core/law.py": "a4d512d941ea8c0ba2380129730eb098f67d211d20d4b199e96b5f421c81c237"}
+               "pyclog/core/law.py": "08129b324349d77e2d29403d5d8d024cd95979cef4de539cfd017cb2486f4fd0"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

@@ -307,28 +307,21 @@ class LawTerm:
     whether a Scene needs it; option: the Scene field choosing its form, with
     its choices (the first is the default); identity: whether the option's value is part of the model
     identity (pyclog.core.model_id); identity_at_default=False for an option added after runs were stored
-    without it, so that those runs (computed under its default) keep their identity.
-
-    An added term (site set) is evaluated beside hertz_mindlin at every grain-grain and grain-wall
-    contact and declares all it needs here: its material parameters (parameters), its pair-table
-    columns after (Y*, G*, beta, mu) (columns, packed in real4s), the real4s of history each contact
-    keeps for it after u_t (history_real4s), and its call site: the kernel function site in
-    hertz_mindlin.h, (ContactSite site, pair, history) -> its torque on i, that stores the term's new
-    history, and its twin site_reference(site, columns, history) -> (torque on i, new history).
-    Its history is a vector quantity of the pair, an xyz per real4 that changes sign when i and j swap
-    (pyclog.core.pair_lists mirrors it so for the read-backs and checkpoints).
-    Its switch is a name in Features.terms (the define PYCLOG_<SWITCH>); the kernel's call sites are the
-    macros kernel_prelude() writes. friction: it needs friction (the spins are integrated only with it)."""
+    without it, so that those runs (computed under its default) keep their identity."""
 
     name: str
     kernel: str
     reference: Callable
-    switch: str | None = None
-    needed: Callable[[object], bool] | None = None
-    option: str | None = None
-    choices: tuple[str, ...] = ()
-    identity: bool = False
-    identity_at_default: bool = True  # False: the identity names the form only when it is not the default
+    # An added term (site set) is evaluated beside hertz_mindlin at every grain-grain and grain-wall contact
+    # and declares all it needs here: its material parameters (parameters), its pair-table columns after
+    # (Y*, G*, beta, mu) (columns, packed in real4s), the real4s of history each contact keeps for it after
+    # u_t (history_real4s), and its call site: the kernel function site in hertz_mindlin.h, (ContactSite
+    # site, pair, history) -> its torque on i, that stores the term's new history, and its twin
+    # site_reference(site, columns, history) -> (torque on i, new history). Its history is a vector
+    # quantity of the pair, an xyz per real4 that changes sign when i and j swap (pyclog.core.pair_lists
+    # mirrors it so for the read-backs and checkpoints). Its switch is a name in Features.terms (the define
+    # PYCLOG_<SWITCH>); the kernels' call sites are the macros kernel_prelude() writes. friction: it needs
+    # friction (the spins are integrated only with it); title: how messages name it.
     title: str = ""
     parameters: tuple[MaterialParameter, ...] = ()
     columns: tuple[PairColumn, ...] = ()
@@ -336,6 +329,12 @@ class LawTerm:
     site: str | None = None
     site_reference: Callable | None = None
     friction: bool = False
+    switch: str | None = None
+    needed: Callable[[object], bool] | None = None
+    option: str | None = None
+    choices: tuple[str, ...] = ()
+    identity: bool = False
+    identity_at_default: bool = True  # False: the identity names the form only when it is not the default
 
     @property
     def pair_real4s(self) -> int:
