@@ -229,6 +229,12 @@ typedef struct {
     real dt_shear;    /* the step that advances the histories, s */
 } ContactSite;
 
+/* what an added term gives back: its torque on i (the partner feels the opposite) and its new history */
+typedef struct {
+    real4 torque;   /* N m */
+    real4 history;  /* the term's real4 of history, kept after u_t */
+} TermResult;
+
 inline ContactSite contact_site(real4 n, real delta, real radius_eff, real f_n, real4 omega_rel, real4 pair,
                                 real dt_shear) {
     ContactSite s;
@@ -270,13 +276,15 @@ inline RollingTorque rolling_resistance(real4 n, real delta, real f_n, real radi
     return out;
 }
 
-/* rolling_resistance at a contact's call site (forces.cl, through PAIR_TERMS and WALL_TERMS): its torque
- * on i; pair: its columns (mu_r, 0, 0, 0); history: its spring torque M_r, replaced by the new one */
-inline real4 rolling_resistance_at(const ContactSite site, __global const real4 *pair, __global real4 *history) {
+/* rolling_resistance at a contact's call site (forces.cl, through PAIR_TERMS and WALL_TERMS): its torque on i
+ * and its new history; pair: its columns (mu_r, 0, 0, 0); history: its spring torque M_r of the step before */
+inline TermResult rolling_resistance_at(const ContactSite site, __global const real4 *pair, const real4 history) {
     const RollingTorque roll = rolling_resistance(site.n, site.delta, site.f_n, site.radius_eff, site.omega_rel,
-                                                  site.pair, pair[0].x, history[0], site.dt_shear);
-    history[0] = roll.spring;
-    return roll.torque;
+                                                  site.pair, pair[0].x, history, site.dt_shear);
+    TermResult out;
+    out.torque = roll.torque;
+    out.history = roll.spring;
+    return out;
 }
 
 /* ---- the stability observer, beside the law: can the step follow this contact? ---- */

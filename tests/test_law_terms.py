@@ -86,18 +86,18 @@ def test_the_call_site_the_terms_are_handed_is_the_same_in_kernel_and_reference(
 def test_every_added_term_has_its_kernel_hook_and_its_twin(name):
     t = law.term(name)
     src = (device.kernel_dir() / "hertz_mindlin.h").read_text()
-    assert re.search(rf"inline real4 {t.site}\(const ContactSite site, __global const real4 \*pair, "
-                     rf"__global real4 \*history\)", src), f"no kernel hook {t.site}"
+    assert re.search(rf"inline TermResult {t.site}\(const ContactSite site, __global const real4 \*pair, "
+                     rf"const real4 history\)", src), f"no kernel hook {t.site}"
     assert t.site_reference is getattr(law, t.site)
     assert list(inspect.signature(t.site_reference).parameters) == ["site", "columns", "history"]
-    assert t.title and t.history_real4s >= 0 and t.columns and t.parameters
+    assert t.title and t.history_real4s in (0, 1) and t.columns and t.parameters  # TermResult holds one real4
     # the hook is called from the prelude's macros only: no kernel file outside hertz_mindlin.h names the term
     for f in device.KERNEL_FILES:
         if f != "hertz_mindlin.h":
             text = (device.kernel_dir() / f).read_text()
             assert t.define not in text and t.site not in text, (f, t.define)
     on, off = law.kernel_prelude((t.switch,)), law.kernel_prelude(())
-    assert f"{t.site}(s_, (pair) + 1, (history) + 1)" in on and t.site not in off
+    assert f"{t.site}(s_, (pair_) + 1, (hist_)[1])" in on and t.site not in off
     assert f"#define HISTORY_REAL4S {1 + t.history_real4s}" in on and "#define HISTORY_REAL4S 1" in off
     built = device.program_source(Features(terms=(t.switch,)))
     assert f"#define {t.define} 1" in built and on in built

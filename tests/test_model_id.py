@@ -32,8 +32,8 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results;
 # then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
 # then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "507645d2216ee11af4900ac2caf181134bb25f276480499a2a0193c837d5fc44",
-               "pyclog/core/law.py": "08129b324349d77e2d29403d5d8d024cd95979cef4de539cfd017cb2486f4fd0"}
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "0bf652b5c4fcde5674d9fd1ab648e2c232615dd965d32912eab0f1979de53ae2",
+               "pyclog/core/law.py": "7665b8940f030e45630b5a65a08d3d50b391a0632ea766b1d51ce0ffe6b801f3"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

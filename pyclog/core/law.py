@@ -315,8 +315,8 @@ class LawTerm:
     # An added term (site set) is evaluated beside hertz_mindlin at every grain-grain and grain-wall contact
     # and declares all it needs here: its material parameters (parameters), its pair-table columns after
     # (Y*, G*, beta, mu) (columns, packed in real4s), the real4s of history each contact keeps for it after
-    # u_t (history_real4s), and its call site: the kernel function site in hertz_mindlin.h, (ContactSite
-    # site, pair, history) -> its torque on i, that stores the term's new history, and its twin
+    # u_t (history_real4s: 0 or 1), and its call site: the kernel function site in hertz_mindlin.h,
+    # (ContactSite site, pair, history) -> TermResult (its torque on i, its new history), and its twin
     # site_reference(site, columns, history) -> (torque on i, new history). Its history is a vector
     # quantity of the pair, an xyz per real4 that changes sign when i and j swap (pyclog.core.pair_lists
     # mirrors it so for the read-backs and checkpoints). Its switch is a name in Features.terms (the define
@@ -425,18 +425,19 @@ def kernel_prelude(switches) -> str:
     (Y*, G*, beta, mu) in registry order); all empty when no term is compiled in."""
     pair_calls, lower, own, wall_calls = [], [], [], []
     h, p, o = 1, 1, 2
-    for t in added_terms(switches):
-        pair_calls.append(f"(out)[{o}] = {t.site}(s_, (pair) + {p}, (history) + {h}); ")
-        lower.append(f"(t) -= (out)[{o}]; ")
-        own.append(f"(t) += (out)[{o}]; ")
-        wall_calls.append(f"(t) += {t.site}(s_, (pair) + {p}, (history) + {h}); ")
+    for t in added_terms(switches):  # the macros' parameters end in _ so that no member name is replaced
+        call = f"const TermResult r{o}_ = {t.site}(s_, (pair_) + {p}, (hist_)[{h}]); (hist_)[{h}] = r{o}_.history; "
+        pair_calls.append(call + f"(out_)[{o}] = r{o}_.torque; ")
+        lower.append(f"(t_) -= (out_)[{o}]; ")
+        own.append(f"(t_) += (out_)[{o}]; ")
+        wall_calls.append(call + f"(t_) += r{o}_.torque; ")
         h, p, o = h + t.history_real4s, p + t.pair_real4s, o + 1
 
     def block(calls):
-        return "do { const ContactSite s_ = (site); " + "".join(calls) + "} while (0)" if calls else ""
+        return "do { const ContactSite s_ = (site_); " + "".join(calls) + "} while (0)" if calls else ""
 
     return (f"#define HISTORY_REAL4S {history_real4s(switches)}\n#define PAIR_REAL4S {pair_real4s(switches)}\n"
             f"#define OUT_REAL4S {out_real4s(switches)}\n"
-            f"#define PAIR_TERMS(site, pair, history, out) {block(pair_calls)}\n"
-            f"#define PAIR_TERMS_LOWER(t, out) {''.join(lower)}\n#define PAIR_TERMS_OWN(t, out) {''.join(own)}\n"
-            f"#define WALL_TERMS(site, pair, history, t) {block(wall_calls)}\n")
+            f"#define PAIR_TERMS(site_, pair_, hist_, out_) {block(pair_calls)}\n"
+            f"#define PAIR_TERMS_LOWER(t_, out_) {''.join(lower)}\n#define PAIR_TERMS_OWN(t_, out_) {''.join(own)}\n"
+            f"#define WALL_TERMS(site_, pair_, hist_, t_) {block(wall_calls)}\n")
