@@ -27,9 +27,15 @@ inline int cell_key(int rep, int cx, int cy, int cz, int nx, int ny, int nz) {
     return ((rep * nz + cz) * ny + cy) * nx + cx;
 }
 
+/* The cell grid's arguments: cell_lo = (its lowest corner, m; 1 / the cells' side, 1/m), cell_n = (its cells
+ * along x, y, z, 0). The key of the cell of position x in replica rep: */
+inline int grain_cell(const int rep, const preal4 x, const preal4 cell_lo, const int4 cell_n) {
+    return cell_key(rep, cell_coord(x.x, cell_lo.x, cell_lo.w, cell_n.x), cell_coord(x.y, cell_lo.y, cell_lo.w, cell_n.y),
+                    cell_coord(x.z, cell_lo.z, cell_lo.w, cell_n.z), cell_n.x, cell_n.y, cell_n.z);
+}
+
 __kernel void bin_grains(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
-                         __global const int *state, const preal lo_x, const preal lo_y, const preal lo_z,
-                         const preal inv_cell, const int nx, const int ny, const int nz,
+                         __global const int *state, const preal4 cell_lo, const int4 cell_n,
                          __global int *cell_count, __global int *cell_grains, const int cell_cap,
                          __global int *flags, const int parity) {
     if (get_global_id(0) == 0) {
@@ -41,8 +47,7 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
     const int i = work[get_global_id(0)];
     if (state[i] != GRAIN_ACTIVE) return;
     const preal4 x = pos[i];
-    const int c = cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx),
-                           cell_coord(x.y, lo_y, inv_cell, ny), cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz);
+    const int c = grain_cell(replica[i], x, cell_lo, cell_n);
     const int slot = atomic_inc(&cell_count[c]);
     if (slot < cell_cap) cell_grains[c * cell_cap + slot] = i;
     else flag_overflow(flags, STATUS_CELL_OVERFLOW);
@@ -61,9 +66,8 @@ __kernel __attribute__((reqd_work_group_size(BUILD_GROUP, 1, 1)))
 __kernel
 #endif
 void build_neighbours(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
-                      __global const int *state, const preal lo_x, const preal lo_y,
-                      const preal lo_z, const preal inv_cell, const int nx, const int ny,
-                      const int nz, __global const int *cell_count,
+                      __global const int *state, const preal4 cell_lo, const int4 cell_n,
+                      __global const int *cell_count,
                       __global const int *cell_grains, const int cell_cap, const preal skin,
                       NB_SET_PARAMS(0), NB_SET_PARAMS(1),
                       __global preal4 *pos_at_build, __global const int *grain_id,
@@ -90,8 +94,9 @@ void build_neighbours(const int n_work, __global const int *work, __global const
     if (listed) {
         xi = pos[i];
         const int rep = replica[i];
-        const int cx = cell_coord(xi.x, lo_x, inv_cell, nx), cy = cell_coord(xi.y, lo_y, inv_cell, ny),
-                  cz = cell_coord(xi.z, lo_z, inv_cell, nz);
+        const int nx = cell_n.x, ny = cell_n.y, nz = cell_n.z;
+        const int cx = cell_coord(xi.x, cell_lo.x, cell_lo.w, nx), cy = cell_coord(xi.y, cell_lo.y, cell_lo.w, ny),
+                  cz = cell_coord(xi.z, cell_lo.z, cell_lo.w, nz);
         for (int z = max(cz - 1, 0); z <= min(cz + 1, nz - 1); ++z)
             for (int y = max(cy - 1, 0); y <= min(cy + 1, ny - 1); ++y)
                 for (int x = max(cx - 1, 0); x <= min(cx + 1, nx - 1); ++x) {

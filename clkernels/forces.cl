@@ -228,14 +228,12 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
               pick_set(flags[FLAG_NB_CUR], NB_SET_ARGS(0), NB_SET_ARGS(1)), SUM_ARGS, &f, &t);
 }
 
-__kernel void forces_and_kick(const int n_work, __global const int *work, const real dt, const real gx,
-                              const real gy, const real gz, __global const preal4 *pos,
+__kernel void forces_and_kick(const int n_work, __global const int *work, const real dt, const real4 gravity,
+                              __global const preal4 *pos,
                               __global real4 *vel, __global real4 *omega,
                               __global const real4 *vel_pred, __global const real4 *omega_pred,
                               __global int *state, NB_SET_PARAMS(0), NB_SET_PARAMS(1), SUM_PARAMS,
-                              const preal lo_x, const preal lo_y,
-                              const preal lo_z, const preal inv_cell, const int nx, const int ny,
-                              const int nz, __global int *cell_count, const preal exit_z,
+                              const preal4 cell_lo, const int4 cell_n, __global int *cell_count, const preal exit_z,
                               const preal sink_z, __global int *exit_step, __global int *exit_count,
                               const real max_speed, const int parity) {
     if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
@@ -245,12 +243,11 @@ __kernel void forces_and_kick(const int n_work, __global const int *work, const 
     const preal4 x = pos[i];
     const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ built, NB_SET_ARGS(0), NB_SET_ARGS(1));
     if (built) {  /* empty the grain's cell for the next build (this one is done), link the new lists */
-        cell_count[cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx), cell_coord(x.y, lo_y, inv_cell, ny),
-                            cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz)] = 0;
+        cell_count[grain_cell(replica[i], x, cell_lo, cell_n)] = 0;
         link_lower(i, nb, grain_id);
     }
     real4 f, t;
     grain_sum(i, dt, pos, vel_pred, omega_pred, state, nb, SUM_ARGS, &f, &t);
-    closing_kick(i, grain_id[i], flags[FLAG_STEP], dt, gx, gy, gz, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
+    closing_kick(i, grain_id[i], flags[FLAG_STEP], dt, gravity, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
                  exit_step, exit_count, max_speed, flags);
 }

@@ -14,7 +14,7 @@
  * cells.cl, and forces_and_kick.
  */
 
-__kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real gx, const real gy, const real gz,
+__kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real4 gravity,
                          __global preal4 *pos, __global real4 *vel, __global real4 *omega,
                          __global real4 *vel_pred, __global real4 *omega_pred,
                          __global const real4 *force, __global const real4 *torque,
@@ -43,7 +43,7 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
     const real half_dt = (real)0.5 * dt;
     const preal4 x = pos[i];
     const real m = mass[i], R = (real)x.w;
-    const real4 a = force[i] / m + vec3(gx, gy, gz);
+    const real4 a = force[i] / m + gravity;
     const real4 v = vel[i] + half_dt * a;
     preal4 x_new = x + (preal)dt * TO_PREAL4(xyz(v));
     x_new.w = x.w;
@@ -63,7 +63,7 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
 
 /* The closing half kick of the grain in slot i (grain id id_i) with its new force f and torque t, the
  * exit count and the checks. */
-inline void closing_kick(const int i, const int id_i, const int step, const real dt, const real gx, const real gy, const real gz,
+inline void closing_kick(const int i, const int id_i, const int step, const real dt, const real4 gravity,
                          const preal4 x, const real4 f, const real4 t, __global real4 *vel,
                          __global real4 *omega, __global const real *mass, __global const int *replica,
                          __global int *state, const preal exit_z, const preal sink_z,
@@ -71,7 +71,7 @@ inline void closing_kick(const int i, const int id_i, const int step, const real
                          __global int *flags) {
     const real half_dt = (real)0.5 * dt;
     const real m = mass[i], R = (real)x.w;
-    const real4 v = vel[i] + half_dt * (f / m + vec3(gx, gy, gz));
+    const real4 v = vel[i] + half_dt * (f / m + gravity);
     vel[i] = v;
 #if PYCLOG_FRICTION
     const real4 w = omega[i] + half_dt * t / ((real)SPHERE_INERTIA * m * R * R);

@@ -285,9 +285,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         one instance of each per parity of the step number (their argument `parity`)."""
         R, P, i32 = self.real, self.preal, np.int32
         sc = self.scene
-        gx, gy, gz = (R(x) for x in sc.gravity)
         self.kernel_args = ArgumentTable({
-            "n_work": i32(self.n_work), "work": self.work, "dt": R(self.dt), "gx": gx, "gy": gy, "gz": gz,
+            "n_work": i32(self.n_work), "work": self.work, "dt": R(self.dt), "gravity": self._real4(*sc.gravity, 0.0),
             "pos": self.pos, "vel": self.vel, "omega": self.omega, "vel_pred": self.vel_pred,
             "omega_pred": self.omega_pred, "force": self.force, "torque": self.torque, "mass": self.mass,
             "material": self.material, "replica": self.replica, "state": self.state, "flags": self.flags,
@@ -324,11 +323,21 @@ class Simulation(ReadBack, EngineState, MemoryOrder):
         self.kernel_args.update(**self._nb_args())
 
     # ---- neighbour lists -----------------------------------------------------------------------
+    def _real4(self, x, y, z, w, real=None):
+        """A real4 (or preal4) kernel argument, each component rounded to the build's precision."""
+        from pyopencl import cltypes
+
+        R = real or self.real
+        return cltypes.make_double4(x, y, z, w) if R is np.float64 else cltypes.make_float4(
+            *(R(v) for v in (x, y, z, w)))
+
     def _cell_args(self):
-        P, i32 = self.preal, np.int32
+        """The cell grid: cell_lo = (its lowest corner, 1 / the cell side) and cell_n = (cells along x, y, z, 0)."""
+        from pyopencl import cltypes
+
         lo, d = self.cell_lo, self.cell_dims
-        return {"lo_x": P(lo[0]), "lo_y": P(lo[1]), "lo_z": P(lo[2]), "inv_cell": P(1.0 / self.cell_size),
-                "nx": i32(d[0]), "ny": i32(d[1]), "nz": i32(d[2])}
+        return {"cell_lo": self._real4(lo[0], lo[1], lo[2], 1.0 / self.cell_size, self.preal),
+                "cell_n": cltypes.make_int4(int(d[0]), int(d[1]), int(d[2]), 0)}
 
     def _set_work_size(self, n_work):
         self.n_work = int(n_work)
