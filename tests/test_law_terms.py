@@ -97,7 +97,7 @@ def test_every_added_term_has_its_kernel_hook_and_its_twin(name):
             text = (device.kernel_dir() / f).read_text()
             assert t.define not in text and t.site not in text, (f, t.define)
     on, off = law.kernel_prelude((t.switch,)), law.kernel_prelude(())
-    assert f"{t.site}(s_, (pair_) + 1, (hist_)[1])" in on and t.site not in off
+    assert f"{t.site}(s_, (pair_) + 1, (old_)[1]); (hist_)[1] = " in on and t.site not in off
     assert f"#define HISTORY_REAL4S {1 + t.history_real4s}" in on and "#define HISTORY_REAL4S 1" in off
     built = device.program_source(Features(terms=(t.switch,)))
     assert f"#define {t.define} 1" in built and on in built

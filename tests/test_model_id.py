@@ -33,7 +33,7 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
 # then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
 LAW_SOURCES = {"clkernels/hertz_mindlin.h": "0bf652b5c4fcde5674d9fd1ab648e2c232615dd965d32912eab0f1979de53ae2",
-               "pyclog/core/law.py": "7665b8940f030e45630b5a65a08d3d50b391a0632ea766b1d51ce0ffe6b801f3"}
+               "pyclog/core/law.py": "5d5a75f2e9b3108183ab8386a3ef628c14fa3c41b61e05d71148261974c1d70a"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

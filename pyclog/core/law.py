@@ -422,11 +422,13 @@ def kernel_prelude(switches) -> str:
         WALL_TERMS(site, pair, history, t)      in grain_sum's wall loop: each term's torque added to t
 
     with site a ContactSite, pair and history the contact's rows (the term's slots follow u_t and
-    (Y*, G*, beta, mu) in registry order); all empty when no term is compiled in."""
+    (Y*, G*, beta, mu) in registry order); all empty when no term is compiled in. PAIR_TERMS_FROM and
+    WALL_TERMS_FROM(site, pair, old, history, ...) read the terms' histories from the row old and keep
+    the new ones in history, for a contact that takes over another's history."""
     pair_calls, lower, own, wall_calls = [], [], [], []
     h, p, o = 1, 1, 2
     for t in added_terms(switches):  # the macros' parameters end in _ so that no member name is replaced
-        call = f"const TermResult r{o}_ = {t.site}(s_, (pair_) + {p}, (hist_)[{h}]); (hist_)[{h}] = r{o}_.history; "
+        call = f"const TermResult r{o}_ = {t.site}(s_, (pair_) + {p}, (old_)[{h}]); (hist_)[{h}] = r{o}_.history; "
         pair_calls.append(call + f"(out_)[{o}] = r{o}_.torque; ")
         lower.append(f"(t_) -= (out_)[{o}]; ")
         own.append(f"(t_) += (out_)[{o}]; ")
@@ -438,6 +440,8 @@ def kernel_prelude(switches) -> str:
 
     return (f"#define HISTORY_REAL4S {history_real4s(switches)}\n#define PAIR_REAL4S {pair_real4s(switches)}\n"
             f"#define OUT_REAL4S {out_real4s(switches)}\n"
-            f"#define PAIR_TERMS(site_, pair_, hist_, out_) {block(pair_calls)}\n"
+            f"#define PAIR_TERMS(site_, pair_, hist_, out_) PAIR_TERMS_FROM(site_, pair_, hist_, hist_, out_)\n"
+            f"#define PAIR_TERMS_FROM(site_, pair_, old_, hist_, out_) {block(pair_calls)}\n"
             f"#define PAIR_TERMS_LOWER(t_, out_) {''.join(lower)}\n#define PAIR_TERMS_OWN(t_, out_) {''.join(own)}\n"
-            f"#define WALL_TERMS(site_, pair_, hist_, t_) {block(wall_calls)}\n")
+            f"#define WALL_TERMS(site_, pair_, hist_, t_) WALL_TERMS_FROM(site_, pair_, hist_, hist_, t_)\n"
+            f"#define WALL_TERMS_FROM(site_, pair_, old_, hist_, t_) {block(wall_calls)}\n")
