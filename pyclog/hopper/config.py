@@ -101,7 +101,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "exit_depth": Field("length", "0.5 d", 0.0, None, "a grain has exited when its centre is this far below the outlet"),
         "sink_depth": Field("length", "3 d", 0.0, None, "exited grains leave the simulation this far below the outlet", lo_open=True),
         "open_plate": Field("bool", True, doc="remove the plate after filling; false keeps it (a control run: nothing may exit)"),
-        "seed": Field("int", 1, 0, SEED_MAX, "seed of the first run (run k uses seed + k)"),
+        "seed": Field("int", 1, 0, SEED_MAX, "seed of the first run (run k uses seed + k); it picks runs of the "
+                      "configuration, so run ids hold each run's seed, and the configuration digest never this one"),
     },
     "numerics": {
         "precision": Field("str", "float64", doc="floating-point precision of the device arithmetic (mixed: float32 "
@@ -142,33 +143,71 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 
 
-def scene_digest_text(scene_toml: str) -> str:
+RESOLVED_NOTE = "# resolved: "  # a note beside an "auto" value of a run's scene (run_scene_text): not in the digest
+SEED_LINE_FOR_DIGEST = f"seed = {SCHEMA['protocol']['seed'].default}"
+
+
+def scene_digest_text(scene_toml: str, *, seed_kept: bool = False) -> str:
     """The text of a scene (from HopperConfig.to_toml) that its run ids are made from: without the
-    provenance comment, and without the keys that never change a result (Field.in_run_id False)."""
+    provenance comment, without the keys that never change a result (Field.in_run_id False) and
+    without resolved notes; protocol.seed is written at its default, because a seed picks a run of a
+    configuration, never the configuration (so `--seed 3` and a scene file saying seed = 3 give one
+    configuration and one run id). seed_kept: the rule of stores written before that (the digest then
+    held the scene's first seed), which pyclog.results.store_digests renews."""
     body = scene_toml.split("\n", 1)[1]
     kept, section = [], ""
     for line in body.split("\n"):
         if line.startswith("[") and line.endswith("]"):
             section = line[1:-1]
+        elif line.startswith(RESOLVED_NOTE):
+            continue
         else:
-            f = SCHEMA.get(section, {}).get(line.split(" = ", 1)[0]) if " = " in line else None
+            key = line.split(" = ", 1)[0] if " = " in line else None
+            f = SCHEMA.get(section, {}).get(key) if key else None
             if f is not None and not f.in_run_id:
                 continue
+            if (section, key) == ("protocol", "seed") and not seed_kept:
+                line = SEED_LINE_FOR_DIGEST
         kept.append(line)
     return "\n".join(kept)
 
-KIND_UNITS = {"length": "m", "length|auto": "m", "time": "s", "angle": "deg"}
+
+def run_scene_text(scene_toml: str, seed: int) -> str:
+    """The scene of one run of a stored configuration: its text with protocol.seed set to the run's
+    seed, and a resolved note under each "auto" value that a run resolves (hopper.height, m, and
+    numerics.dt, s). Its digest is the configuration's; loaded and run with no --seed, it repeats the
+    run."""
+    from pyclog.hopper.geometry import cone_height, hopper_dt, hopper_top
+
+    cfg = load(scene_toml, is_text=True)
+    resolved = {("hopper", "height"): (hopper_top(cfg) - cone_height(cfg), "m"),
+                ("numerics", "dt"): (hopper_dt(cfg), "s")}
+    out, section = [], ""
+    for line in scene_toml.split("\n"):
+        if line.startswith("[") and line.endswith("]"):
+            section = line[1:-1]
+        key = line.split(" = ", 1)[0] if " = " in line else None
+        if (section, key) == ("protocol", "seed"):
+            line = f"seed = {int(seed)}"
+        out.append(line)
+        if (section, key) in resolved and line.endswith('= "auto"'):
+            value, unit = resolved[(section, key)]
+            out.append(f"{RESOLVED_NOTE}{key} = {value!r} {unit}")
+    return "\n".join(out)
 
 
-def scene_text_digest(scene_toml: str) -> str:
+def scene_text_digest(scene_toml: str, *, seed_kept: bool = False) -> str:
     """The configuration digest of a scene's text: the first 12 hex digits of the sha256 of
     scene_digest_text (the first part of every run id)."""
-    return hashlib.sha256(scene_digest_text(scene_toml).encode()).hexdigest()[:12]
+    return hashlib.sha256(scene_digest_text(scene_toml, seed_kept=seed_kept).encode()).hexdigest()[:12]
 
 
 def config_digest(cfg: HopperConfig) -> str:
     """The configuration digest of a scene (scene_text_digest of its text)."""
     return scene_text_digest(cfg.to_toml())
+
+
+KIND_UNITS = {"length": "m", "length|auto": "m", "time": "s", "angle": "deg"}
 
 
 def unit_of(f: Field) -> str:

@@ -65,7 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from pyclog.hopper.arch import arch_sizes, as_arch
-from pyclog.hopper.config import HopperConfig
+from pyclog.hopper.config import HopperConfig, run_scene_text
 from pyclog.results.model_check import RUN_OPTIONS, refusal, stale_runs
 
 # the parts of the store, read as store.X by the callers and the tests
@@ -76,6 +76,7 @@ from pyclog.results.store_base import (  # noqa: F401
     _read_checked,
     write_base,
 )
+from pyclog.results.store_digests import renew_digests
 from pyclog.results.store_files import (  # noqa: F401
     _FULL_ERRNOS,
     FORMAT,
@@ -148,6 +149,7 @@ def read_state(path: str | Path) -> State:
     for rec in records:
         _apply(state, rec)
     state.journal_end, state.journal_records = end, len(records)
+    state.renewed = renew_digests(state)
     return state
 
 
@@ -166,8 +168,9 @@ def read_runs(path: str | Path) -> list[dict]:
         d["run_id"] = rid
         d.setdefault("model", "")  # stored before the model was recorded (an earlier layout or version)
         d.setdefault("arch", None)
-        d["scene_toml"] = c.scene_toml
+        d["scene_toml"] = run_scene_text(c.scene_toml, row["seed"])
         d.update({"scene." + k: v for k, v in c.scene.items()})
+        d["scene.protocol.seed"] = row["seed"]
         d.update({"grid." + k: v for k, v in c.grid.items()})
         out.append(d)
     return out
@@ -257,13 +260,15 @@ class Writer:
         """Add runs (dicts: the columns and exit_times_s; run ids already in the store replace the
         stored runs: the caller decides) and any new configurations, in one durable record."""
         st = self.state
-        if st.format in LEGACY_FORMATS:  # an earlier layout: rewritten in this one first
+        if st.format in LEGACY_FORMATS or st.renewed:  # an earlier layout or digest rule: rewritten first
             write_base(self.path, st, self._mode())
             with contextlib.suppress(FileNotFoundError):
                 journal_path(self.path).unlink()
-            st.format, st.journal_end, self.migrated = FORMAT, 0, True
             if self.log:
-                self.log(f"{self.path}: rewritten in the {FORMAT} layout (checksums on every dataset)")
+                self.log(f"{self.path}: rewritten in the {FORMAT} layout (checksums on every dataset)" if
+                         st.format in LEGACY_FORMATS else
+                         f"{self.path}: configuration digests renewed (the seed is no part of them now)")
+            st.format, st.journal_end, st.renewed, self.migrated = FORMAT, 0, False, True
         if st.format is None:  # a new store: an empty base first (small), the runs then go to the journal
             if _free_bytes(self.path.parent) < 1 << 20:
                 raise DiskFull(f"disk full: no room for a new store at {self.path}")

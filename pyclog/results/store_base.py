@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 
 from pyclog.hopper.arch import ARCH_AXES, ARCH_FIELDS, arch_sizes
+from pyclog.results.store_digests import digest_is_known
 from pyclog.results.store_files import (
     _FULL_ERRNOS,
     FORMAT,
@@ -35,7 +36,6 @@ from pyclog.results.store_schema import (
     columns,
     field_defaults,
     scalar_columns,
-    scene_text_digest,
 )
 
 
@@ -83,7 +83,7 @@ def _read_base(path: Path, state: State):
         for k in range(len(f["configs"])):
             g = f["configs"][str(k)]
             meta = json.loads(_py(g.attrs["meta"]))
-            if _crc_of(meta) != int(g.attrs["crc32"]) or scene_text_digest(meta["scene_toml"]) != meta["digest"]:
+            if _crc_of(meta) != int(g.attrs["crc32"]) or not digest_is_known(meta["scene_toml"], meta["digest"]):
                 raise StoreCorrupt(f"{path}: configuration {k} fails its checksum: the file was damaged")
             state.configs.append(Config(meta["digest"], meta["scene_toml"], meta["grid"], meta["scene"]))
         runs = f["runs"]

@@ -37,7 +37,7 @@ def _read_legacy_runs(f, state: State):
         attrs = {k: _py(v) for k, v in g.attrs.items()}
         attrs = {k: (None if v == "none" else v) for k, v in attrs.items()}
         toml = attrs["scene_toml"]
-        digest = scene_text_digest(toml)
+        digest = scene_text_digest(toml, seed_kept=True)  # the rule its run ids were made by
         k = state.config_index(digest)
         if k is None:
             state.configs.append(Config(digest, toml, {}, {a[6:]: v for a, v in attrs.items() if a.startswith("scene.")}))

@@ -122,6 +122,7 @@ class State:
     runs: dict[str, dict] = field(default_factory=dict)  # run_id -> row (insertion order kept)
     journal_end: int = 0  # bytes of the journal that hold whole records
     journal_records: int = 0
+    renewed: bool = False  # configuration digests renewed on reading (store_digests): rewrite at the next commit
 
     def config_index(self, digest: str) -> int | None:
         for k, c in enumerate(self.configs):
