@@ -30,9 +30,10 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # module's docstring); in either case record the new digest here.
 # (8ccf31f...: the law split into hertz_normal / mindlin_tangential / contact_stability, bitwise the same results;
 # then each term one function, twin of pyclog/core/law.py's, viscous_damping shared: bitwise the same results;
-# then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints)
+# then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
+# then damping_map "step" (a new form the identity names; the law's terms unchanged, 44/44 fingerprints))
 LAW_SOURCES = {"clkernels/hertz_mindlin.h": "e32c98300a13dbf4a04e0dc4d15aaa793453b850ea8325754025a82dcedf6583",
-               "pyclog/core/law.py": "9d5997af1e51e9bdd0c8af62776a6c33b20afb74fe2cd798ed9109636dbbe55c"}
+               "pyclog/core/law.py": "9e538cae295a5ebc190cdccbc2f6a180f2a425e1f940cd5882f5991f6baec210"}
 
 
 def test_the_law_sources_are_those_of_the_law_version():

@@ -237,7 +237,9 @@ class LawTerm:
     whether a Scene needs it; option: the Scene field choosing its form, with
     its choices (the first is the default); identity: whether the option's value is part of the model
     identity (pyclog.core.model_id); identity_at_default=False for an option added after runs were stored
-    without it, so that those runs (computed under its default) keep their identity."""
+    without it, so that those runs (computed under its default) keep their identity; identity_forms: forms
+    of an option outside the identity that the identity names all the same (a form added later, whose
+    runs must not share the identity of the older forms' runs)."""
 
     name: str
     kernel: str
@@ -248,13 +250,14 @@ class LawTerm:
     choices: tuple[str, ...] = ()
     identity: bool = False
     identity_at_default: bool = True  # False: the identity names the form only when it is not the default
+    identity_forms: tuple[str, ...] = ()  # forms named even where identity is False (added after runs were stored)
 
 
 TERMS = (
     LawTerm("normal", "hertz_normal", hertz_normal, option="normal_force", choices=("attractive", "clamped")),
     LawTerm("damping", "viscous_damping", viscous_damping, switch="damping",
             needed=lambda scene: bool((scene.pair_table()[:, :, 2] != 0).any()), option="damping_map",
-            choices=("paper", "calibrated")),
+            choices=("paper", "calibrated", "step"), identity_forms=("step",)),
     LawTerm("tangential", "mindlin_tangential", mindlin_tangential, switch="friction",
             needed=lambda scene: bool((scene.pair_table()[:, :, 3] > 0).any()), option="sliding",
             choices=("elastic_cap", "yade"), identity=True),

@@ -11,7 +11,9 @@ another law. The model identity closes that gap:
 (the forms of the terms registered with identity=True in pyclog.core.law.TERMS, in their order; the
 tangential spring, numerics.tangential_spring, is named only when it is not the default "total", as in
 "hertz-mindlin-2/elastic_cap/incremental", so that every run stored before the option existed, all
-computed with the total spring, keeps the identity it was stored with).
+computed with the total spring, keeps the identity it was stored with; the damping map is named only
+when it is "step", as in "hertz-mindlin-2/step/elastic_cap" (the terms in their order): the paper's and the calibrated map keep
+the identity their runs were stored with).
 
 LAW_VERSION counts the changes of the contact law that change results (not refactorings that keep
 them bitwise): 1, the law up to the fix of the capped spring (a capped contact kept
@@ -45,10 +47,8 @@ def model_of_scene(scene: dict) -> str:
 
     forms = []
     for t in TERMS:
-        if not t.identity:
-            continue
-        form = str(scene.get(f"numerics.{t.option}", t.choices[0]))
-        if t.identity_at_default or form != t.choices[0]:
+        form = str(scene.get(f"numerics.{t.option}", t.choices[0])) if t.option else ""
+        if form in t.identity_forms or (t.identity and (t.identity_at_default or form != t.choices[0])):
             forms.append(form)
     return "/".join([f"hertz-mindlin-{LAW_VERSION}", *forms])
 

@@ -15,6 +15,7 @@ import numpy as np
 from pyclog.core import law
 from pyclog.core import materials as mat
 from pyclog.core.constants import GRAVITY
+from pyclog.core.damping_step import step_beta
 from pyclog.core.walls import Wall, pack_walls
 from pyclog.errors import ParameterError
 
@@ -59,7 +60,9 @@ class Scene:
     normal_force: "attractive" (paper: the total normal force may pull at the end of a contact) or
     "clamped" (YADE: never attractive). damping_map: "paper" (beta(e) = ln e / sqrt(ln^2 e + pi^2))
     or "calibrated" (beta solved so that a binary collision gives exactly e under the chosen
-    normal_force; identical to "paper" when attractive). sliding: the Coulomb rule of a sliding contact,
+    normal_force; identical to "paper" when attractive) or "step" (beta solved so that velocity Verlet at
+    this dt returns e, averaged over the phase of first touch, for a head-on impact at damping_speed m/s
+    between grains of the pair's mean size; pyclog.core.damping_step). sliding: the Coulomb rule of a sliding contact,
     "elastic_cap" (friction never does positive work on the slip) or "yade" (YADE's Mindlin law; see
     docs/model-sliding.md). tangential_spring: the tangential spring's update, "total" (the total
     displacement u_t, F_e = -k_t u_t), "incremental" (YADE's: dF_e = -k_t du_t) or "rescaled" (incremental,
@@ -88,6 +91,7 @@ class Scene:
     skin: float | None = None
     normal_force: str = "attractive"
     damping_map: str = "paper"
+    damping_speed: float = 1.0
     sliding: str = "elastic_cap"
     tangential_spring: str = "total"
     exit_z: float | None = None
@@ -201,7 +205,8 @@ class Scene:
             for b in range(m):
                 ma, mb = self.materials[a], self.materials[b]
                 e = mat.pair_restitution(ma, mb)
-                beta = mat.beta_paper(e) if self.damping_map == "paper" else mat.beta_calibrated(e, clamped)
+                beta = (mat.beta_paper(e) if self.damping_map == "paper" else step_beta(self, a, b, e)
+                        if self.damping_map == "step" else mat.beta_calibrated(e, clamped))
                 table[a, b] = (mat.effective_young(ma, mb), mat.effective_shear(ma, mb), beta,
                                mat.pair_friction(ma, mb))
         return table

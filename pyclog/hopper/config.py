@@ -114,8 +114,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "skin": Field("length", "0.1 d", 0, None, "neighbour-list skin: pairs closer than 2 R + skin are listed", lo_open=True),
         "normal_force": Field("str", "attractive", doc="the damped normal force as written ('attractive', the model's) "
                               "or clamped at zero (no pull, as YADE)", choices=("attractive", "clamped")),
-        "damping_map": Field("str", "paper", doc="how e becomes the damping ratio: the paper's formula or one "
-                             "calibrated to give e exactly", choices=("paper", "calibrated")),
+        "damping_map": Field("str", "paper", doc="how e becomes the damping ratio: the paper's formula, one "
+                             "calibrated to give e exactly, or one calibrated for the integrator at this dt (step; "
+                             "docs/model.md)", choices=("paper", "calibrated", "step")),
+        "damping_speed": Field("float|auto", "auto", 0, 1000.0, "damping_map = 'step': the head-on impact speed at "
+                               "which the step returns e ('auto': sqrt(2 g H), the free fall from the hopper's top)",
+                               lo_open=True, unit="m/s", omit_at_default=True),
         "sliding": Field("str", "elastic_cap", doc="Coulomb rule of a sliding contact: elastic_cap (friction never "
                          "does positive work on the slip; docs/model-sliding.md) or yade (YADE's Mindlin law, whose "
                          "viscous shear may exceed mu |F_n| while sticking)",

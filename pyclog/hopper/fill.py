@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from pyclog.core.scene import Scene
 from pyclog.errors import ParameterError
-from pyclog.hopper.geometry import diameter_range, fill_region, hopper_dt, hopper_top, material_of, walls
+from pyclog.hopper.geometry import damping_speed, diameter_range, fill_region, hopper_dt, hopper_top, material_of, walls
 
 if TYPE_CHECKING:  # annotations only
     from pyclog.hopper.config import HopperConfig
@@ -294,6 +294,7 @@ def scene_of_grains(cfg: HopperConfig, fills) -> Scene:
         skin=nm["skin"],
         normal_force=nm["normal_force"],
         damping_map=nm["damping_map"],
+        damping_speed=damping_speed(cfg),
         sliding=nm["sliding"],
         tangential_spring=nm["tangential_spring"],
         exit_z=-p["exit_depth"],

@@ -14,6 +14,7 @@ import math
 from typing import TYPE_CHECKING
 
 from pyclog.core import materials as mat
+from pyclog.core.constants import GRAVITY
 from pyclog.core.scene import MAX_DT_RAYLEIGH_FRACTION
 from pyclog.core.walls import Annulus, Cone, Cylinder
 from pyclog.errors import ParameterError
@@ -68,6 +69,14 @@ def hopper_top(cfg: HopperConfig) -> float:
     if cfg["hopper"]["height"] != "auto":
         return cone_height(cfg) + cfg["hopper"]["height"]
     return fill_region(cfg)[1] + cfg.d
+
+
+def damping_speed(cfg: HopperConfig) -> float:
+    """The reference impact speed of damping_map = "step", m/s: numerics.damping_speed, or 'auto', the
+    free-fall speed sqrt(2 g H) from the hopper's top H (above the outlet) to the outlet, the fastest
+    impact of the fill and of the discharge above the outlet."""
+    v = cfg["numerics"]["damping_speed"]
+    return math.sqrt(2.0 * GRAVITY * hopper_top(cfg)) if v == "auto" else float(v)
 
 
 def hopper_dt(cfg: HopperConfig) -> float:
