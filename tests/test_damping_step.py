@@ -130,3 +130,25 @@ def test_the_hopper_reference_speed():
     assert damping_speed(cfg) == 0.5
     with pytest.raises(ParameterError, match="numerics.damping_speed"):
         load_dict({"numerics": {"damping_speed": -1.0}})
+
+
+def test_the_tradeoff_section_shows_every_map(tmp_path, monkeypatch):
+    """`pyclog tradeoff --sections damping` on a reduced grid: every map under both normal forces, the
+    step map at e = 0.8 where the others are low, refused below 3.26 steps per contact, and its files."""
+    from pyclog.tradeoff import damping, main
+
+    monkeypatch.setattr(damping, "STEPS", (3.0, 6.0))
+    monkeypatch.setattr(damping, "SPEEDS", (1.0, 4.0))
+    assert main(["--sections", "damping", "--out", str(tmp_path)]) == 0
+    res = __import__("json").loads((tmp_path / "damping.json").read_text())
+    assert {(r["normal_force"], r["map"]) for r in res["steps"]} == {(nf, m) for nf in NORMAL_FORCES for m in damping.MAPS}
+    for r in res["steps"]:
+        if r["steps_per_contact"] < 3.26 and r["map"] == "step":
+            assert "refused" in r and "steps per contact" in r["refused"]
+        elif r["map"] == "step":
+            assert abs(r["e_mean"] - 0.8) < 1e-6
+        elif r["steps_per_contact"] > 5:
+            assert r["e_mean"] < 0.79
+    text = (tmp_path / "damping.md").read_text()
+    assert "| 6 |" in text and "refused" in text
+    assert all((tmp_path / f).stat().st_size > 10_000 for f in ("damping_steps.png", "damping_speed.png"))
