@@ -102,10 +102,10 @@ def test_the_map_refuses_what_no_beta_can_give():
 
 
 def test_the_continuum_limit_and_the_cache():
-    """Many steps per contact: the step map tends to the calibrated one (first order in 1/steps)."""
+    """Many steps per contact: the step map tends to the calibrated one."""
     for clamped in (False, True):
         b = ds.beta_step(0.5, ds.ELASTIC_STEPS / 400, clamped)
-        assert abs(b / mat.beta_calibrated(0.5, clamped) - 1) < 3e-3
+        assert abs(b / mat.beta_calibrated(0.5, clamped) - 1) < 1e-4  # measured 3.5e-5, 3.7e-5
     hits = ds.beta_step.cache_info().hits
     ds.beta_step(0.5, ds.ELASTIC_STEPS / 400, True)
     assert ds.beta_step.cache_info().hits == hits + 1
