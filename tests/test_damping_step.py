@@ -152,3 +152,23 @@ def test_the_tradeoff_section_shows_every_map(tmp_path, monkeypatch):
     text = (tmp_path / "damping.md").read_text()
     assert "| 6 |" in text and "refused" in text
     assert all((tmp_path / f).stat().st_size > 10_000 for f in ("damping_steps.png", "damping_speed.png"))
+
+
+def test_a_hopper_scene_with_the_step_map():
+    """The tiny hopper (7 MPa, 0.3 T_R): its one material pair gets the beta of a head-on impact at the
+    free fall from the hopper's top between two grains of the mean size; a set damping_speed is used
+    as given, and the scene's model identity names the map."""
+    from pyclog.core.model_id import model_identity
+    from pyclog.hopper.fill import build_scene
+    from pyclog.hopper.geometry import damping_speed
+    from tiny_hopper import tiny
+
+    for changes in ({}, {"numerics.damping_speed": 0.3}):
+        cfg = tiny(**{"numerics.damping_map": "step", "numerics.normal_force": "clamped", **changes})
+        scene = build_scene(cfg, [1])
+        assert scene.damping_speed == damping_speed(cfg)
+        r, m = float(scene.radii.mean()), float(scene.masses.mean())
+        h = ds.scaled_step(scene.dt, mat.effective_young(scene.materials[0], scene.materials[0]), r / 2, m / 2,
+                           scene.damping_speed)
+        assert scene.pair_table()[0, 0, 2] == ds.beta_step(0.8, round(h, 12), True)
+        assert model_identity(cfg).split("/")[1] == "step"
