@@ -78,8 +78,10 @@ def phase_grid(n: int = PHASES) -> np.ndarray:
 
 
 def mean_restitution(beta: float, h: float, clamped: bool) -> float:
-    """The restitution averaged over PHASES first-touch phases at scaled step h."""
-    return float(discrete_impact(beta, h, phase_grid(), clamped)[0].mean())
+    """The restitution averaged over PHASES first-touch phases at scaled step h (a contact still closed
+    after 20 elastic durations counts as e = 0: only a far overdamped one, which the calibration
+    brackets out)."""
+    return float(discrete_impact(beta, h, phase_grid(), clamped, int(20.0 * ELASTIC_STEPS / h) + 10)[0].mean())
 
 
 @lru_cache(maxsize=1024)
@@ -108,15 +110,20 @@ def beta_step(e: float, h: float, clamped: bool, max_omega_dt: float = 1.25) -> 
                              "without damping; choose a smaller dt, or another damping_map")
     if e == 1.0 or top.mean() == e:
         return 0.0
-    # the bracket stays where the engine follows the damping: gamma_n dt / m* <= 1 at the undamped peak
-    # overlap (damping only lowers the peak), beyond which explicit damping turns unstable
-    lo = -1.0 / (SQRT5 * float(peak.max()) ** 0.25 * h)
-    e_lo = mean_restitution(lo, h, clamped)
-    if not e_lo <= e:
-        raise ParameterError("restitution", e, f"too low for the 'step' damping map at this dt: with {steps:.2f} "
-                             f"steps per contact the strongest damping the step can follow (beta = {lo:.4f}, "
-                             f"gamma_n dt / m* = 1) returns e = {e_lo:.4f}; choose a smaller dt, or another "
-                             "damping_map")
+    # the bracket: from near the continuous law's beta outwards, but only where the engine follows the
+    # damping, gamma_n dt / m* <= 1 at the undamped peak overlap (damping only lowers the peak), beyond
+    # which explicit damping turns unstable
+    from pyclog.core.materials import beta_calibrated
+
+    limit = -1.0 / (SQRT5 * float(peak.max()) ** 0.25 * h)
+    lo = max(1.5 * beta_calibrated(e, clamped) - 0.01, limit)
+    while not (e_lo := mean_restitution(lo, h, clamped)) <= e:
+        if lo == limit:
+            raise ParameterError("restitution", e, f"too low for the 'step' damping map at this dt: with "
+                                 f"{steps:.2f} steps per contact the strongest damping the step can follow (beta = "
+                                 f"{lo:.4f}, gamma_n dt / m* = 1) returns e = {e_lo:.4f}; choose a smaller dt, or "
+                                 "another damping_map")
+        lo = max(2.0 * lo, limit)
     beta = float(brentq(lambda b: mean_restitution(b, h, clamped) - e, lo, 0.0, xtol=1e-13, rtol=1e-12))
     return beta
 
