@@ -65,20 +65,22 @@ def test_the_replica_integrates_as_the_engine(normal_force, device):
 
 
 @pytest.mark.parametrize("normal_force", NORMAL_FORCES)
-def test_the_requested_e_at_six_steps_per_contact(normal_force, measurements):
-    """OpenCL float64, 16 phases (those of the calibration), damping_speed 1 m/s (6.0 steps per contact):
+@pytest.mark.parametrize("device", [None, REFERENCE], ids=["opencl-float64", "reference"])
+def test_the_requested_e_at_six_steps_per_contact(normal_force, device, measurements):
+    """OpenCL float64 and the reference, 16 phases (those of the calibration), damping_speed 1 m/s (6.0 steps per contact):
     the mean e is 0.8 to 1e-6 there; from 0.25 to 4 m/s (7.9 to 4.5 steps) the mean stays within
     0.8 +- 0.02 and every impact within 0.8 +- 0.045 (measured: means 0.786-0.809, impacts 0.757-0.828;
     the paper's map gives a mean of 0.776 attractive, 0.786 clamped at 1 m/s)."""
     phases = ds.phase_grid()
     for speed in (0.25, 1.0, 4.0):
-        e, _ = run(impacts(speed, phases), normal_force, "step", damping_speed=1.0)
+        e, _ = run(impacts(speed, phases), normal_force, "step", device, damping_speed=1.0)
         if speed == 1.0:
             assert abs(e.mean() - 0.8) < 1e-6
         assert abs(e.mean() - 0.8) < 0.02 and np.abs(e - 0.8).max() < 0.045, (speed, e.mean(), e.min(), e.max())
         measurements.add("step damping map, e = 0.8 at dt = 5e-7 s (glass, R = 0.5 mm, reference 1 m/s)",
-                         f"{normal_force:10s} v = {speed:4g} m/s: mean {e.mean():.4f}, {e.min():.4f} .. {e.max():.4f}")
-    e_paper, _ = run(impacts(1.0, phases), normal_force, "paper")
+                         f"{'reference' if device else 'opencl':9s} {normal_force:10s} v = {speed:4g} m/s: mean "
+                         f"{e.mean():.4f}, {e.min():.4f} .. {e.max():.4f}")
+    e_paper, _ = run(impacts(1.0, phases), normal_force, "paper", device)
     assert e_paper.mean() < 0.79  # the bias the map removes
 
 
@@ -158,10 +160,11 @@ def test_a_hopper_scene_with_the_step_map():
     """The tiny hopper (7 MPa, 0.3 T_R): its one material pair gets the beta of a head-on impact at the
     free fall from the hopper's top between two grains of the mean size; a set damping_speed is used
     as given, and the scene's model identity names the map."""
+    from tiny_hopper import tiny
+
     from pyclog.core.model_id import model_identity
     from pyclog.hopper.fill import build_scene
     from pyclog.hopper.geometry import damping_speed
-    from tiny_hopper import tiny
 
     for changes in ({}, {"numerics.damping_speed": 0.3}):
         cfg = tiny(**{"numerics.damping_map": "step", "numerics.normal_force": "clamped", **changes})
