@@ -15,7 +15,7 @@ from test_store import result
 from tiny_hopper import tiny
 
 from pyclog.hopper import config
-from pyclog.hopper.geometry import cone_height, hopper_dt, hopper_top
+from pyclog.hopper.geometry import cone_height, damping_speed, hopper_dt, hopper_top
 from pyclog.results import store as store_mod
 from pyclog.results.store import make_run_id, read_runs, read_state, write_runs
 from pyclog.results.store_digests import renew_digests
@@ -46,6 +46,11 @@ def test_a_runs_scene_names_its_seed_and_the_resolved_auto_values():
     dt = float(notes["# resolved: dt"].split(" = ")[1].split()[0])
     assert height == hopper_top(cfg) - cone_height(cfg) and height > 0
     assert dt == hopper_dt(cfg)
+    # the step damping map's reference speed, left out of the text at "auto", is noted under the map
+    step = tiny(**{"numerics.damping_map": "step"})
+    speed = [line for line in config.run_scene_text(step.to_toml(), 1).split("\n") if "damping_speed" in line]
+    assert speed == [f"# resolved: damping_speed = {damping_speed(step)!r} m/s"]
+    assert "damping_speed" not in text
     # a value the scene gave is not annotated
     fixed = tiny(**{"numerics.dt": 1e-6})
     assert "# resolved: dt" not in config.run_scene_text(fixed.to_toml(), 1)

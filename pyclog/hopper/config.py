@@ -178,14 +178,17 @@ def scene_digest_text(scene_toml: str, *, seed_kept: bool = False) -> str:
 
 def run_scene_text(scene_toml: str, seed: int) -> str:
     """The scene of one run of a stored configuration: its text with protocol.seed set to the run's
-    seed, and a resolved note under each "auto" value that a run resolves (hopper.height, m, and
-    numerics.dt, s). Its digest is the configuration's; loaded and run with no --seed, it repeats the
-    run."""
-    from pyclog.hopper.geometry import cone_height, hopper_dt, hopper_top
+    seed, and a resolved note under each "auto" value that a run resolves (hopper.height, m,
+    numerics.dt, s, and numerics.damping_speed, m/s, of the step damping map). Its digest is the
+    configuration's; loaded and run with no --seed, it repeats the run."""
+    from pyclog.hopper.geometry import cone_height, damping_speed, hopper_dt, hopper_top
 
     cfg = load(scene_toml, is_text=True)
-    resolved = {("hopper", "height"): (hopper_top(cfg) - cone_height(cfg), "m"),
-                ("numerics", "dt"): (hopper_dt(cfg), "s")}
+    resolved = {("hopper", "height"): ("height", hopper_top(cfg) - cone_height(cfg), "m"),
+                ("numerics", "dt"): ("dt", hopper_dt(cfg), "s")}
+    if cfg["numerics"]["damping_map"] == "step" and cfg["numerics"]["damping_speed"] == "auto":
+        # left out of the text at "auto": its note goes under the map that uses it
+        resolved[("numerics", "damping_map")] = ("damping_speed", damping_speed(cfg), "m/s")
     out, section = [], ""
     for line in scene_toml.split("\n"):
         if line.startswith("[") and line.endswith("]"):
@@ -194,9 +197,9 @@ def run_scene_text(scene_toml: str, seed: int) -> str:
         if (section, key) == ("protocol", "seed"):
             line = f"seed = {int(seed)}"
         out.append(line)
-        if (section, key) in resolved and line.endswith('= "auto"'):
-            value, unit = resolved[(section, key)]
-            out.append(f"{RESOLVED_NOTE}{key} = {value!r} {unit}")
+        if (section, key) in resolved and (line.endswith('= "auto"') or key == "damping_map"):
+            name, value, unit = resolved[(section, key)]
+            out.append(f"{RESOLVED_NOTE}{name} = {value!r} {unit}")
     return "\n".join(out)
 
 
