@@ -111,12 +111,9 @@ __kernel void pair_forces(const int n_work, __global const int *work, const real
         torque.w = (real)1;
         out[0] = f;
         out[1] = torque;
-#if PYCLOG_ROLLING
-        const RollingTorque roll = rolling_resistance(n_ij, delta, res.f_n, radius_eff, xyz(wi) - xyz(wj), pair[0],
-                                                      pair[1].x, nb.shear[c * HISTORY_REAL4S + 1], dt_shear);
-        out[2] = roll.torque;
-        nb.shear[c * HISTORY_REAL4S + 1] = roll.spring;
-#endif
+        /* the added terms compiled in (pyclog.core.law.kernel_prelude): their torques into out */
+        PAIR_TERMS(contact_site(n_ij, delta, radius_eff, res.f_n, xyz(wi) - xyz(wj), pair[0], dt_shear), pair,
+                   nb.shear + c * HISTORY_REAL4S, out);
         watch.damping_rate = fmax(watch.damping_rate, s.damping_rate);
         watch.omega2 = fmax(watch.omega2, s.omega2);
         nb.shear[c * HISTORY_REAL4S] = kept_shear(res, s);
@@ -160,9 +157,7 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         const real4 torque = (Ri - (real)0.5 * f_pair.w) * xyz(lever_c);
         f -= xyz(f_pair);
         t += torque;
-#if PYCLOG_ROLLING
-        t -= out[2];
-#endif
+        PAIR_TERMS_LOWER(t, out);
     }
     /* then the grain's own pairs, in its block (pair_forces marked those with a removed partner) */
     __global const real4 *own = pair_out + (size_t)nb.offset[i] * OUT_REAL4S;
@@ -174,9 +169,7 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         const real4 torque = (Ri - (real)0.5 * f_pair.w) * xyz(lever_c);
         f += xyz(f_pair);
         t += torque;
-#if PYCLOG_ROLLING
-        t += out[2];
-#endif
+        PAIR_TERMS_OWN(t, out);
     }
 
 #if PYCLOG_WALLS
@@ -208,12 +201,8 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         const ContactStability s = contact_stability(c, mi, u_old, omega2_limit);
         f += c.force;
         t += c.torque;
-#if PYCLOG_ROLLING
-        const RollingTorque roll = rolling_resistance(n_w, delta, c.f_n, Ri, xyz(wi), pair[0], pair[1].x,
-                                                      wall_shear[slot * HISTORY_REAL4S + 1], dt_shear);
-        t += roll.torque;
-        wall_shear[slot * HISTORY_REAL4S + 1] = roll.spring;
-#endif
+        WALL_TERMS(contact_site(n_w, delta, Ri, c.f_n, xyz(wi), pair[0], dt_shear), pair,
+                   wall_shear + slot * HISTORY_REAL4S, t);
         watch.damping_rate = fmax(watch.damping_rate, s.damping_rate);
         watch.omega2 = fmax(watch.omega2, s.omega2);
         wall_shear[slot * HISTORY_REAL4S] = kept_shear(c, s);
@@ -239,14 +228,12 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
               pick_set(flags[FLAG_NB_CUR], NB_SET_ARGS(0), NB_SET_ARGS(1)), SUM_ARGS, &f, &t);
 }
 
-__kernel void forces_and_kick(const int n_work, __global const int *work, const real dt, const real gx,
-                              const real gy, const real gz, __global const preal4 *pos,
+__kernel void forces_and_kick(const int n_work, __global const int *work, const real dt, const real4 gravity,
+                              __global const preal4 *pos,
                               __global real4 *vel, __global real4 *omega,
                               __global const real4 *vel_pred, __global const real4 *omega_pred,
                               __global int *state, NB_SET_PARAMS(0), NB_SET_PARAMS(1), SUM_PARAMS,
-                              const preal lo_x, const preal lo_y,
-                              const preal lo_z, const preal inv_cell, const int nx, const int ny,
-                              const int nz, __global int *cell_count, const preal exit_z,
+                              const preal4 cell_lo, const int4 cell_n, __global int *cell_count, const preal exit_z,
                               const preal sink_z, __global int *exit_step, __global int *exit_count,
                               const real max_speed, const int parity) {
     if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
@@ -256,12 +243,11 @@ __kernel void forces_and_kick(const int n_work, __global const int *work, const 
     const preal4 x = pos[i];
     const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ built, NB_SET_ARGS(0), NB_SET_ARGS(1));
     if (built) {  /* empty the grain's cell for the next build (this one is done), link the new lists */
-        cell_count[cell_key(replica[i], cell_coord(x.x, lo_x, inv_cell, nx), cell_coord(x.y, lo_y, inv_cell, ny),
-                            cell_coord(x.z, lo_z, inv_cell, nz), nx, ny, nz)] = 0;
+        cell_count[grain_cell(replica[i], x, cell_lo, cell_n)] = 0;
         link_lower(i, nb, grain_id);
     }
     real4 f, t;
     grain_sum(i, dt, pos, vel_pred, omega_pred, state, nb, SUM_ARGS, &f, &t);
-    closing_kick(i, grain_id[i], flags[FLAG_STEP], dt, gx, gy, gz, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
+    closing_kick(i, grain_id[i], flags[FLAG_STEP], dt, gravity, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
                  exit_step, exit_count, max_speed, flags);
 }
