@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pyclog.core.constants import MESH_CONTACTS
-from pyclog.core.law import hertz_mindlin, rolling_resistance
+from pyclog.core.law import ContactSite, hertz_mindlin
 from pyclog.core.mesh_contact import match_history, merge_contacts, mesh_contacts
 
 
@@ -28,7 +28,7 @@ class ReferenceMesh:
         self.reach = float(np.linalg.norm(corners - self.centroids[:, None], axis=2).max())
         self.tree = cKDTree(self.centroids)
         self.rim_bits = m.boundary_bits()
-        # per grain: [(normal, u_t, rolling spring)] of the last step's contacts, in their order
+        # per grain: [(normal, u_t, {added term: its history})] of the last step's contacts, in their order
         self.kept: list[list] = [[] for _ in range(n_grains)]
         self.start = np.full(n_replicas, -1)  # the step the motion started at, per replica (-1: not yet)
 
@@ -63,18 +63,17 @@ class ReferenceMesh:
         new = []
         for (_tri, n, delta), j in zip(hits, take, strict=True):
             u_old = old[j][1] if j >= 0 else np.zeros(3)
-            m_old = old[j][2] if j >= 0 else np.zeros(3)
             lever = radius - 0.5 * delta
             c = hertz_mindlin(n, delta, radius, sim.m[i], sim.v_pred[i] - v_wall, lever * sim.w_pred[i], lever, 0.0,
                               pair, u_old, dt_shear, sim.attractive, sim.sliding, sim.spring)
             f += c.force
             t += c.torque
-            m_new = np.zeros(3)
-            if sim.rolling:
-                roll = rolling_resistance(n, delta, c.f_n, radius, sim.w_pred[i], pair,
-                                          sim.rolling_mu[mat, wall_mat], m_old, dt_shear)
-                t += roll.torque
-                m_new = roll.spring
-            new.append((n, c.shear, m_new))
+            site = ContactSite(n, delta, radius, c.f_n, sim.w_pred[i], pair, dt_shear)
+            terms = {}
+            for term in sim.terms:  # the added terms, their histories carried with the contact's
+                history = old[j][2][term.name] if j >= 0 else np.zeros(3 * term.history_real4s)
+                torque, terms[term.name] = term.site_reference(site, sim.term_columns[term.name][mat, wall_mat], history)
+                t += torque
+            new.append((n, c.shear, terms))
         self.kept[i] = new
         return f, t

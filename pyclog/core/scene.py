@@ -15,6 +15,7 @@ import numpy as np
 from pyclog.core import law
 from pyclog.core import materials as mat
 from pyclog.core.constants import GRAVITY
+from pyclog.core.damping_step import step_beta
 from pyclog.core.walls import Wall, pack_walls
 from pyclog.errors import ParameterError
 
@@ -59,7 +60,9 @@ class Scene:
     normal_force: "attractive" (paper: the total normal force may pull at the end of a contact) or
     "clamped" (YADE: never attractive). damping_map: "paper" (beta(e) = ln e / sqrt(ln^2 e + pi^2))
     or "calibrated" (beta solved so that a binary collision gives exactly e under the chosen
-    normal_force; identical to "paper" when attractive). sliding: the Coulomb rule of a sliding contact,
+    normal_force; identical to "paper" when attractive) or "step" (beta solved so that velocity Verlet at
+    this dt returns e, averaged over the phase of first touch, for a head-on impact at damping_speed m/s
+    between grains of the pair's mean size; pyclog.core.damping_step). sliding: the Coulomb rule of a sliding contact,
     "elastic_cap" (friction never does positive work on the slip) or "yade" (YADE's Mindlin law; see
     docs/model-sliding.md). tangential_spring: the tangential spring's update, "total" (the total
     displacement u_t, F_e = -k_t u_t), "incremental" (YADE's: dF_e = -k_t du_t) or "rescaled" (incremental,
@@ -88,6 +91,7 @@ class Scene:
     skin: float | None = None
     normal_force: str = "attractive"
     damping_map: str = "paper"
+    damping_speed: float = 1.0
     sliding: str = "elastic_cap"
     tangential_spring: str = "total"
     exit_z: float | None = None
@@ -148,11 +152,14 @@ class Scene:
         set_("gravity", g)
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ParameterError("precision", self.precision, f"must be one of {PRECISIONS} (or None for the default)")
-        rolling, friction = self.rolling_table(), self.pair_table()[:, :, 3]
-        if ((rolling > 0) & (friction <= 0)).any():
-            a, b = (int(k) for k in np.argwhere((rolling > 0) & (friction <= 0))[0])
-            raise ParameterError(f"materials[{a}], materials[{b}]", "rolling_friction > 0 with friction 0",
-                                 "rolling resistance needs friction > 0 (spins are integrated only with friction)")
+        friction = self.pair_table()[:, :, 3]
+        for t in law.added_terms():  # a term that turns the grains needs their spins, integrated only with friction
+            used = (self.term_table(t.name) != 0).any(axis=2) & (friction <= 0) if t.friction else np.zeros(1, bool)
+            if used.any():
+                a, b = (int(k) for k in np.argwhere(used)[0])
+                raise ParameterError(f"materials[{a}], materials[{b}]",
+                                     f"{', '.join(q.name for q in t.parameters)} > 0 with friction 0",
+                                     f"{t.title} needs friction > 0 (spins are integrated only with friction)")
         for option, choices in law.options().items():
             if getattr(self, option) not in choices:
                 raise ParameterError(option, getattr(self, option), f"must be one of {choices}")
@@ -192,8 +199,10 @@ class Scene:
                  for m in np.unique(self.material)]
         return min(times)
 
-    def pair_table(self) -> np.ndarray:
-        """(M, M, 4) table of Y*, G*, beta, mu for every material pair, computed once on the host."""
+    def pair_table(self, terms: tuple[str, ...] = ()) -> np.ndarray:
+        """(M, M, 4) table of Y*, G*, beta, mu for every material pair, computed once on the host; with
+        terms (Features.terms), each of those added terms' columns after them, in real4s (the device's
+        PAIR_REAL4S x 4 reals a pair: pyclog.core.law.kernel_prelude)."""
         m = len(self.materials)
         table = np.zeros((m, m, 4))
         clamped = self.normal_force == "clamped"
@@ -201,15 +210,19 @@ class Scene:
             for b in range(m):
                 ma, mb = self.materials[a], self.materials[b]
                 e = mat.pair_restitution(ma, mb)
-                beta = mat.beta_paper(e) if self.damping_map == "paper" else mat.beta_calibrated(e, clamped)
+                beta = (mat.beta_paper(e) if self.damping_map == "paper" else step_beta(self, a, b, e)
+                        if self.damping_map == "step" else mat.beta_calibrated(e, clamped))
                 table[a, b] = (mat.effective_young(ma, mb), mat.effective_shear(ma, mb), beta,
                                mat.pair_friction(ma, mb))
+        for t in law.added_terms(terms):
+            columns = np.zeros((m, m, 4 * t.pair_real4s))
+            columns[:, :, : len(t.columns)] = self.term_table(t.name)
+            table = np.concatenate([table, columns], axis=2)
         return table
 
-    def rolling_table(self) -> np.ndarray:
-        """(M, M) table of the rolling friction coefficient mu_r of every material pair."""
-        m = self.materials
-        return np.array([[mat.pair_rolling_friction(a, b) for b in m] for a in m])
+    def term_table(self, name: str) -> np.ndarray:
+        """(M, M, k) the k pair-table columns of the added term name for every material pair (its mixes)."""
+        return law.term_table(law.term(name), self.materials)
 
     def features(self):
         from pyclog.core.features import Features

@@ -20,6 +20,7 @@ from typing import Any
 
 import tomli_w
 
+from pyclog.core import law
 from pyclog.core.precision import REST_SPEED
 from pyclog.errors import ParameterError, PyclogError
 from pyclog.hopper.geometry import fill_region, hopper_dt
@@ -64,9 +65,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "poisson": Field("float", 0.25, -0.999, 0.499, "Poisson ratio nu of grains and walls"),
         "friction": Field("float", 0.2, 0.0, 100.0, "Coulomb friction mu (grain-grain and grain-wall)"),
         "restitution": Field("float", 0.8, 0.0, 1.0, "restitution e (grain-grain and grain-wall)", lo_open=True),
-        "rolling_friction": Field("float", 0.0, 0.0, 1.0, "rolling resistance mu_r (grain-grain and grain-wall): the "
-                                  "spring torque on the relative rolling is capped at mu_r R* F_n (0: none; "
-                                  "needs friction > 0)", omit_at_default=True),
+        # then the parameters of the law's added terms (pyclog.core.law.material_parameters), each left out
+        # of the scene text at its default (the term off), so that scenes stored before it keep their digests
+        **{q.name: Field("float", q.default, q.lo, q.hi, q.doc, lo_open=q.lo_open, omit_at_default=True, unit=q.unit)
+           for q in law.material_parameters()},
     },
     "hopper": {
         "diameter": Field("length", "15 d", 0, None, "hopper diameter D0", lo_open=True),
@@ -101,7 +103,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "exit_depth": Field("length", "0.5 d", 0.0, None, "a grain has exited when its centre is this far below the outlet"),
         "sink_depth": Field("length", "3 d", 0.0, None, "exited grains leave the simulation this far below the outlet", lo_open=True),
         "open_plate": Field("bool", True, doc="remove the plate after filling; false keeps it (a control run: nothing may exit)"),
-        "seed": Field("int", 1, 0, SEED_MAX, "seed of the first run (run k uses seed + k)"),
+        "seed": Field("int", 1, 0, SEED_MAX, "seed of the first run (run k uses seed + k); it picks runs of the "
+                      "configuration, so run ids hold each run's seed, and the configuration digest never this one"),
     },
     "numerics": {
         "precision": Field("str", "float64", doc="floating-point precision of the device arithmetic (mixed: float32 "
@@ -114,8 +117,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "skin": Field("length", "0.1 d", 0, None, "neighbour-list skin: pairs closer than 2 R + skin are listed", lo_open=True),
         "normal_force": Field("str", "attractive", doc="the damped normal force as written ('attractive', the model's) "
                               "or clamped at zero (no pull, as YADE)", choices=("attractive", "clamped")),
-        "damping_map": Field("str", "paper", doc="how e becomes the damping ratio: the paper's formula or one "
-                             "calibrated to give e exactly", choices=("paper", "calibrated")),
+        "damping_map": Field("str", "paper", doc="how e becomes the damping ratio: the paper's formula, one "
+                             "calibrated to give e exactly, or one calibrated for the integrator at this dt (step; "
+                             "docs/model.md)", choices=("paper", "calibrated", "step")),
+        "damping_speed": Field("float|auto", "auto", 0, 1000.0, "damping_map = 'step': the head-on impact speed at "
+                               "which the step returns e ('auto': sqrt(2 g H), the free fall from the hopper's top)",
+                               lo_open=True, unit="m/s", omit_at_default=True),
         "sliding": Field("str", "elastic_cap", doc="Coulomb rule of a sliding contact: elastic_cap (friction never "
                          "does positive work on the slip; docs/model-sliding.md) or yade (YADE's Mindlin law, whose "
                          "viscous shear may exceed mu |F_n| while sticking)",
@@ -175,33 +182,74 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 
 
-def scene_digest_text(scene_toml: str) -> str:
+RESOLVED_NOTE = "# resolved: "  # a note beside an "auto" value of a run's scene (run_scene_text): not in the digest
+SEED_LINE_FOR_DIGEST = f"seed = {SCHEMA['protocol']['seed'].default}"
+
+
+def scene_digest_text(scene_toml: str, *, seed_kept: bool = False) -> str:
     """The text of a scene (from HopperConfig.to_toml) that its run ids are made from: without the
-    provenance comment, and without the keys that never change a result (Field.in_run_id False)."""
+    provenance comment, without the keys that never change a result (Field.in_run_id False) and
+    without resolved notes; protocol.seed is written at its default, because a seed picks a run of a
+    configuration, never the configuration (so `--seed 3` and a scene file saying seed = 3 give one
+    configuration and one run id). seed_kept: the rule of stores written before that (the digest then
+    held the scene's first seed), which pyclog.results.store_digests renews."""
     body = scene_toml.split("\n", 1)[1]
     kept, section = [], ""
     for line in body.split("\n"):
         if line.startswith("[") and line.endswith("]"):
             section = line[1:-1]
+        elif line.startswith(RESOLVED_NOTE):
+            continue
         else:
-            f = SCHEMA.get(section, {}).get(line.split(" = ", 1)[0]) if " = " in line else None
+            key = line.split(" = ", 1)[0] if " = " in line else None
+            f = SCHEMA.get(section, {}).get(key) if key else None
             if f is not None and not f.in_run_id:
                 continue
+            if (section, key) == ("protocol", "seed") and not seed_kept:
+                line = SEED_LINE_FOR_DIGEST
         kept.append(line)
     return "\n".join(kept)
 
-KIND_UNITS = {"length": "m", "length|auto": "m", "time": "s", "angle": "deg"}
+
+def run_scene_text(scene_toml: str, seed: int) -> str:
+    """The scene of one run of a stored configuration: its text with protocol.seed set to the run's
+    seed, and a resolved note under each "auto" value that a run resolves (hopper.height, m,
+    numerics.dt, s, and numerics.damping_speed, m/s, of the step damping map). Its digest is the
+    configuration's; loaded and run with no --seed, it repeats the run."""
+    from pyclog.hopper.geometry import cone_height, damping_speed, hopper_dt, hopper_top
+
+    cfg = load(scene_toml, is_text=True)
+    resolved = {("hopper", "height"): ("height", hopper_top(cfg) - cone_height(cfg), "m"),
+                ("numerics", "dt"): ("dt", hopper_dt(cfg), "s")}
+    if cfg["numerics"]["damping_map"] == "step" and cfg["numerics"]["damping_speed"] == "auto":
+        # left out of the text at "auto": its note goes under the map that uses it
+        resolved[("numerics", "damping_map")] = ("damping_speed", damping_speed(cfg), "m/s")
+    out, section = [], ""
+    for line in scene_toml.split("\n"):
+        if line.startswith("[") and line.endswith("]"):
+            section = line[1:-1]
+        key = line.split(" = ", 1)[0] if " = " in line else None
+        if (section, key) == ("protocol", "seed"):
+            line = f"seed = {int(seed)}"
+        out.append(line)
+        if (section, key) in resolved and (line.endswith('= "auto"') or key == "damping_map"):
+            name, value, unit = resolved[(section, key)]
+            out.append(f"{RESOLVED_NOTE}{name} = {value!r} {unit}")
+    return "\n".join(out)
 
 
-def scene_text_digest(scene_toml: str) -> str:
+def scene_text_digest(scene_toml: str, *, seed_kept: bool = False) -> str:
     """The configuration digest of a scene's text: the first 12 hex digits of the sha256 of
     scene_digest_text (the first part of every run id)."""
-    return hashlib.sha256(scene_digest_text(scene_toml).encode()).hexdigest()[:12]
+    return hashlib.sha256(scene_digest_text(scene_toml, seed_kept=seed_kept).encode()).hexdigest()[:12]
 
 
 def config_digest(cfg: HopperConfig) -> str:
     """The configuration digest of a scene (scene_text_digest of its text)."""
     return scene_text_digest(cfg.to_toml())
+
+
+KIND_UNITS = {"length": "m", "length|auto": "m", "time": "s", "angle": "deg"}
 
 
 def unit_of(f: Field) -> str:
