@@ -42,6 +42,26 @@ def test_a_scene_takes_its_walls_from_an_stl_file(tmp_path):
     assert body.guard == 0 and plate.name == "plate"
 
 
+def test_a_mesh_files_content_is_part_of_the_configuration(tmp_path, monkeypatch):
+    """The scene text names the file by absolute path and SHA-256: a changed file is another configuration
+    (other run ids), a stored text whose file changed is refused, and a text loaded elsewhere (a worker,
+    another folder) finds the same file."""
+    cfg = tiny(outlet="3 d", angle=30.0)
+    body_stl(tmp_path, cfg)
+    loaded = config.load(scene_text(tmp_path, 'mesh = "body.stl"\nunits = "mm"\nopen = true\n'))
+    w = loaded["walls"]
+    assert w["mesh"] == str((tmp_path / "body.stl").resolve()) and len(w["mesh_sha256"]) == 64
+    text = loaded.to_toml()
+    monkeypatch.chdir(tmp_path.parent)  # elsewhere: the stored text still finds the file
+    again = config.load(text, is_text=True)
+    assert config.config_digest(again) == config.config_digest(loaded)
+    body_stl(tmp_path, cfg, shift=(1e-4, 0.0, 0.0))  # the file changes under the same name
+    with pytest.raises(ParameterError, match="walls.mesh_sha256"):
+        config.load(text, is_text=True)
+    changed = config.load(scene_text(tmp_path, 'mesh = "body.stl"\nunits = "mm"\nopen = true\n'))
+    assert config.config_digest(changed) != config.config_digest(loaded)
+
+
 @pytest.mark.parametrize("section, message", [
     ('mesh = "missing.stl"\nopen = true\nunits = "mm"\n', "not found"),
     ('mesh = "body.stl"\nunits = "mm"\n', "open mesh"),

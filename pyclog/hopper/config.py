@@ -147,6 +147,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
                       omit_at_default=True),
         "plate": Field("str", "none", doc="an STL file of the plate closing the outlet during filling (with walls.mesh); "
                        "\"none\": a disk of diameter hopper.outlet at the outlet", omit_at_default=True),
+        "mesh_sha256": Field("str", "none", doc="the SHA-256 of walls.mesh's bytes, written in at load (so a changed "
+                             "file is another configuration, with other run ids); a scene that gives it is refused "
+                             "if the file no longer matches", omit_at_default=True),
+        "plate_sha256": Field("str", "none", doc="the SHA-256 of walls.plate's bytes, as walls.mesh_sha256",
+                              omit_at_default=True),
         "units": Field("str", "m", doc="the length unit of the STL files", choices=("m", "cm", "mm", "um", "in"),
                        omit_at_default=True),
         "open": Field("bool", False, doc="the wall mesh is a sheet with a rim (an outlet, an open top): edges of one "

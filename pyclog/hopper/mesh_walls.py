@@ -13,6 +13,7 @@ normals, degenerate triangles, a size that is not 2 to 1e5 grain diameters: wron
 
 from __future__ import annotations
 
+import hashlib
 import math
 from pathlib import Path
 
@@ -119,10 +120,22 @@ def check_walls(cfg):
         raise ParameterError("walls.plate_opening", "slide", "only a mesh plate slides: give walls.mesh or walls.segments > 0")
     if w["layout"] == "yade" and cfg["hopper"]["angle"] != 0:
         raise ParameterError("walls.layout", "yade", "YADE's facet hopper has a flat bottom: needs hopper.angle = 0")
-    if w["mesh"] != "none":
-        _from_file(cfg, "mesh", w["open"])
-    if w["plate"] != "none":
-        _from_file(cfg, "plate", True)
+    for key, is_open in (("mesh", w["open"]), ("plate", True)):
+        if w[key] != "none":
+            _from_file(cfg, key, is_open)
+            _pin_file(cfg, key)
+
+
+def _pin_file(cfg, key: str):
+    """Write the file's absolute path and the SHA-256 of its bytes into the scene: its text (and so its run
+    ids) then names the file's content, and a worker that loads the text from a store finds the same file."""
+    w = cfg["walls"]
+    path = _path(cfg, w[key]).resolve()
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    if w[f"{key}_sha256"] not in ("none", digest):
+        raise ParameterError(f"walls.{key}_sha256", w[f"{key}_sha256"], f"does not match {path} (SHA-256 {digest}): "
+                             "the file changed since this scene was written; restore it, or leave the key out")
+    w[key], w[f"{key}_sha256"] = str(path), digest
 
 
 

@@ -33,10 +33,11 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default=None, help="OpenCL device (index or name); default $PYCLOG_DEVICE, else the default")
     ap.add_argument("--no-float32", action="store_true", help="skip the float32 checks")
     keys = [sc.key for sc in HOPPER_SCENES]
-    ap.add_argument("--hopper-scenes", default=",".join(keys), metavar="LIST",
-                    help=f"the hopper comparisons of a full run, comma-separated, of {', '.join(keys)} (default: all); "
+    ap.add_argument("--hopper-scenes", default="small,tail", metavar="LIST",
+                    help=f"the hopper comparisons of a full run, comma-separated, of {', '.join(keys)} (default: small,tail); "
                          "small: validation/hopper_small.toml, 500 seeds; tail: validation/hopper_tail.toml, 300 seeds; "
-                         "facets: the small hopper with pyclog's walls made of YADE's own facets (walls.layout = 'yade')")
+                         "facets: the small hopper with pyclog's walls made of YADE's own facets (walls.layout = 'yade'), "
+                         "500 seeds on mesh walls, tens of minutes on a 2-core CPU")
     ap.add_argument("--hopper-from", type=Path, nargs="+", action="extend", default=[], metavar="JSON",
                     help="take pyclog's hopper runs from these JSON files (a report's hopper_pyclog.json, "
                          "hopper_tail_pyclog.json) instead of running them; each is matched to its scene")
