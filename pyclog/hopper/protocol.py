@@ -300,7 +300,10 @@ class Batch:
             self.open_step[r] = self.sim.step_count
             self.watches[r] = [ClogWatch(c, t) for c in self.criteria]
             if p["open_plate"]:
-                self.sim.set_wall(PLATE, False, replicas=[r])
+                if self.cfg["walls"]["plate_opening"] == "slide":  # a gate: it slides away (mesh walls)
+                    self.sim.start_wall_motion(PLATE, replicas=[r])
+                else:
+                    self.sim.set_wall(PLATE, False, replicas=[r])
                 self.phase[r] = Phase.FLOWING
             else:
                 self.phase[r] = Phase.CLOSED
