@@ -152,6 +152,7 @@ def test_no_elastic_oblique_impact_gains_energy_under_the_rescaled_spring(elasti
     assert max(elastic[("total", 4000)]["gain_t"][1:6]) > 1e-6
 
 
+@pytest.mark.slow  # the same 89-angle sweep as the test above (13 s): CI runs it with the slow set
 def test_the_incremental_spring_gives_yades_elastic_oblique_impacts(elastic):
     """data/yade/oblique_elastic.json (YADE 2023.02a, the same impacts on a hertzian facet, t_H/500): the
     incremental spring, YADE's law, gives its e_t and omega R/v_t0 within YADE_TOL (absolute; measured
