@@ -278,13 +278,20 @@ def test_pyclog_run_killed_at_random_moments_resumes_bitwise(run_reference, tmp_
     kills = during_write = resumed = 0
     for attempt in range(12):
         proc = subprocess.Popen(run_cmd(scene, out), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        # a run starts after about 3 s (imports, the estimate's measurement); the last attempts are not killed
-        deadline = time.monotonic() + (rng.uniform(3.0, 7.0) if attempt < 8 else 600)
-        caught = False
+        # a run starts after about 3 s (imports, the estimate's measurement); the last attempts are not killed.
+        # Even attempts: killed at a random moment after a whole checkpoint exists, so that the next start
+        # resumes from one however fast the machine is; odd attempts: killed inside a checkpoint write.
+        deadline = time.monotonic() + (60.0 if attempt < 8 else 600)
+        caught, extra = False, rng.uniform(0.0, 0.3)
+        ready = None
         while time.monotonic() < deadline and proc.poll() is None:
-            if attempt % 2 and attempt < 8 and tmp.exists():  # every other attempt: kill inside a checkpoint write
+            if attempt < 8 and attempt % 2 and tmp.exists():
                 caught = True
                 break
+            if attempt < 8 and not attempt % 2 and ck.run_file(out).exists() and not tmp.exists():
+                ready = ready or time.monotonic()
+                if time.monotonic() - ready >= extra:
+                    break
             time.sleep(0.0002)
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
