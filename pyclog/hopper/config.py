@@ -9,6 +9,7 @@ and description, is the file's bulk and reads best in one table.)
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -216,11 +217,10 @@ def scene_digest_text(scene_toml: str, *, seed_kept: bool = False) -> str:
     return "\n".join(kept)
 
 
-def run_scene_text(scene_toml: str, seed: int) -> str:
-    """The scene of one run of a stored configuration: its text with protocol.seed set to the run's
-    seed, and a resolved note under each "auto" value that a run resolves (hopper.height, m,
-    numerics.dt, s, and numerics.damping_speed, m/s, of the step damping map). Its digest is the
-    configuration's; loaded and run with no --seed, it repeats the run."""
+@functools.lru_cache(maxsize=64)
+def _resolved_values(scene_toml: str) -> dict:
+    """{(section, key): (name, value, unit)} of the notes run_scene_text writes: loaded and resolved once
+    per configuration text (read_runs asks for every run of it)."""
     from pyclog.hopper.geometry import cone_height, damping_speed, hopper_dt, hopper_top
 
     cfg = load(scene_toml, is_text=True)
@@ -229,6 +229,15 @@ def run_scene_text(scene_toml: str, seed: int) -> str:
     if cfg["numerics"]["damping_map"] == "step" and cfg["numerics"]["damping_speed"] == "auto":
         # left out of the text at "auto": its note goes under the map that uses it
         resolved[("numerics", "damping_map")] = ("damping_speed", damping_speed(cfg), "m/s")
+    return resolved
+
+
+def run_scene_text(scene_toml: str, seed: int) -> str:
+    """The scene of one run of a stored configuration: its text with protocol.seed set to the run's
+    seed, and a resolved note under each "auto" value that a run resolves (hopper.height, m,
+    numerics.dt, s, and numerics.damping_speed, m/s, of the step damping map). Its digest is the
+    configuration's; loaded and run with no --seed, it repeats the run."""
+    resolved = _resolved_values(scene_toml)
     out, section = [], ""
     for line in scene_toml.split("\n"):
         if line.startswith("[") and line.endswith("]"):
