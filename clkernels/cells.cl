@@ -71,7 +71,8 @@ void build_neighbours(const int n_work, __global const int *work, __global const
                       __global const int *cell_grains, const int cell_cap, const preal skin,
                       NB_SET_PARAMS(0), NB_SET_PARAMS(1),
                       __global preal4 *pos_at_build, __global const int *grain_id,
-                      __global int *flags, const int parity) {
+                      __global const preal *wall_real, __global const int *wall_int, const int n_walls,
+                      __global int *wall_near, __global int *flags, const int parity) {
 #if PYCLOG_GROUP_PACK
     __local int up[BUILD_GROUP];  /* the group's upper counts, then their prefix sum */
     __local int base;             /* where the group's contacts start */
@@ -167,6 +168,9 @@ void build_neighbours(const int n_work, __global const int *work, __global const
     nb.lower[i] = lower;
     nb.offset[i] = offset;
     pos_at_build[i] = xi;
+#if PYCLOG_WALLS
+    wall_near[i] = walls_near(wall_real, wall_int, n_walls, xi, xi.w + skin);  /* with pos_at_build: see walls.h */
+#endif
 }
 
 /* For each lower entry of grain i's list (partner j of smaller id), the contact number of the pair in

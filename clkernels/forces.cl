@@ -139,10 +139,10 @@ __kernel void pair_forces(const int n_work, __global const int *work, const real
 #define SUM_PARAMS __global const int *grain_id, __global const real *mass, __global const int *material, \
     __global const int *replica, __global const real4 *pair_table, const int n_materials, const int n_walls, \
     __global const preal *wall_real, __global const int *wall_int, __global const int *wall_enabled, \
-    __global real4 *wall_shear, const real max_overlap_fraction, const real max_omega_dt, \
+    __global real4 *wall_shear, __global const int *wall_near, const real max_overlap_fraction, const real max_omega_dt, \
     __global const real4 *pair_out, __global real4 *force, __global real4 *torque, __global int *flags MESH_PARAMS
 #define SUM_ARGS grain_id, mass, material, replica, pair_table, n_materials, n_walls, wall_real, wall_int, \
-    wall_enabled, wall_shear, max_overlap_fraction, max_omega_dt, pair_out, force, torque, flags MESH_ARGS
+    wall_enabled, wall_shear, wall_near, max_overlap_fraction, max_omega_dt, pair_out, force, torque, flags MESH_ARGS
 
 #if PYCLOG_WALL_MESH
 /* Grain i's contacts with mesh wall k (wall_on: the replica's switches): the law of the analytic walls for each
@@ -267,7 +267,9 @@ inline void grain_sum(const int i, const real dt_shear, __global const preal4 *p
     Watch watch = {0, (real)0, (real)0};
     const real omega2_limit = omega2_limit_of(dt_shear, max_omega_dt);
     __global const int *wall_on = wall_enabled + (size_t)replica[i] * n_walls;
+    const int near = wall_near[i];
     for (int k = 0; k < n_walls; ++k) {
+        if (!wall_is_near(near, k)) continue;  /* out of reach until the next build (walls.h) */
         const size_t slot = (size_t)i * n_walls + k;
 #if PYCLOG_WALL_MESH
         if (wall_int[INTS_PER_WALL * k] == WALL_KIND_MESH) {

@@ -99,3 +99,25 @@ inline int wall_contact(int k, __global const preal *wall_real, __global const i
     const int high_on = (edges & EDGE_HIGH) != 0;
     return WALL_SHAPE_CONTACT(kind, p, low_on, high_on, x, radius, n, delta);
 }
+
+/* The walls a grain may touch before the next build: bit k of wall_near[i] is set when grain i, at
+ * its position of the last build, lies within its radius plus the skin of wall k with both its edges
+ * on (a superset of every contact its switches allow). The rebuild comes before the grain has moved
+ * half a skin, so a wall whose bit is clear cannot touch it, and its history is zero (a contact that
+ * ended while the wall was near was forgotten then). Walls from index WALLS_IN_MASK on, and mesh
+ * walls (binned in the cell grid instead), are always near. */
+#define WALLS_IN_MASK 31
+inline int wall_is_near(const int near, const int k) { return k >= WALLS_IN_MASK || ((near >> k) & 1); }
+
+inline int walls_near(__global const preal *wall_real, __global const int *wall_int, const int n_walls,
+                      const preal4 x, const preal reach) {
+    int near = 0;
+    for (int k = 0; k < min(n_walls, WALLS_IN_MASK); ++k) {
+        const int kind = wall_int[INTS_PER_WALL * k];
+        real4 n;
+        real delta;
+        if (kind == WALL_KIND_MESH || WALL_SHAPE_CONTACT(kind, wall_real + REALS_PER_WALL * k, 1, 1, x, reach, &n, &delta))
+            near |= 1 << k;
+    }
+    return near;
+}

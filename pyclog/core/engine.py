@@ -206,6 +206,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
         self.force = self._buf(self._vec4(0.0))
         self.torque = self._buf(self._vec4(0.0))
         self.pos_at_build = self._buf(self._vec4(s.positions, s.radii, P))
+        # the walls each grain may touch until the next build (clkernels/walls.h): all until the first
+        self.wall_near = self._buf(np.full(self.n, -1, np.int32))
         self.mass = self._buf(s.masses.astype(R))
         self.material = self._buf(s.material.astype(np.int32))
         self.replica = self._buf(s.replica.astype(np.int32))
@@ -297,7 +299,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             "cell_cap": i32(self.cell_cap), **self._nb_args(),
             "pair_table": self.pair_table, "n_materials": i32(self.n_materials), "n_walls": i32(self.n_walls),
             "wall_real": self.wall_real, "wall_int": self.wall_int, "wall_enabled": self.wall_enabled,
-            "wall_shear": self.wall_shear, "max_overlap_fraction": R(sc.max_overlap_fraction),
+            "wall_shear": self.wall_shear, "wall_near": self.wall_near, "max_overlap_fraction": R(sc.max_overlap_fraction),
             "max_omega_dt": R(sc.max_omega_dt), "max_speed": R(sc.max_speed), "exit_z": self.exit_z,
             "sink_z": self.sink_z, "exit_step": self.exit_step, "exit_count": self.exit_count,
             "n_replicas": i32(self.n_replicas), "rep_start": self.rep_start, "rep_grains": self.rep_grains,

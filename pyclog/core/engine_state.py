@@ -62,6 +62,7 @@ class EngineState:
             "force": rows(self.force, (4,), self.real), "torque": rows(self.torque, (4,), self.real),
             "pos_at_build": rows(self.pos_at_build, (4,), self.preal),
             "grain_state": rows(self.state, (), np.int32),
+            "wall_near": rows(self.wall_near, (), np.int32),
             "work": np.sort(self.grain_of[work]).astype(np.int32),
             "exit_step": rows(self.exit_step, (), np.int32),
             "exit_count": self._read(self.exit_count, (self.n_replicas,), np.int32),
@@ -112,6 +113,9 @@ class EngineState:
                           (self.exit_step, "exit_step")):
             cl.enqueue_copy(q, buf, np.ascontiguousarray(slots(np.asarray(s[name]))))
         cl.enqueue_copy(q, self.exit_count, np.ascontiguousarray(s["exit_count"]))
+        # a checkpoint of before the walls' reach was kept: every wall near until the next build (the same results)
+        near = np.asarray(s["wall_near"], np.int32) if "wall_near" in s else np.full(self.n, -1, np.int32)
+        cl.enqueue_copy(q, self.wall_near, np.ascontiguousarray(slots(near)))
         wall_shear = np.asarray(s["wall_shear"]).reshape(self.n, w, self.history_width)
         cl.enqueue_copy(q, self.wall_shear, np.ascontiguousarray(slots(wall_shear)))
         self._restore_mesh_state(s, slots)

@@ -34,7 +34,7 @@ def device_bytes(n: int, precision: str = "float64", *, terms: tuple[str, ...] =
         "positions (pos, pos_at_build)": 2 * 4 * p * n,
         "velocities, spins, predicted, forces, torques": 6 * 4 * r * n,
         "mass": r * n,
-        "ints per grain (material, replica, state, work, exit_step, grain_id, summary order)": 7 * 4 * n,
+        "ints per grain (material, replica, state, work, exit_step, grain_id, summary order, walls near)": 8 * 4 * n,
         "summary masses and radii": 2 * s * n,
         "grain-wall history": w * hist * n,
     }

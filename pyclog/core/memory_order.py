@@ -123,7 +123,7 @@ class MemoryOrder:
         r4, p4 = 4 * self.real().itemsize, 4 * self.preal().itemsize  # bytes of a real4, a preal4
         h = self.history_width * self.real().itemsize  # bytes of one contact's history
         rows = [(self.pos, p4), (self.pos_at_build, p4), (self.vel, r4), (self.omega, r4), (self.vel_pred, r4),
-                (self.omega_pred, r4), (self.force, r4), (self.torque, r4), (self.state, 4), (self.exit_step, 4),
+                (self.omega_pred, r4), (self.force, r4), (self.torque, r4), (self.state, 4), (self.exit_step, 4), (self.wall_near, 4),
                 (self.wall_shear, max(self.n_walls, 1) * h), (nb["pair"], 4 * nb["cap"]), (nb["lower"], 4),
                 (nb["offset"], 4)]
         if self.has_mesh:
