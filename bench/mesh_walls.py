@@ -3,6 +3,7 @@
     python bench/mesh_walls.py speed [--preset paper-cone-30] [--segments 48 96 192] [--steps 300]
                                      [--json docs/bench/mesh-walls-speed.json]
     python bench/mesh_walls.py discharge [--segments 24 48 96] [--seeds 4] [--json ...]
+    python bench/mesh_walls.py clogs [--segments 12 24 48] [--seeds 160] [--json ...] [--plot ...]
 
 speed: the preset's hopper (walls.segments = 0, then each --segments: the plate and the body as meshes)
 holding a packed bed: grains.count grains on a cubic lattice of spacing d (jittered by 1e-4 d, so it
@@ -13,6 +14,12 @@ a 50-step warm-up), and the machine's CPU and load are printed with the figures.
 discharge: the tiny test hopper (150 soft grains, 6 d wide, cone of 30 deg, outlet 4 d: it empties
 without clogging) run through the whole protocol for --seeds seeds with each wall set: the discharge
 rate (grains/s from the 10th to the 90th percentile of the exit times), mean and standard error.
+
+clogs: the tiny test hopper with an outlet of 3 d (cone of 30 deg: it clogs after some tens of grains)
+run to the first clog for --seeds seeds (in batches of 16) with each wall set: the avalanche sizes s,
+and for each tessellation against the analytic walls the two-sample Kolmogorov-Smirnov and
+Mann-Whitney tests of P(s), Fisher's exact test of the fraction of runs that clogged, and the mean s
+with its 95 % confidence interval; --plot draws the complementary distributions of s.
 """
 
 from __future__ import annotations
@@ -112,19 +119,77 @@ def discharge(args):
     return out
 
 
+def clogs(args):
+    from scipy import stats
+    from tiny_hopper import tiny
+
+    from pyclog.hopper.protocol import run_batch
+
+    out = {"machine": machine(), "seeds": args.seeds, "rows": []}
+    seeds = list(range(1, args.seeds + 1))
+    sizes, clogged = {}, {}
+    for s in [0, *args.segments]:
+        cfg = tiny(outlet="3 d", angle=30.0, discharge=1.0, **({"walls.segments": s} if s else {}))
+        t0 = time.perf_counter()
+        results = [r for k in range(0, len(seeds), 16) for r in run_batch(cfg, seeds[k:k + 16])]
+        sizes[s] = np.array([r.avalanche_size for r in results if r.clogged])
+        clogged[s] = sum(r.clogged for r in results)
+        a = sizes[s]
+        half = 1.96 * a.std(ddof=1) / math.sqrt(len(a)) if len(a) > 1 else float("nan")
+        row = {"segments": s, "clogged": clogged[s], "runs": len(results), "sizes": a.tolist(),
+               "mean_s": float(a.mean()), "ci95": [float(a.mean() - half), float(a.mean() + half)],
+               "wall_s": time.perf_counter() - t0}
+        if s:
+            ref = sizes[0]
+            row["ks_p"] = float(stats.ks_2samp(a, ref).pvalue)
+            row["mann_whitney_p"] = float(stats.mannwhitneyu(a, ref).pvalue)
+            row["fisher_p"] = float(stats.fisher_exact([[clogged[s], len(results) - clogged[s]],
+                                                        [clogged[0], len(results) - clogged[0]]]).pvalue)
+        out["rows"].append(row)
+        label = "analytic" if s == 0 else f"{s} segments"
+        tests = "" if not s else (f"; against analytic: KS p = {row['ks_p']:.2f}, Mann-Whitney p = "
+                                  f"{row['mann_whitney_p']:.2f}, clogged fraction Fisher p = {row['fisher_p']:.2f}")
+        print(f"  {label:12s} {clogged[s]}/{len(results)} clogged, <s> = {a.mean():.1f} "
+              f"[{row['ci95'][0]:.1f}, {row['ci95'][1]:.1f}] (95 %){tests} ({row['wall_s']:.0f} s)", flush=True)
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6.4, 4.4))
+        for s in [0, *args.segments]:
+            a = np.sort(sizes[s])
+            ccdf = 1.0 - np.arange(len(a)) / len(a)
+            ax.step(a, ccdf, where="post", label=("analytic walls" if s == 0 else f"{s} segments") + f" ({len(a)} clogs)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("avalanche size s (grains)")
+        ax.set_ylabel("P(S >= s)")
+        ax.set_title(f"first clogs of the tiny hopper (outlet 3 d, cone 30 deg), {args.seeds} seeds a wall set",
+                     fontsize=9)
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+        print(f"plot: {args.plot}")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("speed", "discharge"))
+    ap.add_argument("what", choices=("speed", "discharge", "clogs"))
     ap.add_argument("--preset", default="paper-cone-30")
     ap.add_argument("--segments", type=int, nargs="+", default=None)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--precision", default="float64")
     ap.add_argument("--json")
+    ap.add_argument("--plot", help="clogs: the figure of P(S >= s) per wall set")
     args = ap.parse_args(argv)
     if args.segments is None:
-        args.segments = [48, 96, 192] if args.what == "speed" else [24, 48, 96]
-    out = speed(args) if args.what == "speed" else discharge(args)
+        args.segments = {"speed": [48, 96, 192], "discharge": [24, 48, 96], "clogs": [12, 24, 48]}[args.what]
+    out = {"speed": speed, "discharge": discharge, "clogs": clogs}[args.what](args)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 
