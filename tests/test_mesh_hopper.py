@@ -55,7 +55,8 @@ def test_a_mesh_files_content_is_part_of_the_configuration(tmp_path, monkeypatch
     monkeypatch.chdir(tmp_path.parent)  # elsewhere: the stored text still finds the file
     again = config.load(text, is_text=True)
     assert config.config_digest(again) == config.config_digest(loaded)
-    body_stl(tmp_path, cfg, shift=(1e-4, 0.0, 0.0))  # the file changes under the same name
+    body_stl(tmp_path, cfg, shift=(0.0, 0.0, 1e-4))  # the file changes under the same name (raised 0.1 d: a
+    # shift across would put a wall into the fill region, refused by pyclog.hopper.mesh_fill)
     with pytest.raises(ParameterError, match="walls.mesh_sha256"):
         config.load(text, is_text=True)
     changed = config.load(scene_text(tmp_path, 'mesh = "body.stl"\nunits = "mm"\nopen = true\n'))
@@ -79,7 +80,7 @@ def test_bad_wall_files_are_refused_at_load(tmp_path, section, message):
 def test_scenes_without_walls_keep_their_text_and_digest():
     cfg = tiny()
     assert "[walls]" not in cfg.to_toml()
-    assert "[walls]" in cfg.with_changes({"walls.segments": 12}).to_toml()
+    assert "[walls]" in cfg.with_changes({"walls.segments": 24}).to_toml()
 
 
 def test_the_plate_guards_the_outlet_rim_of_a_mesh_hopper(device):

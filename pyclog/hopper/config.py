@@ -476,10 +476,12 @@ def _cross_checks(cfg: HopperConfig):
         raise ParameterError("protocol.sink_depth", p["sink_depth"], f"must be deeper than exit_depth = {p['exit_depth']:g} m")
     if p["max_fill_time"] < p["min_fill_time"]:
         raise ParameterError("protocol.max_fill_time", p["max_fill_time"], f"must be >= min_fill_time = {p['min_fill_time']:g} s")
+    from pyclog.hopper.mesh_fill_check import check_fill
     from pyclog.hopper.mesh_walls import check_walls
 
     check_walls(cfg)  # reads and checks the mesh files, if any
     fill_region(cfg)  # raises when the grains do not fit
+    check_fill(cfg)  # mesh walls: the fill region inside them, clear of every triangle
     hopper_dt(cfg)  # raises when dt is beyond the stability limit
 
 
