@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 from test_preflight import refused
+from test_store import result
 from tiny_hopper import TINY, tiny
 
 from pyclog import ParameterError, Simulation
@@ -19,6 +20,8 @@ from pyclog.core.stl import write_stl
 from pyclog.hopper import config, presets
 from pyclog.hopper.fill import build_scene
 from pyclog.hopper.mesh_fill import fill_solid, overlap_tolerance
+from pyclog.hopper.protocol import run_batch
+from pyclog.results.store import write_runs
 
 D = 1e-3  # the tiny hopper's grain diameter, m
 
@@ -119,7 +122,7 @@ def test_a_box_narrower_than_the_hopper_diameter_is_refused_with_the_largest_dia
         config.load(box_scene(tmp_path, half=2.8))
     text = str(exc.value)
     assert "walls.mesh (triangle" in text and "walls.outlet_x" in text and "into the grains" in text
-    fit = float(text.split("a hopper.diameter of at most ")[1].split(" d")[0])
+    fit = float(text.split("a hopper.diameter of at most ")[1].split(" d keeps the fill clear")[0])
     # the rule: the fill's solid of radius D0/2 - 0.025 d stays clear of the sides at 2.8 d, less the overlap
     # allowed (0.025 d: 5 % of the radius for these soft grains)
     assert fit == pytest.approx(2 * (2.8 + 0.025) + 0.05, abs=2e-3)
@@ -183,9 +186,20 @@ def test_a_plate_in_the_fill_region_is_refused(tmp_path):
 
 
 def test_pyclog_run_refuses_a_narrow_mesh_before_any_work(tmp_path, capsys):
+    """Exit 2 naming the field, and the store it would add to left as it was (refused() compares every file)."""
     box_scene(tmp_path, half=2.8)
+    write_runs(tmp_path / "runs.h5", tiny(), [result(1)])
     refused(capsys, ["run", str(tmp_path / "tiny.toml"), "--quiet", "--out", str(tmp_path / "runs.h5")], tmp_path,
             "hopper.diameter", "a hopper.diameter of at most")
+
+
+def test_a_stored_scene_that_the_check_refuses_is_still_read_back():
+    """A run stored before the check (12 facets on the tiny hopper: their chords 0.1 d inside its wall) is read
+    back (its resolved values), though a run of that scene is refused."""
+    text = tiny(angle=30.0, **{"walls.segments": 24}).to_toml().replace("segments = 24", "segments = 12")
+    with pytest.raises(ParameterError, match="walls.segments"):
+        config.load(text, is_text=True)
+    assert "seed = 7" in config.run_scene_text(text, 7)
 
 
 # ---- the tessellated hoppers --------------------------------------------------------------------------
@@ -214,7 +228,7 @@ def test_too_few_segments_for_stiff_grains_are_refused_with_the_fewest_that_fit(
 
 # ---- a run ---------------------------------------------------------------------------------------------
 def test_a_box_silo_run_starts_and_stays_with_its_grains_inside(tmp_path, device):
-    """400 steps of the fill in the box silo: every grain starts inside its sides and floor and stays there,
+    """3000 steps of the fill in the box silo: every grain starts inside its sides and floor and stays there,
     and no grain is thrown (speeds below the free fall from the top plus the fill's speed). The same fill in the
     box that is refused (half-width 2.8 d) would start with grains across its sides."""
     cfg = config.load(box_scene(tmp_path))
@@ -223,9 +237,20 @@ def test_a_box_silo_run_starts_and_stays_with_its_grains_inside(tmp_path, device
     half = 3 * D
     assert (np.abs(scene.positions[:, :2]).max(axis=1) + r <= half).all() and (scene.positions[:, 2] - r > 0).all()
     sim = Simulation(scene, device=device)
-    sim.step(400)
+    sim.step(3000)  # 0.046 s: the fill falls 1 to 10 d, the lowest grains land on the floor and the plate
     x, v = sim.positions(), sim.velocities()
-    assert (np.abs(x[:, :2]).max(axis=1) + r <= half + 1e-3 * D).all() and (x[:, 2] > 0).all()
+    assert (x[:, 2] - r).min() < 0.01 * D  # landed
+    # inside, to the overlap of these soft grains pressed against a wall (0.0015 d measured)
+    assert (np.abs(x[:, :2]).max(axis=1) + r <= half + 0.01 * D).all() and (x[:, 2] - r > -0.01 * D).all()
     assert np.linalg.norm(v, axis=1).max() < math.sqrt(2 * 9.81 * 20 * D) + cfg["protocol"]["fill_speed"]
     across = np.abs(scene.positions[:, :2]).max(axis=1) + r > 2.8 * D  # the fill does not depend on the mesh
     assert across.sum() > 5
+
+
+def test_a_box_silo_scene_runs_the_whole_protocol(tmp_path, device):
+    """Fill, settle, the plate removed, discharge through the square outlet of the STL box: grains leave, and
+    the run ends as a run of the analytic hopper does (no instability)."""
+    path = box_scene(tmp_path)
+    path.write_text(path.read_text().replace("max_discharge_time = 0.6", "max_discharge_time = 0.15"))
+    result = run_batch(config.load(path), [1], device=device)[0]
+    assert result.settled and result.exited > 0 and result.end_reason in ("clogged", "max_discharge_time", "drained")

@@ -223,7 +223,7 @@ def _resolved_values(scene_toml: str) -> dict:
     per configuration text (read_runs asks for every run of it)."""
     from pyclog.hopper.geometry import cone_height, damping_speed, hopper_dt, hopper_top
 
-    cfg = load(scene_toml, is_text=True)
+    cfg = load(scene_toml, is_text=True, fill_check=False)  # read back, not run: a scene stored before the fill check
     resolved = {("hopper", "height"): ("height", hopper_top(cfg) - cone_height(cfg), "m"),
                 ("numerics", "dt"): ("dt", hopper_dt(cfg), "s")}
     if cfg["numerics"]["damping_map"] == "step" and cfg["numerics"]["damping_speed"] == "auto":
@@ -426,7 +426,7 @@ def one_line(text: str) -> str:
     return "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in str(text))
 
 
-def load_dict(raw: dict, source: str = "<dict>") -> HopperConfig:
+def load_dict(raw: dict, source: str = "<dict>", *, fill_check: bool = True) -> HopperConfig:
     """Validate a nested dict against SCHEMA, fill defaults, convert units; check cross-field rules."""
     if "campaign" in raw and isinstance(raw["campaign"], dict):
         raise ParameterError("scene", source, "is a campaign file (it has a [campaign] section), not a scene",
@@ -457,14 +457,14 @@ def load_dict(raw: dict, source: str = "<dict>") -> HopperConfig:
     check_output_directory("output.directory", values["output"]["directory"])
     cfg = HopperConfig(values, source)
     try:
-        _cross_checks(cfg)
+        _cross_checks(cfg, fill_check)
     except (OverflowError, ZeroDivisionError) as exc:  # values each in range, together beyond floats
         raise ParameterError("scene", source, f"its lengths and counts together overflow floating point ({exc})",
                              "check hopper.diameter, grains.count and the other lengths") from None
     return cfg
 
 
-def _cross_checks(cfg: HopperConfig):
+def _cross_checks(cfg: HopperConfig, fill_check: bool = True):
     h, p, d = cfg["hopper"], cfg["protocol"], cfg.d
     if h["outlet"] >= h["diameter"]:
         raise ParameterError("hopper.outlet", h["outlet"], f"outlet D must be smaller than the hopper diameter D0 = {h['diameter']:g} m")
@@ -481,12 +481,14 @@ def _cross_checks(cfg: HopperConfig):
 
     check_walls(cfg)  # reads and checks the mesh files, if any
     fill_region(cfg)  # raises when the grains do not fit
-    check_fill(cfg)  # mesh walls: the fill region inside them, clear of every triangle
+    if fill_check:  # mesh walls: the fill region inside them, clear of every triangle
+        check_fill(cfg)
     hopper_dt(cfg)  # raises when dt is beyond the stability limit
 
 
-def load(path_or_text: str | Path, *, is_text: bool = False) -> HopperConfig:
-    """Load and validate a TOML scene file (or TOML text)."""
+def load(path_or_text: str | Path, *, is_text: bool = False, fill_check: bool = True) -> HopperConfig:
+    """Load and validate a TOML scene file (or TOML text); fill_check = False leaves out the check that mesh
+    walls hold the fill region (pyclog.hopper.mesh_fill: a stored run's scene read back, not run)."""
     if is_text:
         text, source = str(path_or_text), "<text>"
     else:
@@ -504,7 +506,7 @@ def load(path_or_text: str | Path, *, is_text: bool = False) -> HopperConfig:
     if not raw and not is_text:
         raise ParameterError("scene", source, "is empty: a scene file needs at least one [section]",
                              "leave the scene out to run the embedded default scene")
-    return load_dict(raw, source)
+    return load_dict(raw, source, fill_check=fill_check)
 
 
 def read_toml_text(path: Path, what: str) -> str:

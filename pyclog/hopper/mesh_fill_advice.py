@@ -84,10 +84,11 @@ def deepest_message(cfg, name: str, k: int, reach: float, point, solid, tol: flo
              "the overlap of a grain landing on a wall)")
     if name == "mesh" and w["segments"] > 0:
         n = w["segments"]
-        need = next((m for m in range(n + 1, MAX_SEGMENTS + 1) if _apothem(cfg, m) >= radius - tol), None)
+        need = next((m for m in range(3, MAX_SEGMENTS + 1) if _apothem(cfg, m) >= radius - tol), None)
         chord = _d(0.5 * h["diameter"] - _apothem(cfg, n), cfg)
         what = f"the facets of the {n}-sided tessellation (chords {chord} inside hopper.diameter / 2)"
-        hint = f"at least {need} segments fit" if need else "no walls.segments up to 4096 fits: widen hopper.diameter"
+        hint = (None if need is not None and need <= n else f"at least {need} segments fit" if need
+                else "no walls.segments up to 4096 fits: widen hopper.diameter")
         return ParameterError("walls.segments", n, where.format(what=what), hint)
     if name == "plate":
         return ParameterError("walls.plate", w["plate"], where.format(what=f"its triangle {k} at {_in_file(cfg, point)}"),
@@ -97,7 +98,8 @@ def deepest_message(cfg, name: str, k: int, reach: float, point, solid, tol: flo
     if point[2] < z_low + diameter_range(cfg)[1]:  # within a grain of the fill's bottom
         advice.append("the mesh rises into the fill's bottom: raise protocol.fill_gap, or give hopper.angle the mesh's cone angle")
     if fit is not None:
-        advice.append(f"a hopper.diameter of at most {math.floor(fit / cfg.d * 1000) / 1000:g} d fits this mesh")
+        advice.append(f"a hopper.diameter of at most {math.floor(fit / cfg.d * 1000) / 1000:g} d keeps the fill clear of "
+                      "this mesh")
     elif reach == 0:
         advice.append("the fill's axis itself meets the mesh")
     else:
