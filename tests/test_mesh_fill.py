@@ -19,6 +19,7 @@ from pyclog.core.mesh_geometry import lateral_reach, ray_directions, rays_meet, 
 from pyclog.core.stl import write_stl
 from pyclog.hopper import config, presets
 from pyclog.hopper.fill import build_scene
+from pyclog.hopper.geometry import walls
 from pyclog.hopper.mesh_fill import fill_solid, overlap_tolerance
 from pyclog.hopper.protocol import run_batch
 from pyclog.results.store import write_runs
@@ -173,6 +174,27 @@ def test_a_closed_solid_around_the_fill_is_refused(tmp_path):
     with pytest.raises(ParameterError, match="walls.mesh") as exc:
         config.load(tmp_path / "s.toml")
     assert "lies inside its material" in str(exc.value)
+
+
+def test_a_thick_walled_closed_silo_holds_the_fill_in_its_hollow(tmp_path):
+    """A silo drawn as a solid (a closed square tube, walls 1 d thick: an inner and an outer face, wound
+    outwards of the material) meets every ray twice and holds the fill in its hollow (winding number 0)."""
+    sq = np.array([(-1, -1), (1, -1), (1, 1), (-1, 1)], float)
+    o, i = (np.column_stack([h * D * sq, np.zeros(4)]) for h in (4.0, 3.0))
+    up = np.array([0.0, 0.0, 20 * D])
+    tris = []
+    for k in range(4):
+        n = (k + 1) % 4
+        tris += [(o[k] + up, o[n] + up, i[n] + up), (o[k] + up, i[n] + up, i[k] + up),  # top ring, up
+                 (i[n], o[n], o[k]), (i[k], i[n], o[k]),  # bottom ring, down
+                 (o[k], o[n], o[n] + up), (o[k], o[n] + up, o[k] + up),  # outer face, out
+                 (i[n], i[k], i[k] + up), (i[n], i[k] + up, i[n] + up)]  # inner face, towards the axis
+    write_stl(tmp_path / "tube.stl", np.array(tris) * 1e3)
+    write_stl(tmp_path / "floor.stl", np.array([(i[0], i[1], i[2]), (i[0], i[2], i[3])]) * 1e3)
+    text = TINY.format(outlet="3 d", angle=0.0, discharge=0.6, open_plate="true")
+    (tmp_path / "t.toml").write_text(text + '[walls]\nmesh = "tube.stl"\nplate = "floor.stl"\nunits = "mm"\n')
+    cfg = config.load(tmp_path / "t.toml")  # closed (open = false): a solid, and the fill in its hollow
+    assert not walls(cfg)[1].mesh.boundary_bits().any()
 
 
 def test_a_plate_in_the_fill_region_is_refused(tmp_path):

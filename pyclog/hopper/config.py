@@ -144,7 +144,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         "sectors and the cylinder's sides cut by YADE's diagonals; flat bottom only)",
                         choices=("revolution", "yade"), omit_at_default=True),
         "mesh": Field("str", "none", doc="an STL file (binary or ASCII) of the hopper's walls, all but the plate, as one "
-                      "mesh (a path relative to the scene file's folder); \"none\": the analytic walls",
+                      "mesh (a path relative to the scene file's folder); it must hold the fill region (checked at load: "
+                      "docs/mesh-walls.md); \"none\": the analytic walls",
                       omit_at_default=True),
         "plate": Field("str", "none", doc="an STL file of the plate closing the outlet during filling (with walls.mesh); "
                        "\"none\": a disk of diameter hopper.outlet at the outlet", omit_at_default=True),
