@@ -81,7 +81,7 @@ def deepest_message(cfg, name: str, k: int, reach: float, point, solid, tol: flo
     where = (f"the fill region's grains lie within {_d(radius, cfg)} of the vertical through the outlet centre, "
              f"from z = {_d(z_low, cfg)} to {_d(z_high, cfg)}; {{what}}: {_d(reach, cfg)} from it at "
              f"z = {_d(point[2], cfg)}, {_d(depth, cfg)} into the grains ({_d(tol, cfg)} of overlap allowed, "
-             "the overlap of a grain landing on a wall)")
+             "as much as a grain landing on a wall overlaps it)")
     if name == "mesh" and w["segments"] > 0:
         n = w["segments"]
         need = next((m for m in range(3, MAX_SEGMENTS + 1) if _apothem(cfg, m) >= radius - tol), None)
@@ -103,7 +103,7 @@ def deepest_message(cfg, name: str, k: int, reach: float, point, solid, tol: flo
     elif reach == 0:
         advice.append("the fill's axis itself meets the mesh")
     else:
-        advice.append("no hopper.diameter of at least 2 d fits this mesh")
+        advice.append("no hopper.diameter wider than the outlet (and at least 2 d) fits this mesh")
     advice.append("or, if the mesh is off the fill's axis, put walls.outlet_x, walls.outlet_y on the silo's axis "
                   f"(the mesh spans {_span(cfg, body)})")
     return ParameterError("hopper.diameter", h["diameter"],
@@ -132,8 +132,7 @@ def _walls_top(corners, met_at: float, open_at: float, d: float) -> float:
 
 def enclosure_message(cfg, heights, met, solid, body, corners) -> ParameterError:
     """The refusal of walls (corners (T, 3, 3) m, body and plate) that let a horizontal ray from the fill's
-    axis out: met (H, K) per height and direction of pyclog.hopper.mesh_fill.rays_meet."""
-
+    axis out: met (H, K) per height and direction of pyclog.core.mesh_geometry.rays_meet."""
     z_low, z_high, _ = solid
     bad = ~met.all(axis=1)
     first = int(np.argmax(bad))
