@@ -3,7 +3,7 @@
     python bench/mesh_walls.py speed [--preset paper-cone-30] [--segments 48 96 192] [--steps 300]
                                      [--json docs/bench/mesh-walls-speed.json]
     python bench/mesh_walls.py discharge [--segments 24 48 96] [--seeds 4] [--json ...]
-    python bench/mesh_walls.py clogs [--segments 12 24 48] [--seeds 160] [--json ...] [--plot ...]
+    python bench/mesh_walls.py clogs [--segments 24 48 96] [--seeds 160] [--json ...] [--plot ...]
 
 speed: the preset's hopper (walls.segments = 0, then each --segments: the plate and the body as meshes)
 holding a packed bed: grains.count grains on a cubic lattice of spacing d (jittered by 1e-4 d, so it
@@ -188,7 +188,7 @@ def main(argv=None):
     ap.add_argument("--plot", help="clogs: the figure of P(S >= s) per wall set")
     args = ap.parse_args(argv)
     if args.segments is None:
-        args.segments = {"speed": [48, 96, 192], "discharge": [24, 48, 96], "clogs": [12, 24, 48]}[args.what]
+        args.segments = {"speed": [48, 96, 192], "discharge": [24, 48, 96], "clogs": [24, 48, 96]}[args.what]
     out = {"speed": speed, "discharge": discharge, "clogs": clogs}[args.what](args)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))

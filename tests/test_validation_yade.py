@@ -202,3 +202,18 @@ def test_hopper_statistics_compare_the_tail():
     assert diff["ks"]["p"] > 0.05
     t100 = diff["tail_fractions"][0]
     assert (t100["a"]["k"], t100["b"]["k"]) == (0, 15) and t100["fisher_p"] < 1e-3
+
+
+def test_the_facets_check_does_not_name_the_faceting_as_a_difference():
+    """Check 6 runs pyclog on YADE's own facets: its reading names the shared-edge rule, not the faceting,
+    and the small hopper's (analytic walls) still names the faceting."""
+    from pyclog.validation.report import hopper_discussion
+
+    rng = np.random.default_rng(3)
+    runs = [{"avalanche_size": int(s), "clogged": True, "end_reason": "clogged", "open_time_s": 0.1, "clog_time_s": 0.1,
+             "exit_times_s": list(np.linspace(0.0, 0.1, int(s)))} for s in rng.geometric(0.08, 300)]
+    st = hopper.hopper_statistics(runs, runs, n_grains=300)
+    same = hopper_discussion(st, same_facets=("walls.layout", "yade") in common.HOPPER_FACETS.pyclog_changes)
+    other = hopper_discussion(st, same_facets=("walls.layout", "yade") in common.HOPPER_SMALL.pyclog_changes)
+    assert "Both codes ran on the same flat facets" in same and "YADE's walls are flat facets" not in same
+    assert "YADE's walls are flat facets" in other and "same flat facets" not in other

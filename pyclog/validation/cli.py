@@ -89,7 +89,8 @@ def main(argv=None) -> int:
             ctx.timings[name] = time.perf_counter() - t0
         for sc in scenes:
             if sc.name in res:
-                res[f"{sc.name}_discussion"] = hopper_discussion(res[sc.name])
+                res[f"{sc.name}_discussion"] = hopper_discussion(
+                    res[sc.name], same_facets=("walls.layout", "yade") in sc.pyclog_changes)
         report = write_report(ctx, res, argv, time.perf_counter() - t_all)
     except (FileNotFoundError, RuntimeError) as exc:
         print(f"pyclog validate: {exc}", file=sys.stderr)

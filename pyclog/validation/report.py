@@ -312,8 +312,9 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
     return d / "report.md"
 
 
-def hopper_discussion(st) -> str:
-    """A plain reading of the comparison (filled in from the numbers)."""
+def hopper_discussion(st, same_facets: bool = False) -> str:
+    """A plain reading of the comparison (filled in from the numbers); same_facets: pyclog's walls were
+    YADE's own facets (walls.layout = "yade"), so the faceting is no difference between the codes."""
     cy, cp = st["clogged_mean"]["yade"], st["clogged_mean"]["pyclog"]
     p = {"KS": st["ks"]["p"], "Anderson-Darling": st["anderson_darling"]["p"], "chi-square": st["chi2"]["p"],
          "Mann-Whitney": st["mann_whitney"]["p"], "Welch t": st["welch_t"]["p"]}
@@ -363,9 +364,15 @@ def hopper_discussion(st) -> str:
         if spread and min(spread) < 0.2:
             text += (f"pyclog's own samples differ from one another in the mean by up to Welch p = {min(spread):.2f}: "
                      "the mean is carried by the few large avalanches and moves with them from sample to sample. ")
-    text += ("What differs between the two models, and could shift P(s): YADE's walls are flat facets (a 32-gon "
-             "cylinder and outlet; a sphere near one of the 96 edges shared by two coplanar facets, 64 in the floor "
-             "and 32 in the cylinder, touches both, so the walls are locally stiffer there), its tangential spring is "
+    walls = ("Both codes ran on the same flat facets (YADE's 32-gon cylinder and outlet, pyclog's walls.layout = "
+             "'yade'); what still differs at the walls is the contact rule at their 96 shared edges (64 in the floor, "
+             "32 in the cylinder): YADE gives a sphere near such an edge a contact with both facets, pyclog one "
+             "contact (docs/mesh-walls.md), so YADE's walls are locally stiffer there. Beside the walls, YADE's "
+             "tangential spring is " if same_facets else
+             "YADE's walls are flat facets (a 32-gon cylinder and outlet; a sphere near one of the 96 edges shared by "
+             "two coplanar facets, 64 in the floor and 32 in the cylinder, touches both, so the walls are locally "
+             "stiffer there), its tangential spring is ")
+    text += ("What differs between the two models, and could shift P(s): " + walls +
              "incremental (README item 5) and its viscous shear uncapped (item 9), its wall contacts' torque and spin "
              "arms differ (items 6, 8), its exits are counted at the 100-step polls (pyclog: every step), and its "
              "integrator lags the damping by half a step (item 10). The plate opens at the same times in both codes "
