@@ -152,28 +152,35 @@ def clogs(args):
         print(f"  {label:12s} {clogged[s]}/{len(results)} clogged, <s> = {a.mean():.1f} "
               f"[{row['ci95'][0]:.1f}, {row['ci95'][1]:.1f}] (95 %){tests} ({row['wall_s']:.0f} s)", flush=True)
     if args.plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(6.4, 4.4))
-        for s in [0, *args.segments]:
-            a = np.sort(sizes[s])
-            ccdf = 1.0 - np.arange(len(a)) / len(a)
-            ax.step(a, ccdf, where="post", label=("analytic walls" if s == 0 else f"{s} segments") + f" ({len(a)} clogs)")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("avalanche size s (grains)")
-        ax.set_ylabel("P(S >= s)")
-        ax.set_title(f"first clogs of the tiny hopper (outlet 3 d, cone 30 deg), {args.seeds} seeds a wall set",
-                     fontsize=9)
-        ax.legend(fontsize=8)
-        ax.grid(True, which="both", alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(args.plot, dpi=120)
-        print(f"plot: {args.plot}")
+        plot_clogs(out, args.plot)
     return out
+
+
+def plot_clogs(out: dict, path: str):
+    """The complementary distribution of s of the clogged runs, one curve per wall set of `clogs`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for row in out["rows"]:
+        a = np.sort(row["sizes"])
+        ccdf = 1.0 - np.arange(len(a)) / len(a)
+        label = "analytic walls" if row["segments"] == 0 else f"{row['segments']} segments"
+        ax.step(a, ccdf, where="post", label=f"{label} ({len(a)} clogs of {row['runs']} runs)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlabel("avalanche size s (grains)")
+    ax.set_ylabel("P(S >= s)")
+    ax.set_title(f"first clogs of the tiny hopper (outlet 3 d, cone 30 deg), {out['seeds']} seeds a wall set",
+                 fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"plot: {path}")
 
 
 def main(argv=None):
@@ -186,7 +193,13 @@ def main(argv=None):
     ap.add_argument("--precision", default="float64")
     ap.add_argument("--json")
     ap.add_argument("--plot", help="clogs: the figure of P(S >= s) per wall set")
+    ap.add_argument("--replot", metavar="JSON", help="clogs: draw --plot from the rows of an earlier --json, running nothing")
     args = ap.parse_args(argv)
+    if args.replot:
+        if args.what != "clogs" or not args.plot:
+            ap.error("--replot goes with clogs and --plot")
+        plot_clogs(json.loads(Path(args.replot).read_text()), args.plot)
+        return
     if args.segments is None:
         args.segments = {"speed": [48, 96, 192], "discharge": [24, 48, 96], "clogs": [24, 48, 96]}[args.what]
     out = {"speed": speed, "discharge": discharge, "clogs": clogs}[args.what](args)

@@ -1,0 +1,175 @@
+"""One model difference at a time on the hopper that can nearly drain, against YADE from the same fills.
+
+    .venv/bin/python validation/tail_switches.py [--seeds 64] [--variants scene incremental ...]
+                                                 [--json validation/report/tail_switches.json]
+                                                 [--plot validation/report/tail_switches.png]
+
+The scene is `validation/hopper_tail.toml` (check 5 of `pyclog validate`): 450 grains over an outlet of
+3.25 d in a 6 d flat hopper, where about a quarter of the runs drain (the flow stops with the outlet
+open, the bed above the ledge gone) instead of clogging. YADE's stored runs of it
+(`data/yade/hopper_tail.json`) start from the same fills as pyclog's, seed by seed. Each variant switches
+one of pyclog's model choices away from the scene file and runs seeds 1..--seeds. Each variant is then
+compared with YADE on the same seeds:
+- the fraction of runs that drained (Fisher's exact test; and McNemar's exact test on the seeds' paired
+  outcomes, since both codes start each seed from one fill);
+- P(s) of the clogged runs (two-sample Kolmogorov-Smirnov and Mann-Whitney);
+- the mean s of the clogged runs, with its 95 % interval.
+
+The variants:
+    scene         the scene file (clamped normal force, calibrated damping, total spring, elastic_cap sliding)
+    incremental   numerics.tangential_spring = "incremental" (YADE's Mindlin update)
+    rescaled      numerics.tangential_spring = "rescaled" (the stored force rescaled on unloading)
+    yade_sliding  numerics.sliding = "yade" (YADE's Coulomb rule)
+    yade_shear    incremental spring and YADE's sliding together (YADE's tangential law)
+    attractive    numerics.normal_force = "attractive" (the damped normal force may pull)
+    paper_damping numerics.damping_map = "paper" (the paper's beta(e); e is not exact)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+VARIANTS = {
+    "scene": {},
+    "incremental": {"numerics.tangential_spring": "incremental"},
+    "rescaled": {"numerics.tangential_spring": "rescaled"},
+    "yade_sliding": {"numerics.sliding": "yade"},
+    "yade_shear": {"numerics.tangential_spring": "incremental", "numerics.sliding": "yade"},
+    "attractive": {"numerics.normal_force": "attractive"},
+    "paper_damping": {"numerics.damping_map": "paper"},
+}
+
+
+def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sided exact McNemar p of paired booleans a, b (the binomial test on the discordant pairs)."""
+    from scipy import stats
+
+    only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
+    n = only_a + only_b
+    return 1.0 if n == 0 else float(stats.binomtest(only_a, n, 0.5).pvalue)
+
+
+def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
+    """One variant's runs against YADE's runs of the same seeds (both in seed order)."""
+    from scipy import stats
+
+    drained_y = np.array([r["end_reason"] == "drained" for r in yade_runs])
+    drained_p = np.array([r["end_reason"] == "drained" for r in runs])
+    sy = np.array([r["avalanche_size"] for r in yade_runs if r["clogged"]])
+    sp = np.array([r["avalanche_size"] for r in runs if r["clogged"]])
+    n = len(runs)
+    half = 1.96 * sp.std(ddof=1) / math.sqrt(len(sp)) if len(sp) > 1 else float("nan")
+    return {
+        "runs": n, "drained": int(drained_p.sum()), "drained_yade": int(drained_y.sum()),
+        "drained_fisher_p": float(stats.fisher_exact([[drained_p.sum(), n - drained_p.sum()],
+                                                      [drained_y.sum(), n - drained_y.sum()]]).pvalue),
+        "drained_mcnemar_p": mcnemar_exact(drained_p, drained_y),
+        "same_outcome": int(np.sum(drained_p == drained_y)),
+        "clogged_mean_s": float(sp.mean()) if len(sp) else float("nan"), "clogged_ci95": [float(sp.mean() - half),
+                                                                                        float(sp.mean() + half)],
+        "clogged_mean_s_yade": float(sy.mean()) if len(sy) else float("nan"),
+        "ks_p": float(stats.ks_2samp(sp, sy).pvalue) if len(sp) and len(sy) else float("nan"),
+        "mann_whitney_p": float(stats.mannwhitneyu(sp, sy).pvalue) if len(sp) and len(sy) else float("nan"),
+        "sizes": [int(r["avalanche_size"]) for r in runs], "end_reasons": [r["end_reason"] for r in runs],
+    }
+
+
+def plot(out: dict, path: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = out["rows"]
+    fig, ax = plt.subplots(1, 2, figsize=(10.5, 4.2))
+    names = [r["variant"] for r in rows]
+    frac = [r["drained"] / r["runs"] for r in rows]
+    lo, hi = zip(*(wilson(r["drained"], r["runs"]) for r in rows), strict=True)
+    y = np.arange(len(rows))
+    ax[0].errorbar(frac, y, xerr=[np.subtract(frac, lo), np.subtract(hi, frac)], fmt="o", capsize=3, label="pyclog")
+    yd = rows[0]["drained_yade"] / rows[0]["runs"]
+    ylo, yhi = wilson(rows[0]["drained_yade"], rows[0]["runs"])
+    ax[0].axvspan(ylo, yhi, color="0.85", label="YADE, same seeds (95 %)")
+    ax[0].axvline(yd, color="k", lw=1)
+    ax[0].set_yticks(y, names)
+    ax[0].invert_yaxis()
+    ax[0].set_xlabel("fraction of runs that drained")
+    ax[0].legend(fontsize=8, loc="best")
+    ax[0].set_title(f"drained runs, seeds 1-{rows[0]['runs']}", fontsize=9)
+    for r in rows:
+        s = np.sort([x for x, e in zip(r["sizes"], r["end_reasons"], strict=True) if e == "clogged"])
+        ax[1].step(s, 1.0 - np.arange(len(s)) / len(s), where="post", label=r["variant"])
+    s = np.sort(out["yade_clogged_sizes"])
+    ax[1].step(s, 1.0 - np.arange(len(s)) / len(s), where="post", color="k", lw=2, label="YADE")
+    ax[1].set_xscale("log")
+    ax[1].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax[1].set_xlabel("avalanche size s of the clogged runs (grains)")
+    ax[1].set_ylabel("P(S >= s)")
+    ax[1].legend(fontsize=7)
+    ax[1].grid(True, which="both", alpha=0.3)
+    ax[1].set_title("first clogs", fontsize=9)
+    fig.suptitle("hopper_tail.toml: one model choice switched at a time, against YADE from the same fills", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson 95 % interval of a fraction k / n."""
+    p = k / n
+    centre, half = (p + z * z / (2 * n)) / (1 + z * z / n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=64, help="seeds 1..SEEDS of YADE's stored runs (at most 300)")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--batch", type=int, default=16, help="replicas in one pyclog batch")
+    ap.add_argument("--json")
+    ap.add_argument("--plot")
+    a = ap.parse_args(argv)
+    from pyclog.bench import machine
+    from pyclog.hopper.protocol import run_batch
+    from pyclog.validation.common import HOPPER_TAIL
+
+    yade = json.loads((REPO / "data" / "yade" / "hopper_tail.json").read_text())
+    by_seed = {r["seed"]: r for r in yade["runs"]}
+    seeds = list(range(1, a.seeds + 1))
+    missing = [s for s in seeds if s not in by_seed]
+    if missing:
+        ap.error(f"--seeds: YADE's stored runs hold seeds {min(by_seed)}-{max(by_seed)}; {len(missing)} asked for are not there")
+    yade_runs = [by_seed[s] for s in seeds]
+    base = HOPPER_TAIL.pyclog_config()  # the scene of check 5, as `pyclog validate` runs it
+    out = {"machine": machine(), "scene": "validation/hopper_tail.toml", "seeds": [1, a.seeds],
+           "yade_clogged_sizes": [int(r["avalanche_size"]) for r in yade_runs if r["clogged"]], "rows": []}
+    print(f"hopper_tail.toml, seeds 1-{a.seeds}: YADE {sum(r['end_reason'] == 'drained' for r in yade_runs)} drained; "
+          f"{out['machine']}", flush=True)
+    for name in a.variants:
+        cfg = base.with_changes(VARIANTS[name]) if VARIANTS[name] else base
+        t0 = time.perf_counter()
+        runs = [r.as_dict() for k in range(0, len(seeds), a.batch) for r in run_batch(cfg, seeds[k:k + a.batch])]
+        row = {"variant": name, "changes": VARIANTS[name], **compare(yade_runs, runs), "wall_s": time.perf_counter() - t0}
+        out["rows"].append(row)
+        print(f"  {name:14s} drained {row['drained']:3d}/{row['runs']} (YADE {row['drained_yade']}; Fisher p = "
+              f"{row['drained_fisher_p']:.2f}, McNemar p = {row['drained_mcnemar_p']:.2f}, same outcome in "
+              f"{row['same_outcome']}); clogged <s> = {row['clogged_mean_s']:.1f} [{row['clogged_ci95'][0]:.1f}, "
+              f"{row['clogged_ci95'][1]:.1f}] (YADE {row['clogged_mean_s_yade']:.1f}; KS p = {row['ks_p']:.2f}, "
+              f"Mann-Whitney p = {row['mann_whitney_p']:.2f}) ({row['wall_s']:.0f} s)", flush=True)
+        if a.json:
+            Path(a.json).write_text(json.dumps(out, indent=1))
+    if a.plot:
+        plot(out, a.plot)
+        print(f"plot: {a.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
