@@ -82,6 +82,17 @@ def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
     }
 
 
+def against_scene(out: dict) -> None:
+    """Each variant's drained runs against the scene variant's on the same seeds (paired McNemar), in place."""
+    rows = {r["variant"]: r for r in out["rows"]}
+    if "scene" not in rows:
+        return
+    base = np.array([e == "drained" for e in rows["scene"]["end_reasons"]])
+    for r in out["rows"]:
+        mine = np.array([e == "drained" for e in r["end_reasons"]])
+        r["drained_vs_scene_mcnemar_p"] = mcnemar_exact(mine, base)
+
+
 def plot(out: dict, path: str):
     import matplotlib
 
@@ -135,7 +146,20 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=16, help="replicas in one pyclog batch")
     ap.add_argument("--json")
     ap.add_argument("--plot")
+    ap.add_argument("--replot", metavar="JSON", help="redo the comparisons and --plot from an earlier --json, running nothing")
     a = ap.parse_args(argv)
+    if a.replot:
+        out = json.loads(Path(a.replot).read_text())
+        against_scene(out)
+        for r in out["rows"]:
+            print(f"  {r['variant']:14s} drained {r['drained']:3d}/{r['runs']} (YADE {r['drained_yade']}; Fisher p = "
+                  f"{r['drained_fisher_p']:.2f}, McNemar p = {r['drained_mcnemar_p']:.2f}; against the scene variant "
+                  f"McNemar p = {r.get('drained_vs_scene_mcnemar_p', float('nan')):.2f})")
+        if a.json:
+            Path(a.json).write_text(json.dumps(out, indent=1))
+        if a.plot:
+            plot(out, a.plot)
+        return 0
     from pyclog.bench import machine
     from pyclog.hopper.protocol import run_batch
     from pyclog.validation.common import HOPPER_TAIL
@@ -165,6 +189,9 @@ def main(argv=None):
               f"Mann-Whitney p = {row['mann_whitney_p']:.2f}) ({row['wall_s']:.0f} s)", flush=True)
         if a.json:
             Path(a.json).write_text(json.dumps(out, indent=1))
+    against_scene(out)
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
     if a.plot:
         plot(out, a.plot)
         print(f"plot: {a.plot}")
