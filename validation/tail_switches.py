@@ -1,6 +1,6 @@
 """One model difference at a time on the hopper that can nearly drain, against YADE from the same fills.
 
-    .venv/bin/python validation/tail_switches.py [--seeds 64] [--variants scene incremental ...]
+    .venv/bin/python validation/tail_switches.py [--seeds 64] [--first 1] [--variants scene incremental ...]
                                                  [--json validation/report/tail_switches.json]
                                                  [--plot validation/report/tail_switches.png]
 
@@ -8,7 +8,8 @@ The scene is `validation/hopper_tail.toml` (check 5 of `pyclog validate`): 450 g
 3.25 d in a 6 d flat hopper, where about a quarter of the runs drain (the flow stops with the outlet
 open, the bed above the ledge gone) instead of clogging. YADE's stored runs of it
 (`data/yade/hopper_tail.json`) start from the same fills as pyclog's, seed by seed. Each variant switches
-one of pyclog's model choices away from the scene file and runs seeds 1..--seeds. Each variant is then
+one of pyclog's model choices away from the scene file and runs --seeds seeds from --first on (default
+1). `--replot A.json B.json ...` pools the runs of earlier passes over other seeds. Each variant is then
 compared with YADE on the same seeds:
 - the fraction of runs that drained (Fisher's exact test; and McNemar's exact test on the seeds' paired
   outcomes, since both codes start each seed from one fill);
@@ -82,6 +83,23 @@ def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
     }
 
 
+def pooled(passes: list[dict], yade_by_seed: dict) -> dict:
+    """The rows of several passes (other seeds, the same variants) as one, compared again with YADE."""
+    out = {"scene": passes[0]["scene"], "machine": [p["machine"] for p in passes], "seed_list": [], "rows": []}
+    for p in passes:
+        out["seed_list"] += p.get("seed_list") or list(range(p["seeds"][0], p["seeds"][1] + 1))
+    for name in [r["variant"] for r in passes[0]["rows"]]:
+        rows = [next(r for r in p["rows"] if r["variant"] == name) for p in passes]
+        runs = [{"avalanche_size": s, "clogged": e == "clogged", "end_reason": e}
+                for r in rows for s, e in zip(r["sizes"], r["end_reasons"], strict=True)]
+        out["rows"].append({"variant": name, "changes": rows[0]["changes"],
+                            **compare([yade_by_seed[s] for s in out["seed_list"]], runs),
+                            "wall_s": sum(r["wall_s"] for r in rows)})
+    out["yade_clogged_sizes"] = [int(yade_by_seed[s]["avalanche_size"]) for s in out["seed_list"]
+                                 if yade_by_seed[s]["clogged"]]
+    return out
+
+
 def against_scene(out: dict) -> None:
     """Each variant's drained runs against the scene variant's on the same seeds (paired McNemar), in place."""
     rows = {r["variant"]: r for r in out["rows"]}
@@ -114,7 +132,7 @@ def plot(out: dict, path: str):
     ax[0].invert_yaxis()
     ax[0].set_xlabel("fraction of runs that drained")
     ax[0].legend(fontsize=8, loc="best")
-    ax[0].set_title(f"drained runs, seeds 1-{rows[0]['runs']}", fontsize=9)
+    ax[0].set_title(f"drained runs, {rows[0]['runs']} seeds", fontsize=9)
     for r in rows:
         s = np.sort([x for x, e in zip(r["sizes"], r["end_reasons"], strict=True) if e == "clogged"])
         ax[1].step(s, 1.0 - np.arange(len(s)) / len(s), where="post", label=r["variant"])
@@ -141,15 +159,19 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, default=64, help="seeds 1..SEEDS of YADE's stored runs (at most 300)")
+    ap.add_argument("--seeds", type=int, default=64, help="how many seeds of YADE's stored runs (1-300)")
+    ap.add_argument("--first", type=int, default=1, help="the first seed")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--batch", type=int, default=16, help="replicas in one pyclog batch")
     ap.add_argument("--json")
     ap.add_argument("--plot")
-    ap.add_argument("--replot", metavar="JSON", help="redo the comparisons and --plot from an earlier --json, running nothing")
+    ap.add_argument("--replot", metavar="JSON", nargs="+",
+                    help="redo the comparisons and --plot from earlier --json files (pooled by variant), running nothing")
     a = ap.parse_args(argv)
+    yade = json.loads((REPO / "data" / "yade" / "hopper_tail.json").read_text())
+    by_seed = {r["seed"]: r for r in yade["runs"]}
     if a.replot:
-        out = json.loads(Path(a.replot).read_text())
+        out = pooled([json.loads(Path(f).read_text()) for f in a.replot], by_seed)
         against_scene(out)
         for r in out["rows"]:
             print(f"  {r['variant']:14s} drained {r['drained']:3d}/{r['runs']} (YADE {r['drained_yade']}; Fisher p = "
@@ -164,17 +186,15 @@ def main(argv=None):
     from pyclog.hopper.protocol import run_batch
     from pyclog.validation.common import HOPPER_TAIL
 
-    yade = json.loads((REPO / "data" / "yade" / "hopper_tail.json").read_text())
-    by_seed = {r["seed"]: r for r in yade["runs"]}
-    seeds = list(range(1, a.seeds + 1))
+    seeds = list(range(a.first, a.first + a.seeds))
     missing = [s for s in seeds if s not in by_seed]
     if missing:
         ap.error(f"--seeds: YADE's stored runs hold seeds {min(by_seed)}-{max(by_seed)}; {len(missing)} asked for are not there")
     yade_runs = [by_seed[s] for s in seeds]
     base = HOPPER_TAIL.pyclog_config()  # the scene of check 5, as `pyclog validate` runs it
-    out = {"machine": machine(), "scene": "validation/hopper_tail.toml", "seeds": [1, a.seeds],
+    out = {"machine": machine(), "scene": "validation/hopper_tail.toml", "seed_list": seeds,
            "yade_clogged_sizes": [int(r["avalanche_size"]) for r in yade_runs if r["clogged"]], "rows": []}
-    print(f"hopper_tail.toml, seeds 1-{a.seeds}: YADE {sum(r['end_reason'] == 'drained' for r in yade_runs)} drained; "
+    print(f"hopper_tail.toml, seeds {seeds[0]}-{seeds[-1]}: YADE {sum(r['end_reason'] == 'drained' for r in yade_runs)} drained; "
           f"{out['machine']}", flush=True)
     for name in a.variants:
         cfg = base.with_changes(VARIANTS[name]) if VARIANTS[name] else base
