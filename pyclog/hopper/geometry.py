@@ -19,6 +19,9 @@ from pyclog.core.scene import MAX_DT_RAYLEIGH_FRACTION
 from pyclog.core.walls import Annulus, Cone, Cylinder
 from pyclog.errors import ParameterError
 
+# the fill keeps each grain centre this many of the largest radii from the hopper's wall (a gap of 0.025 d_hi)
+FILL_WALL_SPACING = 1.05
+
 if TYPE_CHECKING:  # annotations only: config calls fill_region and hopper_dt, so hopper must not import it
     from pyclog.hopper.config import HopperConfig
 
@@ -49,7 +52,7 @@ def fill_region(cfg: HopperConfig):
     n = cfg["grains"]["count"]
     d_lo, d_hi = diameter_range(cfg)
     mean_volume = math.pi / 6 * (d_lo**3 + d_lo**2 * d_hi + d_lo * d_hi**2 + d_hi**3) / 4  # <d^3> uniform
-    radius = 0.5 * cfg["hopper"]["diameter"] - 0.5 * d_hi * 1.05
+    radius = 0.5 * cfg["hopper"]["diameter"] - 0.5 * d_hi * FILL_WALL_SPACING
     z_bottom = cone_height(cfg) + cfg["protocol"]["fill_gap"] + 0.5 * d_hi
     phi = cfg["protocol"]["fill_fraction"]
     height = n * mean_volume / (phi * math.pi * radius**2)

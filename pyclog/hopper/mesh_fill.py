@@ -26,11 +26,11 @@ import math
 
 from pyclog.core import materials as mat
 from pyclog.core.constants import GRAVITY
-from pyclog.hopper.geometry import diameter_range, fill_region, hopper_top, material_of
+from pyclog.hopper.geometry import FILL_WALL_SPACING, diameter_range, fill_region, hopper_top, material_of
 
 MAX_TOLERANCE = 0.05  # of the smallest grain radius: the most overlap the fill may start with, however soft
 RAY_STEP = 0.5  # grain diameters between the heights of the rays
-CLEARANCE = 0.025  # of d_hi: the fill's own gap to a wall of diameter hopper.diameter (fill_region's 1.05)
+CLEARANCE = 0.5 * (FILL_WALL_SPACING - 1.0)  # of d_hi: the fill's own gap to a wall of diameter hopper.diameter
 
 
 def fill_solid(cfg):
