@@ -75,10 +75,8 @@ def run_study(cfg, seeds, crits: dict[str, Criterion], batch: int, device=None, 
 
 def summarize(runs: dict, names, n_grains: int, user_threshold: int | None, reference: str = "scene") -> dict:
     """Per setting: tail fractions, drained fraction, mean clogged s and the tests against the reference."""
-    from scipy import stats
-
     from pyclog.analysis.distributions import proportion
-    from pyclog.analysis.tails import clopper_pearson, compare_samples, default_thresholds
+    from pyclog.analysis.tails import clopper_pearson, compare_samples, default_thresholds, mcnemar_exact
 
     seeds = sorted(runs)
     thresholds = default_thresholds(n_grains, user_threshold)
@@ -100,7 +98,7 @@ def summarize(runs: dict, names, n_grains: int, user_threshold: int | None, refe
             known = (c | (s >= t)) & (rc | (rs >= t))
             a_in, b_in = (s >= t) & known, (rs >= t) & known
             up, down = int((a_in & ~b_in).sum()), int((~a_in & b_in).sum())
-            p = float(stats.binomtest(up, up + down, 0.5).pvalue) if up + down else 1.0
+            p = mcnemar_exact(up, down)
             paired.append({"threshold": t, "in_tail_only_here": up, "in_tail_only_in_reference": down, "mcnemar_p": p})
         drained = sum(r == "drained" for r in reasons)
         mean = float(s[c].mean()) if c.any() else None

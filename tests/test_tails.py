@@ -83,3 +83,13 @@ def test_survival_figure(tmp_path):
 def test_small_samples_give_none_not_errors(n_a):
     r = compare_samples([3] * n_a, [True] * n_a, [1, 2, 3], [True] * 3, [2])
     assert r["ks_p"] is None
+
+
+def test_mcnemar_exact():
+    from pyclog.analysis.tails import mcnemar_exact
+
+    assert mcnemar_exact(0, 0) == 1.0
+    assert mcnemar_exact(5, 0) == pytest.approx(2 * 0.5**5)  # all 5 discordant pairs one way
+    assert mcnemar_exact(3, 9) == mcnemar_exact(9, 3)
+    assert mcnemar_exact(3, 9) == pytest.approx(stats.binomtest(3, 12, 0.5).pvalue)
+    assert mcnemar_exact(6, 6) == 1.0

@@ -24,6 +24,14 @@ The variants:
     yade_shear    incremental spring and YADE's sliding together (YADE's tangential law)
     attractive    numerics.normal_force = "attractive" (the damped normal force may pull)
     paper_damping numerics.damping_map = "paper" (the paper's beta(e); e is not exact)
+and the fill, the way a YADE script makes one (pyclog.validation.cloud_fill), switched in parts:
+    uniform_velocity  pyclog's placement, each velocity component uniform in [-fill_speed, fill_speed]
+    cloud_placement   makeCloud's placement (a box cloud cut to the fill column), pyclog's velocities
+    cloud_fill        both: YADE's recipe (`validation/yade/hopper.py --fill yade`) drawn by numpy
+A fill variant starts each seed from another fill than YADE's stored run of that seed, so its paired
+tests mean nothing; Fisher's test stands. --yade-own FILE (default data/yade/hopper_tail_yadefill.json
+where it exists) adds YADE's runs from its own makeCloud fills: each variant's drained fraction is
+compared with them too (Fisher), and the figure shows both YADE bands.
 """
 
 from __future__ import annotations
@@ -47,15 +55,51 @@ VARIANTS = {
     "attractive": {"numerics.normal_force": "attractive"},
     "paper_damping": {"numerics.damping_map": "paper"},
 }
+FILLS = {  # variant: (placement, velocities) of pyclog.validation.cloud_fill.fill
+    "uniform_velocity": ("pyclog", "components"),
+    "cloud_placement": ("cloud", "pyclog"),
+    "cloud_fill": ("cloud", "components"),
+}
+VARIANTS.update({name: {} for name in FILLS})
+YADE_OWN = REPO / "data" / "yade" / "hopper_tail_yadefill.json"
 
 
-def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> float:
-    """Two-sided exact McNemar p of paired booleans a, b (the binomial test on the discordant pairs)."""
+def run_variant(base, name: str, seeds: list[int], batch: int) -> list[dict]:
+    """The runs of one variant over seeds (in order), batch replicas at a time."""
+    from pyclog.hopper.fill import scene_of_grains
+    from pyclog.hopper.protocol import run_batch
+    from pyclog.validation import cloud_fill
+
+    cfg = base.with_changes(VARIANTS[name]) if VARIANTS[name] else base
+    if FILLS.get(name, ("pyclog",))[0] == "cloud":  # the cloud's column is taller: so is the wall, as in YADE's
+        cfg = cfg.with_changes({"hopper.height": cloud_fill.cloud_top(cfg)})
+    runs = []
+    for k in range(0, len(seeds), batch):
+        part = seeds[k:k + batch]
+        scene = scene_of_grains(cfg, [cloud_fill.fill(cfg, s, *FILLS[name]) for s in part]) if name in FILLS else None
+        runs += [r.as_dict() for r in run_batch(cfg, part, scene=scene)]
+    return runs
+
+
+def against_yade_own(out: dict, path: Path) -> None:
+    """Each row's drained fraction against YADE's runs from its own fills (Fisher), in place."""
     from scipy import stats
 
-    only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
-    n = only_a + only_b
-    return 1.0 if n == 0 else float(stats.binomtest(only_a, n, 0.5).pvalue)
+    own = json.loads(path.read_text())["runs"]
+    k, n = sum(r["end_reason"] == "drained" for r in own), len(own)
+    out["yade_own_fill"] = {"file": str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path),
+                            "drained": k, "runs": n,
+                            "clogged_sizes": [int(r["avalanche_size"]) for r in own if r["clogged"]]}
+    for r in out["rows"]:
+        r["drained_vs_yade_own_fisher_p"] = float(stats.fisher_exact([[r["drained"], r["runs"] - r["drained"]],
+                                                                      [k, n - k]]).pvalue)
+
+
+def paired_p(a: np.ndarray, b: np.ndarray) -> float:
+    """McNemar's exact p of paired booleans a, b (the same seeds run two ways)."""
+    from pyclog.analysis.tails import mcnemar_exact
+
+    return mcnemar_exact(int(np.sum(a & ~b)), int(np.sum(~a & b)))
 
 
 def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
@@ -72,7 +116,7 @@ def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
         "runs": n, "drained": int(drained_p.sum()), "drained_yade": int(drained_y.sum()),
         "drained_fisher_p": float(stats.fisher_exact([[drained_p.sum(), n - drained_p.sum()],
                                                       [drained_y.sum(), n - drained_y.sum()]]).pvalue),
-        "drained_mcnemar_p": mcnemar_exact(drained_p, drained_y),
+        "drained_mcnemar_p": paired_p(drained_p, drained_y),
         "same_outcome": int(np.sum(drained_p == drained_y)),
         "clogged_mean_s": float(sp.mean()) if len(sp) else float("nan"), "clogged_ci95": [float(sp.mean() - half),
                                                                                         float(sp.mean() + half)],
@@ -108,11 +152,13 @@ def against_scene(out: dict) -> None:
     base = np.array([e == "drained" for e in rows["scene"]["end_reasons"]])
     for r in out["rows"]:
         mine = np.array([e == "drained" for e in r["end_reasons"]])
-        r["drained_vs_scene_mcnemar_p"] = mcnemar_exact(mine, base)
+        r["drained_vs_scene_mcnemar_p"] = paired_p(mine, base)
 
 
 def plot(out: dict, path: str):
     import matplotlib
+
+    from pyclog.analysis.tails import clopper_pearson
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -121,13 +167,18 @@ def plot(out: dict, path: str):
     fig, ax = plt.subplots(1, 2, figsize=(10.5, 4.2))
     names = [r["variant"] for r in rows]
     frac = [r["drained"] / r["runs"] for r in rows]
-    lo, hi = zip(*(wilson(r["drained"], r["runs"]) for r in rows), strict=True)
+    lo, hi = zip(*(clopper_pearson(r["drained"], r["runs"]) for r in rows), strict=True)
     y = np.arange(len(rows))
     ax[0].errorbar(frac, y, xerr=[np.subtract(frac, lo), np.subtract(hi, frac)], fmt="o", capsize=3, label="pyclog")
     yd = rows[0]["drained_yade"] / rows[0]["runs"]
-    ylo, yhi = wilson(rows[0]["drained_yade"], rows[0]["runs"])
+    ylo, yhi = clopper_pearson(rows[0]["drained_yade"], rows[0]["runs"])
     ax[0].axvspan(ylo, yhi, color="0.85", label="YADE, same seeds (95 %)")
     ax[0].axvline(yd, color="k", lw=1)
+    own = out.get("yade_own_fill")
+    if own:
+        olo, ohi = clopper_pearson(own["drained"], own["runs"])
+        ax[0].axvspan(olo, ohi, color="tab:orange", alpha=0.25, label=f"YADE, its own fills, {own['runs']} seeds (95 %)")
+        ax[0].axvline(own["drained"] / own["runs"], color="tab:orange", lw=1)
     ax[0].set_yticks(y, names)
     ax[0].invert_yaxis()
     ax[0].set_xlabel("fraction of runs that drained")
@@ -138,6 +189,10 @@ def plot(out: dict, path: str):
         ax[1].step(s, 1.0 - np.arange(len(s)) / len(s), where="post", label=r["variant"])
     s = np.sort(out["yade_clogged_sizes"])
     ax[1].step(s, 1.0 - np.arange(len(s)) / len(s), where="post", color="k", lw=2, label="YADE")
+    if own:
+        s = np.sort(own["clogged_sizes"])
+        ax[1].step(s, 1.0 - np.arange(len(s)) / len(s), where="post", color="tab:orange", lw=2, ls="--",
+                   label="YADE, its own fills")
     ax[1].set_xscale("log")
     ax[1].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax[1].set_xlabel("avalanche size s of the clogged runs (grains)")
@@ -145,16 +200,9 @@ def plot(out: dict, path: str):
     ax[1].legend(fontsize=7)
     ax[1].grid(True, which="both", alpha=0.3)
     ax[1].set_title("first clogs", fontsize=9)
-    fig.suptitle("hopper_tail.toml: one model choice switched at a time, against YADE from the same fills", fontsize=10)
+    fig.suptitle("hopper_tail.toml: one model or fill choice switched at a time, against YADE", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson 95 % interval of a fraction k / n."""
-    p = k / n
-    centre, half = (p + z * z / (2 * n)) / (1 + z * z / n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return centre - half, centre + half
 
 
 def main(argv=None):
@@ -163,6 +211,8 @@ def main(argv=None):
     ap.add_argument("--first", type=int, default=1, help="the first seed")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--batch", type=int, default=16, help="replicas in one pyclog batch")
+    ap.add_argument("--yade-own", type=Path, default=YADE_OWN if YADE_OWN.exists() else None, metavar="JSON",
+                    help="YADE's runs from its own fills (validation/yade/hopper.py --fill yade)")
     ap.add_argument("--json")
     ap.add_argument("--plot")
     ap.add_argument("--replot", metavar="JSON", nargs="+",
@@ -173,17 +223,19 @@ def main(argv=None):
     if a.replot:
         out = pooled([json.loads(Path(f).read_text()) for f in a.replot], by_seed)
         against_scene(out)
+        if a.yade_own:
+            against_yade_own(out, a.yade_own)
         for r in out["rows"]:
             print(f"  {r['variant']:14s} drained {r['drained']:3d}/{r['runs']} (YADE {r['drained_yade']}; Fisher p = "
                   f"{r['drained_fisher_p']:.2f}, McNemar p = {r['drained_mcnemar_p']:.2f}; against the scene variant "
-                  f"McNemar p = {r.get('drained_vs_scene_mcnemar_p', float('nan')):.2f})")
+                  f"McNemar p = {r.get('drained_vs_scene_mcnemar_p', float('nan')):.2f}; against YADE's own fills Fisher p = "
+                  f"{r.get('drained_vs_yade_own_fisher_p', float('nan')):.2f})")
         if a.json:
             Path(a.json).write_text(json.dumps(out, indent=1))
         if a.plot:
             plot(out, a.plot)
         return 0
     from pyclog.bench import machine
-    from pyclog.hopper.protocol import run_batch
     from pyclog.validation.common import HOPPER_TAIL
 
     seeds = list(range(a.first, a.first + a.seeds))
@@ -197,9 +249,8 @@ def main(argv=None):
     print(f"hopper_tail.toml, seeds {seeds[0]}-{seeds[-1]}: YADE {sum(r['end_reason'] == 'drained' for r in yade_runs)} drained; "
           f"{out['machine']}", flush=True)
     for name in a.variants:
-        cfg = base.with_changes(VARIANTS[name]) if VARIANTS[name] else base
         t0 = time.perf_counter()
-        runs = [r.as_dict() for k in range(0, len(seeds), a.batch) for r in run_batch(cfg, seeds[k:k + a.batch])]
+        runs = run_variant(base, name, seeds, a.batch)
         row = {"variant": name, "changes": VARIANTS[name], **compare(yade_runs, runs), "wall_s": time.perf_counter() - t0}
         out["rows"].append(row)
         print(f"  {name:14s} drained {row['drained']:3d}/{row['runs']} (YADE {row['drained_yade']}; Fisher p = "
@@ -210,6 +261,8 @@ def main(argv=None):
         if a.json:
             Path(a.json).write_text(json.dumps(out, indent=1))
     against_scene(out)
+    if a.yade_own:
+        against_yade_own(out, a.yade_own)
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     if a.plot:

@@ -7,7 +7,8 @@ see on a few hundred runs. The tail is compared directly here:
 - tail fraction f(T): the fraction of runs with s >= T grains, with the exact (Clopper-Pearson)
   binomial interval. A clogged run counts by its s; a censored run with s >= T is in the tail (its
   size S >= s >= T); a censored run with s < T is undetermined and left out of the denominator.
-- two samples: Fisher's exact test on the 2 x 2 table (in the tail, not) of the determined runs.
+- two samples: Fisher's exact test on the 2 x 2 table (in the tail, not) of the determined runs; where
+  both samples ran the same seeds, McNemar's exact test on the paired outcomes (`mcnemar_exact`).
 - beside it, KS and the k-sample Anderson-Darling test (which weights the tails of the CDF more) on
   the sizes of the clogged runs.
 - the survival S(s) = P(S > s) (Kaplan-Meier, censored runs as lower bounds) drawn on log axes,
@@ -33,6 +34,13 @@ def clopper_pearson(k: int, n: int, level: float = LEVEL) -> list:
     lo = 0.0 if k <= 0 else float(stats.beta.ppf(a / 2, k, n - k + 1))
     hi = 1.0 if k >= n else float(stats.beta.ppf(1 - a / 2, k + 1, n - k))
     return [lo, hi]
+
+
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p of paired yes/no outcomes (the same seeds run two ways), from the
+    discordant pairs: only_a seeds say yes in sample a alone, only_b in b alone (the binomial test at 1/2)."""
+    n = only_a + only_b
+    return 1.0 if n == 0 else float(stats.binomtest(only_a, n, 0.5).pvalue)
 
 
 def tail_fraction(sizes, clogged, threshold: int, level: float = LEVEL) -> dict:

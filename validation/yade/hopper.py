@@ -48,6 +48,19 @@ for "calibrated"), Law2_ScGeom_MindlinPhys_Mindlin (clamped), NewtonIntegrator(d
 Remaining law differences: YADE's incremental tangential spring, its uncapped viscous shear,
 the twist of the shear force, the leapfrog half-step velocity (validation/README.md items 5-10).
 
+--fill yade starts each seed from a fill made the way a YADE script makes one instead, for the study
+of the fill protocol (validation/README.md):
+* SpherePack.makeCloud(seed=seed) places ceil(1.3 N / (pi/4)) non-overlapping spheres in the bounding
+  box of pyclog's fill column (centres within the column's radius in x and y, its height x 1.3 in z);
+* the spheres whose centres lie in the column's cylinder are kept, and of those the N lowest.
+  makeCloud's spheres crowd the box's walls and corners (about 0.67 of them lie in the cylinder, not
+  pi/4), so their column is about 1.16 times as tall as pyclog's; the cylinder reaches 1 d above the
+  box's highest centre;
+* each velocity component is drawn uniformly in [-fill_speed, fill_speed] from Python's
+  random.Random(seed): rms speed fill_speed, against pyclog's fill_speed / sqrt(3).
+The column's radius is pyclog's; the random stream, the order of placement and the velocities are YADE's.
+pyclog.validation.cloud_fill draws the same recipe with numpy, for pyclog.
+
 The output JSON is rewritten after every run, so an interrupted job keeps its finished runs;
 --resume skips the seeds already in the file.
 """
@@ -55,6 +68,7 @@ import argparse
 import json
 import math
 import os
+import random
 import sys
 import time
 import tomllib
@@ -65,7 +79,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(sys.argv[0])))
 REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(sys.argv[0])), "..", ".."))
 sys.path.insert(0, REPO)
 import yade_common as yc  # noqa: E402
-from yade import O, utils  # noqa: E402
+from yade import O, pack, utils  # noqa: E402
 from yade.wrapper import (  # noqa: E402
     Bo1_Facet_Aabb,
     Bo1_Sphere_Aabb,
@@ -80,6 +94,10 @@ from yade.wrapper import (  # noqa: E402
     NewtonIntegrator,
 )
 
+try:
+    import tomli_w  # noqa: E402, F401  (pyclog.hopper.config writes the scene with it)
+except ImportError:
+    raise SystemExit("validation/yade/hopper.py: YADE's python lacks tomli_w: apt-get install python3-tomli-w") from None
 from pyclog.core import materials as pmat  # noqa: E402
 from pyclog.core.constants import GRAVITY as G  # noqa: E402
 from pyclog.core.constants import SQRT_5_6  # noqa: E402
@@ -100,6 +118,9 @@ p.add_argument("--clog-time", type=float, help="protocol.clog_time, s")
 p.add_argument("--rest-speed", type=float, help="protocol.rest_speed, m/s")
 p.add_argument("--clog-energy", type=float, help="protocol.clog_energy, x m g d")
 p.add_argument("--confirm-time", type=float, help="protocol.confirm_time, s")
+p.add_argument("--fill", choices=("pyclog", "yade"), default="pyclog",
+               help="pyclog: pyclog's fill of the seed (the same grains in both codes); yade: a fill made the way a "
+                    "YADE script makes one (SpherePack.makeCloud, velocity components drawn uniformly)")
 p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                help="any other scene value (TOML value syntax), as pyclog run --set")
 args = p.parse_args(sys.argv[1:])
@@ -154,6 +175,33 @@ def poly_radius(r):
     return r * math.sqrt(2 * math.pi / (NSEG * math.sin(2 * math.pi / NSEG)))
 
 
+# makeCloud's spheres crowd its box's walls and corners: about 0.67 of them (not pi/4) lie in the cylinder
+FILL_MARGIN = 1.3
+if args.fill == "yade":  # the column of N grains is then taller than pyclog's: the cylinder reaches above it
+    top = max(top, phopper.fill_region(cfg)[0] + FILL_MARGIN * (phopper.fill_region(cfg)[1] - phopper.fill_region(cfg)[0]) + d)
+
+
+def yade_fill(seed):
+    """(pos, diam, vel) of N grains made as a YADE script makes a fill (see the module's docstring)."""
+    z0, z1, rho = phopper.fill_region(cfg)
+    cloud = pack.SpherePack()
+    # makeCloud keeps whole spheres inside its box: centres in [min + R, max - R]
+    count = cloud.makeCloud((-rho - R, -rho - R, z0 - R), (rho + R, rho + R, z0 + FILL_MARGIN * (z1 - z0) + R),
+                            rMean=R, rRelFuzz=0.0, num=math.ceil(FILL_MARGIN * n_grains * 4 / math.pi), seed=seed)
+    centres = np.array([tuple(c) for c, _ in cloud])
+    inside = centres[np.hypot(centres[:, 0], centres[:, 1]) <= rho]
+    if len(inside) < n_grains:
+        raise SystemExit(f"seed {seed}: makeCloud put {count} spheres in the box, {len(inside)} inside the column "
+                         f"(fewer than grains.count = {n_grains})")
+    pos = inside[np.argsort(inside[:, 2], kind="stable")[:n_grains]]
+    if pos[:, 2].max() + R > top:
+        raise SystemExit(f"seed {seed}: the fill reaches {pos[:, 2].max() + R:.6g} m, above the cylinder's top {top:.6g} m")
+    draw = random.Random(seed)
+    v = prot["fill_speed"]
+    vel = np.array([[draw.uniform(-v, v) for _ in range(3)] for _ in range(n_grains)])
+    return pos, np.full(n_grains, d), vel
+
+
 def build(seed):
     O.reset()
     mat = FrictMat(young=grain.young, poisson=grain.poisson, density=grain.density,
@@ -180,7 +228,7 @@ def build(seed):
         cyl.append(utils.facet([lo0, lo1, hi1], fixed=True, material="grain"))
         cyl.append(utils.facet([lo0, hi1, hi0], fixed=True, material="grain"))
     O.bodies.append(cyl)
-    pos, diam, vel = pfill.random_fill(cfg, seed)
+    pos, diam, vel = pfill.random_fill(cfg, seed) if args.fill == "pyclog" else yade_fill(seed)
     sph = []
     for k in range(n_grains):
         b = utils.sphere(tuple(float(x) for x in pos[k]), 0.5 * float(diam[k]), material="grain")
@@ -297,6 +345,7 @@ def save():
             "normal_force_pyclog_equivalent": num["normal_force"], "segments": NSEG,
             "polygon_circumradius_cylinder": poly_radius(r0), "polygon_circumradius_outlet": poly_radius(r_out),
             "poll_steps": poll, "exit_time_resolution_s": poll * dt, "clog_criterion": criterion.label(),
+            "fill": args.fill,
             "functors": "Ig2_Sphere_Sphere_ScGeom(avoidGranularRatcheting=False), Ig2_Facet_Sphere_ScGeom(hertzian=True), "
                         "Ip2_FrictMat_FrictMat_MindlinPhys(betan=betas), Law2_ScGeom_MindlinPhys_Mindlin, "
                         "NewtonIntegrator(damping=0)",
