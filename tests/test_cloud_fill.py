@@ -72,3 +72,11 @@ def test_refusals(cfg):
         cloud_fill.cloud_positions(cfg.with_changes({"grains.size_spread": 0.2}), 1)
     with pytest.raises(ValueError, match="placement"):
         cloud_fill.fill(cfg, 1, placement="box")
+
+
+def test_the_cloud_ends_at_the_first_sphere_without_room(cfg, monkeypatch):
+    """makeCloud's rule: with one try a sphere the cloud ends early, and too few grains in the column
+    is refused, naming grains.count."""
+    monkeypatch.setattr(cloud_fill, "TRIES_PER_SPHERE", 1)
+    with pytest.raises(ParameterError, match="grains.count"):
+        cloud_fill.cloud_positions(cfg, 1)

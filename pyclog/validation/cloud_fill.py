@@ -41,9 +41,10 @@ def cloud_top(cfg: HopperConfig) -> float:
 
 
 def cloud_positions(cfg: HopperConfig, seed: int) -> np.ndarray:
-    """(N, 3) centres of N grains: random sequential addition of ceil(MARGIN N 4 / pi) spheres in the
-    box |x|, |y| <= rho, z0 <= z <= z0 + MARGIN (z1 - z0) (rho, z0, z1: pyclog's fill column), then
-    those with centres in the cylinder of radius rho, the N lowest."""
+    """(N, 3) centres of N grains: random sequential addition of up to ceil(MARGIN N 4 / pi) spheres in
+    the box |x|, |y| <= rho, z0 <= z <= z0 + MARGIN (z1 - z0) (rho, z0, z1: pyclog's fill column), then
+    those with centres in the cylinder of radius rho, the N lowest. As makeCloud, the cloud ends at the
+    first sphere that finds no room in 1000 attempts."""
     if cfg["grains"]["size_spread"] != 0:
         raise ParameterError("grains.size_spread", cfg["grains"]["size_spread"], "the cloud fill places equal grains only",
                              "use size_spread = 0")
@@ -62,12 +63,12 @@ def cloud_positions(cfg: HopperConfig, seed: int) -> np.ndarray:
             p = np.array([[rho * (2 * u[0] - 1), rho * (2 * u[1] - 1), z0 + height * u[2]]])
             if not grid.overlaps(p, np.array([0.5 * d]), pos[:placed], diam):
                 break
-        else:
-            raise ParameterError("grains.count", n, f"the cloud fill placed {placed} of {wanted} spheres",
-                                 "use fewer grains or a smaller protocol.fill_fraction")
+        else:  # makeCloud's rule: a sphere that finds no room in 1000 tries ends the cloud (about 1 seed in 50 here)
+            break
         pos[placed] = p[0]
         grid.add(p, np.array([placed]))
         placed += 1
+    pos = pos[:placed]
     inside = pos[np.hypot(pos[:, 0], pos[:, 1]) <= rho]
     if len(inside) < n:
         raise ParameterError("grains.count", n, f"only {len(inside)} of the cloud's spheres lie in the fill column",
