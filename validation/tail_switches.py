@@ -9,7 +9,8 @@ The scene is `validation/hopper_tail.toml` (check 5 of `pyclog validate`): 450 g
 open, the bed above the ledge gone) instead of clogging. YADE's stored runs of it
 (`data/yade/hopper_tail.json`) start from the same fills as pyclog's, seed by seed. Each variant switches
 one of pyclog's model choices away from the scene file and runs --seeds seeds from --first on (default
-1). `--replot A.json B.json ...` pools the runs of earlier passes over other seeds. Each variant is then
+1). `--replot A.json B.json ...` pools the runs of earlier passes over other seeds (passes over the
+same seeds with other variants are joined first). Each variant is then
 compared with YADE on the same seeds:
 - the fraction of runs that drained (Fisher's exact test; and McNemar's exact test on the seeds' paired
   outcomes, since both codes start each seed from one fill);
@@ -24,6 +25,7 @@ The variants:
     yade_shear    incremental spring and YADE's sliding together (YADE's tangential law)
     attractive    numerics.normal_force = "attractive" (the damped normal force may pull)
     paper_damping numerics.damping_map = "paper" (the paper's beta(e); e is not exact)
+    yade_facets   walls.layout = "yade", walls.segments = 32: pyclog's walls made of YADE's facets
 and the fill, the way a YADE script makes one (pyclog.validation.cloud_fill), switched in parts:
     uniform_velocity  pyclog's placement, each velocity component uniform in [-fill_speed, fill_speed]
     cloud_placement   makeCloud's placement (a box cloud cut to the fill column), pyclog's velocities
@@ -54,6 +56,7 @@ VARIANTS = {
     "yade_shear": {"numerics.tangential_spring": "incremental", "numerics.sliding": "yade"},
     "attractive": {"numerics.normal_force": "attractive"},
     "paper_damping": {"numerics.damping_map": "paper"},
+    "yade_facets": {"walls.segments": 32, "walls.layout": "yade"},
 }
 FILLS = {  # variant: (placement, velocities) of pyclog.validation.cloud_fill.fill
     "uniform_velocity": ("pyclog", "components"),
@@ -127,11 +130,57 @@ def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
     }
 
 
+def split(p: dict, groups: list[tuple]) -> list[dict] | None:
+    """A pass whose seeds are several groups' seeds end to end, cut into one pass per group (None if not)."""
+    seeds, parts, at = tuple(p["seed_list"]), [], 0
+    while at < len(seeds):
+        g = next((g for g in groups if seeds[at:at + len(g)] == g), None)
+        if g is None:
+            return None
+        rows = [{**r, "sizes": r["sizes"][at:at + len(g)], "end_reasons": r["end_reasons"][at:at + len(g)],
+                 "wall_s": r["wall_s"] * len(g) / len(seeds)} for r in p["rows"]]
+        parts.append({**p, "seed_list": list(g), "rows": rows})
+        at += len(g)
+    return parts
+
+
+def merged(passes: list[dict]) -> list[dict]:
+    """Passes over the same seeds (other variants) joined into one pass, in the order first seen; a pass
+    over several of those passes' seeds end to end is cut to them first."""
+    passes = [{**p, "seed_list": p.get("seed_list") or list(range(p["seeds"][0], p["seeds"][1] + 1))} for p in passes]
+    groups = list(dict.fromkeys(tuple(p["seed_list"]) for p in passes))
+    pieces = []
+    for p in passes:
+        cut = split(p, [g for g in groups if g != tuple(p["seed_list"])]) if len(groups) > 1 else None
+        pieces += cut or [p]
+    passes = pieces
+    by_seeds: dict[tuple, dict] = {}
+    for p in passes:
+        seeds = tuple(p["seed_list"])
+        if seeds not in by_seeds:
+            by_seeds[seeds] = {**p, "seed_list": list(seeds), "machine": [p["machine"]], "rows": list(p["rows"])}
+            continue
+        into = by_seeds[seeds]
+        known = {r["variant"] for r in into["rows"]}
+        into["rows"] += [r for r in p["rows"] if r["variant"] not in known]
+        into["machine"].append(p["machine"])
+    out = list(by_seeds.values())
+    names = [r["variant"] for r in out[0]["rows"]]
+    for p in out[1:]:
+        missing = set(names) ^ {r["variant"] for r in p["rows"]}
+        if missing:
+            raise SystemExit(f"--replot: seeds {p['seed_list'][0]}-{p['seed_list'][-1]} lack (or alone have) "
+                             f"the variants {sorted(missing)}: pool passes that ran the same variants")
+    return out
+
+
 def pooled(passes: list[dict], yade_by_seed: dict) -> dict:
-    """The rows of several passes (other seeds, the same variants) as one, compared again with YADE."""
+    """The rows of several passes (other seeds; passes over the same seeds with other variants are joined
+    first) as one, compared again with YADE."""
+    passes = merged(passes)
     out = {"scene": passes[0]["scene"], "machine": [p["machine"] for p in passes], "seed_list": [], "rows": []}
     for p in passes:
-        out["seed_list"] += p.get("seed_list") or list(range(p["seeds"][0], p["seeds"][1] + 1))
+        out["seed_list"] += p["seed_list"]
     for name in [r["variant"] for r in passes[0]["rows"]]:
         rows = [next(r for r in p["rows"] if r["variant"] == name) for p in passes]
         runs = [{"avalanche_size": s, "clogged": e == "clogged", "end_reason": e}
@@ -164,12 +213,12 @@ def plot(out: dict, path: str):
     import matplotlib.pyplot as plt
 
     rows = out["rows"]
-    fig, ax = plt.subplots(1, 2, figsize=(10.5, 4.2))
+    fig, ax = plt.subplots(1, 2, figsize=(10.5, 5.0))
     names = [r["variant"] for r in rows]
     frac = [r["drained"] / r["runs"] for r in rows]
     lo, hi = zip(*(clopper_pearson(r["drained"], r["runs"]) for r in rows), strict=True)
     y = np.arange(len(rows))
-    ax[0].errorbar(frac, y, xerr=[np.subtract(frac, lo), np.subtract(hi, frac)], fmt="o", capsize=3, label="pyclog")
+    ax[0].errorbar(frac, y, xerr=[np.subtract(frac, lo), np.subtract(hi, frac)], fmt="o", capsize=3, label="pyclog (95 %)")
     yd = rows[0]["drained_yade"] / rows[0]["runs"]
     ylo, yhi = clopper_pearson(rows[0]["drained_yade"], rows[0]["runs"])
     ax[0].axvspan(ylo, yhi, color="0.85", label="YADE, same seeds (95 %)")
@@ -182,7 +231,7 @@ def plot(out: dict, path: str):
     ax[0].set_yticks(y, names)
     ax[0].invert_yaxis()
     ax[0].set_xlabel("fraction of runs that drained")
-    ax[0].legend(fontsize=8, loc="best")
+    ax[0].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     ax[0].set_title(f"drained runs, {rows[0]['runs']} seeds", fontsize=9)
     for r in rows:
         s = np.sort([x for x, e in zip(r["sizes"], r["end_reasons"], strict=True) if e == "clogged"])
