@@ -144,6 +144,55 @@ def test_stored_hopper_reference_is_the_validation_scene(scene):
         assert [pos.sum(), vel.sum(), diam.sum()] == pytest.approx(run["fill_checksum"], rel=1e-9)
 
 
+def test_yade_runs_from_yade_own_fills_are_of_the_scene_and_not_pyclog_fills():
+    """data/yade/hopper_tail_yadefill.json: validation/hopper_tail.toml in YADE from YADE's own fills
+    (hopper.py --fill yade), each of the scene's seeds once; its fills are not pyclog's."""
+    from pyclog.hopper import config
+    from pyclog.hopper.fill import random_fill
+
+    scene = common.HOPPER_TAIL
+    data = json.loads((common.DATA / scene.yade_own_fill_json).read_text())
+    cfg = config.load(scene.toml)
+    assert hopper.scene_key(data["scene_toml"]) == hopper.scene_key(cfg.to_toml())
+    assert data["parameters"]["fill"] == "yade"
+    assert [r["seed"] for r in data["runs"]] == list(range(scene.seeds[0], scene.seeds[1]))
+    for run in data["runs"][:3]:
+        pos, diam, vel = random_fill(cfg, run["seed"])
+        assert run["fill_checksum"][2] == pytest.approx(diam.sum(), rel=1e-9)  # the same grains
+        assert abs(run["fill_checksum"][0] - pos.sum()) > 1e-6  # placed elsewhere
+
+
+def test_own_fill_statistics_count_and_test_the_drained_fraction():
+    """Check 5's comparison of each code from its own fill, on made-up runs with known counts."""
+    from scipy import stats
+
+    cfg = common.HOPPER_TAIL.config()
+
+    def runs(n_drained, n):
+        return [{"end_reason": "drained" if k < n_drained else "clogged", "clogged": k >= n_drained,
+                 "avalanche_size": 200 if k < n_drained else 1 + k % 30, "wall_s": 1.0, "seed": k + 1} for k in range(n)]
+
+    own = {"scene_toml": cfg.to_toml(), "parameters": {"fill": "yade"}, "runs": runs(40, 300)}
+    same = {"runs": runs(60, 300)}
+    st = hopper.own_fill_statistics(own, same, runs(90, 300), cfg)
+    assert (st["yade_own"]["drained"], st["yade_same"]["drained"], st["pyclog"]["drained"]) == (40, 60, 90)
+    assert st["drained_fisher_p"] == pytest.approx(stats.fisher_exact([[40, 260], [90, 210]]).pvalue)
+    assert st["drained_fisher_p"] < 1e-4 and st["fill_effect_yade_p"] > 0.01
+    assert st["yade_own"]["drained_ci"][0] < 40 / 300 < st["yade_own"]["drained_ci"][1]
+    with pytest.raises(RuntimeError, match="regenerate"):
+        hopper.own_fill_statistics(dict(own, parameters={"fill": "pyclog"}), same, runs(9, 30), cfg)
+
+
+def test_regenerate_makes_each_yade_file_once():
+    from pyclog.validation.yade import yade_jobs
+
+    jobs = yade_jobs(quick=False)
+    names = [j[0] for j in jobs]
+    assert len(names) == len(set(names))
+    own = next(j for j in jobs if j[0] == common.HOPPER_TAIL.yade_own_fill_json)
+    assert own[2][-2:] == ["--fill", "yade"] and "hopper_tail.toml" in own[1][1]
+
+
 def test_validated_hopper_scenes_are_told_apart():
     """Each pyclog sample is matched to the scene it was made from; a changed scene matches none."""
     from pyclog.hopper import config

@@ -16,7 +16,10 @@ YADE reference files in data/yade/ and compares, check by check, each with a sta
    Hertz), normal wall impacts at several e, oblique wall impacts (YADE and analytic limits);
 4. (full run only) avalanche-size histograms of a small flat hopper, both codes, 500 seeds each;
 5. (full run only) the same for a flat hopper whose bed can nearly drain (a tail of P(s)), 300 seeds
-   each (--hopper-scenes chooses among 4 and 5).
+   each, and the drained fraction and P(s) of each code from its own fill (YADE's runs from
+   makeCloud fills against pyclog's from its own);
+6. (full run only) the small hopper again, pyclog on YADE's facet walls
+   (--hopper-scenes chooses among 4, 5 and 6).
 
 --quick runs checks 1 and 2 only. The report (report.md and PNG plots) goes to --report
 (default ./pyclog-validation/, in the working folder; the clone's committed report is
@@ -24,7 +27,8 @@ validation/report/). The exit status is 1 when any check fails. validation/READM
 difference between YADE's Hertz-Mindlin law and docs/model.md that the tolerances cite.
 
 Modules: common (the check record, the context, the stored references), forces (1), restitution (2),
-chung_ooi (3), hopper (4 and 5, over common.HOPPER_SCENES), plots, report (report.md and checks.json), yade (--regenerate), cli (the
+chung_ooi (3), hopper (4-6, over common.HOPPER_SCENES), cloud_fill (a fill made as YADE scripts make one,
+for the study of the fill protocol in validation/tail_switches.py), plots, report (report.md and checks.json), yade (--regenerate), cli (the
 command). The impacts of checks 2 and 3 are set up and measured by pyclog.core.impact, the harness the
 trade-off study and the tests use too.
 """

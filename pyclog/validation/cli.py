@@ -28,14 +28,15 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="contact-force and restitution checks only (well under a minute)")
     ap.add_argument("--report", type=Path, default=DEFAULT_REPORT, help="report folder (default ./pyclog-validation)")
     ap.add_argument("--regenerate", action="store_true",
-                    help="first rerun the YADE scripts and refresh data/yade/ (needs yade on PATH; the two hoppers, "
-                         "500 and 300 seeds, take 2-4 h on one core)")
+                    help="first rerun the YADE scripts and refresh data/yade/ (needs yade and python3-tomli-w on PATH; "
+                         "the hoppers, 500 seeds and twice 300, take 3-5 h on one core)")
     ap.add_argument("--device", default=None, help="OpenCL device (index or name); default $PYCLOG_DEVICE, else the default")
     ap.add_argument("--no-float32", action="store_true", help="skip the float32 checks")
     keys = [sc.key for sc in HOPPER_SCENES]
     ap.add_argument("--hopper-scenes", default="small,tail", metavar="LIST",
                     help=f"the hopper comparisons of a full run, comma-separated, of {', '.join(keys)} (default: small,tail); "
-                         "small: validation/hopper_small.toml, 500 seeds; tail: validation/hopper_tail.toml, 300 seeds; "
+                         "small: validation/hopper_small.toml, 500 seeds; tail: validation/hopper_tail.toml, 300 seeds, also "
+                         "against YADE from its own fills; "
                          "facets: the small hopper with pyclog's walls made of YADE's own facets (walls.layout = 'yade'), "
                          "500 seeds on mesh walls, tens of minutes on a 2-core CPU")
     ap.add_argument("--hopper-from", type=Path, nargs="+", action="extend", default=[], metavar="JSON",

@@ -33,6 +33,9 @@ class HopperScene:
     tail_threshold: int = 40  # grains: the tail compared beside s >= N/3
     # changes to the scene for pyclog's runs alone (the walls: YADE's facets), as (key, value) pairs
     pyclog_changes: tuple = ()
+    # YADE's runs of the scene from its own fills (validation/yade/hopper.py --fill yade), a file in
+    # data/yade/: each code from its own fill, compared beside the runs from the same fills
+    yade_own_fill_json: str | None = None
 
     @property
     def name(self) -> str:
@@ -66,7 +69,7 @@ class HopperScene:
 HOPPER_SMALL = HopperScene("small", 4, REPO / "validation" / "hopper_small.toml", "hopper_small.json", (1, 501),
                            "a small flat hopper")  # two YADE jobs of 250 seeds, ~1 h each on one core
 HOPPER_TAIL = HopperScene("tail", 5, REPO / "validation" / "hopper_tail.toml", "hopper_tail.json", (1, 301),
-                          "a flat hopper whose bed can nearly drain")
+                          "a flat hopper whose bed can nearly drain", yade_own_fill_json="hopper_tail_yadefill.json")
 # the small hopper again, pyclog's walls made of YADE's own facets (validation/yade/hopper.py's 32-gons):
 # what remains between the codes once the faceting is the same
 HOPPER_FACETS = HopperScene("facets", 6, REPO / "validation" / "hopper_small.toml", "hopper_small.json", (1, 501),

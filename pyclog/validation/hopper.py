@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pyclog.analysis.tails import clopper_pearson
 from pyclog.validation.common import HOPPER_SMALL, Context, HopperScene, load_json, rel_err
 
 
@@ -171,6 +172,33 @@ def scene_of(toml_text: str, scenes) -> HopperScene | None:
     return None
 
 
+def own_fill_statistics(own: dict, same: dict, py_runs: list, cfg) -> dict:
+    """YADE's runs from its own fills (own) against pyclog's runs from pyclog's fills (py_runs) and against
+    YADE's runs from pyclog's fills (same): the drained fraction (Fisher) and P(s) of the clogs (KS)."""
+    from scipy import stats
+
+    if scene_key(own["scene_toml"]) != scene_key(cfg.to_toml()) or own["parameters"].get("fill") != "yade":
+        raise RuntimeError("the YADE runs from YADE's own fills were made from another scene or fill: regenerate them")
+
+    def summary(runs):
+        k = sum(r["end_reason"] == "drained" for r in runs)
+        return {"runs": len(runs), "drained": k, "clogged": sum(r["clogged"] for r in runs),
+                "drained_ci": clopper_pearson(k, len(runs))}
+
+    def fisher(a, b):
+        return float(stats.fisher_exact([[a["drained"], a["runs"] - a["drained"]], [b["drained"], b["runs"] - b["drained"]]]).pvalue)
+
+    s_own = [r["avalanche_size"] for r in own["runs"] if r["clogged"]]
+    s_py = [r["avalanche_size"] for r in py_runs if r["clogged"]]
+    out = {"yade_own": summary(own["runs"]), "yade_same": summary(same["runs"]), "pyclog": summary(py_runs),
+           "seeds": [own["runs"][0]["seed"], own["runs"][-1]["seed"]], "yade_runtime_s": sum(r["wall_s"] for r in own["runs"])}
+    out["drained_fisher_p"] = fisher(out["yade_own"], out["pyclog"])
+    out["fill_effect_yade_p"] = fisher(out["yade_own"], out["yade_same"])
+    out["ks_p"] = float(stats.ks_2samp(s_own, s_py).pvalue)
+    out["mean_clogged"] = {"yade_own": float(np.mean(s_own)), "pyclog": float(np.mean(s_py))}
+    return out
+
+
 def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_threshold=None, compare_with=(),
                  scene: HopperScene = HOPPER_SMALL):
     """Check 4 (the small hopper) or 5 (the hopper with a tail). hopper_from: take pyclog's runs from this JSON
@@ -236,6 +264,8 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
                         "clogged": ps["clogged_mean"]["pyclog"]["n"],
                         "vs_yade": {k: ps[k]["p"] for k in ("ks", "anderson_darling", "chi2", "mann_whitney", "welch_t",
                                                             "censored_fisher")}}
+    if scene.yade_own_fill_json:
+        st["own_fills"] = own_fill_statistics(load_json(scene.yade_own_fill_json), yd, py["runs"], cfg)
     st["fill_checksum_mismatches"] = bad
     st["yade_parameters"] = yd["parameters"]
     st["yade_runtime_s"] = sum(r["wall_s"] for r in yruns)
@@ -256,6 +286,19 @@ def check_hopper(ctx: Context, hopper_from=None, batch=50, progress=None, tail_t
                 tf["fisher_p"], alpha, f"same tail fraction at the 1% level (YADE {tf['a']['k']}/{tf['a']['n']}, "
                 f"pyclog {tf['b']['k']}/{tf['b']['n']}; censored runs with s >= {tf['threshold']} count as in it)", 1, "p",
                 at_least=True)
+    if st.get("own_fills"):
+        of = st["own_fills"]
+        ctx.add(g, "drained fraction, each code from its own fill (YADE makeCloud vs pyclog random_fill): Fisher exact p-value",
+                of["drained_fisher_p"], alpha, f"the near-draining mode is as common in both codes at the 1% level (YADE "
+                f"{of['yade_own']['drained']}/{of['yade_own']['runs']}, pyclog {of['pyclog']['drained']}/{of['pyclog']['runs']})",
+                1, "p", at_least=True)
+        ctx.add(g, "avalanche sizes of clogged runs, each code from its own fill: Kolmogorov-Smirnov p-value", of["ks_p"], alpha,
+                f"same distribution at the 1% level ({of['yade_own']['clogged']} and {of['pyclog']['clogged']} clogged runs)",
+                1, "p", at_least=True)
+        ctx.add(g, "drained fraction, YADE from its own fill vs from pyclog's: Fisher exact p-value", of["fill_effect_yade_p"],
+                None, "informational: how much the fill protocol moves YADE's drained fraction "
+                f"({of['yade_own']['drained']}/{of['yade_own']['runs']} vs {of['yade_same']['drained']}/{of['yade_same']['runs']})",
+                1, "p")
     if st.get("drained"):
         dr = st["drained"]
         ctx.add(g, "grains out of a drained bed (censored s of the drained runs), YADE vs pyclog: KS p-value",

@@ -38,6 +38,25 @@ def _commit():
         return "unknown"
 
 
+def own_fill_lines(of: dict) -> list:
+    """The report's paragraph on each code from its own fill (check 5)."""
+    def frac(x):
+        return f"{x['drained']}/{x['runs']} = {x['drained'] / x['runs']:.3f} [{x['drained_ci'][0]:.3f}, {x['drained_ci'][1]:.3f}]"
+
+    return ["Each code from its own fill: YADE's runs of the same seeds from a fill made the way a YADE script makes "
+            "one (`validation/yade/hopper.py --fill yade`: `SpherePack.makeCloud` in the fill column's bounding box, cut "
+            "to the column, velocity components uniform in [-fill_speed, fill_speed]), against pyclog's runs above "
+            "(pyclog's own fill) and YADE's runs from pyclog's fills.", "",
+            _table(["sample", "drained (95% exact interval)", "clogged runs"],
+                   [["YADE, its own fills", frac(of["yade_own"]), of["yade_own"]["clogged"]],
+                    ["YADE, pyclog's fills", frac(of["yade_same"]), of["yade_same"]["clogged"]],
+                    ["pyclog, its own fills", frac(of["pyclog"]), of["pyclog"]["clogged"]]]), "",
+            f"Drained fraction, YADE's own fills against pyclog: Fisher p = {_fmt(of['drained_fisher_p'])}; YADE's own fills "
+            f"against pyclog's fills in YADE: p = {_fmt(of['fill_effect_yade_p'])}. Clogged runs' s: KS p = {_fmt(of['ks_p'])} "
+            f"(mean {of['mean_clogged']['yade_own']:.1f} in YADE from its own fills, {of['mean_clogged']['pyclog']:.1f} in "
+            f"pyclog). YADE's runs from its own fills took {of['yade_runtime_s'] / 60:.0f} min of wall time, summed over the runs.", ""]
+
+
 def write_report(ctx: Context, res: dict, argv, total_s: float):
     from pyclog.core.device import device_label
 
@@ -289,6 +308,8 @@ def write_report(ctx: Context, res: dict, argv, total_s: float):
               "Binned counts of the chi-square test: YADE " + str(st["chi2"]["yade"]) + ", pyclog " + str(st["chi2"]["pyclog"])
               + ".", "", f"YADE's {st['n_runs']['yade']} runs took {st['yade_runtime_s'] / 60:.0f} min of wall time on one "
               f"(shared) core; pyclog's took {ctx.hopper_runs[sc.name]['wall_s'] / 60:.1f} min.", ""]
+        if st.get("own_fills"):
+            L += own_fill_lines(st["own_fills"])
         if st.get("other_samples"):
             L += ["Other pyclog samples of the same scene (`--hopper-compare`, informational):", "",
                   _table(["file", "pyclog commit", "runs", "<s> clogged [95% CI]", "vs YADE: KS / chi2 / Welch p",

@@ -19,9 +19,15 @@ def yade_jobs(quick: bool):
         jobs.append(("oblique_elastic.json", ["oblique_impact.py"], ["--e", "1", "--materials", "aluminium_oxide",
                                                                      "--angles", ",".join(str(a) for a in range(1, 90))]))
         for sc in HOPPER_SCENES:
-            jobs.append((sc.yade_json, ["hopper.py", str(sc.toml.relative_to(REPO))],
-                         ["--seeds", f"{sc.seeds[0]}:{sc.seeds[1]}"]))
-    return jobs
+            scene = ["hopper.py", str(sc.toml.relative_to(REPO))]
+            seeds = ["--seeds", f"{sc.seeds[0]}:{sc.seeds[1]}"]
+            jobs.append((sc.yade_json, scene, seeds))
+            if sc.yade_own_fill_json:
+                jobs.append((sc.yade_own_fill_json, scene, [*seeds, "--fill", "yade"]))
+    unique = {}
+    for job in jobs:  # scenes that share YADE's runs (the facet walls: the small hopper's) make them once
+        unique.setdefault(job[0], job)
+    return list(unique.values())
 
 
 def regenerate(quick: bool, log=print) -> dict:
