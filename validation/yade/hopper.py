@@ -105,6 +105,7 @@ from pyclog.hopper import clog_criteria as pcrit  # noqa: E402  (numpy only)
 from pyclog.hopper import config as pconfig  # noqa: E402  (pure python; no OpenCL needed)
 from pyclog.hopper import fill as pfill  # noqa: E402
 from pyclog.hopper import geometry as phopper  # noqa: E402
+from pyclog.validation import cloud_fill as pcloud  # noqa: E402  (numpy and scipy only)
 
 p = argparse.ArgumentParser()
 p.add_argument("scene", help="pyclog TOML scene")
@@ -175,10 +176,12 @@ def poly_radius(r):
     return r * math.sqrt(2 * math.pi / (NSEG * math.sin(2 * math.pi / NSEG)))
 
 
-# makeCloud's spheres crowd its box's walls and corners: about 0.67 of them (not pi/4) lie in the cylinder
-FILL_MARGIN = 1.3
+# makeCloud's spheres crowd its box's walls and corners: about 0.67 of them (not pi/4) lie in the cylinder,
+# so the box holds FILL_MARGIN times the column's grains over FILL_MARGIN times its height (pyclog's
+# version of the recipe, pyclog.validation.cloud_fill, has the same box)
+FILL_MARGIN = pcloud.MARGIN
 if args.fill == "yade":  # the column of N grains is then taller than pyclog's: the cylinder reaches above it
-    top = max(top, phopper.fill_region(cfg)[0] + FILL_MARGIN * (phopper.fill_region(cfg)[1] - phopper.fill_region(cfg)[0]) + d)
+    top = max(top, pcloud.cloud_top(cfg))
 
 
 def yade_fill(seed):
