@@ -36,8 +36,26 @@ TRIES_PER_SPHERE = 1000  # makeCloud's limit
 def cloud_top(cfg: HopperConfig) -> float:
     """Height of a hopper wall's top that holds every grain of the cloud fill, m: 1 d above the box's
     highest centre (YADE's cylinder in validation/yade/hopper.py --fill yade)."""
-    z0, z1, _ = fill_region(cfg)
-    return z0 + MARGIN * (z1 - z0) + cfg.d
+    _, z0, height, _ = cloud_box(cfg)
+    return z0 + height + cfg.d
+
+
+def cloud_box(cfg: HopperConfig) -> tuple[float, float, float, int]:
+    """(rho, z0, height, spheres) of the cloud's box of centres, m: |x|, |y| <= rho, z0 <= z <= z0 + height,
+    MARGIN times the fill column's height, to hold ceil(MARGIN N 4 / pi) spheres."""
+    z0, z1, rho = fill_region(cfg)
+    return rho, z0, MARGIN * (z1 - z0), math.ceil(MARGIN * cfg["grains"]["count"] * 4 / math.pi)
+
+
+def column_of(centres: np.ndarray, cfg: HopperConfig) -> np.ndarray:
+    """The N lowest of a cloud's centres (m) that lie in the fill column's cylinder; too few is refused,
+    naming grains.count."""
+    n, rho = cfg["grains"]["count"], fill_region(cfg)[2]
+    inside = centres[np.hypot(centres[:, 0], centres[:, 1]) <= rho]
+    if len(inside) < n:
+        raise ParameterError("grains.count", n, f"only {len(inside)} of the cloud's {len(centres)} spheres lie in the "
+                             "fill column", "raise MARGIN")
+    return inside[np.argsort(inside[:, 2], kind="stable")[:n]]
 
 
 def cloud_positions(cfg: HopperConfig, seed: int) -> np.ndarray:
@@ -48,10 +66,8 @@ def cloud_positions(cfg: HopperConfig, seed: int) -> np.ndarray:
     if cfg["grains"]["size_spread"] != 0:
         raise ParameterError("grains.size_spread", cfg["grains"]["size_spread"], "the cloud fill places equal grains only",
                              "use size_spread = 0")
-    n, d = cfg["grains"]["count"], cfg.d
-    z0, z1, rho = fill_region(cfg)
-    height = MARGIN * (z1 - z0)
-    wanted = math.ceil(MARGIN * n * 4 / math.pi)
+    d = cfg.d
+    rho, z0, height, wanted = cloud_box(cfg)
     rng = np.random.default_rng([seed, 1])
     grid = _CellGrid(d, rho, z0, z0 + height)
     pos = np.empty((wanted, 3))
@@ -68,12 +84,7 @@ def cloud_positions(cfg: HopperConfig, seed: int) -> np.ndarray:
         pos[placed] = p[0]
         grid.add(p, np.array([placed]))
         placed += 1
-    pos = pos[:placed]
-    inside = pos[np.hypot(pos[:, 0], pos[:, 1]) <= rho]
-    if len(inside) < n:
-        raise ParameterError("grains.count", n, f"only {len(inside)} of the cloud's spheres lie in the fill column",
-                             "raise MARGIN")
-    return inside[np.argsort(inside[:, 2], kind="stable")[:n]]
+    return column_of(pos[:placed], cfg)
 
 
 def uniform_components(cfg: HopperConfig, seed: int) -> np.ndarray:

@@ -101,6 +101,7 @@ except ImportError:
 from pyclog.core import materials as pmat  # noqa: E402
 from pyclog.core.constants import GRAVITY as G  # noqa: E402
 from pyclog.core.constants import SQRT_5_6  # noqa: E402
+from pyclog.errors import ParameterError  # noqa: E402
 from pyclog.hopper import clog_criteria as pcrit  # noqa: E402  (numpy only)
 from pyclog.hopper import config as pconfig  # noqa: E402  (pure python; no OpenCL needed)
 from pyclog.hopper import fill as pfill  # noqa: E402
@@ -176,27 +177,22 @@ def poly_radius(r):
     return r * math.sqrt(2 * math.pi / (NSEG * math.sin(2 * math.pi / NSEG)))
 
 
-# makeCloud's spheres crowd its box's walls and corners: about 0.67 of them (not pi/4) lie in the cylinder,
-# so the box holds FILL_MARGIN times the column's grains over FILL_MARGIN times its height (pyclog's
-# version of the recipe, pyclog.validation.cloud_fill, has the same box)
-FILL_MARGIN = pcloud.MARGIN
-if args.fill == "yade":  # the column of N grains is then taller than pyclog's: the cylinder reaches above it
+if args.fill == "yade":  # the cloud's column of N grains is taller than pyclog's: the cylinder reaches above it
     top = max(top, pcloud.cloud_top(cfg))
 
 
 def yade_fill(seed):
-    """(pos, diam, vel) of N grains made as a YADE script makes a fill (see the module's docstring)."""
-    z0, z1, rho = phopper.fill_region(cfg)
+    """(pos, diam, vel) of N grains made as a YADE script makes a fill (see the module's docstring); the box
+    and the cut to the column are pyclog.validation.cloud_fill's, the cloud is makeCloud's."""
+    rho, z0, height, spheres = pcloud.cloud_box(cfg)
     cloud = pack.SpherePack()
     # makeCloud keeps whole spheres inside its box: centres in [min + R, max - R]
-    count = cloud.makeCloud((-rho - R, -rho - R, z0 - R), (rho + R, rho + R, z0 + FILL_MARGIN * (z1 - z0) + R),
-                            rMean=R, rRelFuzz=0.0, num=math.ceil(FILL_MARGIN * n_grains * 4 / math.pi), seed=seed)
-    centres = np.array([tuple(c) for c, _ in cloud])
-    inside = centres[np.hypot(centres[:, 0], centres[:, 1]) <= rho]
-    if len(inside) < n_grains:
-        raise SystemExit(f"seed {seed}: makeCloud put {count} spheres in the box, {len(inside)} inside the column "
-                         f"(fewer than grains.count = {n_grains})")
-    pos = inside[np.argsort(inside[:, 2], kind="stable")[:n_grains]]
+    cloud.makeCloud((-rho - R, -rho - R, z0 - R), (rho + R, rho + R, z0 + height + R), rMean=R, rRelFuzz=0.0,
+                    num=spheres, seed=seed)
+    try:
+        pos = pcloud.column_of(np.array([tuple(c) for c, _ in cloud]), cfg)
+    except ParameterError as exc:
+        raise SystemExit(f"seed {seed}: {exc}") from None
     if pos[:, 2].max() + R > top:
         raise SystemExit(f"seed {seed}: the fill reaches {pos[:, 2].max() + R:.6g} m, above the cylinder's top {top:.6g} m")
     draw = random.Random(seed)
