@@ -247,7 +247,8 @@ def build_parser():
     c.add_argument("campaign", nargs="?", help="campaign file (TOML) or preset name (--list)")
     c.add_argument("--out", default="campaign.h5", help="the campaign store (HDF5); rerun to resume")
     c.add_argument("--executor", choices=["local", "dask-local", "dask", "jobqueue"], help="override [executor].kind")
-    c.add_argument("--workers", type=int, help="dask-local: worker processes (default: one per GPU, else 1)")
+    c.add_argument("--workers", type=int, help="dask-local: worker processes (default: one per GPU; without a GPU, "
+                   "one per core, each with cores / workers PoCL threads)")
     c.add_argument("--scheduler", help="an existing Dask scheduler, tcp://host:port")
     c.add_argument("--device", help="in-process executor: OpenCL device index or name")
     c.add_argument("--list", action="store_true", help="list the campaign presets")

@@ -2,7 +2,7 @@
 
     python bench/peers/liggghts_vs_pyclog.py [--quick] [--sizes 1000 5000 20000] [--steps 5000]
         [--settle 20000] [--ranks 1 2] [--precisions float64 mixed float32] [--replicas 4]
-        [--json results.json] [--workdir DIR]
+        [--processes P] [--json results.json] [--workdir DIR]
 
 The bed: the paper's flat hopper (data/presets/paper.toml: glass grains of d = 1 mm, E = 70 GPa,
 nu = 0.25, e = 0.8, mu = 0.2, density 2500 kg/m^3; cylinder D0 = 15 d, outlet D = 3 d, dt = 5e-7 s)
@@ -14,6 +14,9 @@ then start from that bed (positions, velocities, angular velocities) in the same
 wall, an annulus of 96 segments; pyclog: its analytic annulus, the plate disabled), and each is timed
 for --steps steps after a warm-up (LIGGGHTS: its own "Loop time"; pyclog: wall-clock of Simulation.step
 after the first launches compiled). The same neighbour skin (pyclog's 0.1 d) is given to both.
+With --processes P each batch of --replicas copies also runs as P processes of one PoCL thread each,
+the copies dealt out, timed together (their particle-steps per second summed): how `pyclog campaign
+--executor dask-local` runs on a CPU.
 
 Nothing is installed: without `liggghts` or `mpirun` the script says how to get them and stops
 (pyclog alone still runs with --pyclog-only). Timings are only comparable within one run on an
@@ -199,9 +202,10 @@ run {warmup}
 # ---- pyclog ---------------------------------------------------------------------------------
 
 def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None, repeat: int = 1,
-                reorder_every: int | None = None) -> dict:
+                reorder_every: int | None = None, ready=None) -> dict:
     """Seconds per step of pyclog on R copies of the bed, plate disabled (outlet open): the fastest of
-    `repeat` consecutive runs of `steps` steps. reorder_every: the engine's (None: its default)."""
+    `repeat` consecutive runs of `steps` steps. reorder_every: the engine's (None: its default); ready: called
+    between the warm-up and the timed steps (time_pyclog_processes starts them together there)."""
     cfg = cfg.with_changes({"numerics.precision": precision})
     pos, vel, omega = bed
     diam = np.full(len(pos), cfg.d)
@@ -214,6 +218,8 @@ def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int
     sim.step(warmup)
     sim.finish()
     t_warm = time.perf_counter()
+    if ready:
+        ready()
     s = math.inf
     for _ in range(repeat):
         t1 = time.perf_counter()
@@ -223,6 +229,57 @@ def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int
     from pyclog.core.device import device_label
 
     return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(sim.device), "grains": sim.n}
+
+
+CHILD = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+from liggghts_vs_pyclog import hopper_config, time_pyclog
+a = json.loads(sys.argv[2])
+b = np.load(a["bed"])
+def ready():
+    print("ready", flush=True)
+    sys.stdin.readline()
+t = time_pyclog(hopper_config(a["n"]), (b["pos"], b["vel"], b["omega"]), a["precision"], a["replicas"], a["steps"],
+                a["warmup"], a["device"], a["repeat"], a["reorder_every"], ready=ready)
+print(json.dumps(t), flush=True)
+"""
+
+
+def time_pyclog_processes(work: Path, n: int, bed, precision: str, replicas: int, processes: int, steps: int, warmup: int,
+                          device=None, repeat: int = 1, reorder_every: int | None = None) -> dict:
+    """pyclog on R copies of the bed dealt out to P processes of one PoCL thread each (R / P copies each, the way
+    `pyclog campaign --executor dask-local` runs on a CPU), timed together: each process warms up, then all start
+    their timed steps at once. Returns the seconds per step of the R copies together (grains / summed
+    particle-steps per second) and each process's own."""
+    path = work / "bed.npz"
+    np.savez(path, pos=bed[0], vel=bed[1], omega=bed[2])
+    env = dict(os.environ, POCL_MAX_PTHREAD_COUNT="1")
+    share = [replicas // processes + (k < replicas % processes) for k in range(processes)]
+    procs = []
+    for r in share:
+        args = {"bed": str(path), "n": n, "precision": precision, "replicas": r, "steps": steps, "warmup": warmup,
+                "device": device, "repeat": repeat, "reorder_every": reorder_every}
+        procs.append(subprocess.Popen([sys.executable, "-c", CHILD, str(Path(__file__).parent), json.dumps(args)], env=env,
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
+    for proc in procs:  # every process warmed up
+        if proc.stdout.readline().strip() != "ready":
+            sys.exit(f"a pyclog process failed before its timed steps (exit {proc.wait()})")
+    for proc in procs:
+        proc.stdin.write("go\n")
+        proc.stdin.flush()
+    each = []
+    for proc in procs:
+        out, _ = proc.communicate()
+        if proc.returncode:
+            sys.exit(f"a pyclog process failed (exit {proc.returncode})")
+        each.append(json.loads(out))
+    rate = sum(e["grains"] / e["s_per_step"] for e in each)
+    grains = sum(e["grains"] for e in each)
+    return {"s_per_step": grains / rate, "grains": grains, "device": each[0]["device"],
+            "setup_and_warmup_s": max(e["setup_and_warmup_s"] for e in each),
+            "processes": [{"grains": e["grains"], "s_per_step": e["s_per_step"]} for e in each]}
 
 
 def main(argv=None):
@@ -239,6 +296,8 @@ def main(argv=None):
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2], help="LIGGGHTS MPI ranks")
     ap.add_argument("--precisions", nargs="+", default=["float64", "mixed", "float32"])
     ap.add_argument("--replicas", type=int, nargs="+", default=[4], help="pyclog batch sizes beyond 1 (copies of the bed)")
+    ap.add_argument("--processes", type=int, default=0,
+                    help="also run each batch of --replicas as this many processes of one PoCL thread each (0: not)")
     ap.add_argument("--pyclog-only", action="store_true", help="skip LIGGGHTS; pyclog starts from the unsettled lattice")
     ap.add_argument("--device", default=None, help="pyclog's OpenCL device (index or name; default as `pyclog devices`)")
     ap.add_argument("--reorder-every", type=int, default=None,
@@ -254,9 +313,11 @@ def main(argv=None):
             setattr(a, k, v)
     bad = [(k, v) for k, v in (("--steps", a.steps), ("--settle", a.settle), ("--warmup", a.warmup), ("--repeat", a.repeat)) if v < 1] + \
           [("--sizes", v) for v in a.sizes if not 100 <= v <= 10**6] + [("--ranks", v) for v in a.ranks if v < 1] + \
-          [("--replicas", v) for v in a.replicas if v < 1]
+          [("--replicas", v) for v in a.replicas if v < 1] + \
+          [("--processes", a.processes)] * (a.processes < 0 or any(a.processes > v for v in a.replicas))
     if bad:
-        sys.exit("bad argument: " + ", ".join(f"{k} = {v}" for k, v in bad) + " (steps, settle, ranks, replicas >= 1; sizes 100..1e6)")
+        sys.exit("bad argument: " + ", ".join(f"{k} = {v}" for k, v in bad) + " (steps, settle, ranks, replicas >= 1; sizes 100..1e6; "
+                 "processes from 0 to the smallest --replicas)")
     if not a.pyclog_only:
         missing = [t for t in ("liggghts", "mpirun") if shutil.which(t) is None]
         if missing:
@@ -292,6 +353,13 @@ def main(argv=None):
                                  "precision": precision, "replicas": replicas, "n": n, "grains": t["grains"],
                                  "s_per_step": t["s_per_step"], "device": t["device"],
                                  "setup_and_warmup_s": t["setup_and_warmup_s"]})
+                    if a.processes and replicas > 1:
+                        t = time_pyclog_processes(work, n, bed, precision, replicas, a.processes, a.steps, a.warmup,
+                                                  a.device, a.repeat, a.reorder_every)
+                        rows.append({"code": "pyclog", "precision": precision, "replicas": replicas, "n": n,
+                                     "variant": f"{precision}, {replicas} replicas, {a.processes} processes x 1 thread",
+                                     "processes": t["processes"], "grains": t["grains"], "s_per_step": t["s_per_step"],
+                                     "device": t["device"], "setup_and_warmup_s": t["setup_and_warmup_s"]})
             _print_rows([r for r in rows if r["n"] == n], a.ranks)
     for r in rows:
         r["particle_steps_per_s"] = r["grains"] / r["s_per_step"]

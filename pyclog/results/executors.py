@@ -79,6 +79,30 @@ def _worker_device(name=None):
     return usable[k % len(usable)].index
 
 
+def local_workers(workers: int | None = None, gpus: int | None = None, cores: int | None = None,
+                  environ=None) -> tuple[int, dict[str, str]]:
+    """How many worker processes `dask-local` starts on this machine, and the environment each starts with.
+
+    With GPUs: `workers`, else one per GPU, each owning one. Without (the CPU's OpenCL driver, PoCL):
+    `workers`, else one per core, and each worker's PoCL runs cores // workers threads
+    (POCL_MAX_PTHREAD_COUNT; a value already set in the environment is kept). Measured on 2 cores
+    (docs/bench/cpu-workers.md): a second PoCL thread added 1.0x-1.3x to one process's `small` runs
+    per hour, a second process 2x; a 64-run campaign ran 1.45x faster on dask-local than on local.
+    gpus, cores, environ: this machine's (None: found here); for tests."""
+    if gpus is None:
+        from pyclog.core.device import list_devices
+
+        gpus = len([d for d in list_devices() if d.kind == "GPU"])
+    if gpus:
+        return workers or gpus, {}
+    if cores is None:  # the cores this process may use (a batch job's share, not the node's)
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    n = workers or cores
+    environ = os.environ if environ is None else environ
+    threads = environ.get("POCL_MAX_PTHREAD_COUNT") or str(max(cores // n, 1))
+    return n, {"POCL_MAX_PTHREAD_COUNT": threads}
+
+
 def dask_task(scene_toml: str, seeds, checkpoint: str | None = None):
     # the checkpoint folder is the driver's: a worker that cannot write there says so and goes on without
     return run_task(scene_toml, seeds, device=_worker_device(), checkpoint=checkpoint, log=_to_stderr)
@@ -129,11 +153,9 @@ class Dask:
             raise PyclogError("Dask executors need `pip install pyclog-dem[dask]` (distributed)") from exc
         if self.client is None:
             if self.kind == "dask-local":
-                from pyclog.core.device import list_devices
-
-                n = self.workers or max(len([d for d in list_devices() if d.kind == "GPU"]), 1)
+                n, env = local_workers(self.workers)
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                            dashboard_address=self.dashboard, host="127.0.0.1")
+                                            dashboard_address=self.dashboard, host="127.0.0.1", env=env)
                 self.client = Client(self.cluster)
             elif self.kind == "dask":
                 if not self.scheduler:
@@ -252,7 +274,11 @@ def concurrent_tasks(spec: dict) -> int:
     if kind == "jobqueue":
         jq = spec.get("jobqueue") or {}
         return int(jq.get("jobs", 1)) * max(int(jq.get("processes") or 1), 1)
-    return 1 if kind == "local" else int(spec.get("workers") or 1)
+    if kind == "local":
+        return 1
+    if kind == "dask-local" and not spec.get("workers"):
+        return local_workers()[0]
+    return int(spec.get("workers") or 1)
 
 
 def _jobqueue_keys(system: str) -> set[str] | None:
