@@ -39,6 +39,24 @@ def estimate_advice(seconds: float) -> str:
             f"{small} (`pyclog campaign --list`)")
 
 
+def executor_advice(spec: dict, device) -> str:
+    """With the in-process executor on a CPU of several cores: the faster way to run there ("" otherwise)."""
+    if spec.get("kind", "local") != "local":
+        return ""
+    import pyopencl as cl
+
+    from pyclog.core.device import select_device
+    from pyclog.results.executors import local_workers
+
+    if not select_device(device).type & cl.device_type.CPU:
+        return ""
+    workers, _ = local_workers(gpus=0)
+    if workers < 2:
+        return ""
+    return (f". On this CPU, `--executor dask-local` runs {workers} worker processes, one per core: on 2 cores a "
+            "campaign ran 1.45x the runs per hour of this one process (needs the `dask` extra)")
+
+
 def _leading_comment(text: str) -> str:
     """The comment lines a campaign file opens with, as one sentence (its description)."""
     lines = []
@@ -102,7 +120,8 @@ def _cmd_campaign(args, held):
         estimate_s, first = _campaign_estimate(campaign, done, args.device)
         where = "this device, one worker" if spec.get("kind", "local") == "local" else "this machine's device, one worker"
         line = (f"estimate: about {duration(estimate_s)} for {plural(left, 'run')} on {where} "
-                f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration){estimate_advice(estimate_s)}")
+                f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration){estimate_advice(estimate_s)}"
+                f"{executor_advice(spec, args.device)}")
         if args.estimate:
             print(line)
             return 0

@@ -239,6 +239,8 @@ def test_a_logged_campaign_estimates_and_shows_progress_within_its_tasks(tmp_pat
     assert out.returncode == 0, out.stderr
     err = out.stderr
     assert "estimate: about" in err and "for 2 runs" in err
+    from test_local_workers import _advice_expected
+    assert ("`--executor dask-local` runs" in err) == _advice_expected()  # the faster way on a CPU, told
     assert "2 configurations x 1 seed = 2 runs" in err and "2 tasks to run" in err
     lines = [line for line in err.splitlines() if line.startswith("[")]
     assert any(line.startswith("[") and "runs 0/2" in line and "task: t = " in line for line in lines), err

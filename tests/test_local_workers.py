@@ -68,3 +68,20 @@ def test_dask_local_workers_get_the_layout():
     for worker_env in seen.values():
         for key, value in env.items():
             assert worker_env[key] == value
+
+
+def _advice_expected() -> bool:
+    import pyopencl as cl
+
+    from pyclog.core.device import select_device
+
+    return bool(select_device(None).type & cl.device_type.CPU) and local_workers(gpus=0)[0] >= 2
+
+
+def test_a_local_campaign_on_a_cpu_is_told_of_dask_local():
+    from pyclog.cli_campaign import executor_advice
+
+    said = executor_advice({"kind": "local"}, None)
+    assert ("--executor dask-local" in said) == _advice_expected()
+    assert executor_advice({"kind": "dask-local"}, None) == ""
+    assert executor_advice({"kind": "dask", "scheduler": "tcp://x:1"}, None) == ""
