@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 
 from pyclog.bench import machine
+from pyclog.results.executors import usable_cores
 
 CHILD = """
 import json, sys, warnings
@@ -57,10 +58,6 @@ warnings.simplefilter("ignore")
 results = run_batch(presets.get(sys.argv[1]), json.loads(sys.argv[2]))
 print(json.dumps([r.avalanche_size for r in results]))
 """
-
-
-def cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def layouts(runs: int, n_cores: int) -> dict[str, list[tuple[int | None, list[int]]]]:
@@ -160,7 +157,7 @@ def main(argv=None):
         ap.error("--runs and --rounds must be at least 1")
     if a.before and not (a.before / "pyclog" / "__init__.py").is_file():
         ap.error(f"--before {a.before}: no pyclog package there (pyclog/__init__.py)")
-    n_cores = cores()
+    n_cores = usable_cores()
     plan = layouts(a.runs, n_cores)
     if a.before:
         plan["before"] = plan["threads"]

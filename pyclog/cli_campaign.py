@@ -40,15 +40,15 @@ def estimate_advice(seconds: float) -> str:
 
 
 def executor_advice(spec: dict, device) -> str:
-    """With the in-process executor on a CPU of several cores: the faster way to run there ("" otherwise)."""
+    """With the in-process executor on a CPU of several cores: the faster way to run there ("" otherwise).
+    device: the executor's pyopencl.Device (check_device's)."""
     if spec.get("kind", "local") != "local":
         return ""
     import pyopencl as cl
 
-    from pyclog.core.device import select_device
     from pyclog.results.executors import local_workers
 
-    if not select_device(device).type & cl.device_type.CPU:
+    if not device.type & cl.device_type.CPU:
         return ""
     workers, _ = local_workers(gpus=0)
     if workers < 2:
@@ -112,8 +112,9 @@ def _cmd_campaign(args, held):
         writer = held.enter_context(CampaignStore(args.out, log).writer(campaign, on_stale))
     # runs of another contact model: run again, kept, or (with runs to add beside them) refused
     done = set(writer.done) if writer is not None else done_runs(args.out, state, campaign, on_stale)
+    device = None
     if spec.get("kind", "local") == "local":
-        check_device(args.device)  # Dask executors check their workers' devices when they start
+        device = check_device(args.device)  # Dask executors check their workers' devices when they start
     left = campaign.total_runs - len(done)
     estimate_s = None
     if left:
@@ -121,7 +122,7 @@ def _cmd_campaign(args, held):
         where = "this device, one worker" if spec.get("kind", "local") == "local" else "this machine's device, one worker"
         line = (f"estimate: about {duration(estimate_s)} for {plural(left, 'run')} on {where} "
                 f"({first.s_per_step * 1e3:.3g} ms/step on the first configuration){estimate_advice(estimate_s)}"
-                f"{executor_advice(spec, args.device)}")
+                f"{executor_advice(spec, device)}")
         if args.estimate:
             print(line)
             return 0

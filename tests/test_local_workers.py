@@ -80,8 +80,9 @@ def _advice_expected() -> bool:
 
 def test_a_local_campaign_on_a_cpu_is_told_of_dask_local():
     from pyclog.cli_campaign import executor_advice
+    from pyclog.core.device import select_device
 
-    said = executor_advice({"kind": "local"}, None)
+    said = executor_advice({"kind": "local"}, select_device(None))
     assert ("--executor dask-local" in said) == _advice_expected()
     assert executor_advice({"kind": "dask-local"}, None) == ""
     assert executor_advice({"kind": "dask", "scheduler": "tcp://x:1"}, None) == ""

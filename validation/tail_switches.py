@@ -86,7 +86,7 @@ def run_variant(base, name: str, seeds: list[int], batch: int) -> list[dict]:
 
 def against_yade_own(out: dict, path: Path) -> None:
     """Each row's drained fraction against YADE's runs from its own fills (Fisher), in place."""
-    from scipy import stats
+    from pyclog.analysis.tails import fraction_fisher
 
     own = json.loads(path.read_text())["runs"]
     k, n = sum(r["end_reason"] == "drained" for r in own), len(own)
@@ -94,8 +94,7 @@ def against_yade_own(out: dict, path: Path) -> None:
                             "drained": k, "runs": n,
                             "clogged_sizes": [int(r["avalanche_size"]) for r in own if r["clogged"]]}
     for r in out["rows"]:
-        r["drained_vs_yade_own_fisher_p"] = float(stats.fisher_exact([[r["drained"], r["runs"] - r["drained"]],
-                                                                      [k, n - k]]).pvalue)
+        r["drained_vs_yade_own_fisher_p"] = fraction_fisher(r["drained"], r["runs"], k, n)
 
 
 def paired_p(a: np.ndarray, b: np.ndarray) -> float:
@@ -109,6 +108,8 @@ def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
     """One variant's runs against YADE's runs of the same seeds (both in seed order)."""
     from scipy import stats
 
+    from pyclog.analysis.tails import fraction_fisher
+
     drained_y = np.array([r["end_reason"] == "drained" for r in yade_runs])
     drained_p = np.array([r["end_reason"] == "drained" for r in runs])
     sy = np.array([r["avalanche_size"] for r in yade_runs if r["clogged"]])
@@ -117,8 +118,7 @@ def compare(yade_runs: list[dict], runs: list[dict]) -> dict:
     half = 1.96 * sp.std(ddof=1) / math.sqrt(len(sp)) if len(sp) > 1 else float("nan")
     return {
         "runs": n, "drained": int(drained_p.sum()), "drained_yade": int(drained_y.sum()),
-        "drained_fisher_p": float(stats.fisher_exact([[drained_p.sum(), n - drained_p.sum()],
-                                                      [drained_y.sum(), n - drained_y.sum()]]).pvalue),
+        "drained_fisher_p": fraction_fisher(int(drained_p.sum()), n, int(drained_y.sum()), n),
         "drained_mcnemar_p": paired_p(drained_p, drained_y),
         "same_outcome": int(np.sum(drained_p == drained_y)),
         "clogged_mean_s": float(sp.mean()) if len(sp) else float("nan"), "clogged_ci95": [float(sp.mean() - half),

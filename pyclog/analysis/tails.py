@@ -36,6 +36,12 @@ def clopper_pearson(k: int, n: int, level: float = LEVEL) -> list:
     return [lo, hi]
 
 
+def fraction_fisher(k_a: int, n_a: int, k_b: int, n_b: int) -> float:
+    """Two-sided Fisher exact p that k_a of n_a runs and k_b of n_b runs come from one fraction (independent
+    samples; for the same seeds run two ways, mcnemar_exact)."""
+    return float(stats.fisher_exact([[k_a, n_a - k_a], [k_b, n_b - k_b]]).pvalue)
+
+
 def mcnemar_exact(only_a: int, only_b: int) -> float:
     """Two-sided exact McNemar p of paired yes/no outcomes (the same seeds run two ways), from the
     discordant pairs: only_a seeds say yes in sample a alone, only_b in b alone (the binomial test at 1/2)."""
@@ -58,7 +64,7 @@ def compare_tails(a_sizes, a_clogged, b_sizes, b_clogged, threshold: int, level:
     fa = tail_fraction(a_sizes, a_clogged, threshold, level)
     fb = tail_fraction(b_sizes, b_clogged, threshold, level)
     table = [[fa["k"], fa["n"] - fa["k"]], [fb["k"], fb["n"] - fb["k"]]]
-    p = float(stats.fisher_exact(table).pvalue) if fa["n"] and fb["n"] else None
+    p = fraction_fisher(fa["k"], fa["n"], fb["k"], fb["n"]) if fa["n"] and fb["n"] else None
     return {"threshold": int(threshold), "a": fa, "b": fb, "fisher_p": p, "table": table}
 
 

@@ -79,6 +79,11 @@ def _worker_device(name=None):
     return usable[k % len(usable)].index
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may use (a batch job's share of a node, not the node's)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def local_workers(workers: int | None = None, gpus: int | None = None, cores: int | None = None,
                   environ=None) -> tuple[int, dict[str, str]]:
     """How many worker processes `dask-local` starts on this machine, and the environment each starts with.
@@ -95,8 +100,7 @@ def local_workers(workers: int | None = None, gpus: int | None = None, cores: in
         gpus = len([d for d in list_devices() if d.kind == "GPU"])
     if gpus:
         return workers or gpus, {}
-    if cores is None:  # the cores this process may use (a batch job's share, not the node's)
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = usable_cores() if cores is None else cores
     n = workers or cores
     environ = os.environ if environ is None else environ
     threads = environ.get("POCL_MAX_PTHREAD_COUNT") or str(max(cores // n, 1))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyclog.analysis.tails import clopper_pearson
+from pyclog.analysis.tails import clopper_pearson, fraction_fisher
 from pyclog.validation.common import HOPPER_SMALL, Context, HopperScene, load_json, rel_err
 
 
@@ -186,7 +186,7 @@ def own_fill_statistics(own: dict, same: dict, py_runs: list, cfg) -> dict:
                 "drained_ci": clopper_pearson(k, len(runs))}
 
     def fisher(a, b):
-        return float(stats.fisher_exact([[a["drained"], a["runs"] - a["drained"]], [b["drained"], b["runs"] - b["drained"]]]).pvalue)
+        return fraction_fisher(a["drained"], a["runs"], b["drained"], b["runs"])
 
     s_own = [r["avalanche_size"] for r in own["runs"] if r["clogged"]]
     s_py = [r["avalanche_size"] for r in py_runs if r["clogged"]]
