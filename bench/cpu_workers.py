@@ -4,9 +4,12 @@
                                 [--campaign SEEDS] [--layouts NAME ...] [--json docs/bench/cpu-workers.json]
 
 Whole runs of --preset (each to its first clog or censoring, as `pyclog run` and `pyclog campaign` run
-them) in four layouts, each its own processes, started from this one:
+them) in five layouts, each its own processes, started from this one:
 
-    threads   one process, PoCL's default threads (one per core), one batch of --runs replicas
+    threads   one process, PoCL's default threads (one per core), one batch of --runs replicas on one
+              engine (PYCLOG_LANES=1)
+    lanes     one process, the same batch dealt to one lane per core (sub-devices, pyclog.hopper.lanes):
+              what `pyclog run` and `pyclog campaign` do on a CPU
     1 thread  one process, one PoCL thread (POCL_MAX_PTHREAD_COUNT=1), the same batch
     split     one process per core, one PoCL thread each, the --runs seeds dealt out in equal batches
     per core  one process per core, one PoCL thread each, a batch of --runs replicas each (other seeds)
@@ -66,6 +69,7 @@ def layouts(runs: int, n_cores: int) -> dict[str, list[tuple[int | None, list[in
     per = -(-runs // n_cores)
     return {
         "threads": [(None, seeds)],
+        "lanes": [(None, seeds)],
         "1 thread": [(1, seeds)],
         "split": [(1, seeds[k:k + per]) for k in range(0, runs, per)],
         "per core": [(1, list(range(1 + k * runs, 1 + (k + 1) * runs))) for k in range(n_cores)],
@@ -75,24 +79,27 @@ def layouts(runs: int, n_cores: int) -> dict[str, list[tuple[int | None, list[in
 SPIN = "import os\nos.nice(19)\nwhile True:\n    pass\n"
 
 
-def run_layout(preset: str, procs, pythonpath: Path | None = None, awake: int = 0) -> dict:
+def run_layout(preset: str, procs, pythonpath: Path | None = None, awake: int = 0, lanes: bool = False) -> dict:
     """Start every process of a layout at once (pythonpath: the pyclog they import; awake: busy loops at nice 19
-    beside them); wall time until the last ends."""
+    beside them; lanes: the batch in lanes, else on one engine); wall time until the last ends."""
     spinners = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(awake)]
     try:
-        return _run_layout(preset, procs, pythonpath)
+        return _run_layout(preset, procs, pythonpath, lanes)
     finally:
         for s in spinners:
             s.kill()
             s.wait()
 
 
-def _run_layout(preset: str, procs, pythonpath: Path | None) -> dict:
+def _run_layout(preset: str, procs, pythonpath: Path | None, lanes: bool) -> dict:
     t0 = time.perf_counter()
     started = []
     for threads, seeds in procs:
         env = dict(os.environ)
         env.pop("POCL_MAX_PTHREAD_COUNT", None)
+        env.pop("PYCLOG_LANES", None)
+        if not lanes:
+            env["PYCLOG_LANES"] = "1"
         if threads:
             env["POCL_MAX_PTHREAD_COUNT"] = str(threads)
         if pythonpath:
@@ -182,7 +189,7 @@ def main(argv=None):
                     row = run_campaign_layout(a.preset, a.campaign, a.runs, name.split(", ")[1], Path(tmp))
             else:
                 row = run_layout(a.preset, plan[name], a.before if name == "before" else None,
-                                 n_cores if name == "threads, awake" else 0)
+                                 n_cores if name == "threads, awake" else 0, lanes=name == "lanes")
             rows[name].append(row)
             print(f"round {r + 1}: {name:14s} {len(plan[name])} process(es), {row['runs']} runs in {row['wall_s']:.1f} s: "
                   f"{row['runs_per_hour']:.0f} runs/h", flush=True)

@@ -210,6 +210,41 @@ def context_and_queue(dev):
     return _contexts[key]
 
 
+_lanes: dict = {}
+
+
+def cpu_lanes(dev, wanted: int) -> list:
+    """Up to `wanted` sub-devices of CPU dev, each an equal share of its cores (at least one): lanes
+    that run side by side, each with its own queue; [dev] itself on a GPU, for one lane, or where
+    the driver cannot partition.
+
+    Why: PoCL's threads wait on a condition variable between two launches of one queue, and a step is
+    a handful of short launches, so a second thread on one queue added 1.0x-1.3x on two cores, where a
+    second process added 2x. A queue on a sub-device runs on that sub-device's own threads only, so
+    two lanes stream their launches without waiting for each other (docs/bench/cpu-workers.md).
+    The partition is made once per (device, lanes) and kept: each lane's context and program are
+    cached by device like any other."""
+    cl = _cl()
+    units = dev.max_compute_units
+    if wanted <= 1 or units < 2 or not dev.type & cl.device_type.CPU:
+        return [dev]
+    lanes = min(int(wanted), units)
+    key = (dev.int_ptr, lanes)
+    if key not in _lanes:
+        try:
+            parts = dev.create_sub_devices([cl.device_partition_property.EQUALLY, units // lanes])
+        except (cl.Error, cl.LogicError, cl.RuntimeError):
+            parts = [dev]  # the driver cannot partition: one lane
+        _lanes[key] = parts[:lanes]
+    return _lanes[key]
+
+
+def root_device(dev):
+    """The device dev is a lane of (cpu_lanes), or dev itself."""
+    parent = getattr(dev, "parent_device", None)
+    return dev if parent is None else parent
+
+
 def build_program(dev, features):
     """The compiled program for (device, features), built once per process (this cache: 0.003 s).
 

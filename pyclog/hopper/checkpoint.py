@@ -38,9 +38,10 @@ from pyclog.errors import PyclogError
 
 FORMAT = "pyclog-checkpoint-1"
 META = "meta"
-TAG_KEYS = ("format", "version", "scene", "seeds", "precision", "device")
+TAG_KEYS = ("format", "version", "scene", "seeds", "precision", "device", "lanes")
+# "lanes": the seeds of each lane of a batch run in lanes (pyclog.hopper.lanes); absent for one engine
 TAG_NAMES = {"format": "checkpoint format", "version": "pyclog version", "scene": "scene", "seeds": "seeds",
-             "precision": "precision", "device": "device"}
+             "precision": "precision", "device": "device", "lanes": "split of the seeds into lanes"}
 
 
 class CheckpointError(PyclogError):

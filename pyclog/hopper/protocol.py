@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from pyclog import __version__
+from pyclog.core import device as devmod
 from pyclog.core.constants import GRAVITY as G
 from pyclog.core.device import device_description, device_label
 from pyclog.core.engine import Simulation
@@ -164,7 +165,7 @@ class Phase(StrEnum):
 def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None = None,
               hooks: Hooks | None = None, snapshot_every: int | None = None,
               watch: dict[str, Criterion] | None = None, checkpoint=None,
-              reorder_every: int | None = None, scene=None, profile=None) -> list[RunResult]:
+              reorder_every: int | None = None, scene=None, profile=None, lanes: int | None = None) -> list[RunResult]:
     """Run one replica per seed in one batch, to the first clog or censoring; results in seed order.
 
     snapshot_every: steps between hooks.every() calls (default: output.snapshot_every; 0 for none).
@@ -180,11 +181,37 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     scene: the engine Scene to start from (one replica per seed) instead of the seeds' random fills,
     e.g. a settled bed (pyclog.hopper.bed).
     profile: a pyclog.core.profile.StepProfile to fill with the engine's times (Simulation's profile).
+    lanes: on a CPU, the lanes the seeds are dealt to (pyclog.hopper.lanes; default $PYCLOG_LANES, else one
+    per core); 1 runs one engine on the whole device. Any value gives the same results, bitwise.
     """
-    batch = Batch(cfg, seeds, device, hooks or Hooks(), snapshot_every, watch, reorder_every, scene, profile)
-    progress = progress or Progress(False)
+    from pyclog.hopper.lanes import Lanes, lanes_for, wanted_lanes
+
+    seeds = [int(s) for s in seeds]
+    hooks = hooks or Hooks()
+    wanted_lanes(lanes)  # a bad value is refused before any work
+    device = devmod.select_device(device) if device is None or isinstance(device, str | int) else device
+    every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
+    # lanes only where nothing looks at the engine between polls but the protocol itself
+    parts = lanes_for(device, len(seeds), lanes) if type(hooks) is Hooks and not every and scene is None \
+        and profile is None else [device]
+    if len(parts) > 1:
+        from pyclog.hopper.lanes import deal
+
+        batch = Lanes(Batch(cfg, part, lane, hooks, snapshot_every, watch, reorder_every, None, None)
+                      for part, lane in zip(deal(seeds, len(parts)), parts, strict=True))
+    else:
+        batch = Batch(cfg, seeds, device, hooks, snapshot_every, watch, reorder_every, scene, profile)
+    try:
+        return _run(batch, progress or Progress(False), checkpoint)
+    finally:
+        if isinstance(batch, Lanes):
+            batch.close()
+
+
+def _run(batch, progress, checkpoint) -> list[RunResult]:
+    """Poll batch (a Batch, or Lanes of them) to its end, saving it to checkpoint when due."""
     tag = batch.resume(checkpoint) if checkpoint is not None else None
-    if batch.snap_every and batch.sim.step_count == 0:  # the series starts with the fill at t = 0
+    if getattr(batch, "snap_every", 0) and batch.sim.step_count == 0:  # the series starts with the fill at t = 0
         batch.hooks.every(batch.sim, 0, batch.seeds)
     while not batch.done:
         batch.poll()
@@ -351,39 +378,48 @@ class Batch:
                         f"done {states[Phase.DONE]}/{self.n_rep} | exited {int(self.counts.sum())} | {rate:,.0f} steps/s")
 
     # ---- checkpoints ------------------------------------------------------------------------------------
-    def resume(self, checkpoint) -> dict:
-        """The batch's checkpoint tag; the batch's state restored from the checkpoint when it holds this batch."""
-        from pyclog.hopper.checkpoint import make_tag, seed_span
+    def tag(self) -> dict:
+        """What this batch's checkpoint is of (pyclog.hopper.checkpoint.make_tag)."""
+        from pyclog.hopper.checkpoint import make_tag
         from pyclog.hopper.config import config_digest
 
-        sim = self.sim
-        tag = make_tag(config_digest(self.cfg), self.seeds, sim.precision, device_label(sim.device))
+        return make_tag(config_digest(self.cfg), self.seeds, self.sim.precision, device_label(self.sim.device))
+
+    def resume(self, checkpoint) -> dict:
+        """The batch's checkpoint tag; the batch's state restored from the checkpoint when it holds this batch."""
+        tag = self.tag()
         saved = checkpoint.load(tag)
-        if saved is not None and saved[0]["protocol"].get("criteria") != [repr(c) for c in self.criteria]:
-            checkpoint.log(f"checkpoint {checkpoint.path} followed other clog criteria; ignored: the batch starts "
-                           "from the beginning")
-            saved = None
         if saved is not None:
-            try:
-                sim.restore_state(saved[1])  # checks the grains before it writes anything
-            except (ParameterError, KeyError, ValueError) as exc:
-                checkpoint.log(f"checkpoint {checkpoint.path} does not fit this batch ({exc}); ignored: the batch "
-                               "starts from the beginning")
-                saved = None
-        if saved is not None:
-            host = saved[0]["protocol"]
-            self.phase = [Phase(ph) for ph in host["phase"]]
-            self.open_step, self.settled = list(host["open_step"]), list(host["settled"])
-            self.results = [None if d is None else _result_from(d, saved[1], r) for r, d in enumerate(host["results"])]
-            self.watches = [[_watch_from(self.criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
-            self.steps_done_at_last_snap = host["snapshot_step"]
-            self.wall0 = time.perf_counter() - host["wall_s"]
-            which = "seed" if len(self.seeds) == 1 else "seeds"
-            checkpoint.log(f"resuming {which} {seed_span(self.seeds)} from checkpoint at t = {sim.time:.4f} s, step "
-                           f"{sim.step_count:,} ({checkpoint.path})")
+            self.restore(saved[0]["protocol"], saved[1], checkpoint)
         return tag
 
-    def save(self, checkpoint, tag):
+    def restore(self, host: dict, arrays: dict, checkpoint, announce: bool = True) -> bool:
+        """Take the state saved by state() (host: its protocol part, arrays: its arrays); False, with a
+        message, when it does not fit this batch (nothing is changed then: the batch starts from the beginning).
+        announce: say where the batch resumes (Lanes says it once for all its lanes)."""
+        sim = self.sim
+        if host.get("criteria") != [repr(c) for c in self.criteria]:
+            checkpoint.log(f"checkpoint {checkpoint.path} followed other clog criteria; ignored: the batch starts "
+                           "from the beginning")
+            return False
+        try:
+            sim.restore_state(arrays)  # checks the grains before it writes anything
+        except (ParameterError, KeyError, ValueError) as exc:
+            checkpoint.log(f"checkpoint {checkpoint.path} does not fit this batch ({exc}); ignored: the batch "
+                           "starts from the beginning")
+            return False
+        self.phase = [Phase(ph) for ph in host["phase"]]
+        self.open_step, self.settled = list(host["open_step"]), list(host["settled"])
+        self.results = [None if d is None else _result_from(d, arrays, r) for r, d in enumerate(host["results"])]
+        self.watches = [[_watch_from(self.criteria[k], w) for k, w in enumerate(ws)] for ws in host["watches"]]
+        self.steps_done_at_last_snap = host["snapshot_step"]
+        self.wall0 = time.perf_counter() - host["wall_s"]
+        if announce:
+            announce_resume(checkpoint, self.seeds, sim.time, sim.step_count)
+        return True
+
+    def state(self) -> tuple[dict, dict]:
+        """The batch's whole state at the end of a poll: (the protocol's part, JSON-able; the arrays)."""
         host = {"phase": [ph.value for ph in self.phase], "open_step": self.open_step, "settled": self.settled,
                 "snapshot_step": self.steps_done_at_last_snap,
                 "results": [None if res is None else _result_state(res) for res in self.results],
@@ -393,7 +429,17 @@ class Batch:
         for r, res in enumerate(self.results):  # the arch of a finished replica: arrays beside the engine's
             if res is not None and res.arch is not None:
                 arrays.update({f"{ARCH_KEY}{r}.{k}": v for k, v in res.arch.items()})
-        checkpoint.save(tag, host, arrays)
+        return host, arrays
+
+    def save(self, checkpoint, tag):
+        checkpoint.save(tag, *self.state())
+
+
+def announce_resume(checkpoint, seeds, t: float, step: int):
+    from pyclog.hopper.checkpoint import seed_span
+
+    which = "seed" if len(seeds) == 1 else "seeds"
+    checkpoint.log(f"resuming {which} {seed_span(seeds)} from checkpoint at t = {t:.4f} s, step {step:,} ({checkpoint.path})")
 
 
 # ---- the protocol's state in a checkpoint (JSON: Python floats round-trip exactly) ----------------------
