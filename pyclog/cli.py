@@ -203,7 +203,8 @@ def build_parser():
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="change a scene value")
     r.add_argument("--seed", type=int, help="seed of the first run (default: protocol.seed)")
     r.add_argument("--runs", type=int, default=1, help="number of runs (seeds seed, seed+1, ...)")
-    r.add_argument("--batch", type=int, default=1, help="runs per device batch (replicas in one set of buffers)")
+    r.add_argument("--batch", type=int, default=1, help="runs per device batch (replicas in one set of buffers); on a "
+                   "CPU of several cores a batch runs in lanes, one per core, side by side (PYCLOG_LANES=1: one engine)")
     r.add_argument("--out", default="pyclog-runs.h5", help="HDF5 results file (runs are added; '' for none)")
     r.add_argument("--replace", action="store_true", help="a seed already in --out for this scene: overwrite its run")
     r.add_argument("--keep-both", action="store_true",

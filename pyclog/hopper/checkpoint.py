@@ -81,6 +81,12 @@ def seed_span(seeds) -> str:
     return ", ".join(map(str, seeds[:6])) + (", ..." if len(seeds) > 6 else "")
 
 
+def say_resuming(checkpoint, seeds, t: float, step: int):
+    """Tell checkpoint's log where the batch of these seeds resumes: at time t (s), step."""
+    which = "seed" if len(seeds) == 1 else "seeds"
+    checkpoint.log(f"resuming {which} {seed_span(seeds)} from checkpoint at t = {t:.4f} s, step {step:,} ({checkpoint.path})")
+
+
 def write(path: str | Path, meta: dict, arrays: dict[str, np.ndarray]):
     """Write a checkpoint atomically: PATH.tmp, fsync, rename over PATH, fsync of the folder.
     An OSError (disk full, permissions) leaves PATH as it was and removes PATH.tmp."""

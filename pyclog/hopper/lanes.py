@@ -115,18 +115,15 @@ class Lanes:
         self._pool.shutdown(wait=True)
 
     def report(self, progress):
-        from pyclog.hopper.protocol import Phase
-
         b0 = max(self.batches, key=lambda b: b.sim.step_count)  # the lanes step in lock-step until they end
-        phases = [ph for b in self.batches for ph in b.phase]
-        states = {ph: phases.count(ph) for ph in Phase}
+        phases = [str(ph) for b in self.batches for ph in b.phase]  # protocol.Phase values
         steps = sum(b.sim.step_count for b in self.batches)
         rate = steps / max(time.perf_counter() - min(b.wall0 for b in self.batches), 1e-9)
         exited = int(sum(b.counts.sum() for b in self.batches))
         if hasattr(progress, "advance"):
             progress.advance(b0.sim.step_count)
-        progress.update(f"t = {b0.sim.time:.3f} s | filling {states[Phase.FILLING]}, flowing {states[Phase.FLOWING]}, "
-                        f"done {states[Phase.DONE]}/{len(phases)} | exited {exited} | {rate:,.0f} steps/s in "
+        progress.update(f"t = {b0.sim.time:.3f} s | filling {phases.count('filling')}, flowing "
+                        f"{phases.count('flowing')}, done {phases.count('done')}/{len(phases)} | exited {exited} | {rate:,.0f} steps/s in "
                         f"{len(self.batches)} lanes")
 
     # ---- checkpoints: every lane's state in one file ---------------------------------------------------------
@@ -137,7 +134,7 @@ class Lanes:
         return tag
 
     def resume(self, checkpoint) -> dict:
-        from pyclog.hopper.protocol import announce_resume
+        from pyclog.hopper.checkpoint import say_resuming
 
         tag = self.tag()
         saved = checkpoint.load(tag)
@@ -152,7 +149,7 @@ class Lanes:
                     restored.append(b)
             if restored:  # where the batch stands: the lanes still running are all at the latest step
                 last = max(restored, key=lambda b: b.sim.step_count)
-                announce_resume(checkpoint, [s for b in restored for s in b.seeds], last.sim.time, last.sim.step_count)
+                say_resuming(checkpoint, [s for b in restored for s in b.seeds], last.sim.time, last.sim.step_count)
         return tag
 
     def save(self, checkpoint, tag):

@@ -415,7 +415,9 @@ class Batch:
         self.steps_done_at_last_snap = host["snapshot_step"]
         self.wall0 = time.perf_counter() - host["wall_s"]
         if announce:
-            announce_resume(checkpoint, self.seeds, sim.time, sim.step_count)
+            from pyclog.hopper.checkpoint import say_resuming
+
+            say_resuming(checkpoint, self.seeds, sim.time, sim.step_count)
         return True
 
     def state(self) -> tuple[dict, dict]:
@@ -433,13 +435,6 @@ class Batch:
 
     def save(self, checkpoint, tag):
         checkpoint.save(tag, *self.state())
-
-
-def announce_resume(checkpoint, seeds, t: float, step: int):
-    from pyclog.hopper.checkpoint import seed_span
-
-    which = "seed" if len(seeds) == 1 else "seeds"
-    checkpoint.log(f"resuming {which} {seed_span(seeds)} from checkpoint at t = {t:.4f} s, step {step:,} ({checkpoint.path})")
 
 
 # ---- the protocol's state in a checkpoint (JSON: Python floats round-trip exactly) ----------------------
