@@ -65,6 +65,18 @@ def test_peer_bed_is_the_paper_hopper_bed(n):
     assert np.array_equal(scene.positions[:n], scene.positions[n:])
 
 
+def test_peer_lanes_time_every_copy_of_the_bed(device):
+    """--lanes: the copies dealt to the CPU's lanes (one engine each), stepped side by side and timed together."""
+    peers = _peers()
+    cfg = peers.hopper_config(1000)
+    pos = peers.lattice_bed(cfg)
+    bed = (pos, np.zeros_like(pos), np.zeros_like(pos))
+    t = peers.time_pyclog_lanes(cfg, bed, "float64", 3, 2, steps=5, warmup=2)  # the default device, as `device`
+    assert t["grains"] == 3000 and t["s_per_step"] > 0
+    cpu_cores = device.type & 2 and device.max_compute_units >= 2  # CL_DEVICE_TYPE_CPU
+    assert t["lanes"] == (2 if cpu_cores else 1)
+
+
 def test_peer_data_file_and_mesh(tmp_path):
     peers = _peers()
     cfg = peers.hopper_config(1000)

@@ -2,7 +2,7 @@
 
     python bench/peers/liggghts_vs_pyclog.py [--quick] [--sizes 1000 5000 20000] [--steps 5000]
         [--settle 20000] [--ranks 1 2] [--precisions float64 mixed float32] [--replicas 4]
-        [--processes P] [--json results.json] [--workdir DIR]
+        [--lanes L] [--processes P] [--json results.json] [--workdir DIR]
 
 The bed: the paper's flat hopper (data/presets/paper.toml: glass grains of d = 1 mm, E = 70 GPa,
 nu = 0.25, e = 0.8, mu = 0.2, density 2500 kg/m^3; cylinder D0 = 15 d, outlet D = 3 d, dt = 5e-7 s)
@@ -16,7 +16,9 @@ for --steps steps after a warm-up (LIGGGHTS: its own "Loop time"; pyclog: wall-c
 after the first launches compiled). The same neighbour skin (pyclog's 0.1 d) is given to both.
 With --processes P each batch of --replicas copies also runs as P processes of one PoCL thread each,
 the copies dealt out, timed together (their particle-steps per second summed): how `pyclog campaign
---executor dask-local` runs on a CPU.
+--executor dask-local` runs on a CPU. With --lanes L each batch also runs in L lanes of one process
+(sub-devices of the CPU, one engine each, stepped side by side): how `pyclog run` and a campaign on
+`local` run a batch on a CPU.
 
 Nothing is installed: without `liggghts` or `mpirun` the script says how to get them and stops
 (pyclog alone still runs with --pyclog-only). Timings are only comparable within one run on an
@@ -282,6 +284,49 @@ def time_pyclog_processes(work: Path, n: int, bed, precision: str, replicas: int
             "processes": [{"grains": e["grains"], "s_per_step": e["s_per_step"]} for e in each]}
 
 
+def time_pyclog_lanes(cfg, bed, precision: str, replicas: int, lanes: int, steps: int, warmup: int, device=None,
+                      repeat: int = 1, reorder_every: int | None = None) -> dict:
+    """pyclog on R copies of the bed dealt out to L lanes of this process (sub-devices of the CPU, one engine each,
+    stepped side by side by threads: how `pyclog run` and `pyclog campaign` run a batch on a CPU,
+    pyclog.hopper.lanes): the seconds per step of the R copies together, the fastest of `repeat` runs."""
+    import threading
+
+    from pyclog.core.device import cpu_lanes, device_label, select_device
+
+    cfg = cfg.with_changes({"numerics.precision": precision})
+    pos, vel, omega = bed
+    diam = np.full(len(pos), cfg.d)
+    parts = cpu_lanes(select_device(device), lanes)
+    share = [replicas // len(parts) + (k < replicas % len(parts)) for k in range(len(parts))]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sims = [Simulation(scene_of_grains(cfg, [(pos, diam, vel, omega)] * r), device=d, reorder_every=reorder_every)
+                for r, d in zip(share, parts, strict=True) if r]
+    for sim in sims:
+        sim.set_wall(PLATE, False)
+
+    def side_by_side(k):
+        def go(sim):
+            sim.step(k)
+            sim.finish()
+        threads = [threading.Thread(target=go, args=(sim,)) for sim in sims]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+
+    t0 = time.perf_counter()
+    side_by_side(warmup)
+    t_warm = time.perf_counter()
+    s = math.inf
+    for _ in range(repeat):
+        t1 = time.perf_counter()
+        side_by_side(steps)
+        s = min(s, (time.perf_counter() - t1) / steps)
+    return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(parts[0]),
+            "grains": sum(sim.n for sim in sims), "lanes": len(sims)}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -296,6 +341,8 @@ def main(argv=None):
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2], help="LIGGGHTS MPI ranks")
     ap.add_argument("--precisions", nargs="+", default=["float64", "mixed", "float32"])
     ap.add_argument("--replicas", type=int, nargs="+", default=[4], help="pyclog batch sizes beyond 1 (copies of the bed)")
+    ap.add_argument("--lanes", type=int, default=0,
+                    help="also run each batch of --replicas in this many lanes of one process (sub-devices; 0: not)")
     ap.add_argument("--processes", type=int, default=0,
                     help="also run each batch of --replicas as this many processes of one PoCL thread each (0: not)")
     ap.add_argument("--pyclog-only", action="store_true", help="skip LIGGGHTS; pyclog starts from the unsettled lattice")
@@ -314,10 +361,11 @@ def main(argv=None):
     bad = [(k, v) for k, v in (("--steps", a.steps), ("--settle", a.settle), ("--warmup", a.warmup), ("--repeat", a.repeat)) if v < 1] + \
           [("--sizes", v) for v in a.sizes if not 100 <= v <= 10**6] + [("--ranks", v) for v in a.ranks if v < 1] + \
           [("--replicas", v) for v in a.replicas if v < 1] + \
-          [("--processes", a.processes)] * (a.processes < 0 or any(a.processes > v for v in a.replicas))
+          [("--processes", a.processes)] * (a.processes < 0 or any(a.processes > v for v in a.replicas)) + \
+          [("--lanes", a.lanes)] * (a.lanes < 0 or any(a.lanes > v for v in a.replicas))
     if bad:
         sys.exit("bad argument: " + ", ".join(f"{k} = {v}" for k, v in bad) + " (steps, settle, ranks, replicas >= 1; sizes 100..1e6; "
-                 "processes from 0 to the smallest --replicas)")
+                 "processes and lanes from 0 to the smallest --replicas)")
     if not a.pyclog_only:
         missing = [t for t in ("liggghts", "mpirun") if shutil.which(t) is None]
         if missing:
@@ -353,6 +401,13 @@ def main(argv=None):
                                  "precision": precision, "replicas": replicas, "n": n, "grains": t["grains"],
                                  "s_per_step": t["s_per_step"], "device": t["device"],
                                  "setup_and_warmup_s": t["setup_and_warmup_s"]})
+                    if a.lanes and replicas > 1:
+                        t = time_pyclog_lanes(cfg, bed, precision, replicas, a.lanes, a.steps, a.warmup, a.device,
+                                              a.repeat, a.reorder_every)
+                        rows.append({"code": "pyclog", "precision": precision, "replicas": replicas, "n": n,
+                                     "variant": f"{precision}, {replicas} replicas, {t['lanes']} lanes in one process",
+                                     "grains": t["grains"], "s_per_step": t["s_per_step"], "device": t["device"],
+                                     "setup_and_warmup_s": t["setup_and_warmup_s"]})
                     if a.processes and replicas > 1:
                         t = time_pyclog_processes(work, n, bed, precision, replicas, a.processes, a.steps, a.warmup,
                                                   a.device, a.repeat, a.reorder_every)
