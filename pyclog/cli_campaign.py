@@ -54,7 +54,7 @@ def executor_advice(spec: dict, device) -> str:
     if workers < 2:
         return ""
     return (f". On this CPU, `--executor dask-local` runs {workers} worker processes, one per core: on 2 cores a "
-            "campaign ran 1.45x the runs per hour of this one process (needs the `dask` extra)")
+            "campaign ran 1.37x the runs per hour of this one process and its lanes (needs the `dask` extra)")
 
 
 def _leading_comment(text: str) -> str:

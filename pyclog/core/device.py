@@ -214,16 +214,17 @@ _lanes: dict = {}
 
 
 def cpu_lanes(dev, wanted: int) -> list:
-    """Up to `wanted` sub-devices of CPU dev, each an equal share of its cores (at least one): lanes
-    that run side by side, each with its own queue; [dev] itself on a GPU, for one lane, or where
-    the driver cannot partition.
+    """Up to `wanted` sub-devices of CPU dev, each an equal share of its cores (at least one): the devices of
+    the lanes of a batch (pyclog.hopper.lanes), each lane an engine with its own context and queue; [dev]
+    itself on a GPU, for one lane, or where the driver cannot partition.
 
-    Why: PoCL's threads wait on a condition variable between two launches of one queue, and a step is
-    a handful of short launches, so a second thread on one queue added 1.0x-1.3x on two cores, where a
-    second process added 2x. A queue on a sub-device runs on that sub-device's own threads only, so
-    two lanes stream their launches without waiting for each other (docs/bench/cpu-workers.md).
-    The partition is made once per (device, lanes) and kept: each lane's context and program are
-    cached by device like any other."""
+    Why: PoCL's threads wait on a condition variable between two launches of one queue, and a step is a
+    handful of short launches, so one queue keeps a second core only partly busy (1.0x-1.3x on two
+    cores). Two queues give the threads a second stream of launches: 1.3x-1.4x the runs per hour of one
+    engine (docs/bench/cpu-workers.md). On PoCL 3.1 a sub-device's queue still runs on every thread of the
+    device (measured with perf), so lanes do not reach two processes (1.6x); a driver that keeps a
+    sub-device's work on its own cores would. The partition is made once per (device, lanes) and kept:
+    each lane's context and program are cached by device like any other."""
     cl = _cl()
     units = dev.max_compute_units
     if wanted <= 1 or units < 2 or not dev.type & cl.device_type.CPU:

@@ -2,9 +2,9 @@
 pyclog.core.device.cpu_lanes), each lane a Batch of its own with its own engine and queue, and the
 lanes poll side by side in threads of this process.
 
-Why: PoCL's threads sleep between two launches of one queue, so one engine gains little from a second
-core (1.0x-1.3x on two cores), while two queues on two sub-devices stream their launches without
-waiting for each other, as two processes do (docs/bench/cpu-workers.md).
+Why: PoCL's threads sleep between two launches of one queue, so one engine keeps a second core only
+partly busy (1.0x-1.3x on two cores); two queues give the threads a second stream of launches, 1.3x-1.4x
+the runs per hour of one engine, and two processes still more (1.6x: docs/bench/cpu-workers.md).
 
 Replicas never meet, and a replica's trajectory does not depend on which replicas share its engine:
 the results are bitwise those of one batch on the whole device (tested), in seed order. A lane's poll

@@ -92,7 +92,8 @@ def local_workers(workers: int | None = None, gpus: int | None = None, cores: in
     `workers`, else one per core, and each worker's PoCL runs cores // workers threads
     (POCL_MAX_PTHREAD_COUNT; a value already set in the environment is kept). Measured on 2 cores
     (docs/bench/cpu-workers.md): a second PoCL thread added 1.0x-1.3x to one process's `small` runs
-    per hour, a second process 2x; a 64-run campaign ran 1.45x faster on dask-local than on local.
+    per hour, a second process 2x; a 64-run campaign ran 1.37x faster on dask-local than on local (whose
+    batches run in lanes, one engine per core in the one process: pyclog.hopper.lanes).
     gpus, cores, environ: this machine's (None: found here); for tests."""
     if gpus is None:
         from pyclog.core.device import list_devices
