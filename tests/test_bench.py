@@ -74,7 +74,7 @@ def test_peer_lanes_time_every_copy_of_the_bed(device):
     t = peers.time_pyclog_lanes(cfg, bed, "float64", 3, 2, steps=5, warmup=2)  # the default device, as `device`
     assert t["grains"] == 3000 and t["s_per_step"] > 0
     cpu_cores = device.type & 2 and device.max_compute_units >= 2  # CL_DEVICE_TYPE_CPU
-    assert t["lanes"] == (2 if cpu_cores else 1)
+    assert t["engines"] == (2 if cpu_cores else 1)
 
 
 def test_peer_data_file_and_mesh(tmp_path):

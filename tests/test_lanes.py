@@ -6,7 +6,7 @@ import pytest
 from test_checkpoint import Interrupted, StopAtPoll, assert_same_results
 from tiny_hopper import tiny
 
-from pyclog.core.device import cpu_lanes, root_device
+from pyclog.core.device import cpu_lanes
 from pyclog.errors import ParameterError
 from pyclog.hopper import checkpoint as ck
 from pyclog.hopper.clog_criteria import Criterion
@@ -53,7 +53,7 @@ def test_cpu_lanes_are_sub_devices_of_an_equal_share_of_the_cores(cpu):
     units = cpu.max_compute_units
     lanes = cpu_lanes(cpu, 2)
     assert len(lanes) == 2
-    assert all(d.max_compute_units == units // 2 and root_device(d) == cpu for d in lanes)
+    assert all(d.max_compute_units == units // 2 and d.parent_device == cpu for d in lanes)
     assert cpu_lanes(cpu, 2) is lanes  # made once per (device, lanes)
     assert cpu_lanes(cpu, 1) == [cpu]
     assert len(cpu_lanes(cpu, 10 * units)) == units  # at most one lane per core

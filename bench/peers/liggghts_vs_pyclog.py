@@ -203,34 +203,63 @@ run {warmup}
 
 # ---- pyclog ---------------------------------------------------------------------------------
 
-def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None, repeat: int = 1,
-                reorder_every: int | None = None, ready=None) -> dict:
-    """Seconds per step of pyclog on R copies of the bed, plate disabled (outlet open): the fastest of
-    `repeat` consecutive runs of `steps` steps. reorder_every: the engine's (None: its default); ready: called
-    between the warm-up and the timed steps (time_pyclog_processes starts them together there)."""
+def shares(total: int, parts: int) -> list[int]:
+    """total copies dealt to parts as evenly as can be (the first parts one more)."""
+    return [total // parts + (k < total % parts) for k in range(parts)]
+
+
+def time_engines(cfg, bed, precision: str, copies: list[int], devices: list, steps: int, warmup: int, repeat: int = 1,
+                 reorder_every: int | None = None, ready=None) -> dict:
+    """Seconds per step of pyclog engines stepped side by side (threads, when more than one), engine k holding
+    copies[k] copies of the bed on devices[k], plate disabled (outlet open): the fastest of `repeat`
+    consecutive runs of `steps` steps of all of them. reorder_every: the engines' (None: their default);
+    ready: called between the warm-up and the timed steps (time_pyclog_processes starts them together there)."""
+    import threading
+
+    from pyclog.core.device import device_label
+
     cfg = cfg.with_changes({"numerics.precision": precision})
     pos, vel, omega = bed
     diam = np.full(len(pos), cfg.d)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # float32 on glass warns about resting overlaps: speed only here
-        sim = Simulation(scene_of_grains(cfg, [(pos, diam, vel, omega)] * replicas), device=device,
-                         reorder_every=reorder_every)
-    sim.set_wall(PLATE, False)
+        sims = [Simulation(scene_of_grains(cfg, [(pos, diam, vel, omega)] * r), device=d, reorder_every=reorder_every)
+                for r, d in zip(copies, devices, strict=True) if r]
+    for sim in sims:
+        sim.set_wall(PLATE, False)
+
+    def go(sim, k):
+        sim.step(k)
+        sim.finish()
+
+    def side_by_side(k):
+        if len(sims) == 1:
+            go(sims[0], k)
+            return
+        threads = [threading.Thread(target=go, args=(sim, k)) for sim in sims]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+
     t0 = time.perf_counter()
-    sim.step(warmup)
-    sim.finish()
+    side_by_side(warmup)
     t_warm = time.perf_counter()
     if ready:
         ready()
     s = math.inf
     for _ in range(repeat):
         t1 = time.perf_counter()
-        sim.step(steps)
-        sim.finish()
+        side_by_side(steps)
         s = min(s, (time.perf_counter() - t1) / steps)
-    from pyclog.core.device import device_label
+    return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(sims[0].device),
+            "grains": sum(sim.n for sim in sims), "engines": len(sims)}
 
-    return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(sim.device), "grains": sim.n}
+
+def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None, repeat: int = 1,
+                reorder_every: int | None = None, ready=None) -> dict:
+    """Seconds per step of pyclog on R copies of the bed in one engine (time_engines)."""
+    return time_engines(cfg, bed, precision, [replicas], [device], steps, warmup, repeat, reorder_every, ready)
 
 
 CHILD = """
@@ -258,9 +287,8 @@ def time_pyclog_processes(work: Path, n: int, bed, precision: str, replicas: int
     path = work / "bed.npz"
     np.savez(path, pos=bed[0], vel=bed[1], omega=bed[2])
     env = dict(os.environ, POCL_MAX_PTHREAD_COUNT="1")
-    share = [replicas // processes + (k < replicas % processes) for k in range(processes)]
     procs = []
-    for r in share:
+    for r in shares(replicas, processes):
         args = {"bed": str(path), "n": n, "precision": precision, "replicas": r, "steps": steps, "warmup": warmup,
                 "device": device, "repeat": repeat, "reorder_every": reorder_every}
         procs.append(subprocess.Popen([sys.executable, "-c", CHILD, str(Path(__file__).parent), json.dumps(args)], env=env,
@@ -287,44 +315,12 @@ def time_pyclog_processes(work: Path, n: int, bed, precision: str, replicas: int
 def time_pyclog_lanes(cfg, bed, precision: str, replicas: int, lanes: int, steps: int, warmup: int, device=None,
                       repeat: int = 1, reorder_every: int | None = None) -> dict:
     """pyclog on R copies of the bed dealt out to L lanes of this process (sub-devices of the CPU, one engine each,
-    stepped side by side by threads: how `pyclog run` and `pyclog campaign` run a batch on a CPU,
-    pyclog.hopper.lanes): the seconds per step of the R copies together, the fastest of `repeat` runs."""
-    import threading
+    stepped side by side: how `pyclog run` and `pyclog campaign` run a batch on a CPU, pyclog.hopper.lanes):
+    the seconds per step of the R copies together (time_engines; "engines": the lanes)."""
+    from pyclog.core.device import cpu_lanes, select_device
 
-    from pyclog.core.device import cpu_lanes, device_label, select_device
-
-    cfg = cfg.with_changes({"numerics.precision": precision})
-    pos, vel, omega = bed
-    diam = np.full(len(pos), cfg.d)
     parts = cpu_lanes(select_device(device), lanes)
-    share = [replicas // len(parts) + (k < replicas % len(parts)) for k in range(len(parts))]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        sims = [Simulation(scene_of_grains(cfg, [(pos, diam, vel, omega)] * r), device=d, reorder_every=reorder_every)
-                for r, d in zip(share, parts, strict=True) if r]
-    for sim in sims:
-        sim.set_wall(PLATE, False)
-
-    def side_by_side(k):
-        def go(sim):
-            sim.step(k)
-            sim.finish()
-        threads = [threading.Thread(target=go, args=(sim,)) for sim in sims]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-
-    t0 = time.perf_counter()
-    side_by_side(warmup)
-    t_warm = time.perf_counter()
-    s = math.inf
-    for _ in range(repeat):
-        t1 = time.perf_counter()
-        side_by_side(steps)
-        s = min(s, (time.perf_counter() - t1) / steps)
-    return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(parts[0]),
-            "grains": sum(sim.n for sim in sims), "lanes": len(sims)}
+    return time_engines(cfg, bed, precision, shares(replicas, len(parts)), parts, steps, warmup, repeat, reorder_every)
 
 
 def main(argv=None):
@@ -405,7 +401,7 @@ def main(argv=None):
                         t = time_pyclog_lanes(cfg, bed, precision, replicas, a.lanes, a.steps, a.warmup, a.device,
                                               a.repeat, a.reorder_every)
                         rows.append({"code": "pyclog", "precision": precision, "replicas": replicas, "n": n,
-                                     "variant": f"{precision}, {replicas} replicas, {t['lanes']} lanes in one process",
+                                     "variant": f"{precision}, {replicas} replicas, {t['engines']} lanes in one process",
                                      "grains": t["grains"], "s_per_step": t["s_per_step"], "device": t["device"],
                                      "setup_and_warmup_s": t["setup_and_warmup_s"]})
                     if a.processes and replicas > 1:

@@ -240,12 +240,6 @@ def cpu_lanes(dev, wanted: int) -> list:
     return _lanes[key]
 
 
-def root_device(dev):
-    """The device dev is a lane of (cpu_lanes), or dev itself."""
-    parent = getattr(dev, "parent_device", None)
-    return dev if parent is None else parent
-
-
 def build_program(dev, features):
     """The compiled program for (device, features), built once per process (this cache: 0.003 s).
 

@@ -46,10 +46,9 @@ def wanted_lanes(value=None) -> int | None:
     return value
 
 
-def lanes_for(device, n_seeds: int, lanes=None) -> list:
-    """The devices a batch of n_seeds runs on: one lane per core (or per `lanes`) of a CPU, at most one per
-    seed; [device] on a GPU or for one seed."""
-    wanted = wanted_lanes(lanes)
+def lanes_for(device, n_seeds: int, wanted: int | None = None) -> list:
+    """The devices a batch of n_seeds runs on: one lane per core (or `wanted` lanes, as wanted_lanes gives
+    them) of a CPU, at most one per seed; [device] on a GPU or for one seed."""
     wanted = device.max_compute_units if wanted is None else wanted
     return devmod.cpu_lanes(device, min(wanted, n_seeds))
 
@@ -83,6 +82,8 @@ class Lanes:
     """The Batch interface run_batch needs (done, poll, report, resume, save, results) over several Batches,
     one per lane."""
 
+    snap_every = 0  # lanes are used only without snapshots (run_batch)
+
     def __init__(self, batches):
         self.batches = list(batches)
         self.seeds = [s for b in self.batches for s in b.seeds]
@@ -115,16 +116,14 @@ class Lanes:
         self._pool.shutdown(wait=True)
 
     def report(self, progress):
-        b0 = max(self.batches, key=lambda b: b.sim.step_count)  # the lanes step in lock-step until they end
-        phases = [str(ph) for b in self.batches for ph in b.phase]  # protocol.Phase values
-        steps = sum(b.sim.step_count for b in self.batches)
-        rate = steps / max(time.perf_counter() - min(b.wall0 for b in self.batches), 1e-9)
-        exited = int(sum(b.counts.sum() for b in self.batches))
-        if hasattr(progress, "advance"):
-            progress.advance(b0.sim.step_count)
-        progress.update(f"t = {b0.sim.time:.3f} s | filling {phases.count('filling')}, flowing "
-                        f"{phases.count('flowing')}, done {phases.count('done')}/{len(phases)} | exited {exited} | {rate:,.0f} steps/s in "
-                        f"{len(self.batches)} lanes")
+        from pyclog.hopper.progress import report_batch
+
+        # the lanes step in lock-step until they end: the batch is where its furthest lane is, and its
+        # rate is that lane's steps per second, as one engine's would be
+        b0 = max(self.batches, key=lambda b: b.sim.step_count)
+        rate = b0.sim.step_count / max(time.perf_counter() - min(b.wall0 for b in self.batches), 1e-9)
+        report_batch(progress, b0.sim.time, b0.sim.step_count, [str(ph) for b in self.batches for ph in b.phase],
+                     int(sum(b.counts.sum() for b in self.batches)), rate, len(self.batches))
 
     # ---- checkpoints: every lane's state in one file ---------------------------------------------------------
     def tag(self) -> dict:

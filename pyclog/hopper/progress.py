@@ -58,6 +58,16 @@ def blended_s_per_unit(estimate: float, prior: float, elapsed_s: float, done: fl
     return (estimate * prior + elapsed_s) / (prior + done)
 
 
+def report_batch(progress, t: float, steps: int, phases: list[str], exited: int, rate: float, lanes: int = 1):
+    """The status line of a batch at time t (s) after `steps` steps: its replicas' phases (protocol.Phase
+    values), the grains exited, the steps per second; `lanes`, when more than one (pyclog.hopper.lanes)."""
+    if hasattr(progress, "advance"):  # a bar with a total (Progress) counts steps
+        progress.advance(steps)
+    progress.update(f"t = {t:.3f} s | filling {phases.count('filling')}, flowing {phases.count('flowing')}, "
+                    f"done {phases.count('done')}/{len(phases)} | exited {exited} | {rate:,.0f} steps/s"
+                    + (f" in {lanes} lanes" if lanes > 1 else ""))
+
+
 class RunWork:
     """The work of a `pyclog run` command in replica-steps: finished batches, the running batch (its
     steps reported by run_batch through Progress.advance) and the runs still to come.

@@ -49,7 +49,7 @@ from pyclog.hopper.config import HopperConfig
 from pyclog.hopper.fill import build_scene
 from pyclog.hopper.geometry import PLATE, material_of
 from pyclog.hopper.outlet_region import OutletSummary, summary_is_exact, summary_parameters
-from pyclog.hopper.progress import Progress  # the status line of run_batch (importable from here too)
+from pyclog.hopper.progress import Progress, report_batch  # the status line of run_batch (importable from here too)
 
 
 @dataclass
@@ -184,19 +184,17 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
     lanes: on a CPU, the lanes the seeds are dealt to (pyclog.hopper.lanes; default $PYCLOG_LANES, else one
     per core); 1 runs one engine on the whole device. Any value gives the same results, bitwise.
     """
-    from pyclog.hopper.lanes import Lanes, lanes_for, wanted_lanes
+    from pyclog.hopper.lanes import Lanes, deal, lanes_for, wanted_lanes
 
     seeds = [int(s) for s in seeds]
     hooks = hooks or Hooks()
-    wanted_lanes(lanes)  # a bad value is refused before any work
+    wanted = wanted_lanes(lanes)  # a bad value is refused before any work
     device = devmod.select_device(device) if device is None or isinstance(device, str | int) else device
     every = cfg["output"]["snapshot_every"] if snapshot_every is None else snapshot_every
     # lanes only where nothing looks at the engine between polls but the protocol itself
-    parts = lanes_for(device, len(seeds), lanes) if type(hooks) is Hooks and not every and scene is None \
+    parts = lanes_for(device, len(seeds), wanted) if type(hooks) is Hooks and not every and scene is None \
         and profile is None else [device]
     if len(parts) > 1:
-        from pyclog.hopper.lanes import deal
-
         batch = Lanes(Batch(cfg, part, lane, hooks, snapshot_every, watch, reorder_every, None, None)
                       for part, lane in zip(deal(seeds, len(parts)), parts, strict=True))
     else:
@@ -211,7 +209,7 @@ def run_batch(cfg: HopperConfig, seeds, device=None, progress: Progress | None =
 def _run(batch, progress, checkpoint) -> list[RunResult]:
     """Poll batch (a Batch, or Lanes of them) to its end, saving it to checkpoint when due."""
     tag = batch.resume(checkpoint) if checkpoint is not None else None
-    if getattr(batch, "snap_every", 0) and batch.sim.step_count == 0:  # the series starts with the fill at t = 0
+    if batch.snap_every and batch.sim.step_count == 0:  # the series starts with the fill at t = 0
         batch.hooks.every(batch.sim, 0, batch.seeds)
     while not batch.done:
         batch.poll()
@@ -370,12 +368,9 @@ class Batch:
         return state
 
     def report(self, progress):
-        states = {ph: self.phase.count(ph) for ph in Phase}
         rate = self.sim.step_count / max(time.perf_counter() - self.wall0, 1e-9)
-        if hasattr(progress, "advance"):  # a bar with a total (pyclog.hopper.progress.Progress) counts steps
-            progress.advance(self.sim.step_count)
-        progress.update(f"t = {self.sim.time:.3f} s | filling {states[Phase.FILLING]}, flowing {states[Phase.FLOWING]}, "
-                        f"done {states[Phase.DONE]}/{self.n_rep} | exited {int(self.counts.sum())} | {rate:,.0f} steps/s")
+        report_batch(progress, self.sim.time, self.sim.step_count, [str(ph) for ph in self.phase],
+                     int(self.counts.sum()), rate)
 
     # ---- checkpoints ------------------------------------------------------------------------------------
     def tag(self) -> dict:
