@@ -34,17 +34,21 @@ inline int grain_cell(const int rep, const preal4 x, const preal4 cell_lo, const
                     cell_coord(x.z, cell_lo.z, cell_lo.w, cell_n.z), cell_n.x, cell_n.y, cell_n.z);
 }
 
-__kernel void bin_grains(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
-                         __global const int *state, const preal4 cell_lo, const int4 cell_n,
-                         __global int *cell_count, __global int *cell_grains, const int cell_cap,
-                         __global int *flags, const int parity) {
-    if (get_global_id(0) == 0) {
+/* bin_grains' parameters (shared with the step block, step_block.cl) */
+#define BIN_PARAMS const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica, \
+    __global const int *state, const preal4 cell_lo, const int4 cell_n, __global int *cell_count, \
+    __global int *cell_grains, const int cell_cap, __global int *flags, const int parity
+#define BIN_ARGS n_work, work, pos, replica, state, cell_lo, cell_n, cell_count, cell_grains, cell_cap, flags, parity
+
+/* grain g of the work list into its cell (g = 0 also keeps the build's books) */
+inline void bin_grains_at(const int g, BIN_PARAMS) {
+    if (g == 0) {
         flags[FLAG_HALT_DRIFT] = flags[FLAG_HALT];
         /* the contacts the build hands out count from zero (build_neighbours, the next launch) */
         if (!flags[FLAG_HALT] && flags[rebuild_slot(parity)]) flags[FLAG_PAIRS] = 0;
     }
-    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || !flags[rebuild_slot(parity)]) return;
-    const int i = work[get_global_id(0)];
+    if (g >= n_work || flags[FLAG_HALT] || !flags[rebuild_slot(parity)]) return;
+    const int i = work[g];
     if (state[i] != GRAIN_ACTIVE) return;
     const preal4 x = pos[i];
     const int c = grain_cell(replica[i], x, cell_lo, cell_n);
@@ -54,28 +58,31 @@ __kernel void bin_grains(const int n_work, __global const int *work, __global co
     atomic_max(&flags[FLAG_CELL_NEEDED], slot + 1);
 }
 
+__kernel void bin_grains(BIN_PARAMS) { bin_grains_at((int)get_global_id(0), BIN_ARGS); }
+
 /* Each build also sorts every list by neighbour id, splits it at lower (the neighbours of smaller id first),
  * and gives each grain its block of contacts for its upper entries (see common.h), counted by FLAG_PAIRS
  * (reset by bin_grains): with PYCLOG_GROUP_PACK the blocks of a work-group are packed in work-item order
  * at a base that one integer atomic per group takes (GPUs), else each grain takes its own (CPUs). Where
  * a block lands changes no result: every sum runs over the sorted lists, and the read-backs and
  * checkpoints go by grain id. */
+/* build_neighbours' parameters (shared with the step block, step_block.cl) */
+#define BUILD_PARAMS const int n_work, __global const int *work, __global const preal4 *pos, \
+    __global const int *replica, __global const int *state, const preal4 cell_lo, const int4 cell_n, \
+    __global const int *cell_count, __global const int *cell_grains, const int cell_cap, const preal skin, \
+    NB_SET_PARAMS(0), NB_SET_PARAMS(1), __global preal4 *pos_at_build, __global const int *grain_id, \
+    __global const preal *wall_real, __global const int *wall_int, const int n_walls, __global int *wall_near, \
+    __global int *flags, const int parity
+#define BUILD_ARGS n_work, work, pos, replica, state, cell_lo, cell_n, cell_count, cell_grains, cell_cap, skin, \
+    NB_SET_ARGS(0), NB_SET_ARGS(1), pos_at_build, grain_id, wall_real, wall_int, n_walls, wall_near, flags, parity
+
+/* grain g's new list. With PYCLOG_GROUP_PACK every work-item of the group calls it (it holds barriers):
+ * up, the group's upper counts, then their prefix sum, and base, where the group's contacts start, are
+ * the kernel's local memory */
 #if PYCLOG_GROUP_PACK
-__kernel __attribute__((reqd_work_group_size(BUILD_GROUP, 1, 1)))
+inline void build_neighbours_at(const int g, BUILD_PARAMS, __local int *up, __local int *base) {
 #else
-__kernel
-#endif
-void build_neighbours(const int n_work, __global const int *work, __global const preal4 *pos, __global const int *replica,
-                      __global const int *state, const preal4 cell_lo, const int4 cell_n,
-                      __global const int *cell_count,
-                      __global const int *cell_grains, const int cell_cap, const preal skin,
-                      NB_SET_PARAMS(0), NB_SET_PARAMS(1),
-                      __global preal4 *pos_at_build, __global const int *grain_id,
-                      __global const preal *wall_real, __global const int *wall_int, const int n_walls,
-                      __global int *wall_near, __global int *flags, const int parity) {
-#if PYCLOG_GROUP_PACK
-    __local int up[BUILD_GROUP];  /* the group's upper counts, then their prefix sum */
-    __local int base;             /* where the group's contacts start */
+inline void build_neighbours_at(const int g, BUILD_PARAMS) {
 #endif
     /* the same decision in every work-item; with PYCLOG_GROUP_PACK every work-item reaches the barriers
      * below (PoCL's CPU driver mishandles a return before a barrier, even one the whole group takes) */
@@ -86,7 +93,6 @@ void build_neighbours(const int n_work, __global const int *work, __global const
     const int to_1 = !flags[FLAG_NB_CUR];
     const NbSet old = pick_set(!to_1, NB_SET_ARGS(0), NB_SET_ARGS(1));
     const NbSet nb = pick_set(to_1, NB_SET_ARGS(0), NB_SET_ARGS(1));
-    const int g = (int)get_global_id(0);
     const int i = go && g < n_work ? work[g] : -1;
     const int listed = i >= 0 && state[i] == GRAIN_ACTIVE;
     int count = 0, lower = 0;
@@ -139,11 +145,11 @@ void build_neighbours(const int n_work, __global const int *work, __global const
     if (lid == 0) {
         int sum = 0;
         for (int a = 0; a < BUILD_GROUP; ++a) { const int u = up[a]; up[a] = sum; sum += u; }
-        base = sum ? atomic_add(&flags[FLAG_PAIRS], sum) : 0;
+        *base = sum ? atomic_add(&flags[FLAG_PAIRS], sum) : 0;
     }
     barrier(CLK_LOCAL_MEM_FENCE);
     if (!listed) return;
-    const int offset = base + up[lid];
+    const int offset = *base + up[lid];
 #else
     if (!listed) return;
     const int offset = atomic_add(&flags[FLAG_PAIRS], count - lower);
@@ -172,6 +178,16 @@ void build_neighbours(const int n_work, __global const int *work, __global const
     wall_near[i] = walls_near(wall_real, wall_int, n_walls, xi, xi.w + skin);  /* with pos_at_build: see walls.h */
 #endif
 }
+
+#if PYCLOG_GROUP_PACK
+__kernel __attribute__((reqd_work_group_size(BUILD_GROUP, 1, 1))) void build_neighbours(BUILD_PARAMS) {
+    __local int up[BUILD_GROUP];
+    __local int base;
+    build_neighbours_at((int)get_global_id(0), BUILD_ARGS, up, &base);
+}
+#else
+__kernel void build_neighbours(BUILD_PARAMS) { build_neighbours_at((int)get_global_id(0), BUILD_ARGS); }
+#endif
 
 /* For each lower entry of grain i's list (partner j of smaller id), the contact number of the pair in
  * j's block: i's place among j's upper entries, found by bisection (j's list is sorted by id); -1 if

@@ -47,16 +47,19 @@ inline real omega2_limit_of(const real dt_shear, const real max_omega_dt) {
     return dt_shear > (real)0 ? (max_omega_dt * max_omega_dt) / (dt_shear * dt_shear) : (real)INFINITY;
 }
 
-__kernel void pair_forces(const int n_work, __global const int *work, const real dt_shear,
-                          __global const preal4 *pos, __global const real4 *vel_pred,
-                          __global const real4 *omega_pred, __global const int *state,
-                          NB_SET_PARAMS(0), NB_SET_PARAMS(1), __global real4 *pair_out,
-                          __global const int *grain_id, __global const real *mass, __global const int *material,
-                          __global const real4 *pair_table, const int n_materials,
-                          const real max_overlap_fraction, const real max_omega_dt, __global int *flags,
-                          const int parity) {
-    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
-    const int i = work[get_global_id(0)];
+/* pair_forces' parameters (shared with the step block, step_block.cl) */
+#define PAIR_PARAMS const int n_work, __global const int *work, const real dt_shear, __global const preal4 *pos, \
+    __global const real4 *vel_pred, __global const real4 *omega_pred, __global const int *state, \
+    NB_SET_PARAMS(0), NB_SET_PARAMS(1), __global real4 *pair_out, __global const int *grain_id, \
+    __global const real *mass, __global const int *material, __global const real4 *pair_table, const int n_materials, \
+    const real max_overlap_fraction, const real max_omega_dt, __global int *flags, const int parity
+#define PAIR_ARGS n_work, work, dt_shear, pos, vel_pred, omega_pred, state, NB_SET_ARGS(0), NB_SET_ARGS(1), pair_out, \
+    grain_id, mass, material, pair_table, n_materials, max_overlap_fraction, max_omega_dt, flags, parity
+
+/* the pairs that grain g of the work list owns */
+inline void pair_forces_at(const int g, PAIR_PARAMS) {
+    if (g >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
+    const int i = work[g];
     if (state[i] == GRAIN_REMOVED) return;  /* its partners skip the pair */
     const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ flags[rebuild_slot(parity)], NB_SET_ARGS(0), NB_SET_ARGS(1));
     const preal4 xi = pos[i];
@@ -120,6 +123,8 @@ __kernel void pair_forces(const int n_work, __global const int *work, const real
     }
     watch_flags(watch, grain_id[i], dt_shear, max_omega_dt, flags);
 }
+
+__kernel void pair_forces(PAIR_PARAMS) { pair_forces_at((int)get_global_id(0), PAIR_ARGS); }
 
 #if PYCLOG_WALL_MESH
 /* the mesh walls' arguments (clkernels/mesh.h): triangles, their cell bins, the contacts' history, the
@@ -321,17 +326,20 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
               pick_set(flags[FLAG_NB_CUR], NB_SET_ARGS(0), NB_SET_ARGS(1)), SUM_ARGS, &f, &t);
 }
 
-__kernel void forces_and_kick(const int n_work, __global const int *work, const real dt, const real4 gravity,
-                              __global const preal4 *pos,
-                              __global real4 *vel, __global real4 *omega,
-                              __global const real4 *vel_pred, __global const real4 *omega_pred,
-                              __global int *state, NB_SET_PARAMS(0), NB_SET_PARAMS(1), SUM_PARAMS,
-                              const preal4 cell_lo, const int4 cell_n, __global int *cell_count, const preal exit_z,
-                              const preal sink_z, __global int *exit_step, __global int *exit_count,
-                              const real max_speed, const int parity) {
-    if ((int)get_global_id(0) >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
+/* forces_and_kick's parameters (shared with the step block, step_block.cl) */
+#define STEP_PARAMS const int n_work, __global const int *work, const real dt, const real4 gravity, \
+    __global const preal4 *pos, __global real4 *vel, __global real4 *omega, __global const real4 *vel_pred, \
+    __global const real4 *omega_pred, __global int *state, NB_SET_PARAMS(0), NB_SET_PARAMS(1), SUM_PARAMS, \
+    const preal4 cell_lo, const int4 cell_n, __global int *cell_count, const preal exit_z, const preal sink_z, \
+    __global int *exit_step, __global int *exit_count, const real max_speed, const int parity
+#define STEP_ARGS n_work, work, dt, gravity, pos, vel, omega, vel_pred, omega_pred, state, NB_SET_ARGS(0), NB_SET_ARGS(1), \
+    SUM_ARGS, cell_lo, cell_n, cell_count, exit_z, sink_z, exit_step, exit_count, max_speed, parity
+
+/* grain g of the work list: its sum and closing kick */
+inline void forces_and_kick_at(const int g, STEP_PARAMS) {
+    if (g >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int built = flags[rebuild_slot(parity)];
-    const int i = work[get_global_id(0)];
+    const int i = work[g];
     if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
     const preal4 x = pos[i];
     const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ built, NB_SET_ARGS(0), NB_SET_ARGS(1));
@@ -344,3 +352,5 @@ __kernel void forces_and_kick(const int n_work, __global const int *work, const 
     closing_kick(i, grain_id[i], flags[FLAG_STEP], dt, gravity, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
                  exit_step, exit_count, max_speed, flags);
 }
+
+__kernel void forces_and_kick(STEP_PARAMS) { forces_and_kick_at((int)get_global_id(0), STEP_ARGS); }

@@ -14,15 +14,18 @@
  * cells.cl, and forces_and_kick.
  */
 
-__kernel void kick_drift(const int n_work, __global const int *work, const real dt, const real4 gravity,
-                         __global preal4 *pos, __global real4 *vel, __global real4 *omega,
-                         __global real4 *vel_pred, __global real4 *omega_pred,
-                         __global const real4 *force, __global const real4 *torque,
-                         __global const real *mass, __global int *state,
-                         __global const preal4 *pos_at_build, const preal half_skin,
-                         __global int *flags, const int parity) {
+/* kick_drift's parameters, shared by the kernel and the step block (step_block.cl) that calls the same body */
+#define KICK_DRIFT_PARAMS const int n_work, __global const int *work, const real dt, const real4 gravity, \
+    __global preal4 *pos, __global real4 *vel, __global real4 *omega, __global real4 *vel_pred, \
+    __global real4 *omega_pred, __global const real4 *force, __global const real4 *torque, __global const real *mass, \
+    __global int *state, __global const preal4 *pos_at_build, const preal half_skin, __global int *flags, const int parity
+#define KICK_DRIFT_ARGS n_work, work, dt, gravity, pos, vel, omega, vel_pred, omega_pred, force, torque, mass, state, \
+    pos_at_build, half_skin, flags, parity
+
+/* grain g of the work list (work-item g of a kick_drift launch; g = 0 also keeps the step's books) */
+inline void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
     if (flags[FLAG_HALT_DRIFT] || flags[FLAG_OVERFLOW]) return;
-    if (get_global_id(0) == 0) {  /* the step's bookkeeping (see common.h) */
+    if (g == 0) {  /* the step's bookkeeping (see common.h) */
         if (flags[FLAG_STATUS]) {
             flags[FLAG_HALT] = 1;
         } else {
@@ -35,8 +38,8 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
             flags[last] = 0;
         }
     }
-    if ((int)get_global_id(0) >= n_work) return;
-    const int i = work[get_global_id(0)];
+    if (g >= n_work) return;
+    const int i = work[g];
     const int s = state[i];
     if (s == GRAIN_LEAVING) state[i] = GRAIN_REMOVED;
     if (s != GRAIN_ACTIVE) return;
@@ -60,6 +63,8 @@ __kernel void kick_drift(const int n_work, __global const int *work, const real 
     moved.w = (preal)0;
     if (NORM2_3(moved) > half_skin * half_skin) flags[rebuild_slot(parity)] = 1;
 }
+
+__kernel void kick_drift(KICK_DRIFT_PARAMS) { kick_drift_at((int)get_global_id(0), KICK_DRIFT_ARGS); }
 
 /* The closing half kick of the grain in slot i (grain id id_i) with its new force f and torque t, the
  * exit count and the checks. */

@@ -47,7 +47,12 @@ FLAG_SUNK = 11  # grains removed below the sink (the host then shortens the work
 FLAG_OVERFLOW = 12  # the STATUS_OVERFLOW bits again, in a slot that only the builds write
 FLAG_REBUILD_ODD = 13  # FLAG_REBUILD of the odd steps
 FLAG_PAIRS = 14  # contacts (pairs) handed out by the last build: the size its pair arrays need
+FLAG_SYNC_FAILED = 15  # a step block's workers did not all run at once (step_block.cl): the block stopped
 N_FLAGS = 16
+# spins of a step block's worker waiting for the others (step_block.cl) before it gives up: seconds of
+# spinning, far beyond any wait for a thread the OS preempted (milliseconds), so reached only when the
+# driver cannot run the block's workers at once
+STEP_SYNC_SPINS = 2**32
 NO_GRAIN = 2**31 - 1  # FLAG_GRAIN before any grain is flagged: the largest int32, which atomic_min lowers
 
 # status bits (FLAG_STATUS)
@@ -99,7 +104,7 @@ KERNEL_SHARED = (
     "GRAIN_ACTIVE", "GRAIN_REMOVED", "GRAIN_LEAVING",
     "FLAG_REBUILD", "FLAG_STATUS", "FLAG_GRAIN", "FLAG_NB_NEEDED", "FLAG_CELL_NEEDED", "FLAG_OMEGA_DT",
     "FLAG_STEP", "FLAG_HALT", "FLAG_HALT_DRIFT", "FLAG_NB_CUR", "FLAG_REBUILDS", "FLAG_SUNK", "FLAG_OVERFLOW",
-    "FLAG_REBUILD_ODD", "FLAG_PAIRS",
+    "FLAG_REBUILD_ODD", "FLAG_PAIRS", "FLAG_SYNC_FAILED", "STEP_SYNC_SPINS",
     "STATUS_NAN", "STATUS_OVERLAP", "STATUS_SPEED", "STATUS_NB_OVERFLOW", "STATUS_CELL_OVERFLOW",
     "STATUS_DAMPING", "STATUS_UNRESOLVED", "STATUS_PAIR_OVERFLOW", "BUILD_GROUP",
     "SHEAR_STICKS", "SHEAR_SLIDES", "STUCK_STEPS",

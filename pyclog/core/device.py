@@ -19,7 +19,8 @@ from pyclog import datafiles
 from pyclog.core import constants, law, walls
 from pyclog.errors import DeviceError
 
-KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "mesh.h", "cells.cl", "integrate.cl", "forces.cl", "observe.cl", "reorder.cl")
+KERNEL_FILES = ("common.h", "walls.h", "hertz_mindlin.h", "mesh.h", "cells.cl", "integrate.cl", "forces.cl", "step_block.cl",
+                "observe.cl", "reorder.cl")
 
 NO_DEVICE_HELP = (
     "no OpenCL device found. Install an OpenCL driver: `pip install 'pyclog-dem[pocl]'` "

@@ -49,6 +49,7 @@ from pyclog.core.constants import (
     FLAG_STATUS,
     FLAG_STEP,
     FLAG_SUNK,
+    FLAG_SYNC_FAILED,
     GRAIN_ACTIVE,
     GRAIN_LEAVING,
     GRAIN_REMOVED,
@@ -62,11 +63,12 @@ from pyclog.core.constants import STATUS_UNSTABLE as UNSTABLE
 from pyclog.core.diagnostics import instability_error
 from pyclog.core.engine_state import EngineState
 from pyclog.core.features import Features, check_build
-from pyclog.core.kernel_args import ArgumentTable
+from pyclog.core.kernel_args import ArgumentTable, arg_names
 from pyclog.core.memory_order import REORDER_EVERY, MemoryOrder
 from pyclog.core.mesh_engine import MeshWalls
 from pyclog.core.precision import float32_problems
 from pyclog.core.readback import ReadBack
+from pyclog.core.step_workers import StepWorkers, device_lock, wanted_step_workers
 from pyclog.core.walls import pack_walls
 from pyclog.errors import PrecisionWarning
 
@@ -107,7 +109,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
     """
 
     def __init__(self, scene, device=None, precision: str | None = None, features: Features | None = None,
-                 block_steps: int | None = None, reorder_every: int | None = None, profile=False):
+                 block_steps: int | None = None, reorder_every: int | None = None, profile=False,
+                 step_workers: int | None = None):
         """block_steps: steps enqueued between two reads of the flags (default BLOCK_STEPS). Any value
         gives the same trajectory, bitwise; larger ones cost fewer host round trips, and an
         instability stops the block where it happens, so they cost nothing when a run fails.
@@ -115,7 +118,11 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
         (pyclog.core.memory_order; default REORDER_EVERY, 0 never). Any value gives the same
         trajectory, bitwise; it only changes how well the caches hold neighbours.
         profile: True or a pyclog.core.profile.StepProfile to fill: time every launch with OpenCL
-        profiling events and the host's tasks, per phase (self.profile; results are the same)."""
+        profiling events and the host's tasks, per phase (self.profile; results are the same).
+        step_workers: how a CPU runs a block of steps (pyclog.core.step_workers): None (default:
+        PYCLOG_STEP_WORKERS, else timed), 0 one launch per kernel, N one launch per block with N
+        workers. Any value gives the same trajectory, bitwise. GPUs, and profiles, launch the kernels
+        one by one."""
         import pyopencl as cl
 
         from pyclog.errors import ParameterError
@@ -130,6 +137,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             raise ParameterError("reorder_every", reorder_every,
                                  "an integer from 0 (never) to 1,000,000 (neighbour-list builds between reorderings)")
         self.reorder_every = int(reorder_every)
+        fixed_workers = wanted_step_workers(step_workers)
 
         self.cl = cl
         self.scene = scene
@@ -162,6 +170,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             self.profile = profile if isinstance(profile, StepProfile) else StepProfile()
             self.queue = cl.CommandQueue(self.ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
         self.program = devmod.build_program(self.device, self.features)
+        self._setup_step_block(fixed_workers)
         self.n = scene.n_grains
         self.n_replicas = scene.n_replicas
         self.n_walls = len(scene.walls)
@@ -284,6 +293,24 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             if hasattr(self, "kernel_args"):
                 self.kernel_args.update(pair_out=self.pair_out)
 
+    def _setup_step_block(self, fixed):
+        """On a CPU (and a build without group packing, not profiled): whole blocks of steps in one
+        launch of step_block (clkernels/step_block.cl), its workers counted by self.workers."""
+        cl = self.cl
+        self.workers = None
+        cpu = bool(self.device.type & cl.device_type.CPU)
+        if fixed == 0 or not cpu or self.features.group_pack or self.profile is not None:
+            return
+        most = int(self.device.max_compute_units)
+        if fixed is not None and fixed > most:
+            from pyclog.errors import ParameterError
+
+            raise ParameterError("step_workers", fixed, f"0 (one launch per kernel) or 1 to {most} (the compute "
+                                 f"units of {self.device.name.strip()})")
+        self.workers = StepWorkers(most, fixed)
+        self.step_sync = self._buf(np.zeros(4, np.int32))
+        self._device_lock = device_lock(self.device)
+
     def _kernels(self):
         """The step's kernels, bound by name to one argument table (set_arg costs more than a launch):
         one instance of each per parity of the step number (their argument `parity`)."""
@@ -306,6 +333,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary, "pair_out": self.pair_out,
             **self._mesh_arg_values,
         })
+        if self.workers is not None:
+            self.kernel_args.values["step_sync"] = self.step_sync
         p = self.program
         self.k_force = self.cl.Kernel(p, "contact_forces")
         self.k_pair_eval = self.cl.Kernel(p, "pair_forces")  # with its own dt_shear, outside the step loop
@@ -316,6 +345,11 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             for name in ("kick_drift", "bin_grains", "build_neighbours", "forces_and_kick"))
         self.k_pair = [self.kernel_args.bind(self.cl.Kernel(p, "pair_forces"), parity=i32(parity), dt_shear=R(self.dt))
                        for parity in (0, 1)]
+        if self.workers is not None:
+            self.k_block = self.kernel_args.bind(self.cl.Kernel(p, "step_block"), n_steps=i32(0), first_parity=i32(0))
+            names = arg_names(self.k_block)
+            self._block_arg = {"n_steps": names.index("n_steps"), "first_parity": names.index("first_parity")}
+            self._block_set = (0, 0)
 
     def _nb_args(self):
         """Both neighbour-list sets (their arrays and capacities): the device picks the current one."""
@@ -482,13 +516,16 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
                 with self._timed("reorder"):
                     self.reorder()
             t0, steps0, rebuilds0 = (time.perf_counter(), self.step_count, self.rebuilds) if prof else (0, 0, 0)
-            for s in range(self.step_count + 1, min(self.step_count + self.block_steps, target) + 1):
-                for name, kernel, size in zip(names, kernels[s % 2], local, strict=True):
-                    ev = cl.enqueue_nd_range_kernel(q, kernel, self._global, size)
-                    if prof:
-                        prof.launched(name, ev)
-            with self._timed("read flags"):
-                flags = self._read_flags()
+            if self.workers is None:
+                for s in range(self.step_count + 1, min(self.step_count + self.block_steps, target) + 1):
+                    for name, kernel, size in zip(names, kernels[s % 2], local, strict=True):
+                        ev = cl.enqueue_nd_range_kernel(q, kernel, self._global, size)
+                        if prof:
+                            prof.launched(name, ev)
+                with self._timed("read flags"):
+                    flags = self._read_flags()
+            else:
+                flags = self._step_block(target)
             if prof:
                 prof.collect()
                 prof.counted(self.step_count - steps0, self.rebuilds - rebuilds0, time.perf_counter() - t0)
@@ -505,6 +542,42 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
                     self._refresh_work()
         if self._flags[FLAG_STATUS] & UNSTABLE:
             self._raise_instability()
+
+    def _step_block(self, target: int) -> np.ndarray:
+        """One block of steps (at most block_steps, fewer for a try of the other worker count, none past
+        target) in one launch of step_block; returns the flags read after it."""
+        workers, steps = self.workers.pick(self.block_steps)
+        # above 1 worker, the device's lock: another engine of this process with a block of several
+        # workers on the device would keep some of them waiting
+        locked = workers > 1 and self._device_lock.acquire(blocking=False)
+        workers = workers if locked else 1
+        first, last = self.step_count + 1, min(self.step_count + steps, target)
+        t0 = time.perf_counter()
+        try:
+            wanted = (last - first + 1, first % 2)
+            if wanted != self._block_set:
+                for name, value in zip(("n_steps", "first_parity"), wanted, strict=True):
+                    self.k_block.set_arg(self._block_arg[name], np.int32(value))
+                self._block_set = wanted
+            self.cl.enqueue_nd_range_kernel(self.queue, self.k_block, (workers,), (1,))
+            flags = self._read_flags()
+        finally:
+            if locked:
+                self._device_lock.release()
+        self.workers.took(workers, time.perf_counter() - t0, last - first + 1)
+        if flags[FLAG_SYNC_FAILED]:
+            self._sync_failed(workers)
+        return flags
+
+    def _sync_failed(self, workers: int):
+        from pyclog.errors import DeviceError
+
+        self.cl.enqueue_fill_buffer(self.queue, self.step_sync, np.int32(0), 0, self.step_sync.size)
+        raise DeviceError(
+            f"a block of steps ran with {workers} workers on {self.device.name.strip()}, which did not run them all at "
+            "once (a worker waited seconds for the others), so the block stopped part-way and this simulation's "
+            "state is no longer valid. Run with PYCLOG_STEP_WORKERS=1 (one worker a block) or 0 (one launch per "
+            "kernel); both give the same results")
 
     def _timed(self, task):
         """A host task, timed when profiling (its device work finished inside it)."""

@@ -1,0 +1,105 @@
+"""How a CPU runs a block of steps: one launch of clkernels/step_block.cl, with how many workers.
+
+On a CPU driver (PoCL) a launch costs tens of microseconds of hand-over between the driver's threads,
+five launches a step; a step block is one launch per block, its workers meeting at global barriers that
+cost well under a microsecond while every worker has a core. When they do not (more busy threads than
+cores: several processes, or other work on the machine), a worker waiting for one the OS preempted
+spins for a scheduler slice, and one worker, which never waits, is faster. Any number of workers
+gives the same bits (step_block.cl), so the choice is a speed setting alone: by default it is timed,
+block by block, and the faster kept, the other count tried again now and then in case the load changed.
+
+PYCLOG_STEP_WORKERS (or Simulation's step_workers) fixes it: 0 launches the kernels one by one (as on
+GPUs, and for profiles), N runs every block with N workers (1 to the device's compute units).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections import deque
+
+from pyclog.errors import ParameterError
+
+ENV = "PYCLOG_STEP_WORKERS"
+# blocks between two tries of the count that lost the last comparison; doubled each time it loses
+# again (a machine that stays oversubscribed pays ~1 slow block in FIRST_RETRY..LAST_RETRY), reset
+# when it wins
+FIRST_RETRY, LAST_RETRY = 8, 256
+# steps of a block that tries the other count: a short block, so that a try that loses (several times
+# slower when oversubscribed) costs little; the flags read it adds is ~1 % of such a block
+TRIAL_STEPS = 25
+
+_busy: dict[int, threading.Lock] = {}
+_busy_guard = threading.Lock()
+
+
+def wanted_step_workers(value=None) -> int | None:
+    """value, else PYCLOG_STEP_WORKERS, checked: None (time it), 0 (kernel launches) or a count >= 1."""
+    where = "step_workers"
+    if value is None:
+        text = os.environ.get(ENV, "").strip()
+        if not text:
+            return None
+        where = ENV
+        try:
+            value = int(text)
+        except ValueError:
+            raise ParameterError(ENV, text, "0 (one launch per kernel) or a worker count from 1 to 1024; "
+                                 "unset: timed") from None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 1024:
+        raise ParameterError(where, value, "0 (one launch per kernel) or a worker count from 1 to 1024; None: timed")
+    return int(value)
+
+
+def device_lock(device) -> threading.Lock:
+    """One lock per OpenCL device in this process: a block of several workers holds it, so that two
+    engines on one device never each wait for workers that the other's block keeps busy."""
+    key = int(device.int_ptr)
+    with _busy_guard:
+        return _busy.setdefault(key, threading.Lock())
+
+
+class StepWorkers:
+    """The worker count of each step block: `most` (the device's compute units) or 1, whichever ran
+    faster (seconds per step, the best of two blocks in a row against the best of the other's last
+    three), or `fixed`."""
+
+    def __init__(self, most: int, fixed: int | None = None):
+        self.most = max(1, int(most))
+        self.fixed = fixed
+        self._seconds = {n: deque(maxlen=3) for n in {self.most, 1}}
+        self._blocks = 0
+        self._retry_every = FIRST_RETRY
+        self._retry_at = 0
+        self.best = self.most
+        self._trying = None  # the count under trial, two blocks in a row
+
+    def pick(self, steps: int) -> tuple[int, int]:
+        """The count for the next block and its steps (at most `steps`, fewer for a try)."""
+        if self.fixed is not None:
+            return self.fixed, steps
+        if self.most == 1:
+            return 1, steps
+        if len(self._seconds[self.best]) < 2:  # two blocks of each first (the very first warms up)
+            return self.best, steps
+        if self._trying is None and self._blocks >= self._retry_at:
+            self._trying = 1 if self.best == self.most else self.most
+            self._seconds[self._trying].clear()
+        if self._trying is not None:
+            return self._trying, min(steps, TRIAL_STEPS)
+        return self.best, steps
+
+    def took(self, workers: int, seconds: float, steps: int):
+        """A block of steps ran with workers in seconds (wall, to its flags read)."""
+        if self.fixed is not None or self.most == 1 or steps <= 0:
+            return
+        self._blocks += 1
+        self._seconds[workers].append(seconds / steps)
+        if workers != self._trying or len(self._seconds[workers]) < 2:
+            return
+        won = min(self._seconds[workers]) < min(self._seconds[self.best])
+        self._retry_every = FIRST_RETRY if won else min(2 * self._retry_every, LAST_RETRY)
+        self._retry_at = self._blocks + self._retry_every
+        if won:
+            self.best = workers
+        self._trying = None
