@@ -55,9 +55,10 @@ __kernel void step_block(const int n_steps, const int first_parity, __global int
                          const real max_speed MESH_PARAMS) {
     const int w = (int)get_global_id(0), workers = (int)get_global_size(0);
     const real dt_shear = dt;  /* the step's pair pass advances the history by a whole step */
-    /* this worker's grains g in [lo, hi); worker 0 always visits g = 0, which keeps the step's books */
-    const int lo = (int)(((long)n_work * w) / workers);
-    const int hi = w == 0 ? max((int)(((long)n_work * (w + 1)) / workers), 1) : (int)(((long)n_work * (w + 1)) / workers);
+    /* this worker's grains g in [lo, hi) (rounded up, so that worker 0 holds g = 0, which keeps the step's
+     * books; with no grains left it visits g = 0 for them alone) */
+    const int lo = (int)(((long)n_work * w + workers - 1) / workers);
+    const int hi = max((int)(((long)n_work * (w + 1) + workers - 1) / workers), w == 0 ? 1 : 0);
     for (int step = 0; step < n_steps; ++step) {
         const int parity = (first_parity + step) & 1;
         for (int g = lo; g < hi; ++g) kick_drift_at(g, KICK_DRIFT_ARGS);

@@ -11,7 +11,7 @@ from pyclog.core.kernel_args import ArgumentTable, arg_names
 
 R = 0.5e-3
 # the arguments a kernel gets per launch or per instance, not from the table
-OWN = {"parity", "dt_shear", "link_set", "cx", "cy", "cz", "reach", "hole_radius"}
+OWN = {"parity", "dt_shear", "link_set", "cx", "cy", "cz", "reach", "hole_radius", "n_steps", "first_parity"}
 # kernels that take every argument per launch: a reordering moves one buffer after another (memory_order.py)
 PER_LAUNCH = {"permute_rows", "permute_lists"}
 

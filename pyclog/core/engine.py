@@ -58,6 +58,7 @@ from pyclog.core.constants import (
     STATUS_CELL_OVERFLOW,
     STATUS_NB_OVERFLOW,
     STATUS_PAIR_OVERFLOW,
+    STEP_SYNC_INTS,
 )
 from pyclog.core.constants import STATUS_UNSTABLE as UNSTABLE
 from pyclog.core.diagnostics import instability_error
@@ -298,9 +299,10 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
         launch of step_block (clkernels/step_block.cl), its workers counted by self.workers."""
         cl = self.cl
         self.workers = None
+        self.step_sync = self._buf(np.zeros(STEP_SYNC_INTS, np.int32))  # the workers' meeting point (step_block.cl)
         cpu = bool(self.device.type & cl.device_type.CPU)
         if fixed == 0 or not cpu or self.features.group_pack or self.profile is not None:
-            return
+            return  # (group packing: no step_block in the program)
         most = int(self.device.max_compute_units)
         if fixed is not None and fixed > most:
             from pyclog.errors import ParameterError
@@ -308,7 +310,6 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             raise ParameterError("step_workers", fixed, f"0 (one launch per kernel) or 1 to {most} (the compute "
                                  f"units of {self.device.name.strip()})")
         self.workers = StepWorkers(most, fixed)
-        self.step_sync = self._buf(np.zeros(4, np.int32))
         self._device_lock = device_lock(self.device)
 
     def _kernels(self):
@@ -333,8 +334,7 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
             "mass_s": self.mass_s, "radius_s": self.radius_s, "summary": self.summary, "pair_out": self.pair_out,
             **self._mesh_arg_values,
         })
-        if self.workers is not None:
-            self.kernel_args.values["step_sync"] = self.step_sync
+        self.kernel_args.values["step_sync"] = self.step_sync
         p = self.program
         self.k_force = self.cl.Kernel(p, "contact_forces")
         self.k_pair_eval = self.cl.Kernel(p, "pair_forces")  # with its own dt_shear, outside the step loop

@@ -11,7 +11,7 @@ comparison. largest_n() inverts it: the most grains that fit a memory size, at g
 from __future__ import annotations
 
 from pyclog.core import law
-from pyclog.core.constants import INTS_PER_WALL, N_FLAGS, REALS_PER_WALL
+from pyclog.core.constants import INTS_PER_WALL, N_FLAGS, REALS_PER_WALL, STEP_SYNC_INTS
 
 LAYOUTS = ("pairs", "full_lists")
 
@@ -38,7 +38,8 @@ def device_bytes(n: int, precision: str = "float64", *, terms: tuple[str, ...] =
         "summary masses and radii": 2 * s * n,
         "grain-wall history": w * hist * n,
     }
-    small = (4 * n_replicas + 4 * N_FLAGS + 4 * law.pair_real4s(terms) * r * n_materials ** 2 + REALS_PER_WALL * p * w
+    small = (4 * n_replicas + 4 * (N_FLAGS + STEP_SYNC_INTS) + 4 * law.pair_real4s(terms) * r * n_materials ** 2
+             + REALS_PER_WALL * p * w
              + INTS_PER_WALL * 4 * w + 4 * n_replicas * w + 4 * (n_replicas + 1) + 4 * s * n_replicas)
     cells = 4 * n_cells + 4 * n_cells * cell_cap
     if layout == "pairs":

@@ -73,6 +73,7 @@ class StepWorkers:
         self._retry_at = 0
         self.best = self.most
         self._trying = None  # the count under trial, two blocks in a row
+        self._compared = False
 
     def pick(self, steps: int) -> tuple[int, int]:
         """The count for the next block and its steps (at most `steps`, fewer for a try)."""
@@ -98,7 +99,9 @@ class StepWorkers:
         if workers != self._trying or len(self._seconds[workers]) < 2:
             return
         won = min(self._seconds[workers]) < min(self._seconds[self.best])
-        self._retry_every = FIRST_RETRY if won else min(2 * self._retry_every, LAST_RETRY)
+        first = not self._compared  # the first comparison is no retry that lost
+        self._compared = True
+        self._retry_every = FIRST_RETRY if won or first else min(2 * self._retry_every, LAST_RETRY)
         self._retry_at = self._blocks + self._retry_every
         if won:
             self.best = workers
