@@ -70,13 +70,14 @@ def test_a_hopper_with_exits_steps_alike_with_any_workers(cpu):
 
 
 def test_fewer_grains_than_workers(cpu):
-    """One grain falling onto a plane with as many workers as compute units: each grain is stepped once
-    (a worker with no grains only waits), as with kernel launches."""
+    """One grain pushed off a plane it overlaps, flying up and falling back, with as many workers as
+    compute units: it is stepped once a step (a worker with no grains only waits), as with kernel
+    launches (stepped twice, it would not be bitwise where they leave it)."""
     from pyclog import Material, Plane
 
-    scene = Scene(positions=[[0, 0, 3 * R]], radii=R, materials=(Material(young=70e6),), walls=(Plane(),), dt=1e-6)
-    runs = [state_of(_stepped(Simulation(scene, device=cpu, step_workers=w), 20000)) for w in worker_counts(cpu)]
-    assert runs[0]["x"][0, 2] < 1.01 * R, "it landed"
+    scene = Scene(positions=[[0, 0, 0.99 * R]], radii=R, materials=(Material(young=70e6),), walls=(Plane(),), dt=1e-6)
+    runs = [state_of(_stepped(Simulation(scene, device=cpu, step_workers=w), 3000)) for w in worker_counts(cpu)]
+    assert runs[0]["x"][0, 2] > 1.5 * R, "the plane pushed it up"
     for run in runs[1:]:
         assert_same(runs[0], run)
 
