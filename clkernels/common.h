@@ -40,7 +40,8 @@ typedef float4 preal4;
  * `#define`s from pyclog/core/constants.py (where each is explained) into the prelude of the program. */
 
 /* The step loop stays on the device: the host enqueues a block of steps (kick_drift, bin_grains,
- * build_neighbours, forces_and_kick each) and reads the flags once at its end. Each kernel decides
+ * build_neighbours, pair_forces, forces_and_kick each; on CPUs the same bodies in one launch of
+ * step_block, step_block.cl) and reads the flags once at its end. Each kernel decides
  * from the flags whether it has anything to do, reading only slots that no work-item of the same
  * launch writes (so every work-item takes the same decision, and no read races a write). The
  * kernels of step s get parity = s % 2 as an argument: the drift of step s requests a rebuild in

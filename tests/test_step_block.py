@@ -128,7 +128,7 @@ def test_the_faster_count_is_kept_and_the_other_tried_again_later():
     """StepWorkers with block times given: two blocks of each count first, then the faster count; the
     other is tried again in short blocks after FIRST_RETRY blocks, then less and less often while it
     loses, and taken when it wins."""
-    choice = StepWorkers(most=2)
+    choice = StepWorkers(most=2, busy=0.0)
     seconds = {2: 1.0e-3, 1: 2.0e-3}  # per step: several workers faster
 
     def run_blocks(n):
@@ -159,6 +159,21 @@ def test_a_fixed_count_is_never_changed():
         assert choice.pick(100) == (3, 100)
         choice.took(3, 1.0, 100)
     assert StepWorkers(most=1).pick(100) == (1, 100)
+
+
+def test_a_busy_machine_starts_with_one_worker():
+    """Other work on every core (the load average): the first blocks run one worker, then several are
+    tried; free cores: several first."""
+    import os
+
+    cores = os.cpu_count() or 1
+    busy = StepWorkers(most=2, busy=float(cores))
+    assert busy.pick(100) == (1, 100)
+    for _ in range(2):
+        busy.took(*busy.pick(100)[:1], 1e-3 * 100, 100)
+    assert busy.pick(100) == (2, TRIAL_STEPS)
+    if cores >= 2:
+        assert StepWorkers(most=2, busy=0.0).pick(100) == (2, 100)
 
 
 @pytest.mark.parametrize("value", [-1, 2.5, True, 2000, "two"])

@@ -52,7 +52,7 @@ N_FLAGS = 16
 # spins of a step block's worker waiting for the others (step_block.cl) before it gives up: seconds of
 # spinning, far beyond any wait for a thread the OS preempted (milliseconds), so reached only when the
 # driver cannot run the block's workers at once
-STEP_SYNC_SPINS = 2**32
+STEP_SYNC_SPINS = 2**31 - 1
 STEP_SYNC_INTS = 4  # the step block's meeting point: count, generation, failed, spare
 NO_GRAIN = 2**31 - 1  # FLAG_GRAIN before any grain is flagged: the largest int32, which atomic_min lowers
 

@@ -5,8 +5,10 @@ five launches a step; a step block is one launch per block, its workers meeting 
 cost well under a microsecond while every worker has a core. When they do not (more busy threads than
 cores: several processes, or other work on the machine), a worker waiting for one the OS preempted
 spins for a scheduler slice, and one worker, which never waits, is faster. Any number of workers
-gives the same bits (step_block.cl), so the choice is a speed setting alone: by default it is timed,
-block by block, and the faster kept, the other count tried again now and then in case the load changed.
+gives the same bits (step_block.cl), so the choice is a speed setting alone: by default the first
+blocks run with one worker per compute unit where the load average leaves as many cores free, else
+with one; then both counts are timed, block by block, the faster kept, and the other tried again now
+and then in short blocks, in case the load changed.
 
 PYCLOG_STEP_WORKERS (or Simulation's step_workers) fixes it: 0 launches the kernels one by one (as on
 GPUs, and for profiles), N runs every block with N workers (1 to the device's compute units).
@@ -51,6 +53,13 @@ def wanted_step_workers(value=None) -> int | None:
     return int(value)
 
 
+def _load() -> float:
+    try:
+        return os.getloadavg()[0]
+    except (AttributeError, OSError):  # no load average on this OS: assume the cores are free
+        return 0.0
+
+
 def device_lock(device) -> threading.Lock:
     """One lock per OpenCL device in this process: a block of several workers holds it, so that two
     engines on one device never each wait for workers that the other's block keeps busy."""
@@ -64,14 +73,18 @@ class StepWorkers:
     faster (seconds per step, the best of two blocks in a row against the best of the other's last
     three), or `fixed`."""
 
-    def __init__(self, most: int, fixed: int | None = None):
+    def __init__(self, most: int, fixed: int | None = None, busy: float | None = None):
+        """most: the device's compute units; fixed: a count to keep; busy: cores' worth of other work on
+        the machine (default: the 1-minute load average, where the OS has one), which decides the count
+        of the first blocks: one worker when fewer than `most` cores look free."""
         self.most = max(1, int(most))
         self.fixed = fixed
         self._seconds = {n: deque(maxlen=3) for n in {self.most, 1}}
         self._blocks = 0
         self._retry_every = FIRST_RETRY
         self._retry_at = 0
-        self.best = self.most
+        busy = _load() if busy is None else busy
+        self.best = 1 if (os.cpu_count() or 1) - busy < self.most - 0.5 else self.most
         self._trying = None  # the count under trial, two blocks in a row
         self._compared = False
 
