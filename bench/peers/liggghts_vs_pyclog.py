@@ -248,12 +248,25 @@ def time_engines(cfg, bed, precision: str, copies: list[int], devices: list, ste
     if ready:
         ready()
     s = math.inf
+    before = _block_steps(sims)
     for _ in range(repeat):
         t1 = time.perf_counter()
         side_by_side(steps)
         s = min(s, (time.perf_counter() - t1) / steps)
+    after = _block_steps(sims)
     return {"s_per_step": s, "setup_and_warmup_s": t_warm - t0, "device": device_label(sims[0].device),
-            "grains": sum(sim.n for sim in sims), "engines": len(sims)}
+            "grains": sum(sim.n for sim in sims), "engines": len(sims),
+            "step_workers": {str(w): after[w] - before.get(w, 0) for w in after}}
+
+
+def _block_steps(sims) -> dict:
+    """{worker count: steps} the engines' step blocks ran so far (empty where the kernels launch one by one)."""
+    out = {}
+    for sim in sims:
+        if sim.workers is not None:
+            for w, n in sim.workers.steps.items():
+                out[w] = out.get(w, 0) + n
+    return out
 
 
 def time_pyclog(cfg, bed, precision: str, replicas: int, steps: int, warmup: int, device=None, repeat: int = 1,
@@ -396,14 +409,14 @@ def main(argv=None):
                     rows.append({"code": "pyclog", "variant": precision + (f", {replicas} replicas" if replicas > 1 else ""),
                                  "precision": precision, "replicas": replicas, "n": n, "grains": t["grains"],
                                  "s_per_step": t["s_per_step"], "device": t["device"],
-                                 "setup_and_warmup_s": t["setup_and_warmup_s"]})
+                                 "setup_and_warmup_s": t["setup_and_warmup_s"], "step_workers": t["step_workers"]})
                     if a.lanes and replicas > 1:
                         t = time_pyclog_lanes(cfg, bed, precision, replicas, a.lanes, a.steps, a.warmup, a.device,
                                               a.repeat, a.reorder_every)
                         rows.append({"code": "pyclog", "precision": precision, "replicas": replicas, "n": n,
                                      "variant": f"{precision}, {replicas} replicas, {t['engines']} lanes in one process",
                                      "grains": t["grains"], "s_per_step": t["s_per_step"], "device": t["device"],
-                                     "setup_and_warmup_s": t["setup_and_warmup_s"]})
+                                     "setup_and_warmup_s": t["setup_and_warmup_s"], "step_workers": t["step_workers"]})
                     if a.processes and replicas > 1:
                         t = time_pyclog_processes(work, n, bed, precision, replicas, a.processes, a.steps, a.warmup,
                                                   a.device, a.repeat, a.reorder_every)
@@ -429,6 +442,11 @@ def _print_rows(rows, ranks):
         ps = r["grains"] / r["s_per_step"]
         ratio = f"{ps / (ref['grains'] / ref['s_per_step']):.2f}x" if ref else "-"
         print(f"| {r['n']} | {r['code']} | {r['variant']} | {r['grains']} | {r['s_per_step']:.3g} | {ps:.3g} | {ratio} |")
+    blocks = [(r["variant"], r["step_workers"]) for r in rows if r.get("step_workers")]
+    if blocks:  # which worker counts pyclog's step blocks ran the timed steps with (pyclog.core.step_workers)
+        print("timed steps of pyclog's step blocks by worker count: "
+              + "; ".join(f"{v}: " + ", ".join(f"{k} worker{'s' * (k != '1')} {n}" for k, n in sorted(w.items()))
+                          for v, w in blocks))
     sys.stdout.flush()
 
 

@@ -87,6 +87,7 @@ class StepWorkers:
         self.best = 1 if (os.cpu_count() or 1) - busy < self.most - 0.5 else self.most
         self._trying = None  # the count under trial, two blocks in a row
         self._compared = False
+        self.steps = {n: 0 for n in sorted({self.most, 1})}  # steps run with each count, so far
 
     def pick(self, steps: int) -> tuple[int, int]:
         """The count for the next block and its steps (at most `steps`, fewer for a try)."""
@@ -105,6 +106,7 @@ class StepWorkers:
 
     def took(self, workers: int, seconds: float, steps: int):
         """A block of steps ran with workers in seconds (wall, to its flags read)."""
+        self.steps[workers] = self.steps.get(workers, 0) + max(steps, 0)
         if self.fixed is not None or self.most == 1 or steps <= 0:
             return
         self._blocks += 1
