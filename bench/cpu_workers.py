@@ -4,17 +4,19 @@
                                 [--campaign SEEDS] [--layouts NAME ...] [--json docs/bench/cpu-workers.json]
 
 Whole runs of --preset (each to its first clog or censoring, as `pyclog run` and `pyclog campaign` run
-them) in five layouts, each its own processes, started from this one:
+them) in six layouts, each its own processes, started from this one:
 
     threads   one process, PoCL's default threads (one per core), one batch of --runs replicas on one
-              engine (PYCLOG_LANES=1)
+              engine (PYCLOG_LANES=1): its blocks of steps one launch each, with a worker per core
+              where that is faster (pyclog.core.step_workers)
+    launches  the same, the kernels launched one by one (PYCLOG_STEP_WORKERS=0), as before step blocks
     lanes     one process, the same batch dealt to one lane per core (sub-devices, pyclog.hopper.lanes):
               what `pyclog run` and `pyclog campaign` do on a CPU
     1 thread  one process, one PoCL thread (POCL_MAX_PTHREAD_COUNT=1), the same batch
     split     one process per core, one PoCL thread each, the --runs seeds dealt out in equal batches
     per core  one process per core, one PoCL thread each, a batch of --runs replicas each (other seeds)
 
-With --before DIR (a checkout of another pyclog version, e.g. `git archive <commit> | tar -x -C DIR`) a fifth
+With --before DIR (a checkout of another pyclog version, e.g. `git archive <commit> | tar -x -C DIR`) another
 layout, `before`, runs that version as `threads` does, in the same rounds.
 
 With --awake a layout `threads, awake` runs `threads` beside one busy loop per core at the lowest priority
@@ -69,6 +71,7 @@ def layouts(runs: int, n_cores: int) -> dict[str, list[tuple[int | None, list[in
     per = -(-runs // n_cores)
     return {
         "threads": [(None, seeds)],
+        "launches": [(None, seeds)],
         "lanes": [(None, seeds)],
         "1 thread": [(1, seeds)],
         "split": [(1, seeds[k:k + per]) for k in range(0, runs, per)],
@@ -79,25 +82,30 @@ def layouts(runs: int, n_cores: int) -> dict[str, list[tuple[int | None, list[in
 SPIN = "import os\nos.nice(19)\nwhile True:\n    pass\n"
 
 
-def run_layout(preset: str, procs, pythonpath: Path | None = None, awake: int = 0, lanes: bool = False) -> dict:
+def run_layout(preset: str, procs, pythonpath: Path | None = None, awake: int = 0, lanes: bool = False,
+               launches: bool = False) -> dict:
     """Start every process of a layout at once (pythonpath: the pyclog they import; awake: busy loops at nice 19
-    beside them; lanes: the batch in lanes, else on one engine); wall time until the last ends."""
+    beside them; lanes: the batch in lanes, else on one engine; launches: the kernels launched one by one,
+    PYCLOG_STEP_WORKERS=0); wall time until the last ends."""
     spinners = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(awake)]
     try:
-        return _run_layout(preset, procs, pythonpath, lanes)
+        return _run_layout(preset, procs, pythonpath, lanes, launches)
     finally:
         for s in spinners:
             s.kill()
             s.wait()
 
 
-def _run_layout(preset: str, procs, pythonpath: Path | None, lanes: bool) -> dict:
+def _run_layout(preset: str, procs, pythonpath: Path | None, lanes: bool, launches: bool) -> dict:
     t0 = time.perf_counter()
     started = []
     for threads, seeds in procs:
         env = dict(os.environ)
         env.pop("POCL_MAX_PTHREAD_COUNT", None)
         env.pop("PYCLOG_LANES", None)
+        env.pop("PYCLOG_STEP_WORKERS", None)
+        if launches:
+            env["PYCLOG_STEP_WORKERS"] = "0"
         if not lanes:
             env["PYCLOG_LANES"] = "1"
         if threads:
@@ -189,7 +197,8 @@ def main(argv=None):
                     row = run_campaign_layout(a.preset, a.campaign, a.runs, name.split(", ")[1], Path(tmp))
             else:
                 row = run_layout(a.preset, plan[name], a.before if name == "before" else None,
-                                 n_cores if name == "threads, awake" else 0, lanes=name == "lanes")
+                                 n_cores if name == "threads, awake" else 0, lanes=name == "lanes",
+                                 launches=name == "launches")
             rows[name].append(row)
             print(f"round {r + 1}: {name:14s} {len(plan[name])} process(es), {row['runs']} runs in {row['wall_s']:.1f} s: "
                   f"{row['runs_per_hour']:.0f} runs/h", flush=True)

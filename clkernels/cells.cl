@@ -41,7 +41,7 @@ inline int grain_cell(const int rep, const preal4 x, const preal4 cell_lo, const
 #define BIN_ARGS n_work, work, pos, replica, state, cell_lo, cell_n, cell_count, cell_grains, cell_cap, flags, parity
 
 /* grain g of the work list into its cell (g = 0 also keeps the build's books) */
-inline void bin_grains_at(const int g, BIN_PARAMS) {
+KERNEL_BODY void bin_grains_at(const int g, BIN_PARAMS) {
     if (g == 0) {
         flags[FLAG_HALT_DRIFT] = flags[FLAG_HALT];
         /* the contacts the build hands out count from zero (build_neighbours, the next launch) */
@@ -80,9 +80,9 @@ __kernel void bin_grains(BIN_PARAMS) { bin_grains_at((int)get_global_id(0), BIN_
  * up, the group's upper counts, then their prefix sum, and base, where the group's contacts start, are
  * the kernel's local memory */
 #if PYCLOG_GROUP_PACK
-inline void build_neighbours_at(const int g, BUILD_PARAMS, __local int *up, __local int *base) {
+KERNEL_BODY void build_neighbours_at(const int g, BUILD_PARAMS, __local int *up, __local int *base) {
 #else
-inline void build_neighbours_at(const int g, BUILD_PARAMS) {
+KERNEL_BODY void build_neighbours_at(const int g, BUILD_PARAMS) {
 #endif
     /* the same decision in every work-item; with PYCLOG_GROUP_PACK every work-item reaches the barriers
      * below (PoCL's CPU driver mishandles a return before a barrier, even one the whole group takes) */

@@ -53,6 +53,10 @@ typedef float4 preal4;
  *                  counts the step
  *   bin_grains, build_neighbours  nothing once halted or unless this step's drift asked for a build
  *   forces_and_kick  nothing once halted or after an overflow in this step's build */
+/* A kernel's body, called per grain by its kernel and by step_block (step_block.cl): always inlined,
+ * as the kernel body it was (measured on PoCL: a call per grain, passing some sixty arguments, made
+ * the kernels 1.2-1.5x slower) */
+#define KERNEL_BODY inline __attribute__((always_inline))
 inline int rebuild_slot(int parity) { return parity ? FLAG_REBUILD_ODD : FLAG_REBUILD; }
 inline void flag_overflow(__global int *flags, int status) {
     atomic_or(&flags[FLAG_STATUS], status);

@@ -57,7 +57,7 @@ inline real omega2_limit_of(const real dt_shear, const real max_omega_dt) {
     grain_id, mass, material, pair_table, n_materials, max_overlap_fraction, max_omega_dt, flags, parity
 
 /* the pairs that grain g of the work list owns */
-inline void pair_forces_at(const int g, PAIR_PARAMS) {
+KERNEL_BODY void pair_forces_at(const int g, PAIR_PARAMS) {
     if (g >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int i = work[g];
     if (state[i] == GRAIN_REMOVED) return;  /* its partners skip the pair */
@@ -336,7 +336,7 @@ __kernel void contact_forces(const int n_work, __global const int *work, const r
     SUM_ARGS, cell_lo, cell_n, cell_count, exit_z, sink_z, exit_step, exit_count, max_speed, parity
 
 /* grain g of the work list: its sum and closing kick */
-inline void forces_and_kick_at(const int g, STEP_PARAMS) {
+KERNEL_BODY void forces_and_kick_at(const int g, STEP_PARAMS) {
     if (g >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int built = flags[rebuild_slot(parity)];
     const int i = work[g];

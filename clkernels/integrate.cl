@@ -23,7 +23,7 @@
     pos_at_build, half_skin, flags, parity
 
 /* grain g of the work list (work-item g of a kick_drift launch; g = 0 also keeps the step's books) */
-inline void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
+KERNEL_BODY void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
     if (flags[FLAG_HALT_DRIFT] || flags[FLAG_OVERFLOW]) return;
     if (g == 0) {  /* the step's bookkeeping (see common.h) */
         if (flags[FLAG_STATUS]) {

@@ -3,10 +3,10 @@
  * spinning threads costs well under one.
  *
  * The launch has one work-item per work-group and as many work-groups ("workers") as the host chose
- * (at most the device's compute units, so that all of them run at once). Worker w takes a contiguous
- * share of the work list and runs, step after step, the bodies of the five kernels of a step
- * (kick_drift_at, bin_grains_at, build_neighbours_at, pair_forces_at, forces_and_kick_at) over it, the
- * workers meeting between two bodies where the next reads what the last wrote. A launch boundary is
+ * (at most the device's compute units, so that all of them run at once). Step after step, the
+ * workers run the bodies of the five kernels of a step (kick_drift_at, bin_grains_at,
+ * build_neighbours_at, pair_forces_at, forces_and_kick_at) over the work list, each taking chunks of
+ * grains in turn, and meet between two bodies where the next reads what the last wrote. A launch boundary is
  * exactly such a meeting, and each body reads only flags that no other grain writes in the same body
  * (common.h), so a block gives the same bits as the same steps launched kernel by kernel, with any
  * number of workers. Builds are skipped, with their two meetings, in the steps that ask for none: after
@@ -15,16 +15,22 @@
  * Only without PYCLOG_GROUP_PACK (the CPU build): on GPUs the kernels launch one by one (engine.py). */
 #if !PYCLOG_GROUP_PACK
 
-/* Every worker of the block waits here for all the others (a counter and a generation in step_sync[0],
- * step_sync[1]). Returns 0 once a wait ran past STEP_SYNC_SPINS or another worker's did (step_sync[2],
- * FLAG_SYNC_FAILED): the driver could not run the workers at once, and the host stops with an error. */
-inline int workers_meet(__global int *step_sync, const int workers, __global int *flags) {
+/* step_sync: [0] workers arrived, [1] meetings so far (the generation), [2] a wait failed, [3], [4] the
+ * grains handed out in the phases of even and odd number (FOR_EACH_GRAIN) */
+#define SYNC_TAKEN 3
+
+/* Every worker of the block waits here for all the others at the end of phase `phase`, whose count of
+ * grains handed out the last to arrive resets for the phase after next. Returns 0 once a wait ran past
+ * STEP_SYNC_SPINS or another worker's did (step_sync[2], FLAG_SYNC_FAILED): the driver could not run
+ * the workers at once, and the host stops with an error. */
+inline int workers_meet(__global int *step_sync, const int workers, __global int *flags, const int phase) {
     if (workers == 1) return 1;
     volatile __global int *sync = step_sync;
     mem_fence(CLK_GLOBAL_MEM_FENCE);
     const int generation = sync[1];
     if (atomic_inc(&step_sync[0]) == workers - 1) {
         atomic_xchg(&step_sync[0], 0);
+        atomic_xchg(&step_sync[SYNC_TAKEN + (phase & 1)], 0);  /* the phase that ended: no chunk taken */
         atomic_inc(&step_sync[1]);
     } else {
         for (long spins = 0; sync[1] == generation; ++spins)
@@ -37,6 +43,20 @@ inline int workers_meet(__global int *step_sync, const int workers, __global int
     mem_fence(CLK_GLOBAL_MEM_FENCE);
     return !sync[2];
 }
+
+/* `call` for each grain g of this worker in phase `phase`: several workers take chunks of `chunk`
+ * grains in turn from the phase's counter, so that one that is done early takes more (per-grain costs
+ * differ: a flowing replica against a resting one); one worker takes them all, g = 0 also when there
+ * are none (its books) */
+#define FOR_EACH_GRAIN(phase, call)                                                                    \
+    if (workers == 1 || n_work == 0) {                                                                 \
+        if (w == 0)                                                                                    \
+            for (int g = 0; g < max(n_work, 1); ++g) call;                                             \
+    } else {                                                                                           \
+        __global int *taken = step_sync + SYNC_TAKEN + ((phase) & 1);                                  \
+        for (int first = atomic_add(taken, chunk); first < n_work; first = atomic_add(taken, chunk))   \
+            for (int g = first; g < min(first + chunk, n_work); ++g) call;                             \
+    }
 
 /* n_steps steps, the first of parity first_parity; the arguments are those of the five kernels */
 __kernel void step_block(const int n_steps, const int first_parity, __global int *step_sync, const int n_work,
@@ -55,26 +75,25 @@ __kernel void step_block(const int n_steps, const int first_parity, __global int
                          const real max_speed MESH_PARAMS) {
     const int w = (int)get_global_id(0), workers = (int)get_global_size(0);
     const real dt_shear = dt;  /* the step's pair pass advances the history by a whole step */
-    /* this worker's grains g in [lo, hi) (rounded up, so that worker 0 holds g = 0, which keeps the step's
-     * books; with no grains left it visits g = 0 for them alone) */
-    const int lo = (int)(((long)n_work * w + workers - 1) / workers);
-    const int hi = max((int)(((long)n_work * (w + 1) + workers - 1) / workers), w == 0 ? 1 : 0);
+    /* chunks of about an eighth of a worker's share: few atomics, and still a balance */
+    const int chunk = max(64, n_work / (8 * workers));
+    int phase = 0;  /* phases so far: every worker takes the same branches, so all agree on it */
     for (int step = 0; step < n_steps; ++step) {
         const int parity = (first_parity + step) & 1;
-        for (int g = lo; g < hi; ++g) kick_drift_at(g, KICK_DRIFT_ARGS);
-        if (!workers_meet(step_sync, workers, flags)) return;
+        FOR_EACH_GRAIN(phase, kick_drift_at(g, KICK_DRIFT_ARGS));
+        if (!workers_meet(step_sync, workers, flags, phase++)) return;
         if (!flags[FLAG_HALT] && flags[rebuild_slot(parity)]) {
-            for (int g = lo; g < hi; ++g) bin_grains_at(g, BIN_ARGS);
-            if (!workers_meet(step_sync, workers, flags)) return;
-            for (int g = lo; g < hi; ++g) build_neighbours_at(g, BUILD_ARGS);
-            if (!workers_meet(step_sync, workers, flags)) return;
+            FOR_EACH_GRAIN(phase, bin_grains_at(g, BIN_ARGS));
+            if (!workers_meet(step_sync, workers, flags, phase++)) return;
+            FOR_EACH_GRAIN(phase, build_neighbours_at(g, BUILD_ARGS));
+            if (!workers_meet(step_sync, workers, flags, phase++)) return;
         } else if (w == 0) {
             bin_grains_at(0, BIN_ARGS);  /* its books alone: nothing to bin */
         }
-        for (int g = lo; g < hi; ++g) pair_forces_at(g, PAIR_ARGS);
-        if (!workers_meet(step_sync, workers, flags)) return;
-        for (int g = lo; g < hi; ++g) forces_and_kick_at(g, STEP_ARGS);
-        if (!workers_meet(step_sync, workers, flags)) return;
+        FOR_EACH_GRAIN(phase, pair_forces_at(g, PAIR_ARGS));
+        if (!workers_meet(step_sync, workers, flags, phase++)) return;
+        FOR_EACH_GRAIN(phase, forces_and_kick_at(g, STEP_ARGS));
+        if (!workers_meet(step_sync, workers, flags, phase++)) return;
     }
 }
 #endif

@@ -53,7 +53,7 @@ N_FLAGS = 16
 # spinning, far beyond any wait for a thread the OS preempted (milliseconds), so reached only when the
 # driver cannot run the block's workers at once
 STEP_SYNC_SPINS = 2**31 - 1
-STEP_SYNC_INTS = 4  # the step block's meeting point: count, generation, failed, spare
+STEP_SYNC_INTS = 8  # the step block's meeting point (step_block.cl: count, generation, failed, grains taken)
 NO_GRAIN = 2**31 - 1  # FLAG_GRAIN before any grain is flagged: the largest int32, which atomic_min lowers
 
 # status bits (FLAG_STATUS)
