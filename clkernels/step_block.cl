@@ -1,6 +1,6 @@
-/* step_block.cl: a whole block of steps in one launch, for CPU drivers (PoCL), where each launch costs
+/* step_block.cl: a whole block of steps in one launch, for PoCL's CPU driver, where each launch costs
  * tens of microseconds of hand-over between the driver's threads while a global barrier between
- * spinning threads costs well under one.
+ * spinning threads costs well under one (the host's choice: pyclog.core.step_workers).
  *
  * The launch has one work-item per work-group and as many work-groups ("workers") as the host chose
  * (at most the device's compute units, so that all of them run at once). Step after step, the

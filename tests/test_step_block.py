@@ -13,7 +13,14 @@ from test_device_loop import assert_same, converging_cloud, state_of
 from tiny_hopper import tiny
 
 from pyclog import InstabilityError, Scene, Simulation
-from pyclog.core.step_workers import FIRST_RETRY, TRIAL_STEPS, StepWorkers, device_lock, wanted_step_workers
+from pyclog.core.step_workers import (
+    FIRST_RETRY,
+    TRIAL_STEPS,
+    StepWorkers,
+    block_workers,
+    device_lock,
+    wanted_step_workers,
+)
 from pyclog.errors import ParameterError
 from pyclog.hopper.fill import build_scene
 from pyclog.hopper.geometry import PLATE
@@ -23,10 +30,8 @@ R = 0.5e-3
 
 @pytest.fixture
 def cpu(device):
-    import pyopencl as cl
-
-    if not device.type & cl.device_type.CPU:
-        pytest.skip("step blocks run on CPU devices only")
+    if not block_workers(device):
+        pytest.skip("step blocks run on PoCL's CPU driver only")
     return device
 
 
@@ -197,6 +202,19 @@ def test_the_environment_sets_the_path(cpu, monkeypatch):
     assert Simulation(Scene(positions=[[0, 0, 0]], radii=R), device=cpu).workers.fixed == 1
     monkeypatch.delenv("PYCLOG_STEP_WORKERS")
     assert wanted_step_workers() is None
+
+
+def test_step_blocks_are_the_default_on_pocl_cpus_alone(device):
+    """PoCL's threaded CPU driver: step blocks of up to its compute units; any other device launches the
+    kernels one by one unless asked."""
+    import pyopencl as cl
+
+    sim = Simulation(Scene(positions=[[0, 0, 0]], radii=R), device=device)
+    pocl_cpu = bool(device.type & cl.device_type.CPU) and "Portable Computing Language" in device.platform.name
+    if pocl_cpu and not device.name.startswith("cpu-minimal"):
+        assert block_workers(device) == device.max_compute_units and sim.workers.most == device.max_compute_units
+    else:
+        assert block_workers(device) == 0 and sim.workers is None
 
 
 def test_more_workers_than_compute_units_are_refused(cpu):

@@ -72,7 +72,7 @@ from pyclog.core.memory_order import REORDER_EVERY, MemoryOrder
 from pyclog.core.mesh_engine import MeshWalls
 from pyclog.core.precision import float32_problems
 from pyclog.core.readback import ReadBack
-from pyclog.core.step_workers import StepWorkers, device_lock, wanted_step_workers
+from pyclog.core.step_workers import StepWorkers, block_workers, device_lock, wanted_step_workers
 from pyclog.core.walls import pack_walls
 from pyclog.errors import PrecisionWarning
 
@@ -298,14 +298,17 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
                 self.kernel_args.update(pair_out=self.pair_out)
 
     def _setup_step_block(self, fixed):
-        """On a CPU (and a build without group packing, not profiled): whole blocks of steps in one
-        launch of step_block (clkernels/step_block.cl), its workers counted by self.workers."""
+        """On PoCL's CPU driver (and a build without group packing, not profiled; on another CPU driver
+        when step_workers asks): whole blocks of steps in one launch of step_block
+        (clkernels/step_block.cl), its workers counted by self.workers."""
         cl = self.cl
         self.workers = None
         self.step_sync = self._buf(np.zeros(STEP_SYNC_INTS, np.int32))  # the workers' meeting point (step_block.cl)
         cpu = bool(self.device.type & cl.device_type.CPU)
         if fixed == 0 or not cpu or self.features.group_pack or self.profile is not None:
             return  # (group packing: no step_block in the program)
+        if fixed is None and not block_workers(self.device):
+            return  # a CPU driver whose scheduling of work-groups pyclog does not know: kernel launches
         most = int(self.device.max_compute_units)
         if fixed is not None and fixed > most:
             from pyclog.errors import ParameterError

@@ -1,6 +1,6 @@
 """How a CPU runs a block of steps: one launch of clkernels/step_block.cl, with how many workers.
 
-On a CPU driver (PoCL) a launch costs tens of microseconds of hand-over between the driver's threads,
+On PoCL's CPU driver a launch costs tens of microseconds of hand-over between the driver's threads,
 five launches a step; a step block is one launch per block, its workers meeting at global barriers that
 cost well under a microsecond while every worker has a core. When they do not (more busy threads than
 cores: several processes, or other work on the machine), a worker waiting for one the OS preempted
@@ -11,7 +11,8 @@ with one; then both counts are timed, block by block, the faster kept, and the o
 and then in short blocks, in case the load changed.
 
 PYCLOG_STEP_WORKERS (or Simulation's step_workers) fixes it: 0 launches the kernels one by one (as on
-GPUs, and for profiles), N runs every block with N workers (1 to the device's compute units).
+GPUs, other CPU drivers, and for profiles), N runs every block with N workers (1 to the device's compute
+units; on a driver other than PoCL's, at the user's word: block_workers).
 """
 
 from __future__ import annotations
@@ -60,6 +61,23 @@ def _load() -> float:
         return os.getloadavg()[0]
     except (AttributeError, OSError):  # no load average on this OS: assume the cores are free
         return 0.0
+
+
+def block_workers(device) -> int:
+    """The most workers a step block may have on device: its compute units on PoCL's threaded CPU driver
+    (device names "pthread-..." in PoCL 3, "cpu-..." later, but not "cpu-minimal"), whose scheduler
+    hands a launch of no more work-groups than threads one work-group per thread (lib/CL/devices/pthread,
+    get_wg_index_range), so that all workers run at once; 0 elsewhere (the kernels launch one by one:
+    another driver may run two work-groups on one thread, one after the other, and a worker would
+    wait for the other forever)."""
+    import pyopencl as cl
+
+    name = device.name.strip()
+    pocl = "Portable Computing Language" in device.platform.name
+    threaded = name.startswith("pthread") or (name.startswith("cpu") and not name.startswith("cpu-minimal"))
+    if not (device.type & cl.device_type.CPU and pocl and threaded):
+        return 0
+    return int(device.max_compute_units)
 
 
 def device_lock(device) -> threading.Lock:
