@@ -158,6 +158,18 @@ def test_the_faster_count_is_kept_and_the_other_tried_again_later():
     assert choice.pick(100) in ((1, 100), (2, TRIAL_STEPS))
 
 
+def test_one_worker_must_be_much_faster_to_be_kept():
+    """Block times scatter: one worker 20 % faster than several in its tries is noise, and several stay
+    (MARGIN_TO_ONE); 2x faster is a busy machine, and one worker is taken."""
+    for one_per_step, kept in ((0.8e-3, 2), (0.5e-3, 1)):
+        choice = StepWorkers(most=2, busy=0.0)
+        seconds = {2: 1.0e-3, 1: one_per_step}
+        for _ in range(6):
+            workers, steps = choice.pick(100)
+            choice.took(workers, seconds[workers] * steps, steps)
+        assert choice.best == kept
+
+
 def test_a_fixed_count_is_never_changed():
     choice = StepWorkers(most=4, fixed=3)
     for _ in range(20):

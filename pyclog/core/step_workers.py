@@ -31,8 +31,10 @@ FIRST_RETRY, LAST_RETRY = 8, 256
 # steps of a block that tries the other count: a short block, so that a try that loses (several times
 # slower when oversubscribed) costs little; the flags read it adds is ~1 % of such a block
 TRIAL_STEPS = 25
-# a try wins only when this much faster (block times scatter by ~10 % with the builds they hold)
-MARGIN = 1.1
+# a try wins only when this much faster: several workers over one by 10 % (block times scatter by
+# ~10 % with the builds they hold), one worker over several by 1.5x (a busy machine makes several 3-5x
+# slower; a noisy one made a 25-step try of one worker look 10 % faster and kept it for half a run)
+MARGIN_TO_MORE, MARGIN_TO_ONE = 1.1, 1.5
 
 _busy: dict[int, threading.Lock] = {}
 _busy_guard = threading.Lock()
@@ -91,7 +93,7 @@ def device_lock(device) -> threading.Lock:
 class StepWorkers:
     """The worker count of each step block: `most` (the device's compute units) or 1, whichever ran
     faster (seconds per step, the best of two blocks in a row against the best of the other's last
-    three, by MARGIN), or `fixed`."""
+    three, by a margin: MARGIN_TO_MORE, MARGIN_TO_ONE), or `fixed`."""
 
     def __init__(self, most: int, fixed: int | None = None, busy: float | None = None):
         """most: the device's compute units; fixed: a count to keep; busy: cores' worth of other work on
@@ -133,7 +135,8 @@ class StepWorkers:
         self._seconds[workers].append(seconds / steps)
         if workers != self._trying or len(self._seconds[workers]) < 2:
             return
-        won = min(self._seconds[workers]) * MARGIN < min(self._seconds[self.best])
+        margin = MARGIN_TO_ONE if workers == 1 else MARGIN_TO_MORE
+        won = min(self._seconds[workers]) * margin < min(self._seconds[self.best])
         first = not self._compared  # the first comparison is no retry that lost
         self._compared = True
         self._retry_every = FIRST_RETRY if won or first else min(2 * self._retry_every, LAST_RETRY)
