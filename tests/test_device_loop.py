@@ -93,16 +93,21 @@ def test_blocks_give_the_one_step_trajectory_of_a_hopper_with_exits(device):
     assert_same(runs[0], runs[1])
 
 
-@pytest.mark.parametrize("block_steps", [1, 1000])
-def test_an_instability_inside_a_block_names_its_step_and_grains(device, block_steps):
-    """Two grains colliding with dt = 20 Rayleigh times (as in test_instability): with the whole run in
-    one block the error names the same step, the same grains and the same cause as with one step per
-    read, and the state left behind is the same."""
+def colliding_pair():
+    """Two grains colliding head-on with dt = 20 Rayleigh times (as in test_instability), a third far
+    away: unstable within the first ten steps."""
     tr = Scene(positions=[[0, 0, 0]], radii=R).rayleigh_time
     dt = 20 * tr
     gap = 4.5 * dt
-    scene = Scene(positions=[[0, 0, -R - gap / 2], [0, 0, R + gap / 2], [10 * R, 0, 0]], radii=R,
-                  velocities=[[0, 0, 0.5], [0, 0, -0.5], [0, 0, 0]], gravity=(0, 0, 0), dt=dt, allow_large_dt=True)
+    return Scene(positions=[[0, 0, -R - gap / 2], [0, 0, R + gap / 2], [10 * R, 0, 0]], radii=R,
+                 velocities=[[0, 0, 0.5], [0, 0, -0.5], [0, 0, 0]], gravity=(0, 0, 0), dt=dt, allow_large_dt=True)
+
+
+@pytest.mark.parametrize("block_steps", [1, 1000])
+def test_an_instability_inside_a_block_names_its_step_and_grains(device, block_steps):
+    """The colliding pair: with the whole run in one block the error names the same step, the same
+    grains and the same cause as with one step per read, and the state left behind is the same."""
+    scene = colliding_pair()
     errors = []
     for k in (1, block_steps):
         sim = Simulation(scene, device=device, block_steps=k)

@@ -9,7 +9,7 @@ import threading
 
 import numpy as np
 import pytest
-from test_device_loop import assert_same, converging_cloud, state_of
+from test_device_loop import assert_same, colliding_pair, converging_cloud, state_of
 from tiny_hopper import tiny
 
 from pyclog import InstabilityError, Scene, Simulation
@@ -93,13 +93,9 @@ def _stepped(sim, n):
 
 
 def test_an_instability_in_a_block_stops_it_where_the_kernels_stop(cpu):
-    """Two grains colliding with dt = 20 Rayleigh times (test_device_loop's case), the whole run one
-    block: the same step, grains, message and state left behind with any worker count."""
-    tr = Scene(positions=[[0, 0, 0]], radii=R).rayleigh_time
-    dt = 20 * tr
-    gap = 4.5 * dt
-    scene = Scene(positions=[[0, 0, -R - gap / 2], [0, 0, R + gap / 2], [10 * R, 0, 0]], radii=R,
-                  velocities=[[0, 0, 0.5], [0, 0, -0.5], [0, 0, 0]], gravity=(0, 0, 0), dt=dt, allow_large_dt=True)
+    """test_device_loop's colliding pair, the whole run one block: the same step, grains, message and
+    state left behind with any worker count."""
+    scene = colliding_pair()
     seen = []
     for workers in worker_counts(cpu):
         sim = Simulation(scene, device=cpu, block_steps=1000, step_workers=workers)
