@@ -8,9 +8,19 @@ builds (`device.program_source`) for
 * NVIDIA, `-target nvptx64-nvidia-nvcl` (PTX, what NVIDIA's OpenCL driver consumes), and
 * AMD, `-target amdgcn-amd-amdhsa -mcpu=gfx90a` (MI200's ISA; `-nogpulib`: no device library needed),
 
-at -O2 (the optimiser runs, so code it cannot lower fails here), failing on any warning (-Werror,
-and stderr must be empty). The combinations come from the `Features` dataclass itself, so a new switch
-is covered the day it is added. clang-15 is installed by `.ci/setup`; without it the test skips, naming it.
+failing on any warning (-Werror, and stderr must be empty), in two passes:
+
+* every combination through the front end for each target (`-fsyntax-only`: parsing and the target's
+  semantic checks, where address spaces, conversions and double support are judged and every warning
+  is raised; 0.05-0.08 s a build), and
+* code generation at -O2 (the optimiser and the target's back end run, so code it cannot lower fails
+  here; 0.5-1.4 s a build) for a covering set: every pair of switch values in at least one build
+  (`covering_combinations`, greedy), and in every precision the build with every switch on and the one
+  with every switch off. The back end sees each function a switch adds; a failure that needs three
+  switches at once, and only in code generation, would pass here.
+
+The combinations come from the `Features` dataclass itself, so a new switch is covered the day it is
+added. clang-15 is installed by `.ci/setup`; without it the two slow tests skip, naming it.
 """
 
 from __future__ import annotations
@@ -35,7 +45,8 @@ from pyclog.core.scene import PRECISIONS
 from pyclog.core.walls import SHAPES
 
 CLANG = "clang-15"
-COMMON = ["-cl-std=CL1.2", "-Xclang", "-finclude-default-header", "-O2", "-S", "-Werror"]
+COMMON = ["-cl-std=CL1.2", "-Xclang", "-finclude-default-header", "-Werror"]
+PASSES = {"front end": ["-fsyntax-only"], "code generation": ["-O2", "-S"]}
 TARGETS = {
     "nvidia": ["-target", "nvptx64-nvidia-nvcl"],
     "amd": ["-target", "amdgcn-amd-amdhsa", "-mcpu=gfx90a", "-nogpulib"],
@@ -95,23 +106,108 @@ def every_combination() -> list[Features]:
     return combos
 
 
+def factors() -> list[tuple[str, tuple]]:
+    """The build switches as factors of a covering design: (name, values), a wall shape and an added term
+    each a factor of its own (in or out)."""
+    out = [("precision", tuple(PRECISIONS))]
+    for f in dataclasses.fields(Features):
+        if f.name in ("precision", "walls", "terms"):
+            continue
+        if f.type in (bool, "bool"):
+            out.append((f.name, (False, True)))
+        else:  # a choice: its default first, then the values OTHER_VALUES lists
+            out.append((f.name, (f.default, *OTHER_VALUES[f.name][0])))
+    out += [(f"wall:{k}", (False, True)) for k in SHAPES]
+    out += [(f"term:{t}", (False, True)) for t in ADDED]
+    return out
+
+
+def _needs_friction(name: str, value) -> bool:
+    """A value compiled only inside the friction branch (as OTHER_VALUES builds them: with friction on)."""
+    if name.startswith("term:"):
+        return bool(value)
+    return name in ("sliding", "spring") and value != dict(factors())[name][0]
+
+
+def _consistent(row: dict) -> bool:
+    return row.get("friction", True) or not any(_needs_friction(k, v) for k, v in row.items())
+
+
+def features_of(row: dict) -> Features:
+    return Features(precision=row["precision"], walls=tuple(k[5:] for k, v in row.items() if k.startswith("wall:") and v),
+                    terms=tuple(k[5:] for k, v in row.items() if k.startswith("term:") and v),
+                    **{k: v for k, v in row.items() if ":" not in k and k != "precision"})
+
+
+def required_pairs() -> set:
+    """Every pair of values of two factors that some consistent build holds."""
+    fs = factors()
+    return {((a, x), (b, y)) for i, (a, xs) in enumerate(fs) for b, ys in fs[i + 1:] for x in xs for y in ys
+            if _consistent({a: x, b: y})}
+
+
+def covering_combinations() -> list[Features]:
+    """Builds that hold every required pair at least once (a greedy covering design: each build starts
+    from the first pair not yet held and takes for each further factor the value that holds most new
+    pairs with the factors already set; deterministic), then in every precision the build with every
+    switch on and the one with every switch off."""
+    fs = factors()
+    order = {name: k for k, (name, _) in enumerate(fs)}
+
+    def pair(m, x, n, y):  # a pair of (factor, value) in factor order, as required_pairs() holds it
+        return ((m, x), (n, y)) if order[m] < order[n] else ((n, y), (m, x))
+
+    def gain(row, name, value, left):  # the pairs not yet held that name = value adds to row
+        return sum(pair(n, row[n], name, value) in left for n in row)
+
+    todo = sorted(required_pairs(), key=lambda p: (order[p[0][0]], order[p[1][0]], str(p)))
+    left = set(todo)
+    rows = []
+    while left:
+        (a, x), (b, y) = next(p for p in todo if p in left)
+        row = {a: x, b: y}
+        for name, values in fs:
+            if name not in row:
+                row[name] = max((v for v in values if _consistent({**row, name: v})),
+                                key=lambda v, name=name, row=row: gain(row, name, v, left))
+        rows.append(row)
+        left -= {pair(m, row[m], n, row[n]) for m in row for n in row if order[m] < order[n]}
+    combos = [features_of(r) for r in rows]
+    for p in PRECISIONS:
+        combos += [Features(precision=p, friction=True, damping=True, attractive=True, group_pack=True,
+                            walls=tuple(SHAPES), terms=ADDED),
+                   Features(precision=p, friction=False, damping=False, attractive=False, group_pack=False, walls=())]
+    return list(dict.fromkeys(combos))
+
+
+def test_the_covering_builds_hold_every_pair_of_switch_values():
+    """Every consistent pair of two switches' values is in some build compiled to code, and the set stays
+    small (a handful of builds, against the full product's hundreds)."""
+    combos = covering_combinations()
+    held = set()
+    for f in combos:
+        row = {"precision": f.precision, **{k.name: getattr(f, k.name) for k in dataclasses.fields(Features)
+                                            if k.name not in ("precision", "walls", "terms")},
+               **{f"wall:{k}": k in f.walls for k in SHAPES}, **{f"term:{t}": t in f.terms for t in ADDED}}
+        assert _consistent(row)
+        names = [name for name, _ in factors()]
+        held |= {((m, row[m]), (n, row[n])) for i, m in enumerate(names) for n in names[i + 1:]}
+    assert required_pairs() <= held
+    assert ((("friction", False), ("sliding", "yade"))) not in required_pairs()  # compiled with friction on only
+    assert len(combos) < len(every_combination()) / 10
+
+
 def _compile(job):
-    target, index, path = job
+    target, index, path, flags = job
     out = path.with_suffix(f".{target}.s")
-    cmd = [CLANG, *COMMON, *TARGETS[target], str(path), "-o", str(out)]
+    cmd = [CLANG, *COMMON, *flags, *TARGETS[target], str(path), "-o", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
-    ok = proc.returncode == 0 and not proc.stderr.strip() and out.stat().st_size > 0
+    ok = proc.returncode == 0 and not proc.stderr.strip() and ("-fsyntax-only" in flags or out.stat().st_size > 0)
     return target, index, ok, proc.stderr.strip()
 
 
-@pytest.mark.skipif(shutil.which(CLANG) is None,
-                    reason=f"{CLANG} is not installed (apt-get install clang-15): the GPU cross-compile check cannot run")
-@pytest.mark.slow
-def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
-    combos = every_combination()
-    n_switches = len(dataclasses.fields(Features)) - 2 - len(OTHER_VALUES)  # less precision and walls
-    extra = sum(len(values) * math.prod(len(v) for v in w.values()) for values, w in OTHER_VALUES.values())
-    assert len(combos) == len(PRECISIONS) * (2 ** n_switches * 2 ** len(SHAPES) + extra)
+def _compile_all(combos, stage: str, measurements):
+    """Compile each build for every target through stage (a key of PASSES); assert none failed or warned."""
     assert len({devmod.program_source(f) for f in combos}) == len(combos)  # no build repeated
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -120,14 +216,33 @@ def test_every_feature_combination_compiles_for_nvidia_and_amd(measurements):
             p = Path(tmp) / f"prog{k}.cl"
             p.write_text(devmod.program_source(features))
             paths.append(p)
-        jobs = [(t, k, paths[k]) for k in range(len(combos)) for t in TARGETS]
+        jobs = [(t, k, paths[k], PASSES[stage]) for k in range(len(combos)) for t in TARGETS]
         with ThreadPoolExecutor(max_workers=max(os.cpu_count() or 1, 1)) as pool:
             results = list(pool.map(_compile, jobs))
     elapsed = time.perf_counter() - t0
     failures = [f"{target} {combos[k]}:\n{err[:2000]}" for target, k, ok, err in results if not ok]
-    measurements.add("cross-compile", f"{len(jobs)} clang-15 -O2 builds ({len(combos)} feature sets x "
-                     f"{len(TARGETS)} targets) in {elapsed:.1f} s on {os.cpu_count()} cores")
+    measurements.add(f"cross-compile, {stage}", f"{len(jobs)} clang-15 {' '.join(PASSES[stage])} builds ({len(combos)} "
+                     f"feature sets x {len(TARGETS)} targets) in {elapsed:.1f} s on {os.cpu_count()} cores")
     assert not failures, f"{len(failures)} of {len(jobs)} GPU builds failed or warned:\n" + "\n\n".join(failures[:5])
+
+
+NO_CLANG = f"{CLANG} is not installed (apt-get install clang-15): the GPU cross-compile check cannot run"
+
+
+@pytest.mark.skipif(shutil.which(CLANG) is None, reason=NO_CLANG)
+@pytest.mark.slow
+def test_every_feature_combination_passes_the_gpu_front_ends(measurements):
+    combos = every_combination()
+    n_switches = len(dataclasses.fields(Features)) - 2 - len(OTHER_VALUES)  # less precision and walls
+    extra = sum(len(values) * math.prod(len(v) for v in w.values()) for values, w in OTHER_VALUES.values())
+    assert len(combos) == len(PRECISIONS) * (2 ** n_switches * 2 ** len(SHAPES) + extra)
+    _compile_all(combos, "front end", measurements)
+
+
+@pytest.mark.skipif(shutil.which(CLANG) is None, reason=NO_CLANG)
+@pytest.mark.slow
+def test_the_covering_builds_compile_to_gpu_code(measurements):
+    _compile_all(covering_combinations(), "code generation", measurements)
 
 
 def test_the_source_compiled_is_the_source_built():
