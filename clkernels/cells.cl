@@ -16,20 +16,20 @@
  * by forces_and_kick (each grain zeroes its own cell after the build), ready for the next build.
  */
 
-inline int cell_coord(preal x, preal lo, preal inv_cell, int n_cells) {
+INLINE int cell_coord(preal x, preal lo, preal inv_cell, int n_cells) {
     preal t = (x - lo) * inv_cell;
     if (!(t > (preal)0)) return 0; /* also catches NaN: the instability check reports it */
     if (t >= (preal)(n_cells - 1)) return n_cells - 1;
     return (int)t;
 }
 
-inline int cell_key(int rep, int cx, int cy, int cz, int nx, int ny, int nz) {
+INLINE int cell_key(int rep, int cx, int cy, int cz, int nx, int ny, int nz) {
     return ((rep * nz + cz) * ny + cy) * nx + cx;
 }
 
 /* The cell grid's arguments: cell_lo = (its lowest corner, m; 1 / the cells' side, 1/m), cell_n = (its cells
  * along x, y, z, 0). The key of the cell of position x in replica rep: */
-inline int grain_cell(const int rep, const preal4 x, const preal4 cell_lo, const int4 cell_n) {
+INLINE int grain_cell(const int rep, const preal4 x, const preal4 cell_lo, const int4 cell_n) {
     return cell_key(rep, cell_coord(x.x, cell_lo.x, cell_lo.w, cell_n.x), cell_coord(x.y, cell_lo.y, cell_lo.w, cell_n.y),
                     cell_coord(x.z, cell_lo.z, cell_lo.w, cell_n.z), cell_n.x, cell_n.y, cell_n.z);
 }
@@ -192,7 +192,7 @@ __kernel void build_neighbours(BUILD_PARAMS) { build_neighbours_at((int)get_glob
 /* For each lower entry of grain i's list (partner j of smaller id), the contact number of the pair in
  * j's block: i's place among j's upper entries, found by bisection (j's list is sorted by id); -1 if
  * absent (the lists are symmetric, so only after an overflow that the host then redoes). */
-inline void link_lower(const int i, const NbSet nb, __global const int *grain_id) {
+INLINE void link_lower(const int i, const NbSet nb, __global const int *grain_id) {
     const int id_i = grain_id[i], lower = nb.lower[i];
     __global const int *list = nb.index + (size_t)i * nb.cap;
     __global int *pair = nb.pair + (size_t)i * nb.cap;

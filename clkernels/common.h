@@ -53,12 +53,15 @@ typedef float4 preal4;
  *                  counts the step
  *   bin_grains, build_neighbours  nothing once halted or unless this step's drift asked for a build
  *   forces_and_kick  nothing once halted or after an overflow in this step's build */
-/* A kernel's body, called per grain by its kernel and by step_block (step_block.cl): always inlined,
- * as the kernel body it was (measured on PoCL: a call per grain, passing some sixty arguments, made
- * the kernels 1.2-1.5x slower) */
-#define KERNEL_BODY inline __attribute__((always_inline))
-inline int rebuild_slot(int parity) { return parity ? FLAG_REBUILD_ODD : FLAG_REBUILD; }
-inline void flag_overflow(__global int *flags, int status) {
+/* Every device function is always inlined. Left to PoCL's inliner, the contact law (mindlin_tangential)
+ * and the per-grain sums (grain_sum) stayed calls that pass their structs through memory: inlined, a step
+ * of 8 packed `small` hoppers costs 10-20 % less, with the same bits (PoCL 3.1, float64). A kernel's body,
+ * called per grain by its kernel and by step_block (step_block.cl), is marked KERNEL_BODY: a call per
+ * grain, passing some sixty arguments, made the kernels 1.2-1.5x slower. */
+#define INLINE inline __attribute__((always_inline))
+#define KERNEL_BODY INLINE
+INLINE int rebuild_slot(int parity) { return parity ? FLAG_REBUILD_ODD : FLAG_REBUILD; }
+INLINE void flag_overflow(__global int *flags, int status) {
     atomic_or(&flags[FLAG_STATUS], status);
     atomic_or(&flags[FLAG_OVERFLOW], status);
 }
@@ -89,7 +92,7 @@ typedef struct {
 } NbSet;
 
 /* set 1 when one, else set 0 */
-inline NbSet pick_set(const int one, NB_SET_PARAMS(0), NB_SET_PARAMS(1)) {
+INLINE NbSet pick_set(const int one, NB_SET_PARAMS(0), NB_SET_PARAMS(1)) {
     NbSet s;
     s.count = one ? count_1 : count_0;
     s.index = one ? index_1 : index_0;
@@ -102,18 +105,18 @@ inline NbSet pick_set(const int one, NB_SET_PARAMS(0), NB_SET_PARAMS(1)) {
     return s;
 }
 
-inline real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
-inline preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }
+INLINE real4 vec3(real x, real y, real z) { return (real4)(x, y, z, (real)0); }
+INLINE preal4 pvec3(preal x, preal y, preal z) { return (preal4)(x, y, z, (preal)0); }
 /* squared length of the xyz part, summed in the order dot3 uses */
 #define NORM2_3(a) ((a).x * (a).x + (a).y * (a).y + (a).z * (a).z)
-inline real4 xyz(real4 a) { a.w = (real)0; return a; }
-inline real dot3(real4 a, real4 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-inline real4 cross3(real4 a, real4 b) {
+INLINE real4 xyz(real4 a) { a.w = (real)0; return a; }
+INLINE real dot3(real4 a, real4 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+INLINE real4 cross3(real4 a, real4 b) {
     return vec3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
 
 /* grain: the grain's id (not its memory slot), so the smallest id flagged is the same in any memory order */
-inline void flag_instability(__global int *flags, int status, int grain) {
+INLINE void flag_instability(__global int *flags, int status, int grain) {
     atomic_or(&flags[FLAG_STATUS], status);
     atomic_min(&flags[FLAG_GRAIN], grain);
 }

@@ -18,7 +18,7 @@
  */
 
 /* a contact that ended: its history (HISTORY_REAL4S real4 from contact number c) back to zero */
-inline void forget_history(__global real4 *history, size_t c) {
+INLINE void forget_history(__global real4 *history, size_t c) {
     for (int h = 0; h < HISTORY_REAL4S; ++h) history[c * HISTORY_REAL4S + h] = (real4)(0);
 }
 
@@ -28,7 +28,7 @@ typedef struct {
     real damping_rate, omega2;
 } Watch;
 
-inline void watch_flags(const Watch w, const int id, const real dt_shear, const real max_omega_dt,
+INLINE void watch_flags(const Watch w, const int id, const real dt_shear, const real max_omega_dt,
                         __global int *flags) {
     if (w.unstable) flag_instability(flags, STATUS_OVERLAP, id);
     /* explicit damping is stable only while gamma dt / m* stays below ~2; stop well before */
@@ -43,7 +43,7 @@ inline void watch_flags(const Watch w, const int id, const real dt_shear, const 
 }
 
 /* (max_omega_dt / dt)^2; no limit when forces are only evaluated (dt_shear = 0) */
-inline real omega2_limit_of(const real dt_shear, const real max_omega_dt) {
+INLINE real omega2_limit_of(const real dt_shear, const real max_omega_dt) {
     return dt_shear > (real)0 ? (max_omega_dt * max_omega_dt) / (dt_shear * dt_shear) : (real)INFINITY;
 }
 
@@ -153,7 +153,7 @@ __kernel void pair_forces(PAIR_PARAMS) { pair_forces_at((int)get_global_id(0), P
 /* Grain i's contacts with mesh wall k (wall_on: the replica's switches): the law of the analytic walls for each
  * (the wall's velocity in the relative one), each contact's history taken over from the last step's
  * contact of the nearest normal (mesh_match), added to f and t in triangle order. */
-inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const real4 vi, const real4 wi, const real mi,
+INLINE void mesh_wall_forces(const int i, const int k, const preal4 xi, const real4 vi, const real4 wi, const real mi,
                              const int mat_i, __global const int *wall_on, const real dt_shear, const real omega2_limit, const int n_walls,
                              __global const preal *wall_real, __global const int *wall_int,
                              __global const real4 *pair_table, const int n_materials, const real max_overlap_fraction,
@@ -222,7 +222,7 @@ inline void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
 /* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned):
  * its pairs' results from pair_out in the order of its list, then its walls, flagging what the
  * walls' observer sees. Partners leaving at the sink in this launch still count. */
-inline void grain_sum(const int i, const real dt_shear, __global const preal4 *pos, __global const real4 *vel,
+INLINE void grain_sum(const int i, const real dt_shear, __global const preal4 *pos, __global const real4 *vel,
                       __global const real4 *omega, __global const int *state, const NbSet nb, SUM_PARAMS,
                       real4 *f_out, real4 *t_out) {
     const preal4 xi = pos[i];

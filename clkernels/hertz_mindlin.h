@@ -21,12 +21,12 @@
  */
 
 /* ---- the damping of a spring: gamma = -2 sqrt(5/6) beta sqrt(k m*), from k m* (kg N/m) ---- */
-inline real viscous_damping(real beta, real stiffness_mass) {
+INLINE real viscous_damping(real beta, real stiffness_mass) {
     return (real)(-2.0 * SQRT_5_6) * beta * sqrt(stiffness_mass);
 }
 
 /* ---- k_t = 8 G* sqrt(R* delta), N/m ---- */
-inline real mindlin_stiffness(real shear_eff, real sqrt_Rd) { return (real)8 * shear_eff * sqrt_Rd; }
+INLINE real mindlin_stiffness(real shear_eff, real sqrt_Rd) { return (real)8 * shear_eff * sqrt_Rd; }
 
 /* ---- the normal part: F_n = k_n delta - gamma_n v_n along n, k_n = 4/3 Y* sqrt(R* delta) ---- */
 typedef struct {
@@ -37,7 +37,7 @@ typedef struct {
 } NormalForce;
 
 /* delta: overlap (> 0), m; v_n = v_ij . n, m/s; pair = (Y*, G*, beta, mu) */
-inline NormalForce hertz_normal(real delta, real radius_eff, real mass_eff, real v_n, real4 pair) {
+INLINE NormalForce hertz_normal(real delta, real radius_eff, real mass_eff, real v_n, real4 pair) {
     NormalForce out;
     const real young_eff = pair.x, beta = pair.z;
     out.sqrt_Rd = sqrt(radius_eff * delta);
@@ -60,7 +60,7 @@ inline NormalForce hertz_normal(real delta, real radius_eff, real mass_eff, real
 
 /* ---- F_e + s F_d with |F_e + s F_d| = f_t_max, 0 <= s < 1: a sticking contact's viscous shear F_d
  * saturating so that spring (|F_e| <= f_t_max) and shear stay within the Coulomb limit ---- */
-inline real4 saturated_shear(real4 f_e, real4 f_d, real f_t_max) {
+INLINE real4 saturated_shear(real4 f_e, real4 f_d, real f_t_max) {
     /* in units of mu |F_n| (> 0 here): a, b, c of order 1, so float32 neither underflows nor
      * overflows for the tiny forces of a barely touching pair */
     const real inv_max = (real)1 / f_t_max;
@@ -83,7 +83,7 @@ inline real4 saturated_shear(real4 f_e, real4 f_d, real f_t_max) {
  *                                            turned force first scales as k_t does, by k_t(delta) / k_t(delta_prev)
  *                                            = sqrt(delta / (delta + v_n dt)) (Thornton, Cummins & Cleary 2011)
  * Every history turns with the contact plane by the same rotation term and is kept in it. ---- */
-inline real4 tangential_history(real4 h_old, real4 n, real4 v_t, real4 v_ij, real v_n, real delta, real inv_dist,
+INLINE real4 tangential_history(real4 h_old, real4 n, real4 v_t, real4 v_ij, real v_n, real delta, real inv_dist,
                                 real k_t, real dt_shear) {
 #if !PYCLOG_SPRING_INCREMENTAL
     /* du_t/dt = v_t - (u_t . v_ij) r_ij / |r_ij|^2, then kept exactly in the current contact plane */
@@ -103,14 +103,14 @@ inline real4 tangential_history(real4 h_old, real4 n, real4 v_t, real4 v_ij, rea
 }
 
 /* the spring force F_e (N) that a history h holds, and the history that holds a spring force f_e */
-inline real4 spring_of_history(real4 h, real k_t) {
+INLINE real4 spring_of_history(real4 h, real k_t) {
 #if !PYCLOG_SPRING_INCREMENTAL
     return -k_t * h;
 #else
     return h;
 #endif
 }
-inline real4 history_of_spring(real4 f_e, real k_t) {
+INLINE real4 history_of_spring(real4 f_e, real k_t) {
 #if !PYCLOG_SPRING_INCREMENTAL
     /* k_t = 0 when the overlap rounds to 0 (float32 positions of a pair barely touching) */
     return k_t > (real)0 ? -f_e / k_t : (real4)(0);
@@ -131,7 +131,7 @@ typedef struct {
  * v_ij: v_i - v_j; v_n = v_ij . n; spin: a_i w_i + a_j w_j (rad m/s) with a_i the distance from the centre of i
  * to the contact point; inv_dist = 1/|r_ij| (0 for a wall); pair = (Y*, G*, beta, mu); u_old: the spring's
  * history carried from the previous step (xyz); dt_shear: the step that advances it. */
-inline TangentialForce mindlin_tangential(real4 n, real f_n, real delta, real sqrt_Rd, real mass_eff, real4 v_ij,
+INLINE TangentialForce mindlin_tangential(real4 n, real f_n, real delta, real sqrt_Rd, real mass_eff, real4 v_ij,
                                           real v_n, real4 spin, real inv_dist, real4 pair, real4 u_old,
                                           real dt_shear) {
     TangentialForce out;
@@ -190,7 +190,7 @@ typedef struct {
 } ContactResult;
 
 /* lever_i = a_i; the other arguments as for hertz_normal and mindlin_tangential */
-inline ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real mass_eff,
+INLINE ContactResult hertz_mindlin(real4 n, real delta, real radius_eff, real mass_eff,
                                    real4 v_ij, real4 spin, real lever_i, real inv_dist,
                                    real4 pair, real4 u_old, real dt_shear) {
     ContactResult out;
@@ -235,7 +235,7 @@ typedef struct {
     real4 history;  /* the term's real4 of history, kept after u_t */
 } TermResult;
 
-inline ContactSite contact_site(real4 n, real delta, real radius_eff, real f_n, real4 omega_rel, real4 pair,
+INLINE ContactSite contact_site(real4 n, real delta, real radius_eff, real f_n, real4 omega_rel, real4 pair,
                                 real dt_shear) {
     ContactSite s;
     s.n = n;
@@ -260,7 +260,7 @@ typedef struct {
  * dt_shear: the step that advances it. The spring winds with the rolling part of the relative rotation,
  * M_r <- M_r - k_r w_r dt, k_r = k_t R*^2, is kept in the contact plane as the normal turns, and is capped
  * at full mobilisation, |M_r| <= mu_r R* |F_n| (the cap of Coulomb's law, for torques) */
-inline RollingTorque rolling_resistance(real4 n, real delta, real f_n, real radius_eff, real4 omega_rel, real4 pair,
+INLINE RollingTorque rolling_resistance(real4 n, real delta, real f_n, real radius_eff, real4 omega_rel, real4 pair,
                                         real mu_r, real4 m_old, real dt_shear) {
     RollingTorque out;
     const real4 w_r = omega_rel - dot3(omega_rel, n) * n; /* torsion about n is not rolling */
@@ -278,7 +278,7 @@ inline RollingTorque rolling_resistance(real4 n, real delta, real f_n, real radi
 
 /* rolling_resistance at a contact's call site (forces.cl, through PAIR_TERMS and WALL_TERMS): its torque on i
  * and its new history; pair: its columns (mu_r, 0, 0, 0); history: its spring torque M_r of the step before */
-inline TermResult rolling_resistance_at(const ContactSite site, __global const real4 *pair, const real4 history) {
+INLINE TermResult rolling_resistance_at(const ContactSite site, __global const real4 *pair, const real4 history) {
     const RollingTorque roll = rolling_resistance(site.n, site.delta, site.f_n, site.radius_eff, site.omega_rel,
                                                   site.pair, pair[0].x, history, site.dt_shear);
     TermResult out;
@@ -298,7 +298,7 @@ typedef struct {
 
 /* c: the law's result for this contact; u_old: the u_t it started from, whose w holds the previous
  * step's count (4 x stuck + mode); omega2_limit: (max_omega_dt / dt)^2 */
-inline ContactStability contact_stability(const ContactResult c, real mass_eff, real4 u_old, real omega2_limit) {
+INLINE ContactStability contact_stability(const ContactResult c, real mass_eff, real4 u_old, real omega2_limit) {
     ContactStability out;
 #if PYCLOG_DAMPING
     out.damping_rate = c.gamma_n / mass_eff;
@@ -321,7 +321,7 @@ inline ContactStability contact_stability(const ContactResult c, real mass_eff, 
 }
 
 /* the u_t a contact keeps: the law's, with the observer's count packed into w (4 x stuck + mode) */
-inline real4 kept_shear(const ContactResult c, const ContactStability s) {
+INLINE real4 kept_shear(const ContactResult c, const ContactStability s) {
     real4 u = c.shear;
 #if PYCLOG_FRICTION
     u.w = (real)4 * s.stuck + c.shear.w;

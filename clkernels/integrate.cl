@@ -68,7 +68,7 @@ __kernel void kick_drift(KICK_DRIFT_PARAMS) { kick_drift_at((int)get_global_id(0
 
 /* The closing half kick of the grain in slot i (grain id id_i) with its new force f and torque t, the
  * exit count and the checks. */
-inline void closing_kick(const int i, const int id_i, const int step, const real dt, const real4 gravity,
+INLINE void closing_kick(const int i, const int id_i, const int step, const real dt, const real4 gravity,
                          const preal4 x, const real4 f, const real4 t, __global real4 *vel,
                          __global real4 *omega, __global const real *mass, __global const int *replica,
                          __global int *state, const preal exit_z, const preal sink_z,

@@ -26,11 +26,11 @@
 #define MESH_SNAP 1e-4
 #endif
 
-inline preal pdot3(preal4 a, preal4 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+INLINE preal pdot3(preal4 a, preal4 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
 /* the closest point q of triangle (a, b, c) to x (Ericson 5.1.5): MESH_FACE, MESH_EDGE or MESH_VERTEX,
  * and the local corners (0..2) of the feature in j0 (and j1 for an edge, j0 < j1) */
-inline int mesh_closest_point(preal4 x, preal4 a, preal4 b, preal4 c, preal4 *q, int *j0, int *j1) {
+INLINE int mesh_closest_point(preal4 x, preal4 a, preal4 b, preal4 c, preal4 *q, int *j0, int *j1) {
     const preal4 ab = b - a, ac = c - a, ap = x - a;
     const preal d1 = pdot3(ab, ap), d2 = pdot3(ac, ap);
     *j1 = -1;
@@ -62,9 +62,9 @@ inline int mesh_closest_point(preal4 x, preal4 a, preal4 b, preal4 c, preal4 *q,
 /* Snap a closest point within tol of an edge onto it, and within tol of a corner onto the corner: each
  * triangle sharing an edge or vertex then names the same feature (a vertex exactly, with the same
  * distance), whatever the rounding. The distance changes by ~tol^2 / d, far below rounding. */
-inline preal4 corner_point(int j, preal4 a, preal4 b, preal4 c) { return j == 0 ? a : (j == 1 ? b : c); }
+INLINE preal4 corner_point(int j, preal4 a, preal4 b, preal4 c) { return j == 0 ? a : (j == 1 ? b : c); }
 
-inline int mesh_snap(int kind, preal4 a, preal4 b, preal4 c, preal tol, preal4 *q, int *j0, int *j1) {
+INLINE int mesh_snap(int kind, preal4 a, preal4 b, preal4 c, preal tol, preal4 *q, int *j0, int *j1) {
     if (kind == MESH_FACE) {
         for (int e = 0; e < 3 && kind == MESH_FACE; ++e) {
             const int k0 = e == 2 ? 0 : e, k1 = e == 0 ? 1 : 2;  /* edges (0, 1), (1, 2), (0, 2) */
@@ -84,12 +84,12 @@ inline int mesh_snap(int kind, preal4 a, preal4 b, preal4 c, preal tol, preal4 *
     return kind;
 }
 
-inline int corner_of(int4 tri, int j) { return j == 0 ? tri.x : (j == 1 ? tri.y : tri.z); }
-inline int tri_has(int4 tri, int v) { return tri.x == v || tri.y == v || tri.z == v; }
+INLINE int corner_of(int4 tri, int j) { return j == 0 ? tri.x : (j == 1 ? tri.y : tri.z); }
+INLINE int tri_has(int4 tri, int v) { return tri.x == v || tri.y == v || tri.z == v; }
 
 /* grain (x, radius) and triangle t of a wall shifted by `shift`: 1 when they touch, with the closest
  * point q, its distance d, the feature kind and its global vertices (v0, v1; v1 = -1 for a vertex) */
-inline int mesh_touch(int t, __global const int4 *mesh_tri, __global const preal4 *mesh_vertex, preal4 shift,
+INLINE int mesh_touch(int t, __global const int4 *mesh_tri, __global const preal4 *mesh_vertex, preal4 shift,
                       preal4 x, preal radius, int guarded, preal4 *q, preal *d, int *v0, int *v1) {
     const int4 tri = mesh_tri[t];
     int j0, j1;
@@ -109,7 +109,7 @@ inline int mesh_touch(int t, __global const int4 *mesh_tri, __global const preal
 }
 
 /* the offset (m) and velocity (m/s) of mesh wall p at step `step`, moving from step `start` (-1: not yet) */
-inline preal4 mesh_shift(__global const preal *p, int start, int step, real dt, real4 *v_wall) {
+INLINE preal4 mesh_shift(__global const preal *p, int start, int step, real dt, real4 *v_wall) {
     *v_wall = (real4)(0);
     if (start < 0 || p[3] <= (preal)0) return (preal4)(0);
     preal elapsed = (preal)(step - start) * (preal)dt;
@@ -121,7 +121,7 @@ inline preal4 mesh_shift(__global const preal *p, int start, int step, real dt, 
 /* The contacts of grain (x, radius) in spatial cell `cell` with mesh wall k, in triangle order, after
  * the one-contact-per-feature rule: their normals and overlaps; returns how many (more than
  * MESH_GATHER: the first MESH_GATHER are kept and the count says the rest were dropped). */
-inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radius, preal4 shift, int guarded,
+INLINE int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radius, preal4 shift, int guarded,
                               __global const int4 *mesh_tri, __global const preal4 *mesh_vertex,
                               __global const int *mesh_cell_start, __global const int *mesh_cell_tri,
                               real4 *n_out, real *delta_out) {
@@ -162,7 +162,7 @@ inline int mesh_wall_contacts(int k, int cell, int n_walls, preal4 x, preal radi
 /* Of contacts whose normals are within MESH_MERGE_COS of each other (the facets either side of a shallow
  * valley of a facetted curve), only the deepest stays (the first of equals): compacted in order,
  * returns how many stay (merge_contacts in mesh_contact.py) */
-inline int mesh_merge(int count, real4 *n, real *delta) {
+INLINE int mesh_merge(int count, real4 *n, real *delta) {
     int kept = 0;
     for (int c = 0; c < count; ++c) {
         int beaten = 0;
@@ -175,7 +175,7 @@ inline int mesh_merge(int count, real4 *n, real *delta) {
 
 /* which old contact each new one takes its spring from (-1: none), greedily in order: the unclaimed
  * old contact with the largest n . n_old above MESH_MATCH_COS (match_history in mesh_contact.py) */
-inline void mesh_match(int count, const real4 *n_new, __global const real4 *slots, int *from) {
+INLINE void mesh_match(int count, const real4 *n_new, __global const real4 *slots, int *from) {
     int claimed[MESH_CONTACTS];
     for (int j = 0; j < MESH_CONTACTS; ++j) claimed[j] = 0;
     for (int c = 0; c < count; ++c) {

@@ -23,7 +23,7 @@
  * grains handed out the last to arrive resets for the phase after next. Returns 0 once a wait ran past
  * STEP_SYNC_SPINS or another worker's did (step_sync[2], FLAG_SYNC_FAILED): the driver could not run
  * the workers at once, and the host stops with an error. */
-inline int workers_meet(__global int *step_sync, const int workers, __global int *flags, const int phase) {
+INLINE int workers_meet(__global int *step_sync, const int workers, __global int *flags, const int phase) {
     if (workers == 1) return 1;
     volatile __global int *sync = step_sync;
     mem_fence(CLK_GLOBAL_MEM_FENCE);

@@ -12,14 +12,14 @@
 /* WALL_KIND_*, EDGE_*, REALS_PER_WALL and INTS_PER_WALL come from pyclog/core (the prelude). */
 
 /* parameter t of the closest point along an edge-bounded coordinate, or -1 when the edge is off */
-inline int clamp_with_edges(preal *t, preal lo, preal hi, int low_edge_on, int high_edge_on) {
+INLINE int clamp_with_edges(preal *t, preal lo, preal hi, int low_edge_on, int high_edge_on) {
     if (*t < lo) { if (!low_edge_on) return 0; *t = lo; }
     else if (*t > hi) { if (!high_edge_on) return 0; *t = hi; }
     return 1;
 }
 
 /* unit horizontal direction from the axis (cx, cy) to x, and the distance rho */
-inline preal4 radial_direction(preal4 x, preal cx, preal cy, preal *rho) {
+INLINE preal4 radial_direction(preal4 x, preal cx, preal cy, preal *rho) {
     preal dx = x.x - cx, dy = x.y - cy;
     *rho = sqrt(dx * dx + dy * dy);
     if (*rho > (preal)0) return pvec3(dx / *rho, dy / *rho, (preal)0);
@@ -27,7 +27,7 @@ inline preal4 radial_direction(preal4 x, preal cx, preal cy, preal *rho) {
 }
 
 /* the contact of grain (x, radius) with the closest point c of a sheet: 1 and n, delta when they overlap */
-inline int sheet_contact(preal4 c, preal4 x, preal radius, real4 *n, real *delta) {
+INLINE int sheet_contact(preal4 c, preal4 x, preal radius, real4 *n, real *delta) {
     preal4 d = x - c;
     d.w = (preal)0;
     preal len = sqrt(NORM2_3(d));
@@ -39,7 +39,7 @@ inline int sheet_contact(preal4 c, preal4 x, preal radius, real4 *n, real *delta
 
 #if PYCLOG_WALL_PLANE
 /* p: point (3), unit normal (3); one-sided: delta = R - (x - point) . n */
-inline int plane_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+INLINE int plane_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
                          real *delta) {
     preal4 normal = pvec3(p[3], p[4], p[5]);
     preal d = (x.x - p[0]) * normal.x + (x.y - p[1]) * normal.y + (x.z - p[2]) * normal.z;
@@ -51,7 +51,7 @@ inline int plane_contact(__global const preal *p, int low_on, int high_on, preal
 
 #if PYCLOG_WALL_ANNULUS
 /* p: cx, cy, z, r_inner, r_outer */
-inline int annulus_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+INLINE int annulus_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
                            real *delta) {
     preal rho;
     preal4 e = radial_direction(x, p[0], p[1], &rho);
@@ -62,7 +62,7 @@ inline int annulus_contact(__global const preal *p, int low_on, int high_on, pre
 
 #if PYCLOG_WALL_CYLINDER
 /* p: cx, cy, radius, z_low, z_high */
-inline int cylinder_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+INLINE int cylinder_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
                             real *delta) {
     preal rho;
     preal4 e = radial_direction(x, p[0], p[1], &rho);
@@ -74,7 +74,7 @@ inline int cylinder_contact(__global const preal *p, int low_on, int high_on, pr
 
 #if PYCLOG_WALL_CONE
 /* p: cx, cy, r_low, z_low, r_high, z_high */
-inline int cone_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
+INLINE int cone_contact(__global const preal *p, int low_on, int high_on, preal4 x, preal radius, real4 *n,
                         real *delta) {
     preal rho;
     preal4 e = radial_direction(x, p[0], p[1], &rho);
@@ -89,7 +89,7 @@ inline int cone_contact(__global const preal *p, int low_on, int high_on, preal4
 
 /* Contact geometry of grain (x, radius) with wall k: returns 1 and n, delta when they overlap. The
  * low edge of a guarded wall counts only while its guard is switched off. */
-inline int wall_contact(int k, __global const preal *wall_real, __global const int *wall_int,
+INLINE int wall_contact(int k, __global const preal *wall_real, __global const int *wall_int,
                         __global const int *wall_on, preal4 x, preal radius, real4 *n, real *delta) {
     __global const preal *p = wall_real + REALS_PER_WALL * k;
     __global const int *q = wall_int + INTS_PER_WALL * k;
@@ -107,9 +107,9 @@ inline int wall_contact(int k, __global const preal *wall_real, __global const i
  * ended while the wall was near was forgotten then). Walls from index WALLS_IN_MASK on, and mesh
  * walls (binned in the cell grid instead), are always near. */
 #define WALLS_IN_MASK 31
-inline int wall_is_near(const int near, const int k) { return k >= WALLS_IN_MASK || ((near >> k) & 1); }
+INLINE int wall_is_near(const int near, const int k) { return k >= WALLS_IN_MASK || ((near >> k) & 1); }
 
-inline int walls_near(__global const preal *wall_real, __global const int *wall_int, const int n_walls,
+INLINE int walls_near(__global const preal *wall_real, __global const int *wall_int, const int n_walls,
                       const preal4 x, const preal reach) {
     int near = 0;
     for (int k = 0; k < min(n_walls, WALLS_IN_MASK); ++k) {
