@@ -57,12 +57,14 @@ from pyclog.results.executors import usable_cores
 
 CHILD = """
 import json, sys, warnings
+import pyclog
 from pyclog.hopper import presets
 from pyclog.hopper.protocol import run_batch
 warnings.simplefilter("ignore")
 results = run_batch(presets.get(sys.argv[1]), json.loads(sys.argv[2]))
-print(json.dumps([r.avalanche_size for r in results]))
+print(json.dumps({"pyclog": pyclog.__file__, "avalanches": [r.avalanche_size for r in results]}))
 """
+HERE = Path(__file__).resolve().parent.parent  # this checkout: the pyclog every layout but `before` runs
 
 
 def layouts(runs: int, n_cores: int) -> dict[str, list[tuple[int | None, list[int]]]]:
@@ -97,29 +99,36 @@ def run_layout(preset: str, procs, pythonpath: Path | None = None, awake: int = 
 
 
 def _run_layout(preset: str, procs, pythonpath: Path | None, lanes: bool, launches: bool) -> dict:
+    # each process imports the pyclog of its root alone: PYTHONPATH names it, and the process starts in an
+    # empty folder (`python -c` puts its working folder first on sys.path, before PYTHONPATH: started in
+    # a checkout, a `before` process would import that checkout instead), and says which it imported
+    root = (pythonpath or HERE).resolve()
     t0 = time.perf_counter()
     started = []
-    for threads, seeds in procs:
-        env = dict(os.environ)
-        env.pop("POCL_MAX_PTHREAD_COUNT", None)
-        env.pop("PYCLOG_LANES", None)
-        env.pop("PYCLOG_STEP_WORKERS", None)
-        if launches:
-            env["PYCLOG_STEP_WORKERS"] = "0"
-        if not lanes:
-            env["PYCLOG_LANES"] = "1"
-        if threads:
-            env["POCL_MAX_PTHREAD_COUNT"] = str(threads)
-        if pythonpath:
-            env["PYTHONPATH"] = str(pythonpath.resolve())
-        started.append((seeds, subprocess.Popen([sys.executable, "-c", CHILD, preset, json.dumps(seeds)], env=env,
-                                                stdout=subprocess.PIPE, text=True)))
-    avalanches = {}
-    for seeds, proc in started:
-        out, _ = proc.communicate()
-        if proc.returncode:
-            sys.exit(f"a run process failed (exit {proc.returncode}, seeds {seeds[0]}-{seeds[-1]})")
-        avalanches.update(zip(seeds, json.loads(out), strict=True))
+    with tempfile.TemporaryDirectory() as elsewhere:
+        for threads, seeds in procs:
+            env = dict(os.environ)
+            env.pop("POCL_MAX_PTHREAD_COUNT", None)
+            env.pop("PYCLOG_LANES", None)
+            env.pop("PYCLOG_STEP_WORKERS", None)
+            if launches:
+                env["PYCLOG_STEP_WORKERS"] = "0"
+            if not lanes:
+                env["PYCLOG_LANES"] = "1"
+            if threads:
+                env["POCL_MAX_PTHREAD_COUNT"] = str(threads)
+            env["PYTHONPATH"] = str(root)
+            started.append((seeds, subprocess.Popen([sys.executable, "-c", CHILD, preset, json.dumps(seeds)], env=env,
+                                                    cwd=elsewhere, stdout=subprocess.PIPE, text=True)))
+        avalanches = {}
+        for seeds, proc in started:
+            out, _ = proc.communicate()
+            if proc.returncode:
+                sys.exit(f"a run process failed (exit {proc.returncode}, seeds {seeds[0]}-{seeds[-1]})")
+            told = json.loads(out)
+            if not Path(told["pyclog"]).resolve().is_relative_to(root):
+                sys.exit(f"a run process imported {told['pyclog']}, not the pyclog of {root}")
+            avalanches.update(zip(seeds, told["avalanches"], strict=True))
     wall = time.perf_counter() - t0
     return {"wall_s": wall, "runs": len(avalanches), "runs_per_hour": 3600 * len(avalanches) / wall,
             "avalanches": avalanches}

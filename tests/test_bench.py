@@ -129,3 +129,26 @@ def test_device_check_quick_runs_every_section(tmp_path):
         assert agree["t0"]["bitwise_equal"] and agree[f"after_{agree['steps']}_steps"]["bitwise_equal"]
     else:
         assert agree["t0"]["within_1e-10"]
+
+
+def _cpu_workers():
+    spec = importlib.util.spec_from_file_location("cpu_workers", ROOT / "bench" / "cpu_workers.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_cpu_workers_before_layout_imports_the_other_checkout(tmp_path, monkeypatch):
+    """A `before` process imports the pyclog of --before DIR, even when the bench is started from this
+    checkout (a `python -c` process puts its working folder first on sys.path), and a process that
+    imported another pyclog stops the bench."""
+    bench = _cpu_workers()
+    other = tmp_path / "other"
+    shutil.copytree(ROOT / "pyclog", other / "pyclog", ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(bench, "CHILD", 'import json, pyclog\nprint(json.dumps({"pyclog": pyclog.__file__, "avalanches": []}))')
+    assert bench._run_layout("small", [(1, [])], other, lanes=False, launches=False)["runs"] == 0
+    assert bench._run_layout("small", [(1, [])], None, lanes=False, launches=False)["runs"] == 0  # this checkout
+    monkeypatch.setattr(bench, "CHILD", f'import json\nprint(json.dumps({{"pyclog": "{ROOT}/pyclog/__init__.py", "avalanches": []}}))')
+    with pytest.raises(SystemExit, match="not the pyclog of"):
+        bench._run_layout("small", [(1, [])], other, lanes=False, launches=False)
