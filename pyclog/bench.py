@@ -135,6 +135,19 @@ def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int =
     return rows
 
 
+def _label_log_axis(axis, limits):
+    """Labels at 1, 1.2, 1.5, 2, 3, 5 and 8 times each power of ten within limits: a log axis spanning less than a
+    decade otherwise shows one label or none."""
+    from matplotlib.ticker import NullFormatter
+
+    lo, hi = limits
+    ticks = [m * 10.0**e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+             for m in (1, 1.2, 1.5, 2, 3, 5, 8) if lo <= m * 10.0**e <= hi]
+    axis.set_ticks(ticks)
+    axis.set_ticklabels([f"{t:.2g}" for t in ticks])
+    axis.set_minor_formatter(NullFormatter())
+
+
 def scaling_figure(rows: list[dict], path, title: str = "") -> str:
     """Cost per particle-step (s) against total grains: one line for single beds of growing N, one
     for batches of replicas of the smallest bed. A flat line is linear cost in N."""
@@ -161,6 +174,7 @@ def scaling_figure(rows: list[dict], path, title: str = "") -> str:
                             xytext=(4, 4), fontsize=7)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    _label_log_axis(ax.yaxis, ax.get_ylim())
     ax.set_xlabel("grains in the batch, N x R")
     ax.set_ylabel("wall time per particle-step, s")
     import textwrap
