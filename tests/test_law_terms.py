@@ -25,7 +25,7 @@ TWINS = ("rolling_resistance", "hertz_normal", "viscous_damping", "mindlin_stiff
 
 def kernel_parameters(name: str) -> list[str]:
     src = (device.kernel_dir() / "hertz_mindlin.h").read_text()
-    m = re.search(rf"inline \w+ {name}\(([^)]*)\)", src)
+    m = re.search(rf"INLINE \w+ {name}\(([^)]*)\)", src)
     assert m, f"no kernel function {name} in hertz_mindlin.h"
     return [p.split()[-1] for p in m.group(1).replace("\n", " ").split(",")]
 
@@ -86,7 +86,7 @@ def test_the_call_site_the_terms_are_handed_is_the_same_in_kernel_and_reference(
 def test_every_added_term_has_its_kernel_hook_and_its_twin(name):
     t = law.term(name)
     src = (device.kernel_dir() / "hertz_mindlin.h").read_text()
-    assert re.search(rf"inline TermResult {t.site}\(const ContactSite site, __global const real4 \*pair, "
+    assert re.search(rf"INLINE TermResult {t.site}\(const ContactSite site, __global const real4 \*pair, "
                      rf"const real4 history\)", src), f"no kernel hook {t.site}"
     assert t.site_reference is getattr(law, t.site)
     assert list(inspect.signature(t.site_reference).parameters) == ["site", "columns", "history"]

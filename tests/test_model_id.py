@@ -33,7 +33,7 @@ PREVIOUS = "hertz-mindlin-1/elastic_cap"  # what a run under the previous slidin
 # then numerics.tangential_spring (tangential_history): the default total spring bitwise the same, 44/44 fingerprints;
 # then damping_map "step" (a new form the identity names; the law's terms unchanged, 44/44 fingerprints);
 # then the added terms' declarations and call sites (rolling_resistance_at): 44/44 fingerprints, rolling runs bitwise)
-LAW_SOURCES = {"clkernels/hertz_mindlin.h": "0bf652b5c4fcde5674d9fd1ab648e2c232615dd965d32912eab0f1979de53ae2",
+LAW_SOURCES = {"clkernels/hertz_mindlin.h": "f50ea647a26c853bf4d8fcacca24da5b1021674efce0c9f92aae9674456682da",
                "pyclog/core/law.py": "c7eab3687e5d3748286f1ff920bc1d1fbcd2fec0c8b3edd270dd4eb51948f103"}
 
 

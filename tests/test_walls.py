@@ -234,7 +234,7 @@ def test_a_wall_kind_is_registered_once_and_an_unknown_one_is_an_error():
     mesh_src = (Path(wallmod.__file__).parent.parent.parent / "clkernels" / "mesh.h").read_text()
     assert not wallmod.SHAPES["mesh"].dispatched and "#if PYCLOG_WALL_MESH" in mesh_src  # forces.cl calls mesh.h
     for kind in (k for k, c in wallmod.SHAPES.items() if c.dispatched):
-        assert f"inline int {kind}_contact(" in src and f"#if PYCLOG_WALL_{kind.upper()}" in src
+        assert f"INLINE int {kind}_contact(" in src and f"#if PYCLOG_WALL_{kind.upper()}" in src
     reals, ints = wallmod.pack_walls([Cone()], 1)
     ints[0, 0] = 99
     with pytest.raises(ParameterError, match="wall kind"):
