@@ -15,6 +15,7 @@ import numpy as np
 from pyclog.core.engine import Simulation
 from pyclog.core.materials import Material
 from pyclog.core.scene import Scene
+from pyclog.core.step_workers import TRIAL_STEPS
 from pyclog.core.walls import Plane
 
 
@@ -56,7 +57,14 @@ def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 
     t0 = time.perf_counter()
     sim = Simulation(scene, device=device, precision=precision)
     sim.step(warmup)
+    # on a CPU, the engine first compares its step blocks of one worker and of one per core
+    # (pyclog.core.step_workers): the timed steps start once it has chosen, in the blocks of a try
+    for _ in range(8):
+        if sim.workers is None or sim.workers.settled:
+            break
+        sim.step(TRIAL_STEPS)
     sim.finish()
+    by_workers0 = dict(sim.workers.steps) if sim.workers is not None else {}
     t1 = time.perf_counter()
     if seconds is not None:
         sim.step(10)
@@ -75,7 +83,9 @@ def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 
     return {"device": device_label(sim.device), "precision": precision, "n": n, "replicas": replicas,
             "grains": grains, "steps": steps, "particle_steps_per_s": grains / s_per_step, "s_per_step": s_per_step,
             "s_per_particle_step": s_per_step / grains, "setup_and_warmup_s": t1 - t0,
-            "rebuilds": sim.rebuilds - rebuilds0}
+            "rebuilds": sim.rebuilds - rebuilds0,
+            "step_workers": {} if sim.workers is None else  # the timed steps (and probe) run by each worker count
+            {n: k - by_workers0.get(n, 0) for n, k in sim.workers.steps.items() if k > by_workers0.get(n, 0)}}
 
 
 # Typical steps of one run, for "runs per hour": the paper's protocol is a fixed 6 s (1.2e7 steps);

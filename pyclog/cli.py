@@ -103,8 +103,14 @@ def _bench_rows(args, dev, precisions):
             row = bench(n, prec, steps=args.steps, device=dev)
             _print_row(row, args.json, f"{row['device']}  {prec:<8} N = {n:>7}  {row['particle_steps_per_s']:>12.4g} "
                        f"particle-steps/s  {row['s_per_step'] * 1e6:>9.1f} us/step  ({row['steps']} steps, "
-                       f"{row['rebuilds']} rebuilds; build + warm-up {row['setup_and_warmup_s']:.1f} s)")
+                       f"{row['rebuilds']} rebuilds; build + warm-up {row['setup_and_warmup_s']:.1f} s{_by_workers(row)})")
     return 0
+
+
+def _by_workers(row) -> str:
+    """The timed steps by step-block worker count (CPU step blocks), for a bench line."""
+    counts = row.get("step_workers") or {}
+    return "".join(f"; {k} with {n} worker{'s' if n > 1 else ''}" for n, k in sorted(counts.items()))
 
 
 def _bench_scaling(args, dev, precisions):
@@ -127,7 +133,7 @@ def _bench_scaling(args, dev, precisions):
         _print_row(row, args.json, f"{row['device']}  {row['precision']:<8} N = {row['n']:>8} x R = {row['replicas']:>4}  "
                    f"{row['s_per_particle_step']:>10.3g} s/particle-step  {row['particle_steps_per_s']:>10.4g} particle-steps/s  "
                    f"{row['s_per_step'] * 1e3:>9.3f} ms/step  ({row['steps']} steps, {row['rebuilds']} rebuilds; "
-                   f"build + warm-up {row['setup_and_warmup_s']:.1f} s)")
+                   f"build + warm-up {row['setup_and_warmup_s']:.1f} s{_by_workers(row)})")
 
     rows = []
     for prec in precisions:

@@ -140,9 +140,12 @@ def test_the_faster_count_is_kept_and_the_other_tried_again_later():
             choice.took(workers, seconds[workers] * steps, steps)
         return picked
 
-    first = run_blocks(4)
+    assert not choice.settled
+    first = run_blocks(3)
+    assert not choice.settled  # a bench times its steps only once the first comparison is made
+    first += run_blocks(1)
     assert first == [(2, 100), (2, 100), (1, TRIAL_STEPS), (1, TRIAL_STEPS)]
-    assert choice.best == 2
+    assert choice.best == 2 and choice.settled
     later = run_blocks(100)
     tries = [k for k, (w, _) in enumerate(later) if w == 1]
     assert tries[:2] == [FIRST_RETRY, FIRST_RETRY + 1]
@@ -168,6 +171,7 @@ def test_one_worker_must_be_much_faster_to_be_kept():
 
 def test_a_fixed_count_is_never_changed():
     choice = StepWorkers(most=4, fixed=3)
+    assert choice.settled and StepWorkers(most=1).settled
     for _ in range(20):
         assert choice.pick(100) == (3, 100)
         choice.took(3, 1.0, 100)

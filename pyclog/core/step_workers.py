@@ -111,6 +111,12 @@ class StepWorkers:
         self._compared = False
         self.steps = {n: 0 for n in sorted({self.most, 1})}  # steps run with each count, so far
 
+    @property
+    def settled(self) -> bool:
+        """Whether the count is decided: fixed, one compute unit, or the first comparison of the two
+        counts made (later retries come at growing intervals)."""
+        return self.fixed is not None or self.most == 1 or self._compared
+
     def pick(self, steps: int) -> tuple[int, int]:
         """The count for the next block and its steps (at most `steps`, fewer for a try)."""
         if self.fixed is not None:
