@@ -34,6 +34,7 @@ import subprocess
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -106,7 +107,8 @@ def every_combination() -> list[Features]:
     return combos
 
 
-def factors() -> list[tuple[str, tuple]]:
+@cache
+def factors() -> tuple[tuple[str, tuple], ...]:
     """The build switches as factors of a covering design: (name, values), a wall shape and an added term
     each a factor of its own (in or out)."""
     out = [("precision", tuple(PRECISIONS))]
@@ -119,7 +121,7 @@ def factors() -> list[tuple[str, tuple]]:
             out.append((f.name, (f.default, *OTHER_VALUES[f.name][0])))
     out += [(f"wall:{k}", (False, True)) for k in SHAPES]
     out += [(f"term:{t}", (False, True)) for t in ADDED]
-    return out
+    return tuple(out)
 
 
 def _needs_friction(name: str, value) -> bool:
@@ -131,6 +133,19 @@ def _needs_friction(name: str, value) -> bool:
 
 def _consistent(row: dict) -> bool:
     return row.get("friction", True) or not any(_needs_friction(k, v) for k, v in row.items())
+
+
+def row_of(f: Features) -> dict:
+    """A build as factor values (features_of's inverse)."""
+    return {"precision": f.precision, **{k.name: getattr(f, k.name) for k in dataclasses.fields(Features)
+                                         if k.name not in ("precision", "walls", "terms")},
+            **{f"wall:{k}": k in f.walls for k in SHAPES}, **{f"term:{t}": t in f.terms for t in ADDED}}
+
+
+def pairs_of(row: dict) -> set:
+    """The pairs of (factor, value) a (partial) build holds, each in factor order as required_pairs() holds it."""
+    names = [name for name, _ in factors() if name in row]
+    return {((m, row[m]), (n, row[n])) for i, m in enumerate(names) for n in names[i + 1:]}
 
 
 def features_of(row: dict) -> Features:
@@ -154,11 +169,8 @@ def covering_combinations() -> list[Features]:
     fs = factors()
     order = {name: k for k, (name, _) in enumerate(fs)}
 
-    def pair(m, x, n, y):  # a pair of (factor, value) in factor order, as required_pairs() holds it
-        return ((m, x), (n, y)) if order[m] < order[n] else ((n, y), (m, x))
-
     def gain(row, name, value, left):  # the pairs not yet held that name = value adds to row
-        return sum(pair(n, row[n], name, value) in left for n in row)
+        return len(pairs_of({**row, name: value}) & left)
 
     todo = sorted(required_pairs(), key=lambda p: (order[p[0][0]], order[p[1][0]], str(p)))
     left = set(todo)
@@ -171,7 +183,7 @@ def covering_combinations() -> list[Features]:
                 row[name] = max((v for v in values if _consistent({**row, name: v})),
                                 key=lambda v, name=name, row=row: gain(row, name, v, left))
         rows.append(row)
-        left -= {pair(m, row[m], n, row[n]) for m in row for n in row if order[m] < order[n]}
+        left -= pairs_of(row)
     combos = [features_of(r) for r in rows]
     for p in PRECISIONS:
         combos += [Features(precision=p, friction=True, damping=True, attractive=True, group_pack=True,
@@ -186,12 +198,9 @@ def test_the_covering_builds_hold_every_pair_of_switch_values():
     combos = covering_combinations()
     held = set()
     for f in combos:
-        row = {"precision": f.precision, **{k.name: getattr(f, k.name) for k in dataclasses.fields(Features)
-                                            if k.name not in ("precision", "walls", "terms")},
-               **{f"wall:{k}": k in f.walls for k in SHAPES}, **{f"term:{t}": t in f.terms for t in ADDED}}
-        assert _consistent(row)
-        names = [name for name, _ in factors()]
-        held |= {((m, row[m]), (n, row[n])) for i, m in enumerate(names) for n in names[i + 1:]}
+        row = row_of(f)
+        assert _consistent(row) and features_of(row) == f
+        held |= pairs_of(row)
     assert required_pairs() <= held
     assert ((("friction", False), ("sliding", "yade"))) not in required_pairs()  # compiled with friction on only
     assert len(combos) < len(every_combination()) / 10
