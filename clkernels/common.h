@@ -60,6 +60,23 @@ typedef float4 preal4;
  * grain, passing some sixty arguments, made the kernels 1.2-1.5x slower. */
 #define INLINE inline __attribute__((always_inline))
 #define KERNEL_BODY INLINE
+
+/* PREFETCH(p): start loading the cache line of *p now, for a use a few grains later. Only in the CPU
+ * build (without PYCLOG_GROUP_PACK) compiled by clang (PoCL): there a bed beyond the caches waits on the
+ * loads that go through an index (a partner's pair results through its link), which no hardware
+ * prefetcher follows (a bed of 1e6 grains spent a fifth of its step on them; prefetched in the sums,
+ * forces_and_kick, its step takes about 0.8x the time). On GPUs other work-items hide that wait.
+ * OpenCL's own prefetch() built-in compiles to nothing in PoCL 3.1, hence clang's. A hint only: the
+ * results are the same bits. */
+#if !PYCLOG_GROUP_PACK && defined(__clang__)
+#define PREFETCHING 1
+#define PREFETCH(p) __builtin_prefetch(p)
+#else
+#define PREFETCHING 0
+#define PREFETCH(p) ((void)0)
+#endif
+/* how many grains of the work list ahead the passes prefetch (measured at 1e6 grains: 4 and 8 alike) */
+#define PREFETCH_AHEAD 4
 INLINE int rebuild_slot(int parity) { return parity ? FLAG_REBUILD_ODD : FLAG_REBUILD; }
 INLINE void flag_overflow(__global int *flags, int status) {
     atomic_or(&flags[FLAG_STATUS], status);

@@ -219,6 +219,20 @@ INLINE void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
 }
 #endif
 
+/* the pair results grain a will sum: its partners' through its links, then its own block (see PREFETCH).
+ * Prefetching what pair_forces reads (the history, the upper neighbours' motion) as well gained a few per
+ * cent more at 1e5-1e6 grains and lost as much on `small` hoppers, whose data stay in the caches: not done. */
+INLINE void prefetch_sums(const int a, const NbSet nb, __global const real4 *pair_out) {
+    const int count = nb.count[a], lower = nb.lower[a];
+    __global const int *link = nb.pair + (size_t)a * nb.cap;
+    for (int k = 0; k < lower; ++k) {
+        const int c = link[k];
+        if (c >= 0) PREFETCH(pair_out + (size_t)c * OUT_REAL4S);
+    }
+    __global const real4 *own = pair_out + (size_t)nb.offset[a] * OUT_REAL4S;
+    for (int k = lower; k < count; ++k) PREFETCH(own + (size_t)(k - lower) * OUT_REAL4S);
+}
+
 /* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned):
  * its pairs' results from pair_out in the order of its list, then its walls, flagging what the
  * walls' observer sees. Partners leaving at the sink in this launch still count. */
@@ -340,9 +354,11 @@ KERNEL_BODY void forces_and_kick_at(const int g, STEP_PARAMS) {
     if (g >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int built = flags[rebuild_slot(parity)];
     const int i = work[g];
+    const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ built, NB_SET_ARGS(0), NB_SET_ARGS(1));
+    /* after a build the links ahead are not made yet */
+    if (PREFETCHING && !built && g + PREFETCH_AHEAD < n_work) prefetch_sums(work[g + PREFETCH_AHEAD], nb, pair_out);
     if (state[i] != GRAIN_ACTIVE) { force[i] = (real4)(0); torque[i] = (real4)(0); return; }
     const preal4 x = pos[i];
-    const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ built, NB_SET_ARGS(0), NB_SET_ARGS(1));
     if (built) {  /* empty the grain's cell for the next build (this one is done), link the new lists */
         cell_count[grain_cell(replica[i], x, cell_lo, cell_n)] = 0;
         link_lower(i, nb, grain_id);

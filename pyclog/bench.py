@@ -8,6 +8,7 @@ packing. Build and warm-up (first launches compile on PoCL) are timed apart from
 from __future__ import annotations
 
 import math
+import statistics
 import time
 
 import numpy as np
@@ -49,43 +50,78 @@ def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None
                  replica=np.repeat(np.arange(replicas, dtype=np.int32), n), n_replicas=replicas)
 
 
+class TimedBed:
+    """R packed beds of n grains on one engine, built and warmed up once, then timed in chunks of steps
+    (`time`), so that several beds can be timed in turn."""
+
+    def __init__(self, n: int, precision: str, device=None, warmup: int = 100, replicas: int = 1,
+                 jitter: float = 0.01):
+        self.n, self.replicas, self.precision = n, replicas, precision
+        scene = packed_bed(n, replicas=replicas, jitter=jitter)
+        t0 = time.perf_counter()
+        self.sim = sim = Simulation(scene, device=device, precision=precision)
+        sim.step(warmup)
+        # on a CPU, the engine first compares its step blocks of one worker and of one per core
+        # (pyclog.core.step_workers): the timed steps start once it has chosen, in the blocks of a try
+        for _ in range(8):
+            if sim.workers is None or sim.workers.settled:
+                break
+            sim.step(TRIAL_STEPS)
+        sim.finish()
+        self.setup_and_warmup_s = time.perf_counter() - t0
+        self.steps, self.seconds, self.rebuilds = 0, 0.0, 0
+        self._workers0 = self._by_workers()
+
+    def _by_workers(self) -> dict:
+        return dict(self.sim.workers.steps) if self.sim.workers is not None else {}
+
+    def steps_for(self, seconds: float, at_most: int, at_least: int = 20) -> int:
+        """Steps that take about `seconds`, from 10 probe steps (not counted)."""
+        t0 = time.perf_counter()
+        self.sim.step(10)
+        self.sim.finish()
+        probe = (time.perf_counter() - t0) / 10
+        self._workers0 = self._by_workers()
+        return int(min(max(seconds / probe, at_least), at_most))
+
+    def time(self, steps: int) -> float:
+        """Run `steps` timed steps; their wall time per step, s."""
+        rebuilds0 = self.sim.rebuilds
+        t0 = time.perf_counter()
+        self.sim.step(steps)
+        self.sim.finish()
+        elapsed = time.perf_counter() - t0
+        self.steps += steps
+        self.seconds += elapsed
+        self.rebuilds += self.sim.rebuilds - rebuilds0
+        return elapsed / steps
+
+    def row(self, s_per_step: float | None = None) -> dict:
+        """The bench row of the steps timed so far (s_per_step: another figure than their mean, e.g. a
+        median over chunks)."""
+        from pyclog.core.device import device_label
+
+        s_per_step = self.seconds / self.steps if s_per_step is None else s_per_step
+        grains = self.n * self.replicas
+        now = self._by_workers()
+        return {"device": device_label(self.sim.device), "precision": self.precision, "n": self.n,
+                "replicas": self.replicas, "grains": grains, "steps": self.steps,
+                "particle_steps_per_s": grains / s_per_step, "s_per_step": s_per_step,
+                "s_per_particle_step": s_per_step / grains, "setup_and_warmup_s": self.setup_and_warmup_s,
+                "rebuilds": self.rebuilds,
+                # the timed steps run by each step-block worker count
+                "step_workers": {w: k - self._workers0.get(w, 0) for w, k in now.items() if k > self._workers0.get(w, 0)}}
+
+
 def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 100, replicas: int = 1,
           seconds: float | None = None, jitter: float = 0.01) -> dict:
     """Particle-steps per second of R packed beds of n grains. With seconds, the timed steps are
     chosen (at most `steps`, at least 20) so that timing takes about that long, from 10 probe steps."""
-    scene = packed_bed(n, replicas=replicas, jitter=jitter)
-    t0 = time.perf_counter()
-    sim = Simulation(scene, device=device, precision=precision)
-    sim.step(warmup)
-    # on a CPU, the engine first compares its step blocks of one worker and of one per core
-    # (pyclog.core.step_workers): the timed steps start once it has chosen, in the blocks of a try
-    for _ in range(8):
-        if sim.workers is None or sim.workers.settled:
-            break
-        sim.step(TRIAL_STEPS)
-    sim.finish()
-    by_workers0 = dict(sim.workers.steps) if sim.workers is not None else {}
-    t1 = time.perf_counter()
+    bed = TimedBed(n, precision, device=device, warmup=warmup, replicas=replicas, jitter=jitter)
     if seconds is not None:
-        sim.step(10)
-        sim.finish()
-        probe = (time.perf_counter() - t1) / 10
-        steps = int(min(max(seconds / probe, 20), steps))
-        t1 = time.perf_counter()
-    rebuilds0 = sim.rebuilds
-    sim.step(steps)
-    sim.finish()
-    t2 = time.perf_counter()
-    s_per_step = (t2 - t1) / steps
-    from pyclog.core.device import device_label
-
-    grains = n * replicas
-    return {"device": device_label(sim.device), "precision": precision, "n": n, "replicas": replicas,
-            "grains": grains, "steps": steps, "particle_steps_per_s": grains / s_per_step, "s_per_step": s_per_step,
-            "s_per_particle_step": s_per_step / grains, "setup_and_warmup_s": t1 - t0,
-            "rebuilds": sim.rebuilds - rebuilds0,
-            "step_workers": {} if sim.workers is None else  # the timed steps (and probe) run by each worker count
-            {n: k - by_workers0.get(n, 0) for n, k in sim.workers.steps.items() if k > by_workers0.get(n, 0)}}
+        steps = bed.steps_for(seconds, steps)
+    bed.time(steps)
+    return bed.row()
 
 
 # Typical steps of one run, for "runs per hour": the paper's protocol is a fixed 6 s (1.2e7 steps);
@@ -128,21 +164,53 @@ SCALING_JITTER = 1e-4  # of d: a bed that stays packed (see packed_bed)
 
 
 def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int = 1_000_000,
-                 seconds: float = 5.0, steps: int = 2000, on_row=None) -> list[dict]:
+                 seconds: float = 5.0, steps: int = 2000, on_row=None, rounds: int = 1, log=None) -> list[dict]:
     """Cost per particle-step over packed beds (jitter 1e-4 d, about 6 contacts a grain) of each size
     (one replica each) and over batches of R replicas of the smallest bed, total grains at most
-    max_grains (larger rows are skipped, not truncated)."""
+    max_grains (larger rows are skipped, not truncated), about `seconds` of timed steps each.
+
+    With rounds > 1 every bed is built first and then timed in `rounds` chunks of seconds / rounds,
+    bed after bed, round after round (in reverse order every other round), so that a change of the
+    machine's speed falls on every row alike; a row's cost is then the median of its chunks, each chunk's
+    in "rounds_s_per_particle_step". The beds are held at once: their memory adds up. log: progress lines."""
     plan = [(n, 1) for n in sorted(sizes)] + [(min(sizes), r) for r in sorted(replicas) if r > 1]
-    rows = []
+    plan = [(n, r) for n, r in plan if n * r <= max_grains]
+    if rounds == 1:
+        rows = []
+        for n, r in plan:
+            rows.append(bench(n, precision, steps=steps, device=device, warmup=20, replicas=r, seconds=seconds,
+                              jitter=SCALING_JITTER))
+            if on_row:
+                on_row(rows[-1])
+        return rows
+    beds = []
     for n, r in plan:
-        if n * r > max_grains:
-            continue
-        row = bench(n, precision, steps=steps, device=device, warmup=20, replicas=r, seconds=seconds,
-                    jitter=SCALING_JITTER)
+        if log:
+            log(f"building and warming up N = {n} x R = {r} ({len(beds) + 1} of {len(plan)})")
+        beds.append(TimedBed(n, precision, device=device, warmup=20, replicas=r, jitter=SCALING_JITTER))
+    if log:
+        log(f"timing {len(beds)} beds in {rounds} rounds of about {seconds / rounds:.3g} s each")
+    chunk = [bed.steps_for(seconds / rounds, max(steps // rounds, 1), at_least=max(20 // rounds, 1)) for bed in beds]
+    costs = [[] for _ in beds]
+    for k in range(rounds):
+        order = range(len(beds)) if k % 2 == 0 else reversed(range(len(beds)))
+        for b in order:
+            costs[b].append(beds[b].time(chunk[b]) / (beds[b].n * beds[b].replicas))
+    rows = []
+    for bed, c in zip(beds, costs, strict=True):
+        row = bed.row(s_per_step=statistics.median(c) * bed.n * bed.replicas)
+        row["rounds_s_per_particle_step"] = c
         rows.append(row)
         if on_row:
             on_row(row)
     return rows
+
+
+def single_bed_span(rows: list[dict]) -> float | None:
+    """The largest over the smallest cost per particle-step of the single beds (R = 1) of one precision:
+    1 is a cost exactly linear in N. None with fewer than two single beds."""
+    costs = [r["s_per_particle_step"] for r in rows if r["replicas"] == 1]
+    return max(costs) / min(costs) if len(costs) > 1 else None
 
 
 def _label_log_axis(axis, limits):

@@ -116,7 +116,7 @@ def _by_workers(row) -> str:
 def _bench_scaling(args, dev, precisions):
     """`pyclog bench --scaling`: cost per particle-step over packed beds of N grains and R replicas."""
 
-    from pyclog.bench import SCALING_N, SCALING_REPLICAS, machine, scaling_figure, scaling_rows
+    from pyclog.bench import SCALING_N, SCALING_REPLICAS, machine, scaling_figure, scaling_rows, single_bed_span
 
     sizes = args.n or ([1000, 10_000] if args.quick else list(SCALING_N))
     replicas = args.replicas or ([1, 4] if args.quick else list(SCALING_REPLICAS))
@@ -133,12 +133,19 @@ def _bench_scaling(args, dev, precisions):
         _print_row(row, args.json, f"{row['device']}  {row['precision']:<8} N = {row['n']:>8} x R = {row['replicas']:>4}  "
                    f"{row['s_per_particle_step']:>10.3g} s/particle-step  {row['particle_steps_per_s']:>10.4g} particle-steps/s  "
                    f"{row['s_per_step'] * 1e3:>9.3f} ms/step  ({row['steps']} steps, {row['rebuilds']} rebuilds; "
-                   f"build + warm-up {row['setup_and_warmup_s']:.1f} s{_by_workers(row)})")
+                   f"build + warm-up {row['setup_and_warmup_s']:.1f} s{_by_workers(row)}"
+                   + (f"; the median of {args.rounds} chunks: "
+                      f"{', '.join(f'{c:.3g}' for c in row['rounds_s_per_particle_step'])})" if args.rounds > 1 else ")"))
 
     rows = []
     for prec in precisions:
-        rows += scaling_rows(sizes, replicas, prec, device=dev, max_grains=args.max_grains, seconds=seconds,
-                             steps=args.steps, on_row=show)
+        got = scaling_rows(sizes, replicas, prec, device=dev, max_grains=args.max_grains, seconds=seconds,
+                           steps=args.steps, on_row=show, rounds=args.rounds,
+                           log=lambda line: print(line, file=sys.stderr, flush=True))
+        span = single_bed_span(got)
+        if span is not None and not args.json:
+            print(f"# {prec}: the single beds' cost per particle-step spans {span:.2f}x (largest / smallest)", flush=True)
+        rows += got
     if args.plot and rows:
         title = f"pyclog bench --scaling: {rows[0]['device']}\n{where['cpu']}, load {where['load_average'][0]}, {where['date_utc']} UTC"
         print(f"plot: {scaling_figure(rows, args.plot, title)}", file=sys.stderr)
@@ -307,6 +314,9 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="with --scaling: N = 1e3, 1e4; R = 1, 4; about 1 s a row")
     b.add_argument("--seconds", type=in_range(float, 0.01, 86400.0, "s"),
                    help="with --scaling: timed seconds per row (default 5; steps at most --steps)")
+    b.add_argument("--rounds", type=in_range(int, 1, 100), default=1,
+                   help="with --scaling: build every bed first, then time them in turn in this many chunks of "
+                        "seconds / rounds each and keep each row's median (default 1: each bed built and timed alone)")
     b.add_argument("--max-grains", type=in_range(int, 1, 10**8), default=1_000_000,
                    help="with --scaling: skip rows of more grains (default 1e6)")
     b.add_argument("--plot", help="with --scaling: write the cost per particle-step figure here (PNG)")
