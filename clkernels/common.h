@@ -61,14 +61,14 @@ typedef float4 preal4;
 #define INLINE inline __attribute__((always_inline))
 #define KERNEL_BODY INLINE
 
-/* PREFETCH(p): start loading the cache line of *p now, for a use a few grains later. Only in the CPU
- * build (without PYCLOG_GROUP_PACK) compiled by clang (PoCL): there a bed beyond the caches waits on the
- * loads that go through an index (a partner's pair results through its link), which no hardware
- * prefetcher follows (a bed of 1e6 grains spent a fifth of its step on them; prefetched in the sums,
- * forces_and_kick, its step takes about 0.8x the time). On GPUs other work-items hide that wait.
- * OpenCL's own prefetch() built-in compiles to nothing in PoCL 3.1, hence clang's. A hint only: the
- * results are the same bits. */
-#if !PYCLOG_GROUP_PACK && defined(__clang__)
+/* PREFETCH(p): start loading the cache line of *p now, for a use a few grains later. With PYCLOG_PREFETCH
+ * (the host's choice on a CPU, where the batch's buffers overflow the caches) and clang (PoCL): there a step
+ * waits on the loads that go through an index (a partner's pair results through its link), which no
+ * hardware prefetcher follows (a bed of 1e6 grains spent a fifth of its step on them; prefetched in the
+ * sums, forces_and_kick, its step takes about 0.8x the time, while `small` hoppers, whose data stay in
+ * the caches, ran 1.1x slower). On GPUs other work-items hide that wait. OpenCL's own prefetch()
+ * built-in compiles to nothing in PoCL 3.1, hence clang's. A hint only: the results are the same bits. */
+#if PYCLOG_PREFETCH && defined(__clang__)
 #define PREFETCHING 1
 #define PREFETCH(p) __builtin_prefetch(p)
 #else

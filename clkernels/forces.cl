@@ -221,7 +221,7 @@ INLINE void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
 
 /* the pair results grain a will sum: its partners' through its links, then its own block (see PREFETCH).
  * Prefetching what pair_forces reads (the history, the upper neighbours' motion) as well gained a few per
- * cent more at 1e5-1e6 grains and lost as much on `small` hoppers, whose data stay in the caches: not done. */
+ * cent more at 1e5-1e6 grains and lost as much on packed `small` hoppers: not done. */
 INLINE void prefetch_sums(const int a, const NbSet nb, __global const real4 *pair_out) {
     const int count = nb.count[a], lower = nb.lower[a];
     __global const int *link = nb.pair + (size_t)a * nb.cap;

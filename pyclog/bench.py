@@ -8,7 +8,6 @@ packing. Build and warm-up (first launches compile on PoCL) are timed apart from
 from __future__ import annotations
 
 import math
-import statistics
 import time
 
 import numpy as np
@@ -97,8 +96,8 @@ class TimedBed:
         return elapsed / steps
 
     def row(self, s_per_step: float | None = None) -> dict:
-        """The bench row of the steps timed so far (s_per_step: another figure than their mean, e.g. a
-        median over chunks)."""
+        """The bench row of the steps timed so far (s_per_step: another figure than their mean, e.g. the
+        fastest chunk's)."""
         from pyclog.core.device import device_label
 
         s_per_step = self.seconds / self.steps if s_per_step is None else s_per_step
@@ -170,9 +169,11 @@ def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int =
     max_grains (larger rows are skipped, not truncated), about `seconds` of timed steps each.
 
     With rounds > 1 every bed is built first and then timed in `rounds` chunks of seconds / rounds,
-    bed after bed, round after round (in reverse order every other round), so that a change of the
-    machine's speed falls on every row alike; a row's cost is then the median of its chunks, each chunk's
-    in "rounds_s_per_particle_step". The beds are held at once: their memory adds up. log: progress lines."""
+    bed after bed, round after round (in reverse order every other round), so that every row meets the
+    machine's quiet and busy spells alike; a row's cost is then that of its fastest chunk (a busy machine
+    only adds time, and more to small beds, whose steps meet the other cores thousands of times a second),
+    each chunk's in "rounds_s_per_particle_step". The beds are held at once: their memory adds up.
+    log: progress lines."""
     plan = [(n, 1) for n in sorted(sizes)] + [(min(sizes), r) for r in sorted(replicas) if r > 1]
     plan = [(n, r) for n, r in plan if n * r <= max_grains]
     if rounds == 1:
@@ -198,7 +199,7 @@ def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int =
             costs[b].append(beds[b].time(chunk[b]) / (beds[b].n * beds[b].replicas))
     rows = []
     for bed, c in zip(beds, costs, strict=True):
-        row = bed.row(s_per_step=statistics.median(c) * bed.n * bed.replicas)
+        row = bed.row(s_per_step=min(c) * bed.n * bed.replicas)
         row["rounds_s_per_particle_step"] = c
         rows.append(row)
         if on_row:

@@ -134,7 +134,7 @@ def _bench_scaling(args, dev, precisions):
                    f"{row['s_per_particle_step']:>10.3g} s/particle-step  {row['particle_steps_per_s']:>10.4g} particle-steps/s  "
                    f"{row['s_per_step'] * 1e3:>9.3f} ms/step  ({row['steps']} steps, {row['rebuilds']} rebuilds; "
                    f"build + warm-up {row['setup_and_warmup_s']:.1f} s{_by_workers(row)}"
-                   + (f"; the median of {args.rounds} chunks: "
+                   + (f"; the fastest of {args.rounds} chunks: "
                       f"{', '.join(f'{c:.3g}' for c in row['rounds_s_per_particle_step'])})" if args.rounds > 1 else ")"))
 
     rows = []
@@ -316,7 +316,8 @@ def build_parser():
                    help="with --scaling: timed seconds per row (default 5; steps at most --steps)")
     b.add_argument("--rounds", type=in_range(int, 1, 100), default=1,
                    help="with --scaling: build every bed first, then time them in turn in this many chunks of "
-                        "seconds / rounds each and keep each row's median (default 1: each bed built and timed alone)")
+                        "seconds / rounds each and keep each row's fastest chunk (default 1: each bed built and timed "
+                        "alone)")
     b.add_argument("--max-grains", type=in_range(int, 1, 10**8), default=1_000_000,
                    help="with --scaling: skip rows of more grains (default 1e6)")
     b.add_argument("--plot", help="with --scaling: write the cost per particle-step figure here (PNG)")

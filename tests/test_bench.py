@@ -1,7 +1,7 @@
 """The benchmark tools work end to end (they print figures; no figure is checked here, only the plumbing).
 
 * `pyclog bench --scaling` on tiny beds writes its rows (JSON) and its figure (PNG); with --rounds each row
-  is the median of that many chunks timed bed after bed, and the single beds' span is printed;
+  is the fastest of that many chunks timed bed after bed, and the single beds' span is printed;
 * the peer benchmark's bed is the paper hopper's: N grains, no overlap, inside the cylinder, above the
   floor, and pyclog starts from it in the hopper's walls with the plate switchable;
 * the LIGGGHTS side (only where `liggghts` and `mpirun` exist) runs its --quick chain.
@@ -45,7 +45,7 @@ def test_scaling_bench_writes_rows_and_figure(tmp_path, capsys):
     assert "s/particle-step" in capsys.readouterr().out
 
 
-def test_scaling_bench_in_rounds_keeps_the_median_chunk(tmp_path, capsys):
+def test_scaling_bench_in_rounds_keeps_the_fastest_chunk(tmp_path, capsys):
     rows = tmp_path / "rows.json"
     assert cli.main(["bench", "--scaling", "--precision", "float64", "--n", "27", "--n", "64", "--replicas", "1",
                      "--replicas", "2", "--seconds", "0.06", "--steps", "60", "--rounds", "3", "--save", str(rows)]) == 0
@@ -55,7 +55,7 @@ def test_scaling_bench_in_rounds_keeps_the_median_chunk(tmp_path, capsys):
     for r in data:
         chunks = r["rounds_s_per_particle_step"]
         assert len(chunks) == 3 and all(c > 0 for c in chunks)
-        assert r["s_per_particle_step"] == pytest.approx(sorted(chunks)[1])  # the median of 3
+        assert r["s_per_particle_step"] == pytest.approx(min(chunks))  # the fastest chunk
         assert r["s_per_step"] == pytest.approx(r["s_per_particle_step"] * r["grains"])
         assert r["steps"] % 3 == 0 and 3 <= r["steps"] <= 60  # 3 equal chunks, at most --steps in all
     single = [r["s_per_particle_step"] for r in data if r["replicas"] == 1]

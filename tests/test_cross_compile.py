@@ -63,11 +63,12 @@ TARGETS = {
 # are torques beside the friction branch, in the grain and the wall loops: every non-empty set of them
 # compiled with friction on, over damping x attractive x no walls / every wall shape (a new term is
 # covered the day it registers).
-# Packing a build's contacts per grain (CPUs) instead of per work-group touches only the build: compiled
-# with friction on, in every precision.
+# Packing a build's contacts per grain (CPUs) instead of per work-group touches only the build, and
+# prefetching (CPUs) only the sums: each compiled with friction on, in every precision.
 ADDED = tuple(t.switch for t in law.added_terms())
 OTHER_VALUES = {
     "group_pack": ((False,), {"friction": (True,)}),
+    "prefetch": ((True,), {"friction": (True,)}),
     "sliding": (("yade",), {"friction": (True,), "damping": (False, True), "attractive": (False, True)}),
     "spring": (("incremental", "rescaled"), {"friction": (True,), "damping": (False, True), "attractive": (False, True),
                                              "sliding": ("elastic_cap", "yade")}),

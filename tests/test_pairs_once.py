@@ -9,12 +9,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyopencl as cl
 import pytest
 from test_device_loop import assert_same, converging_cloud, state_of
 
 from pyclog import Simulation
 from pyclog.core import engine
-from pyclog.core.memory import bytes_per_grain, device_bytes, largest_n
+from pyclog.core.memory import beyond_cache, bytes_per_grain, device_bytes, largest_n
 from pyclog.core.pair_lists import expand, mirrored, pack
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
@@ -165,3 +166,37 @@ def test_packing_per_group_or_per_grain_gives_the_same_bits(device):
         sim.step(1000)
         runs.append(state_of(sim))
     assert_same(*runs)
+
+
+def test_prefetching_changes_no_bit(device):
+    """The sums' prefetch (Features.prefetch) is a hint to the caches: with it or without, the same steps
+    through rebuilds (per-grain packing, as CPUs build)."""
+    import dataclasses
+
+    from pyclog.core.features import Features
+
+    scene = converging_cloud()
+    runs = []
+    for prefetch in (False, True):
+        sim = Simulation(scene, device=device,
+                         features=dataclasses.replace(Features.of(scene), group_pack=False, prefetch=prefetch))
+        assert sim.features.defines()["PYCLOG_PREFETCH"] == prefetch
+        sim.step(1000)
+        assert sim.rebuilds > 0
+        runs.append(state_of(sim))
+    assert_same(*runs)
+
+
+def test_prefetch_is_chosen_where_a_step_overflows_the_cache(device, monkeypatch):
+    """beyond_cache: the buffers a step reads against a cache size (linear in N, the scratch left out); the
+    engine prefetches on a CPU where they overflow its cache, and not where they fit."""
+    per = sum(device_bytes(1000, n_cells=1000, cell_cap=8, nb_cap=16, pair_cap=4000).values()) - \
+        device_bytes(1000, n_cells=1000, cell_cap=8, nb_cap=16, pair_cap=4000)["reorder scratch"]
+    assert beyond_cache(per - 1, 1000, "float64", pairs_per_grain=4)
+    assert not beyond_cache(per + 1, 1000, "float64", pairs_per_grain=4)
+    assert beyond_cache(per, 2000, "float64", pairs_per_grain=4)
+    scene = converging_cloud()
+    assert not Simulation(scene, device=device).features.prefetch  # a few hundred grains fit any cache
+    monkeypatch.setattr(engine, "beyond_cache", lambda *a, **k: True)
+    gpu = bool(device.type & cl.device_type.GPU)
+    assert Simulation(scene, device=device).features.prefetch == (not gpu)  # CPUs alone

@@ -68,6 +68,7 @@ from pyclog.core.diagnostics import instability_error
 from pyclog.core.engine_state import EngineState
 from pyclog.core.features import Features, check_build
 from pyclog.core.kernel_args import ArgumentTable, arg_names
+from pyclog.core.memory import beyond_cache
 from pyclog.core.memory_order import REORDER_EVERY, MemoryOrder
 from pyclog.core.mesh_engine import MeshWalls
 from pyclog.core.precision import float32_problems
@@ -151,8 +152,14 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
         needed = Features.of(scene, precision)
         if features is not None:
             check_build(features, needed)
-        # the builds hand out contacts per work-group on GPUs, per grain elsewhere (Features.group_pack)
-        self.features = features or dataclasses.replace(needed, group_pack=bool(self.device.type & cl.device_type.GPU))
+        # the builds hand out contacts per work-group on GPUs, per grain elsewhere (Features.group_pack); the
+        # sums prefetch on a CPU whose cache the batch overflows (Features.prefetch)
+        gpu = bool(self.device.type & cl.device_type.GPU)
+        self.features = features or dataclasses.replace(
+            needed, group_pack=gpu, prefetch=not gpu and beyond_cache(
+                self.device.global_mem_cache_size, len(scene.positions), precision, pairs_per_grain=PAIRS_PER_GRAIN,
+                terms=needed.terms, n_walls=len(scene.walls), n_replicas=scene.n_replicas,
+                n_materials=len(scene.materials)))
         self.precision = self.features.precision
         # reals of history per contact (HISTORY_REAL4S real4 in the kernels): u_t and its Coulomb mode,
         # then each compiled added term's; of pair_forces' results per contact (OUT_REAL4S real4):

@@ -30,6 +30,11 @@ class Features:
     # step then costs nothing; measured on PoCL: 7 instead of 34-80 us a step, docs/bench/profile.md).
     # Where a block lands changes no result; the engine picks it by device kind.
     group_pack: bool = True
+    # the force sums prefetch their partners' pair results a few grains ahead (clang's __builtin_prefetch:
+    # CPUs, PoCL), chosen by the engine where the batch's buffers overflow the device's cache: there it
+    # takes a fifth off a step, while a batch that fits loses some per cent (docs/bench/profile.md).
+    # It changes no result.
+    prefetch: bool = False
 
     @classmethod
     def of(cls, scene, precision: str | None = None) -> Features:
@@ -92,6 +97,7 @@ class Features:
             "PYCLOG_SPRING_RESCALED": self.spring == "rescaled",
             "PYCLOG_WALLS": self.has_walls,
             "PYCLOG_GROUP_PACK": self.group_pack,
+            "PYCLOG_PREFETCH": self.prefetch,
             **{f"PYCLOG_WALL_{kind.upper()}": kind in self.walls for kind in SHAPES},
         }
         return {k: int(bool(v)) for k, v in d.items()}

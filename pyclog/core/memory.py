@@ -6,6 +6,7 @@ capacity per grain and the contacts each list set holds. Simulation.device_bytes
 own sizes (a test holds it to the buffers actually allocated). "full_lists" gives the layout before
 each contact was evaluated once (each grain kept its own copy of every pair's history), for the
 comparison. largest_n() inverts it: the most grains that fit a memory size, at given sizes per grain.
+beyond_cache() says whether a step's buffers overflow a device's cache (the engine then prefetches).
 """
 
 from __future__ import annotations
@@ -57,6 +58,17 @@ def device_bytes(n: int, precision: str = "float64", *, terms: tuple[str, ...] =
         rows = [4 * p, 4 * r, 4, w * hist, hist * nb_cap]
     scratch = max(n * max(rows), 4 * n * nb_cap)
     return {**grains, "small tables": small, "cells": cells, **lists, "reorder scratch": scratch}
+
+
+def beyond_cache(cache_bytes: int, n: int, precision: str, *, pairs_per_grain: int, terms: tuple[str, ...] = (),
+                 n_walls: int = 1, n_replicas: int = 1, n_materials: int = 1) -> bool:
+    """Whether a step over n grains reads more than cache_bytes (a device's CL_DEVICE_GLOBAL_MEM_CACHE_SIZE;
+    PoCL gives the CPU's last-level cache): their buffers at the engine's starting capacities (a cell, 8
+    places in it, 16 neighbours and pairs_per_grain contacts a grain), without the reorder scratch, which
+    no step touches."""
+    sizes = device_bytes(n, precision, terms=terms, n_walls=n_walls, n_replicas=n_replicas, n_materials=n_materials,
+                         n_cells=n, cell_cap=8, nb_cap=16, pair_cap=pairs_per_grain * n)
+    return sum(sizes.values()) - sizes["reorder scratch"] > cache_bytes
 
 
 def bytes_per_grain(n: int, **sizes) -> float:
