@@ -63,11 +63,12 @@ typedef float4 preal4;
 
 /* PREFETCH(p): start loading the cache line of *p now, for a use a few grains later. With PYCLOG_PREFETCH
  * (the host's choice on a CPU, where the batch's buffers overflow the caches) and clang (PoCL): there a step
- * waits on the loads that go through an index (a partner's pair results through its link), which no
- * hardware prefetcher follows (a bed of 1e6 grains spent a fifth of its step on them; prefetched in the
- * sums, forces_and_kick, its step takes about 0.8x the time, while `small` hoppers, whose data stay in
- * the caches, ran 1.1x slower). On GPUs other work-items hide that wait. OpenCL's own prefetch()
- * built-in compiles to nothing in PoCL 3.1, hence clang's. A hint only: the results are the same bits. */
+ * waits on the loads that go through an index (a partner's pair results through its link, a neighbour's
+ * motion), which no hardware prefetcher follows. A bed of 1e6 grains spent a fifth of its step on the
+ * partners' pair results; with the sums and the pair pass prefetching, its step takes about 0.75x the
+ * time, while `small` hoppers, whose data stay in the caches, ran 1.1x slower with it. On GPUs other
+ * work-items hide that wait. OpenCL's own prefetch() built-in compiles to nothing in PoCL 3.1, hence
+ * clang's. A hint only: the results are the same bits. */
 #if PYCLOG_PREFETCH && defined(__clang__)
 #define PREFETCHING 1
 #define PREFETCH(p) __builtin_prefetch(p)

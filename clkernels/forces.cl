@@ -56,12 +56,29 @@ INLINE real omega2_limit_of(const real dt_shear, const real max_omega_dt) {
 #define PAIR_ARGS n_work, work, dt_shear, pos, vel_pred, omega_pred, state, NB_SET_ARGS(0), NB_SET_ARGS(1), pair_out, \
     grain_id, mass, material, pair_table, n_materials, max_overlap_fraction, max_omega_dt, flags, parity
 
+/* what pair_forces will read for grain a through its list: its contacts' history and its upper
+ * neighbours' motion (see PREFETCH) */
+INLINE void prefetch_pairs(const int a, const NbSet nb, __global const preal4 *pos, __global const real4 *vel_pred,
+                           __global const real4 *omega_pred) {
+    const int count = nb.count[a], lower = nb.lower[a];
+    __global const real4 *history = nb.shear + (size_t)nb.offset[a] * HISTORY_REAL4S;
+    __global const int *list = nb.index + (size_t)a * nb.cap;
+    for (int k = lower; k < count; ++k) {
+        const int j = list[k];
+        PREFETCH(history + (size_t)(k - lower) * HISTORY_REAL4S);
+        PREFETCH(pos + j);
+        PREFETCH(vel_pred + j);
+        PREFETCH(omega_pred + j);
+    }
+}
+
 /* the pairs that grain g of the work list owns */
 KERNEL_BODY void pair_forces_at(const int g, PAIR_PARAMS) {
     if (g >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int i = work[g];
-    if (state[i] == GRAIN_REMOVED) return;  /* its partners skip the pair */
     const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ flags[rebuild_slot(parity)], NB_SET_ARGS(0), NB_SET_ARGS(1));
+    if (PREFETCHING && g + PREFETCH_AHEAD < n_work) prefetch_pairs(work[g + PREFETCH_AHEAD], nb, pos, vel_pred, omega_pred);
+    if (state[i] == GRAIN_REMOVED) return;  /* its partners skip the pair */
     const preal4 xi = pos[i];
     const real4 vi = vel_pred[i];
     const real Ri = (real)xi.w, mi = mass[i];
@@ -219,9 +236,7 @@ INLINE void mesh_wall_forces(const int i, const int k, const preal4 xi, const re
 }
 #endif
 
-/* the pair results grain a will sum: its partners' through its links, then its own block (see PREFETCH).
- * Prefetching what pair_forces reads (the history, the upper neighbours' motion) as well gained a few per
- * cent more at 1e5-1e6 grains and lost as much on packed `small` hoppers: not done. */
+/* the pair results grain a will sum: its partners' through its links, then its own block (see PREFETCH) */
 INLINE void prefetch_sums(const int a, const NbSet nb, __global const real4 *pair_out) {
     const int count = nb.count[a], lower = nb.lower[a];
     __global const int *link = nb.pair + (size_t)a * nb.cap;
