@@ -190,11 +190,13 @@ def test_prefetching_changes_no_bit(device):
 def test_prefetch_is_chosen_where_a_step_overflows_the_cache(device, monkeypatch):
     """beyond_cache: the buffers a step reads against a cache size (linear in N, the scratch left out); the
     engine prefetches on a CPU where they overflow its cache, and not where they fit."""
-    per = sum(device_bytes(1000, n_cells=1000, cell_cap=8, nb_cap=16, pair_cap=4000).values()) - \
-        device_bytes(1000, n_cells=1000, cell_cap=8, nb_cap=16, pair_cap=4000)["reorder scratch"]
-    assert beyond_cache(per - 1, 1000, "float64", pairs_per_grain=4)
-    assert not beyond_cache(per + 1, 1000, "float64", pairs_per_grain=4)
-    assert beyond_cache(per, 2000, "float64", pairs_per_grain=4)
+    def sizes(n):
+        return {"n_cells": n, "cell_cap": 8, "nb_cap": 16, "pair_cap": 4 * n}
+
+    per = sum(device_bytes(1000, **sizes(1000)).values()) - device_bytes(1000, **sizes(1000))["reorder scratch"]
+    assert beyond_cache(per - 1, 1000, "float64", **sizes(1000))
+    assert not beyond_cache(per + 1, 1000, "float64", **sizes(1000))
+    assert beyond_cache(per, 2000, "float64", **sizes(2000))
     scene = converging_cloud()
     assert not Simulation(scene, device=device).features.prefetch  # a few hundred grains fit any cache
     monkeypatch.setattr(engine, "beyond_cache", lambda *a, **k: True)

@@ -89,6 +89,9 @@ BLOCK_STEPS = 100
 # contacts per grain that a list set's pair arrays hold to start with (a packing has about 3 pairs a grain
 # within the skin); the first build that needs more grows them to 1.25 times its count
 PAIRS_PER_GRAIN = 4
+# grains a cell holds and neighbours a grain's list holds to start with, grown on overflow as the pairs are
+CELL_CAP = 8
+NEIGHBOUR_CAP = 16
 
 
 @dataclass(frozen=True)
@@ -153,13 +156,15 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
         if features is not None:
             check_build(features, needed)
         # the builds hand out contacts per work-group on GPUs, per grain elsewhere (Features.group_pack); the
-        # sums prefetch on a CPU whose cache the batch overflows (Features.prefetch)
+        # force passes prefetch on a CPU whose cache the batch overflows at the starting capacities, about a
+        # cell a grain (Features.prefetch)
         gpu = bool(self.device.type & cl.device_type.GPU)
+        n = len(scene.positions)
         self.features = features or dataclasses.replace(
             needed, group_pack=gpu, prefetch=not gpu and beyond_cache(
-                self.device.global_mem_cache_size, len(scene.positions), precision, pairs_per_grain=PAIRS_PER_GRAIN,
-                terms=needed.terms, n_walls=len(scene.walls), n_replicas=scene.n_replicas,
-                n_materials=len(scene.materials)))
+                self.device.global_mem_cache_size, n, precision, terms=needed.terms, n_walls=len(scene.walls),
+                n_replicas=scene.n_replicas, n_materials=len(scene.materials), n_cells=n, cell_cap=CELL_CAP,
+                nb_cap=NEIGHBOUR_CAP, pair_cap=PAIRS_PER_GRAIN * n))
         self.precision = self.features.precision
         # reals of history per contact (HISTORY_REAL4S real4 in the kernels): u_t and its Coulomb mode,
         # then each compiled added term's; of pair_forces' results per contact (OUT_REAL4S real4):
@@ -271,10 +276,10 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
         self.cell_lo = lo
         self.cell_dims = dims
         self.n_cells = int(dims.prod()) * self.n_replicas
-        self.cell_cap = 8
+        self.cell_cap = CELL_CAP
         self.cell_count = self._empty(4 * self.n_cells)
         self.cell_grains = self._empty(4 * self.n_cells * self.cell_cap)
-        self.nb_cap = 16
+        self.nb_cap = NEIGHBOUR_CAP
         # contacts each set's pair arrays hold (one per pair, owned by its grain of smaller id), grown
         # on overflow as the list capacity is
         self.pair_cap = PAIRS_PER_GRAIN * self.n + GROUP

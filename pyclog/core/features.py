@@ -30,9 +30,10 @@ class Features:
     # step then costs nothing; measured on PoCL: 7 instead of 34-80 us a step, docs/bench/profile.md).
     # Where a block lands changes no result; the engine picks it by device kind.
     group_pack: bool = True
-    # the force sums prefetch their partners' pair results a few grains ahead (clang's __builtin_prefetch:
-    # CPUs, PoCL), chosen by the engine where the batch's buffers overflow the device's cache: there it
-    # takes a fifth off a step, while a batch that fits loses some per cent (docs/bench/profile.md).
+    # the force passes prefetch, a few grains ahead, what they reach through an index (the sums their
+    # partners' pair results, the pair pass its neighbours' motion; clang's __builtin_prefetch: CPUs,
+    # PoCL), chosen by the engine where the batch's buffers overflow the device's cache: there it takes
+    # a quarter off a step, while a batch that fits loses some per cent (docs/bench/profile.md).
     # It changes no result.
     prefetch: bool = False
 

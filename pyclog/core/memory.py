@@ -60,15 +60,12 @@ def device_bytes(n: int, precision: str = "float64", *, terms: tuple[str, ...] =
     return {**grains, "small tables": small, "cells": cells, **lists, "reorder scratch": scratch}
 
 
-def beyond_cache(cache_bytes: int, n: int, precision: str, *, pairs_per_grain: int, terms: tuple[str, ...] = (),
-                 n_walls: int = 1, n_replicas: int = 1, n_materials: int = 1) -> bool:
+def beyond_cache(cache_bytes: int, n: int, precision: str = "float64", **sizes) -> bool:
     """Whether a step over n grains reads more than cache_bytes (a device's CL_DEVICE_GLOBAL_MEM_CACHE_SIZE;
-    PoCL gives the CPU's last-level cache): their buffers at the engine's starting capacities (a cell, 8
-    places in it, 16 neighbours and pairs_per_grain contacts a grain), without the reorder scratch, which
-    no step touches."""
-    sizes = device_bytes(n, precision, terms=terms, n_walls=n_walls, n_replicas=n_replicas, n_materials=n_materials,
-                         n_cells=n, cell_cap=8, nb_cap=16, pair_cap=pairs_per_grain * n)
-    return sum(sizes.values()) - sizes["reorder scratch"] > cache_bytes
+    PoCL gives the CPU's last-level cache): their buffers at the sizes given (those of device_bytes),
+    without the reorder scratch, which no step touches."""
+    buffers = device_bytes(n, precision, **sizes)
+    return sum(buffers.values()) - buffers["reorder scratch"] > cache_bytes
 
 
 def bytes_per_grain(n: int, **sizes) -> float:
