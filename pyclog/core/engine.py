@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pyclog.core import device as devmod
-from pyclog.core import law
+from pyclog.core import huge_pages, law
 from pyclog.core.cell_grid import cell_grid
 from pyclog.core.constants import BUILD_GROUP as GROUP
 from pyclog.core.constants import (
@@ -67,6 +67,7 @@ from pyclog.core.constants import STATUS_UNSTABLE as UNSTABLE
 from pyclog.core.diagnostics import instability_error
 from pyclog.core.engine_state import EngineState
 from pyclog.core.features import Features, check_build
+from pyclog.core.huge_pages import HUGE_PAGE
 from pyclog.core.kernel_args import ArgumentTable, arg_names
 from pyclog.core.memory import beyond_cache
 from pyclog.core.memory_order import REORDER_EVERY, MemoryOrder
@@ -179,6 +180,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
                 warnings.warn(f"float32 precision: {problem}. Use precision 'mixed' (float64 positions, float32 "
                               "contacts) or 'float64'.", PrecisionWarning, stacklevel=2)
         self.ctx, self.queue = devmod.context_and_queue(self.device)
+        # the large buffers of a CPU on huge pages
+        self._huge_pages = huge_pages.HostMemory() if huge_pages.wanted(self.device) else None
         self.profile = None
         if profile:
             from pyclog.core.profile import StepProfile
@@ -208,10 +211,16 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
     def _buf(self, array):
         mf = self.cl.mem_flags
         array = np.ascontiguousarray(array)
+        if self._huge_pages and array.nbytes >= HUGE_PAGE:
+            return self._huge_pages.buffer(self.cl, self.ctx, array.nbytes, array)
         return self.cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=array)
 
     def _empty(self, nbytes):
-        return self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE, max(int(nbytes), 4))
+        """An uninitialised buffer of nbytes (zeroed where it lies on huge pages)."""
+        mf = self.cl.mem_flags
+        if self._huge_pages and nbytes >= HUGE_PAGE:
+            return self._huge_pages.buffer(self.cl, self.ctx, int(nbytes))
+        return self.cl.Buffer(self.ctx, mf.READ_WRITE, max(int(nbytes), 4))
 
     def _vec4(self, xyz, w=None, dtype=None):
         a = np.zeros((self.n, 4), dtype or self.real)
@@ -671,6 +680,8 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
 
     def finish(self):
         self.queue.finish()
+        if self._huge_pages:
+            self._huge_pages.release()
 
     def replica_summary(self, reach: float, hole_radius: float, centre=(0.0, 0.0, 0.0)) -> ReplicaSummary:
         """Per-replica exits, kinetic energy and outlet state (see ReplicaSummary), reading O(replicas)
