@@ -57,9 +57,11 @@ INLINE real omega2_limit_of(const real dt_shear, const real max_omega_dt) {
     grain_id, mass, material, pair_table, n_materials, max_overlap_fraction, max_omega_dt, flags, parity
 
 /* what pair_forces will read for grain a through its list: its contacts' history and its upper
- * neighbours' motion (see PREFETCH) */
+ * neighbours' motion, state, mass and material (see PREFETCH; the last three: 0.94x a step at 1e6
+ * grains, nothing at 1e5) */
 INLINE void prefetch_pairs(const int a, const NbSet nb, __global const preal4 *pos, __global const real4 *vel_pred,
-                           __global const real4 *omega_pred) {
+                           __global const real4 *omega_pred, __global const int *state, __global const real *mass,
+                           __global const int *material) {
     const int count = nb.count[a], lower = nb.lower[a];
     __global const real4 *history = nb.shear + (size_t)nb.offset[a] * HISTORY_REAL4S;
     __global const int *list = nb.index + (size_t)a * nb.cap;
@@ -69,6 +71,9 @@ INLINE void prefetch_pairs(const int a, const NbSet nb, __global const preal4 *p
         PREFETCH(pos + j);
         PREFETCH(vel_pred + j);
         PREFETCH(omega_pred + j);
+        PREFETCH(state + j);
+        PREFETCH(mass + j);
+        PREFETCH(material + j);
     }
 }
 
@@ -77,7 +82,7 @@ KERNEL_BODY void pair_forces_at(const int g, PAIR_PARAMS) {
     if (g >= n_work || flags[FLAG_HALT] || flags[FLAG_OVERFLOW]) return;
     const int i = work[g];
     const NbSet nb = pick_set(flags[FLAG_NB_CUR] ^ flags[rebuild_slot(parity)], NB_SET_ARGS(0), NB_SET_ARGS(1));
-    if (PREFETCHING && g + PREFETCH_AHEAD < n_work) prefetch_pairs(work[g + PREFETCH_AHEAD], nb, pos, vel_pred, omega_pred);
+    if (PREFETCHING && g + PREFETCH_AHEAD < n_work) prefetch_pairs(work[g + PREFETCH_AHEAD], nb, pos, vel_pred, omega_pred, state, mass, material);
     if (state[i] == GRAIN_REMOVED) return;  /* its partners skip the pair */
     const preal4 xi = pos[i];
     const real4 vi = vel_pred[i];
