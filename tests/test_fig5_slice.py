@@ -24,7 +24,7 @@ def test_the_slice_is_the_paper_grid():
     assert c.seeds == (1, 2, 3) and c.batch == 2
 
 
-def test_plan_fits_the_budget(device):
+def test_plan_fits_the_budget(device, monkeypatch):
     p = plan(5.0, outlets=["3 d", "4 d"], scene="preset:small", changes=TINY, device=device, max_batch=2,
              probe_steps=20)
     assert p is not None and p.seeds_per_outlet >= 1 and p.s_per_step > 0 and p.batch in (1, 2)
@@ -32,11 +32,16 @@ def test_plan_fits_the_budget(device):
     more = plan(60.0, outlets=["3 d", "4 d"], scene="preset:small", changes=TINY, device=device, max_batch=2,
                 probe_steps=20)
     assert more.seeds_per_outlet > p.seeds_per_outlet and more.outlets == ("3 d", "4 d")
-    # a budget below one run of each outlet keeps the first outlets; below one run, nothing
+    # a budget below one run of each outlet keeps the first outlets; below one run, nothing. With the rate
+    # measured above for every batch (two probes of 20 steps can differ 2x on a busy CPU, and p's rate
+    # may be a batch of 2's), 1.5 runs fit the first outlet alone
+    from pyclog.results import fig5_slice
+
+    monkeypatch.setattr(fig5_slice, "measure_batch", lambda cfg, batch, device, steps: p.s_per_step)
     one_run = p.run_steps * p.s_per_step
     fewer = plan(1.5 * one_run, outlets=["3 d", "3.5 d", "4 d"], scene="preset:small", changes=TINY, device=device,
                  max_batch=1, probe_steps=20)
-    assert fewer is None or len(fewer.outlets) < 3
+    assert fewer.outlets == ("3 d",) and fewer.seeds_per_outlet == 1
     assert plan(1e-6, outlets=["3 d"], scene="preset:small", changes=TINY, device=device, max_batch=1,
                 probe_steps=20) is None
 
