@@ -4,7 +4,7 @@ A step over a bed of 1e5-1e6 grains reads some twenty buffers at once, each at t
 neighbours up to a layer of cells away: with 4 KiB pages that is thousands of pages in use at a time,
 more than the CPU's TLB maps, and each miss costs a walk of the page tables. With 2 MiB pages a 1e6
 bed's 1.3 GB are some 700 pages. Measured (pyclog's scaling bed, float64, 2-core AMD EPYC, PoCL 3.1, one
-process, two engines timed in turn): 0.90x the step at 1e6 grains, 0.95x at 1e5 (docs/bench/profile.md).
+process, two engines timed in turn): 0.93x the step at 1e6 grains, 0.95x at 1e5 (docs/bench/profile.md).
 
 Linux hands out huge pages to memory that asks for them (madvise(MADV_HUGEPAGE)) when
 /sys/kernel/mm/transparent_hugepage/enabled says "madvise" (Debian's default) or "always". PoCL
