@@ -67,7 +67,6 @@ from pyclog.core.constants import STATUS_UNSTABLE as UNSTABLE
 from pyclog.core.diagnostics import instability_error
 from pyclog.core.engine_state import EngineState
 from pyclog.core.features import Features, check_build
-from pyclog.core.huge_pages import HUGE_PAGE
 from pyclog.core.kernel_args import ArgumentTable, arg_names
 from pyclog.core.memory import beyond_cache
 from pyclog.core.memory_order import REORDER_EVERY, MemoryOrder
@@ -211,14 +210,14 @@ class Simulation(ReadBack, EngineState, MemoryOrder, MeshWalls):
     def _buf(self, array):
         mf = self.cl.mem_flags
         array = np.ascontiguousarray(array)
-        if self._huge_pages and array.nbytes >= HUGE_PAGE:
+        if self._huge_pages and array.nbytes >= huge_pages.HUGE_PAGE:
             return self._huge_pages.buffer(self.cl, self.ctx, array.nbytes, array)
         return self.cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=array)
 
     def _empty(self, nbytes):
         """An uninitialised buffer of nbytes (zeroed where it lies on huge pages)."""
         mf = self.cl.mem_flags
-        if self._huge_pages and nbytes >= HUGE_PAGE:
+        if self._huge_pages and nbytes >= huge_pages.HUGE_PAGE:
             return self._huge_pages.buffer(self.cl, self.ctx, int(nbytes))
         return self.cl.Buffer(self.ctx, mf.READ_WRITE, max(int(nbytes), 4))
 
