@@ -15,7 +15,7 @@ from tiny_hopper import TINY
 
 from pyclog.errors import PyclogError
 from pyclog.hopper.arch import same_arch
-from pyclog.results.campaign import load, run_campaign
+from pyclog.results.campaign import checkpoint_folder, load, run_campaign
 from pyclog.results.campaign_store import CampaignStore, StoreMismatch, read_campaign
 from pyclog.results.executors import Dask, InProcess
 
@@ -154,9 +154,18 @@ def test_kill_minus_9_and_resume(reference, tmp_path):
     cmd = [sys.executable, "-m", "pyclog.cli", "campaign", str(path), "--out", str(store), "--progress", "none"]
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     kills = resumed = 0
-    for delay in (4.5, 6.0, 3.5, 7.0, 5.0):
+    checkpoints = checkpoint_folder(store)
+    # the first kill comes as soon as a running task's checkpoint is on disk, so that a rerun resumes one
+    # however fast the machine runs the campaign; the later ones at fixed moments (None: that first kill)
+    for delay in (None, 4.5, 6.0, 3.5, 7.0, 5.0):
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        time.sleep(delay)
+        if delay is None:
+            deadline = time.monotonic() + 120
+            while proc.poll() is None and time.monotonic() < deadline and \
+                    not (checkpoints.is_dir() and any(f.suffix != ".tmp" for f in checkpoints.iterdir())):
+                time.sleep(0.02)
+        else:
+            time.sleep(delay)
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
