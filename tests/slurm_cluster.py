@@ -121,7 +121,8 @@ class SlurmCluster:
     def _pid(path: Path, timeout: float = 10) -> int:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            with contextlib.suppress(FileNotFoundError, ValueError):
+            # IndexError: the daemon has made the file but not yet written its PID
+            with contextlib.suppress(FileNotFoundError, ValueError, IndexError):
                 return int(path.read_text().split()[0])
             time.sleep(0.1)
         raise RuntimeError(f"no PID file {path}: the daemon did not start")
