@@ -46,7 +46,9 @@ typedef float4 preal4;
  * launch writes (so every work-item takes the same decision, and no read races a write). The
  * kernels of step s get parity = s % 2 as an argument: the drift of step s requests a rebuild in
  * slot rebuild_slot(parity), and work-item 0 of the same drift settles step s - 1's request (the
- * other slot: switch the current set if it rebuilt, clear the slot), so no extra launch is needed.
+ * other slot: switch the current set if it rebuilt, clear the slot), so no extra launch is needed (in a
+ * step block, where the drift runs in the pass of the last step's sums, the worker that closes the
+ * meeting after that pass keeps these books: step_block.cl).
  *   kick_drift     nothing once halted (FLAG_HALT_DRIFT) or after a capacity overflow (the host then
  *                  resumes the step); work-item 0 also halts the block on an instability flagged by
  *                  the last step (the drift itself still runs, as the host always had it), else

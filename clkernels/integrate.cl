@@ -22,31 +22,35 @@
 #define KICK_DRIFT_ARGS n_work, work, dt, gravity, pos, vel, omega, vel_pred, omega_pred, force, torque, mass, state, \
     pos_at_build, half_skin, flags, parity
 
-/* grain g of the work list (work-item g of a kick_drift launch; g = 0 also keeps the step's books) */
-KERNEL_BODY void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
+/* The step's books, kept before its drifts take effect: work-item 0 of kick_drift, or in a step block the
+ * worker that closes the meeting before a step's fused drifts (step_block.cl). An instability flagged
+ * by the last step halts the block (the drift itself still runs, as the host always had it), else the
+ * step is counted and the last step's build request settled. Nothing once halted or overflowed. */
+INLINE void step_books(__global int *flags, const int parity) {
     if (flags[FLAG_HALT_DRIFT] || flags[FLAG_OVERFLOW]) return;
-    if (g == 0) {  /* the step's bookkeeping (see common.h) */
-        if (flags[FLAG_STATUS]) {
-            flags[FLAG_HALT] = 1;
-        } else {
-            flags[FLAG_STEP] += 1;
-            const int last = rebuild_slot(1 - parity);
-            if (flags[last]) {
-                flags[FLAG_NB_CUR] ^= 1;
-                flags[FLAG_REBUILDS] += 1;
-            }
-            flags[last] = 0;
+    if (flags[FLAG_STATUS]) {
+        flags[FLAG_HALT] = 1;
+    } else {
+        flags[FLAG_STEP] += 1;
+        const int last = rebuild_slot(1 - parity);
+        if (flags[last]) {
+            flags[FLAG_NB_CUR] ^= 1;
+            flags[FLAG_REBUILDS] += 1;
         }
+        flags[last] = 0;
     }
-    if (g >= n_work) return;
-    const int i = work[g];
-    const int s = state[i];
-    if (s == GRAIN_LEAVING) state[i] = GRAIN_REMOVED;
-    if (s != GRAIN_ACTIVE) return;
+}
+
+/* the opening half kick and the drift of active grain i, with the force and torque of its last sum */
+INLINE void drift_grain(const int i, const real dt, const real4 gravity, __global preal4 *pos, __global real4 *vel,
+                        __global real4 *omega, __global real4 *vel_pred, __global real4 *omega_pred,
+                        const real4 f, const real4 t, __global const real *mass,
+                        __global const preal4 *pos_at_build, const preal half_skin, __global int *flags,
+                        const int parity) {
     const real half_dt = (real)0.5 * dt;
     const preal4 x = pos[i];
     const real m = mass[i], R = (real)x.w;
-    const real4 a = force[i] / m + gravity;
+    const real4 a = f / m + gravity;
     const real4 v = vel[i] + half_dt * a;
     preal4 x_new = x + (preal)dt * TO_PREAL4(xyz(v));
     x_new.w = x.w;
@@ -54,7 +58,7 @@ KERNEL_BODY void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
     vel[i] = v;
     vel_pred[i] = v + half_dt * a;
 #if PYCLOG_FRICTION
-    const real4 alpha = torque[i] / ((real)SPHERE_INERTIA * m * R * R);
+    const real4 alpha = t / ((real)SPHERE_INERTIA * m * R * R);
     const real4 w = omega[i] + half_dt * alpha;
     omega[i] = w;
     omega_pred[i] = w + half_dt * alpha;
@@ -62,6 +66,19 @@ KERNEL_BODY void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
     preal4 moved = x_new - pos_at_build[i];
     moved.w = (preal)0;
     if (NORM2_3(moved) > half_skin * half_skin) flags[rebuild_slot(parity)] = 1;
+}
+
+/* grain g of the work list (work-item g of a kick_drift launch; g = 0 also keeps the step's books) */
+KERNEL_BODY void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
+    if (flags[FLAG_HALT_DRIFT] || flags[FLAG_OVERFLOW]) return;
+    if (g == 0) step_books(flags, parity);
+    if (g >= n_work) return;
+    const int i = work[g];
+    const int s = state[i];
+    if (s == GRAIN_LEAVING) state[i] = GRAIN_REMOVED;
+    if (s != GRAIN_ACTIVE) return;
+    drift_grain(i, dt, gravity, pos, vel, omega, vel_pred, omega_pred, force[i], torque[i], mass, pos_at_build,
+                half_skin, flags, parity);
 }
 
 __kernel void kick_drift(KICK_DRIFT_PARAMS) { kick_drift_at((int)get_global_id(0), KICK_DRIFT_ARGS); }

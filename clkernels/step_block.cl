@@ -12,6 +12,13 @@
  * number of workers. Builds are skipped, with their two meetings, in the steps that ask for none: after
  * the drift's meeting the request and the halt are settled for the rest of the step.
  *
+ * Within a block, the drift of the next step follows each grain's sum and closing kick in the same pass
+ * (sum_kick_drift_at): it reads only the grain's own force, torque, velocity and position, which no
+ * other grain's sum reads, so the whole pass over the grains that kick_drift_at was is saved (at 1e6
+ * grains its velocities, forces and positions came again from memory). What that drift must not do
+ * before every sum is done waits: the step's books, kept at the meeting by the last worker to arrive,
+ * and the removal of grains that reached the sink, a pass of its own in the steps that have any.
+ *
  * Only without PYCLOG_GROUP_PACK (the CPU build): on GPUs the kernels launch one by one (engine.py). */
 #if !PYCLOG_GROUP_PACK
 
@@ -20,15 +27,23 @@
 #define SYNC_TAKEN 3
 
 /* Every worker of the block waits here for all the others at the end of phase `phase`, whose count of
- * grains handed out the last to arrive resets for the phase after next. Returns 0 once a wait ran past
+ * grains handed out the last to arrive resets for the phase after next. With books >= 0 the last to
+ * arrive also keeps the books of the step of that parity (step_books, integrate.cl) before it lets the
+ * others on, so that none of them reads the flags half-kept. Returns 0 once a wait ran past
  * STEP_SYNC_SPINS or another worker's did (step_sync[2], FLAG_SYNC_FAILED): the driver could not run
  * the workers at once, and the host stops with an error. */
-INLINE int workers_meet(__global int *step_sync, const int workers, __global int *flags, const int phase) {
-    if (workers == 1) return 1;
+INLINE int workers_meet(__global int *step_sync, const int workers, __global int *flags, const int phase,
+                        const int books) {
+    if (workers == 1) {
+        if (books >= 0) step_books(flags, books);
+        return 1;
+    }
     volatile __global int *sync = step_sync;
     mem_fence(CLK_GLOBAL_MEM_FENCE);
     const int generation = sync[1];
     if (atomic_inc(&step_sync[0]) == workers - 1) {
+        if (books >= 0) step_books(flags, books);
+        mem_fence(CLK_GLOBAL_MEM_FENCE);
         atomic_xchg(&step_sync[0], 0);
         atomic_xchg(&step_sync[SYNC_TAKEN + (phase & 1)], 0);  /* the phase that ended: no chunk taken */
         atomic_inc(&step_sync[1]);
@@ -58,6 +73,31 @@ INLINE int workers_meet(__global int *step_sync, const int workers, __global int
             for (int g = first; g < min(first + chunk, n_work); ++g) call;                             \
     }
 
+#define NO_BOOKS (-1)
+/* kick_drift's arguments for the step of parity p */
+#define KICK_DRIFT_ARGS_AT(p) n_work, work, dt, gravity, pos, vel, omega, vel_pred, omega_pred, force, torque, mass, \
+    state, pos_at_build, half_skin, flags, (p)
+
+/* grain g's sum and closing kick (forces_and_kick_at), then with `next` the opening kick and drift of the
+ * next step, as kick_drift_at would give them: nothing once halted or overflowed, nothing for a grain
+ * that is not active. One that reaches the sink in this kick stays GRAIN_LEAVING, still counted by the
+ * sums of its partners that run after it, until remove_leaving_at; its books are kept at the meeting. */
+INLINE void sum_kick_drift_at(const int g, const int next, STEP_PARAMS, __global const preal4 *pos_at_build,
+                              const preal half_skin) {
+    forces_and_kick_at(g, STEP_ARGS);
+    if (!next || g >= n_work || flags[FLAG_HALT_DRIFT] || flags[FLAG_OVERFLOW]) return;
+    const int i = work[g];
+    if (state[i] != GRAIN_ACTIVE) return;
+    drift_grain(i, dt, gravity, (__global preal4 *)pos, vel, omega, (__global real4 *)vel_pred,
+                (__global real4 *)omega_pred, force[i], torque[i], mass, pos_at_build, half_skin, flags,
+                1 - parity);
+}
+
+/* what kick_drift_at does to a grain that left at the sink in the last kick */
+INLINE void remove_leaving_at(const int g, const int n_work, __global const int *work, __global int *state) {
+    if (g < n_work && state[work[g]] == GRAIN_LEAVING) state[work[g]] = GRAIN_REMOVED;
+}
+
 /* n_steps steps, the first of parity first_parity; the arguments are those of the five kernels */
 __kernel void step_block(const int n_steps, const int first_parity, __global int *step_sync, const int n_work,
                          __global const int *work, const real dt, const real4 gravity, __global preal4 *pos,
@@ -78,22 +118,30 @@ __kernel void step_block(const int n_steps, const int first_parity, __global int
     /* chunks of about an eighth of a worker's share: few atomics, and still a balance */
     const int chunk = max(64, n_work / (8 * workers));
     int phase = 0;  /* phases so far: every worker takes the same branches, so all agree on it */
+    FOR_EACH_GRAIN(phase, kick_drift_at(g, KICK_DRIFT_ARGS_AT(first_parity)));
+    if (!workers_meet(step_sync, workers, flags, phase++, NO_BOOKS)) return;
     for (int step = 0; step < n_steps; ++step) {
-        const int parity = (first_parity + step) & 1;
-        FOR_EACH_GRAIN(phase, kick_drift_at(g, KICK_DRIFT_ARGS));
-        if (!workers_meet(step_sync, workers, flags, phase++)) return;
+        const int parity = (first_parity + step) & 1, next = step + 1 < n_steps;
+        /* the sink's count before this step's kicks: read while no worker can be past the pair pass */
+        const int sunk = flags[FLAG_SUNK];
         if (!flags[FLAG_HALT] && flags[rebuild_slot(parity)]) {
             FOR_EACH_GRAIN(phase, bin_grains_at(g, BIN_ARGS));
-            if (!workers_meet(step_sync, workers, flags, phase++)) return;
+            if (!workers_meet(step_sync, workers, flags, phase++, NO_BOOKS)) return;
             FOR_EACH_GRAIN(phase, build_neighbours_at(g, BUILD_ARGS));
-            if (!workers_meet(step_sync, workers, flags, phase++)) return;
+            if (!workers_meet(step_sync, workers, flags, phase++, NO_BOOKS)) return;
         } else if (w == 0) {
             bin_grains_at(0, BIN_ARGS);  /* its books alone: nothing to bin */
         }
         FOR_EACH_GRAIN(phase, pair_forces_at(g, PAIR_ARGS));
-        if (!workers_meet(step_sync, workers, flags, phase++)) return;
-        FOR_EACH_GRAIN(phase, forces_and_kick_at(g, STEP_ARGS));
-        if (!workers_meet(step_sync, workers, flags, phase++)) return;
+        if (!workers_meet(step_sync, workers, flags, phase++, NO_BOOKS)) return;
+        /* the next step's drift (and its books, at the meeting) comes with this step's sums */
+        FOR_EACH_GRAIN(phase, sum_kick_drift_at(g, next, STEP_ARGS, pos_at_build, half_skin));
+        if (!workers_meet(step_sync, workers, flags, phase++, next ? 1 - parity : NO_BOOKS)) return;
+        /* grains that reached the sink in these kicks leave now, after every sum that counted them */
+        if (next && flags[FLAG_SUNK] != sunk && !flags[FLAG_HALT_DRIFT] && !flags[FLAG_OVERFLOW]) {
+            FOR_EACH_GRAIN(phase, remove_leaving_at(g, n_work, work, state));
+            if (!workers_meet(step_sync, workers, flags, phase++, NO_BOOKS)) return;
+        }
     }
 }
 #endif

@@ -9,9 +9,9 @@ early (an instability, reported with its step and grains; or a capacity overflow
 lists, the cells or the contacts, after which the host grows the buffers and resumes the same step,
 with the same result as if the capacity had been large enough). Everything else stays on the device
 until asked for. On a CPU the block is one launch of step_block (clkernels/step_block.cl: the five
-bodies in turn, its workers meeting at global barriers; pyclog.core.step_workers counts them), which
-saves the driver's hand-over of five launches a step; GPUs, and profiles, launch the kernels one by one.
-Both give the same bits.
+bodies in turn, its workers meeting at global barriers, each grain's next drift in the pass of its sum;
+pyclog.core.step_workers counts them), which saves the driver's hand-over of five launches a step;
+GPUs, and profiles, launch the kernels one by one. Both give the same bits.
 
 Beside this module: the kernels' shared constants (constants.py), the argument table the kernels are
 bound by name to (kernel_args.py), the cell grid (cell_grid.py), the read-back methods Simulation
