@@ -28,15 +28,19 @@ typedef struct {
     real damping_rate, omega2;
 } Watch;
 
-INLINE void watch_flags(const Watch w, const int id, const real dt_shear, const real max_omega_dt,
-                        __global int *flags) {
-    if (w.unstable) flag_instability(flags, STATUS_OVERLAP, id);
+INLINE void watch_flags(const Watch w, __global const int *grain_id, const int i, const real dt_shear,
+                        const real max_omega_dt, __global int *flags) {
     /* explicit damping is stable only while gamma dt / m* stays below ~2; stop well before */
-    if (w.damping_rate * dt_shear > (real)1) flag_instability(flags, STATUS_DAMPING, id);
+    const int overdamped = w.damping_rate * dt_shear > (real)1;
     /* velocity Verlet follows an oscillation of angular frequency omega only while omega dt is well
      * below 2: a contact resolved by fewer steps returns any restitution, above 1 too (measured:
      * the tangential spring of a sticking contact already drifts above omega dt ~ 1.25) */
-    if (w.omega2 * dt_shear * dt_shear > max_omega_dt * max_omega_dt) {
+    const int unresolved = w.omega2 * dt_shear * dt_shear > max_omega_dt * max_omega_dt;
+    if (!(w.unstable || overdamped || unresolved)) return;  /* the grain's id is read only to flag it */
+    const int id = grain_id[i];
+    if (w.unstable) flag_instability(flags, STATUS_OVERLAP, id);
+    if (overdamped) flag_instability(flags, STATUS_DAMPING, id);
+    if (unresolved) {
         flag_instability(flags, STATUS_UNRESOLVED, id);
         atomic_max(&flags[FLAG_OMEGA_DT], (int)fmin(sqrt(w.omega2) * dt_shear * (real)1e4, (real)2e9));
     }
@@ -143,7 +147,7 @@ KERNEL_BODY void pair_forces_at(const int g, PAIR_PARAMS) {
         watch.omega2 = fmax(watch.omega2, s.omega2);
         nb.shear[c * HISTORY_REAL4S] = kept_shear(res, s);
     }
-    watch_flags(watch, grain_id[i], dt_shear, max_omega_dt, flags);
+    watch_flags(watch, grain_id, i, dt_shear, max_omega_dt, flags);
 }
 
 __kernel void pair_forces(PAIR_PARAMS) { pair_forces_at((int)get_global_id(0), PAIR_ARGS); }
@@ -295,6 +299,9 @@ INLINE void grain_sum(const int i, const real dt_shear, __global const preal4 *p
     }
 
 #if PYCLOG_WALLS
+    const int near = wall_near[i];
+    /* most grains of a bed have no wall within reach: their motion, mass and material stay unread */
+    if (near != 0 || n_walls > WALLS_IN_MASK) {
     const real4 vi = vel[i];
     const real mi = mass[i];
     const int mat_i = material[i];
@@ -306,7 +313,6 @@ INLINE void grain_sum(const int i, const real dt_shear, __global const preal4 *p
     Watch watch = {0, (real)0, (real)0};
     const real omega2_limit = omega2_limit_of(dt_shear, max_omega_dt);
     __global const int *wall_on = wall_enabled + (size_t)replica[i] * n_walls;
-    const int near = wall_near[i];
     for (int k = 0; k < n_walls; ++k) {
         if (!wall_is_near(near, k)) continue;  /* out of reach until the next build (walls.h) */
         const size_t slot = (size_t)i * n_walls + k;
@@ -339,7 +345,8 @@ INLINE void grain_sum(const int i, const real dt_shear, __global const preal4 *p
         watch.omega2 = fmax(watch.omega2, s.omega2);
         wall_shear[slot * HISTORY_REAL4S] = kept_shear(c, s);
     }
-    watch_flags(watch, grain_id[i], dt_shear, max_omega_dt, flags);
+    watch_flags(watch, grain_id, i, dt_shear, max_omega_dt, flags);
+    }
 #endif
     force[i] = f;
     torque[i] = t;
@@ -385,7 +392,7 @@ KERNEL_BODY void forces_and_kick_at(const int g, STEP_PARAMS) {
     }
     real4 f, t;
     grain_sum(i, dt, pos, vel_pred, omega_pred, state, nb, SUM_ARGS, &f, &t);
-    closing_kick(i, grain_id[i], flags[FLAG_STEP], dt, gravity, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
+    closing_kick(i, grain_id, flags[FLAG_STEP], dt, gravity, x, f, t, vel, omega, mass, replica, state, exit_z, sink_z,
                  exit_step, exit_count, max_speed, flags);
 }
 

@@ -83,9 +83,9 @@ KERNEL_BODY void kick_drift_at(const int g, KICK_DRIFT_PARAMS) {
 
 __kernel void kick_drift(KICK_DRIFT_PARAMS) { kick_drift_at((int)get_global_id(0), KICK_DRIFT_ARGS); }
 
-/* The closing half kick of the grain in slot i (grain id id_i) with its new force f and torque t, the
- * exit count and the checks. */
-INLINE void closing_kick(const int i, const int id_i, const int step, const real dt, const real4 gravity,
+/* The closing half kick of the grain in slot i with its new force f and torque t, the exit count and the
+ * checks (its id read from grain_id only to flag it). */
+INLINE void closing_kick(const int i, __global const int *grain_id, const int step, const real dt, const real4 gravity,
                          const preal4 x, const real4 f, const real4 t, __global real4 *vel,
                          __global real4 *omega, __global const real *mass, __global const int *replica,
                          __global int *state, const preal exit_z, const preal sink_z,
@@ -98,14 +98,14 @@ INLINE void closing_kick(const int i, const int id_i, const int step, const real
 #if PYCLOG_FRICTION
     const real4 w = omega[i] + half_dt * t / ((real)SPHERE_INERTIA * m * R * R);
     omega[i] = w;
-    if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, id_i);
+    if (!(isfinite(w.x) && isfinite(w.y) && isfinite(w.z))) flag_instability(flags, STATUS_NAN, grain_id[i]);
 #endif
     if (!(isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && isfinite(v.x) && isfinite(v.y) &&
           isfinite(v.z))) {
-        flag_instability(flags, STATUS_NAN, id_i);
+        flag_instability(flags, STATUS_NAN, grain_id[i]);
         return;
     }
-    if (dot3(v, v) > max_speed * max_speed) flag_instability(flags, STATUS_SPEED, id_i);
+    if (dot3(v, v) > max_speed * max_speed) flag_instability(flags, STATUS_SPEED, grain_id[i]);
     if (x.z < exit_z && exit_step[i] < 0) {
         exit_step[i] = step;
         atomic_inc(&exit_count[replica[i]]);
