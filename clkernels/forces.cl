@@ -257,6 +257,62 @@ INLINE void prefetch_sums(const int a, const NbSet nb, __global const real4 *pai
     for (int k = lower; k < count; ++k) PREFETCH(own + (size_t)(k - lower) * OUT_REAL4S);
 }
 
+#if PYCLOG_WALLS
+/* Grain i's contacts with the walls within its reach, added to f and t in index order, flagging what the
+ * walls' observer sees. */
+INLINE void wall_forces(const int i, const preal4 xi, const real dt_shear, __global const real4 *vel,
+                        __global const real4 *omega, SUM_PARAMS, real4 *f, real4 *t) {
+    const int near = wall_near[i];
+    /* most grains of a bed have no wall within reach: their motion, mass and material stay unread */
+    if (near == 0 && n_walls <= WALLS_IN_MASK) return;
+    const real Ri = (real)xi.w;
+    const real4 vi = vel[i];
+    const real mi = mass[i];
+    const int mat_i = material[i];
+#if PYCLOG_FRICTION
+    const real4 wi = omega[i];
+#else
+    const real4 wi = (real4)(0);
+#endif
+    Watch watch = {0, (real)0, (real)0};
+    const real omega2_limit = omega2_limit_of(dt_shear, max_omega_dt);
+    __global const int *wall_on = wall_enabled + (size_t)replica[i] * n_walls;
+    for (int k = 0; k < n_walls; ++k) {
+        if (!wall_is_near(near, k)) continue;  /* out of reach until the next build (walls.h) */
+        const size_t slot = (size_t)i * n_walls + k;
+#if PYCLOG_WALL_MESH
+        if (wall_int[INTS_PER_WALL * k] == WALL_KIND_MESH) {
+            mesh_wall_forces(i, k, xi, vi, wi, mi, mat_i, wall_on, dt_shear, omega2_limit, n_walls, wall_real, wall_int,
+                             pair_table, n_materials, max_overlap_fraction,
+                             replica[i], flags, grain_id MESH_ARGS, &watch, f, t);
+            continue;
+        }
+#endif
+        real4 n_w;
+        real delta;
+        if (!wall_on[k] || !wall_contact(k, wall_real, wall_int, wall_on, xi, xi.w, &n_w, &delta)) {
+            forget_history(wall_shear, slot);
+            continue;
+        }
+        if (delta > max_overlap_fraction * Ri) watch.unstable = 1;
+        const real a_i = Ri - (real)0.5 * delta;
+        const real4 u_old = wall_shear[slot * HISTORY_REAL4S];
+        __global const real4 *pair = pair_table + PAIR_REAL4S * (mat_i * n_materials + wall_int[INTS_PER_WALL * k + 2]);
+        const ContactResult c = hertz_mindlin(
+            n_w, delta, Ri, mi, xyz(vi), a_i * wi, a_i, (real)0, pair[0], u_old, dt_shear);
+        const ContactStability s = contact_stability(c, mi, u_old, omega2_limit);
+        *f += c.force;
+        *t += c.torque;
+        WALL_TERMS(contact_site(n_w, delta, Ri, c.f_n, xyz(wi), pair[0], dt_shear), pair,
+                   wall_shear + slot * HISTORY_REAL4S, *t);
+        watch.damping_rate = fmax(watch.damping_rate, s.damping_rate);
+        watch.omega2 = fmax(watch.omega2, s.omega2);
+        wall_shear[slot * HISTORY_REAL4S] = kept_shear(c, s);
+    }
+    watch_flags(watch, grain_id, i, dt_shear, max_omega_dt, flags);
+}
+#endif
+
 /* The total contact force and torque on active grain i (stored in force[i], torque[i] and returned):
  * its pairs' results from pair_out in the order of its list, then its walls, flagging what the
  * walls' observer sees. Partners leaving at the sink in this launch still count. */
@@ -299,54 +355,7 @@ INLINE void grain_sum(const int i, const real dt_shear, __global const preal4 *p
     }
 
 #if PYCLOG_WALLS
-    const int near = wall_near[i];
-    /* most grains of a bed have no wall within reach: their motion, mass and material stay unread */
-    if (near != 0 || n_walls > WALLS_IN_MASK) {
-    const real4 vi = vel[i];
-    const real mi = mass[i];
-    const int mat_i = material[i];
-#if PYCLOG_FRICTION
-    const real4 wi = omega[i];
-#else
-    const real4 wi = (real4)(0);
-#endif
-    Watch watch = {0, (real)0, (real)0};
-    const real omega2_limit = omega2_limit_of(dt_shear, max_omega_dt);
-    __global const int *wall_on = wall_enabled + (size_t)replica[i] * n_walls;
-    for (int k = 0; k < n_walls; ++k) {
-        if (!wall_is_near(near, k)) continue;  /* out of reach until the next build (walls.h) */
-        const size_t slot = (size_t)i * n_walls + k;
-#if PYCLOG_WALL_MESH
-        if (wall_int[INTS_PER_WALL * k] == WALL_KIND_MESH) {
-            mesh_wall_forces(i, k, xi, vi, wi, mi, mat_i, wall_on, dt_shear, omega2_limit, n_walls, wall_real, wall_int,
-                             pair_table, n_materials, max_overlap_fraction,
-                             replica[i], flags, grain_id MESH_ARGS, &watch, &f, &t);
-            continue;
-        }
-#endif
-        real4 n_w;
-        real delta;
-        if (!wall_on[k] || !wall_contact(k, wall_real, wall_int, wall_on, xi, xi.w, &n_w, &delta)) {
-            forget_history(wall_shear, slot);
-            continue;
-        }
-        if (delta > max_overlap_fraction * Ri) watch.unstable = 1;
-        const real a_i = Ri - (real)0.5 * delta;
-        const real4 u_old = wall_shear[slot * HISTORY_REAL4S];
-        __global const real4 *pair = pair_table + PAIR_REAL4S * (mat_i * n_materials + wall_int[INTS_PER_WALL * k + 2]);
-        const ContactResult c = hertz_mindlin(
-            n_w, delta, Ri, mi, xyz(vi), a_i * wi, a_i, (real)0, pair[0], u_old, dt_shear);
-        const ContactStability s = contact_stability(c, mi, u_old, omega2_limit);
-        f += c.force;
-        t += c.torque;
-        WALL_TERMS(contact_site(n_w, delta, Ri, c.f_n, xyz(wi), pair[0], dt_shear), pair,
-                   wall_shear + slot * HISTORY_REAL4S, t);
-        watch.damping_rate = fmax(watch.damping_rate, s.damping_rate);
-        watch.omega2 = fmax(watch.omega2, s.omega2);
-        wall_shear[slot * HISTORY_REAL4S] = kept_shear(c, s);
-    }
-    watch_flags(watch, grain_id, i, dt_shear, max_omega_dt, flags);
-    }
+    wall_forces(i, xi, dt_shear, vel, omega, SUM_ARGS, &f, &t);
 #endif
     force[i] = f;
     torque[i] = t;
