@@ -1,8 +1,9 @@
 """`pyclog bench`: particle-steps per second of the step loop on a random packed bed.
 
 The bed: N glass grains (d = 1 mm, the paper's material) on a jittered simple-cubic lattice of
-spacing 1.0 d in a box of planes, under gravity, so every grain has about six contacts, as in a
-packing. Build and warm-up (first launches compile on PoCL) are timed apart from the steps.
+spacing 1.0 d in a box of planes, under gravity (packed_bed). The scaling bench uses a bed that does
+the same work per grain at every N instead (resting_box). Build and warm-up (first launches compile on
+PoCL) are timed apart from the steps.
 """
 
 from __future__ import annotations
@@ -27,7 +28,10 @@ def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None
     The default jitter (0.01 d) overlaps neighbours by up to 0.02 d: for glass that stored energy throws
     grains apart at m/s speeds within the first steps (a granular gas, frequent rebuilds); the default
     `pyclog bench` keeps it so its figures stay comparable. jitter = 1e-4 d (overlaps <= 0.2 um) keeps
-    the bed packed: every grain keeps its ~6 contacts (the scaling bench's bed)."""
+    the bed near the lattice, but it does not rest: about half its neighbours start apart, grains
+    rattle at up to cm/s, and the bed settles under its weight over ~1e5 steps, so its contacts per
+    grain grow with the time stepped and with its depth (measured after 2000 steps: 1.5 laws a grain
+    at N = 1e3, 2.0 at 1e5). For the same work per grain at every N: resting_box."""
     rng = np.random.default_rng(seed)
     side = int(math.ceil(n ** (1 / 3)))
     nx = ny = side
@@ -49,14 +53,62 @@ def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None
                  replica=np.repeat(np.arange(replicas, dtype=np.int32), n), n_replicas=replicas)
 
 
+def lattice_shape(n: int) -> tuple[int, int, int]:
+    """(nx, ny, nz) with nx ny nz = n exactly, nx <= ny <= nz, the closest to a cube (the least nz - nx)."""
+    best = (1, 1, n)
+    for a in range(1, round(n ** (1 / 3)) + 2):
+        if n % a:
+            continue
+        for b in range(a, math.isqrt(n // a) + 1):
+            c = n // a // b
+            if (n // a) % b == 0 and c >= b and c - a < best[2] - best[0]:
+                best = (a, b, c)
+    return best
+
+
+def resting_box(n: int, seed: int = 0, d: float = 1e-3, material: Material | None = None,
+                dt_rayleigh: float = 0.2, replicas: int = 1, strain: float = 2e-4, jitter: float = 2e-5) -> Scene:
+    """n grains on a simple-cubic lattice of nx x ny x nz = n (lattice_shape) and spacing (1 - strain) d,
+    each coordinate jittered by up to +-jitter d, in a closed box of six planes that fit the lattice
+    (floor, lid and four sides); with replicas > 1, that many copies of it in one batch.
+
+    Every neighbour pair overlaps by strain d +- 2 jitter d (0.16-0.24 um for d = 1 mm) and every
+    grain on a face its wall by about half that, far more than its weight adds at the bottom of a bed
+    of 100 layers, so no contact opens: the bed rests (speeds below 1e-12 m/s within 4e4 steps at
+    N = 1e3) and does the same work at every N and at any time stepped: 3 (1 - 1/side) pair laws and
+    6 / side wall laws a grain for a cube of side grains (3.3 at N = 1e3, 3.03 at 1e6), no rebuild
+    after the first, no sliding. The scaling bench's bed."""
+    nx, ny, nz = lattice_shape(n)
+    rng = np.random.default_rng(seed)
+    spacing = (1.0 - strain) * d
+    idx = np.arange(n)
+    lattice = np.column_stack([idx % nx, (idx // nx) % ny, idx // (nx * ny)]).astype(float)
+    pos = (lattice + 0.5) * spacing + rng.uniform(-jitter, jitter, (n, 3)) * d
+    material = material or Material()
+    box = (
+        Plane(name="floor", point=(0, 0, 0), normal=(0, 0, 1)),
+        Plane(name="lid", point=(0, 0, nz * spacing), normal=(0, 0, -1)),
+        Plane(name="x0", point=(0, 0, 0), normal=(1, 0, 0)),
+        Plane(name="x1", point=(nx * spacing, 0, 0), normal=(-1, 0, 0)),
+        Plane(name="y0", point=(0, 0, 0), normal=(0, 1, 0)),
+        Plane(name="y1", point=(0, ny * spacing, 0), normal=(0, -1, 0)),
+    )
+    from pyclog.core.materials import rayleigh_time
+
+    return Scene(positions=np.tile(pos, (replicas, 1)), radii=0.5 * d, materials=(material,), walls=box,
+                 dt=dt_rayleigh * rayleigh_time(material, 0.5 * d),
+                 replica=np.repeat(np.arange(replicas, dtype=np.int32), n), n_replicas=replicas)
+
+
 class TimedBed:
-    """R packed beds of n grains on one engine, built and warmed up once, then timed in chunks of steps
-    (`time`), so that several beds can be timed in turn."""
+    """R packed beds of n grains on one engine (resting: the resting box, else packed_bed with that
+    jitter), built and warmed up once, then timed in chunks of steps (`time`), so that several beds can
+    be timed in turn."""
 
     def __init__(self, n: int, precision: str, device=None, warmup: int = 100, replicas: int = 1,
-                 jitter: float = 0.01):
+                 jitter: float = 0.01, resting: bool = False):
         self.n, self.replicas, self.precision = n, replicas, precision
-        scene = packed_bed(n, replicas=replicas, jitter=jitter)
+        scene = resting_box(n, replicas=replicas) if resting else packed_bed(n, replicas=replicas, jitter=jitter)
         t0 = time.perf_counter()
         self.sim = sim = Simulation(scene, device=device, precision=precision)
         sim.step(warmup)
@@ -95,6 +147,13 @@ class TimedBed:
         self.rebuilds += self.sim.rebuilds - rebuilds0
         return elapsed / steps
 
+    def laws_per_grain(self) -> tuple[float, float]:
+        """(grain pairs, grain-wall contacts) in contact now, per grain: the contact laws a step evaluates."""
+        contacts = self.sim.contacts()
+        grains = self.n * self.replicas
+        walls = int(np.count_nonzero(contacts.wall >= 0))
+        return (len(contacts) - walls) / grains, walls / grains
+
     def row(self, s_per_step: float | None = None) -> dict:
         """The bench row of the steps timed so far (s_per_step: another figure than their mean, e.g. the
         fastest chunk's)."""
@@ -113,14 +172,20 @@ class TimedBed:
 
 
 def bench(n: int, precision: str, steps: int = 2000, device=None, warmup: int = 100, replicas: int = 1,
-          seconds: float | None = None, jitter: float = 0.01) -> dict:
-    """Particle-steps per second of R packed beds of n grains. With seconds, the timed steps are
-    chosen (at most `steps`, at least 20) so that timing takes about that long, from 10 probe steps."""
-    bed = TimedBed(n, precision, device=device, warmup=warmup, replicas=replicas, jitter=jitter)
+          seconds: float | None = None, jitter: float = 0.01, resting: bool = False) -> dict:
+    """Particle-steps per second of R packed beds of n grains (TimedBed). With seconds, the timed steps
+    are chosen (at most `steps`, at least 20) so that timing takes about that long, from 10 probe
+    steps. With resting, the row also holds the contact laws a grain evaluates a step."""
+    bed = TimedBed(n, precision, device=device, warmup=warmup, replicas=replicas, jitter=jitter, resting=resting)
     if seconds is not None:
         steps = bed.steps_for(seconds, steps)
     bed.time(steps)
-    return bed.row()
+    return _with_laws(bed.row(), bed) if resting else bed.row()
+
+
+def _with_laws(row: dict, bed: TimedBed) -> dict:
+    row["pairs_per_grain"], row["walls_per_grain"] = bed.laws_per_grain()
+    return row
 
 
 # Typical steps of one run, for "runs per hour": the paper's protocol is a fixed 6 s (1.2e7 steps);
@@ -159,14 +224,16 @@ def bench_replicas(preset: str, replicas: int, steps: int = 200, device=None, pr
 
 SCALING_N = (1000, 10_000, 100_000, 1_000_000)
 SCALING_REPLICAS = (1, 4, 16, 64, 256)
-SCALING_JITTER = 1e-4  # of d: a bed that stays packed (see packed_bed)
+SCALING_JITTER = 1e-4  # of d: a loose bed near the lattice (see packed_bed; bench/reorder.py)
 
 
 def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int = 1_000_000,
                  seconds: float = 5.0, steps: int = 2000, on_row=None, rounds: int = 1, log=None) -> list[dict]:
-    """Cost per particle-step over packed beds (jitter 1e-4 d, about 6 contacts a grain) of each size
-    (one replica each) and over batches of R replicas of the smallest bed, total grains at most
-    max_grains (larger rows are skipped, not truncated), about `seconds` of timed steps each.
+    """Cost per particle-step over resting boxes (resting_box: the same contact laws a grain at every N
+    and time) of each size (one replica each) and over batches of R replicas of the smallest bed, total
+    grains at most max_grains (larger rows are skipped, not truncated), about `seconds` of timed steps
+    each. Each row holds the laws a grain evaluates a step, counted after its timed steps
+    ("pairs_per_grain", "walls_per_grain").
 
     With rounds > 1 every bed is built first and then timed in `rounds` chunks of seconds / rounds,
     bed after bed, round after round (in reverse order every other round), so that every row meets the
@@ -180,7 +247,7 @@ def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int =
         rows = []
         for n, r in plan:
             rows.append(bench(n, precision, steps=steps, device=device, warmup=20, replicas=r, seconds=seconds,
-                              jitter=SCALING_JITTER))
+                              resting=True))
             if on_row:
                 on_row(rows[-1])
         return rows
@@ -188,7 +255,7 @@ def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int =
     for n, r in plan:
         if log:
             log(f"building and warming up N = {n} x R = {r} ({len(beds) + 1} of {len(plan)})")
-        beds.append(TimedBed(n, precision, device=device, warmup=20, replicas=r, jitter=SCALING_JITTER))
+        beds.append(TimedBed(n, precision, device=device, warmup=20, replicas=r, resting=True))
     if log:
         log(f"timing {len(beds)} beds in {rounds} rounds of about {seconds / rounds:.3g} s each")
     chunk = [bed.steps_for(seconds / rounds, max(steps // rounds, 1), at_least=max(20 // rounds, 1)) for bed in beds]
@@ -199,7 +266,7 @@ def scaling_rows(sizes, replicas, precision: str, device=None, max_grains: int =
             costs[b].append(beds[b].time(chunk[b]) / (beds[b].n * beds[b].replicas))
     rows = []
     for bed, c in zip(beds, costs, strict=True):
-        row = bed.row(s_per_step=min(c) * bed.n * bed.replicas)
+        row = _with_laws(bed.row(s_per_step=min(c) * bed.n * bed.replicas), bed)
         row["rounds_s_per_particle_step"] = c
         rows.append(row)
         if on_row:
@@ -215,13 +282,16 @@ def single_bed_span(rows: list[dict]) -> float | None:
 
 
 def _label_log_axis(axis, limits):
-    """Labels at 1, 1.2, 1.5, 2, 3, 5 and 8 times each power of ten within limits: a log axis spanning less than a
-    decade otherwise shows one label or none."""
+    """Labels at 1, 1.2, 1.5, 2, 3, 5 and 8 times each power of ten within limits (finer where that gives fewer
+    than three): a log axis spanning less than a decade otherwise shows one label or none."""
     from matplotlib.ticker import NullFormatter
 
     lo, hi = limits
-    ticks = [m * 10.0**e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
-             for m in (1, 1.2, 1.5, 2, 3, 5, 8) if lo <= m * 10.0**e <= hi]
+    decades = range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+    for marks in ((1, 1.2, 1.5, 2, 3, 5, 8), (1, 1.2, 1.4, 1.6, 1.8, 2, 2.5, 3, 3.5, 4, 5, 6, 7, 8, 9)):
+        ticks = [m * 10.0**e for e in decades for m in marks if lo <= m * 10.0**e <= hi]
+        if len(ticks) >= 3:  # a span of less than 2x gets the finer marks
+            break
     axis.set_ticks(ticks)
     axis.set_ticklabels([f"{t:.2g}" for t in ticks])
     axis.set_minor_formatter(NullFormatter())
@@ -229,7 +299,8 @@ def _label_log_axis(axis, limits):
 
 def scaling_figure(rows: list[dict], path, title: str = "") -> str:
     """Cost per particle-step (s) against total grains: one line for single beds of growing N, one
-    for batches of replicas of the smallest bed. A flat line is linear cost in N."""
+    for batches of replicas of the smallest bed. A flat line is linear cost in N. Rows timed in chunks
+    (rounds) get a bar from their fastest chunk, the point, up to their median chunk."""
     from pathlib import Path
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -251,6 +322,13 @@ def scaling_figure(rows: list[dict], path, title: str = "") -> str:
             for r in batch[1:]:
                 ax.annotate(f"R={r['replicas']}", (r["grains"], r["s_per_particle_step"]), textcoords="offset points",
                             xytext=(4, 4), fontsize=7)
+        chunked = [r for r in single + batch[1:] if len(r.get("rounds_s_per_particle_step") or ()) > 1]
+        if chunked:
+            ax.errorbar([r["grains"] for r in chunked], [r["s_per_particle_step"] for r in chunked],
+                        yerr=[[0.0] * len(chunked), [float(np.median(r["rounds_s_per_particle_step"])) - r["s_per_particle_step"]
+                                                     for r in chunked]],
+                        fmt="none", ecolor=line.get_color(), alpha=0.5, capsize=3,
+                        label=f"{prec}: up to the median chunk")
     ax.set_xscale("log")
     ax.set_yscale("log")
     _label_log_axis(ax.yaxis, ax.get_ylim())

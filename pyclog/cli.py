@@ -114,7 +114,7 @@ def _by_workers(row) -> str:
 
 
 def _bench_scaling(args, dev, precisions):
-    """`pyclog bench --scaling`: cost per particle-step over packed beds of N grains and R replicas."""
+    """`pyclog bench --scaling`: cost per particle-step over resting boxes of N grains and R replicas."""
 
     from pyclog.bench import SCALING_N, SCALING_REPLICAS, machine, scaling_figure, scaling_rows, single_bed_span
 
@@ -132,7 +132,8 @@ def _bench_scaling(args, dev, precisions):
     def show(row):
         _print_row(row, args.json, f"{row['device']}  {row['precision']:<8} N = {row['n']:>8} x R = {row['replicas']:>4}  "
                    f"{row['s_per_particle_step']:>10.3g} s/particle-step  {row['particle_steps_per_s']:>10.4g} particle-steps/s  "
-                   f"{row['s_per_step'] * 1e3:>9.3f} ms/step  ({row['steps']} steps, {row['rebuilds']} rebuilds; "
+                   f"{row['s_per_step'] * 1e3:>9.3f} ms/step  ({row['pairs_per_grain']:.3g} pair and "
+                   f"{row['walls_per_grain']:.3g} wall laws a grain; {row['steps']} steps, {row['rebuilds']} rebuilds; "
                    f"build + warm-up {row['setup_and_warmup_s']:.1f} s{_by_workers(row)}"
                    + (f"; the fastest of {args.rounds} chunks: "
                       f"{', '.join(f'{c:.3g}' for c in row['rounds_s_per_particle_step'])})" if args.rounds > 1 else ")"))
@@ -309,8 +310,9 @@ def build_parser():
                    help="batches of R hopper replicas instead of the packed bed (repeatable: 1, 4, 16, 64)")
     b.add_argument("--scene", action="append", help="with --replicas: preset(s) (default: default, paper-flat-D3)")
     b.add_argument("--scaling", action="store_true",
-                   help="cost per particle-step over packed beds of N = 1e3 ... 1e6 grains and R = 1 ... 256 replicas "
-                        "of the smallest (--n and --replicas choose others)")
+                   help="cost per particle-step over resting beds of N = 1e3 ... 1e6 grains (a lattice pressed into a "
+                        "closed box: the same contacts a grain at every N) and R = 1 ... 256 replicas of the smallest "
+                        "(--n and --replicas choose others)")
     b.add_argument("--quick", action="store_true", help="with --scaling: N = 1e3, 1e4; R = 1, 4; about 1 s a row")
     b.add_argument("--seconds", type=in_range(float, 0.01, 86400.0, "s"),
                    help="with --scaling: timed seconds per row (default 5; steps at most --steps)")

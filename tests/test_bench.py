@@ -4,7 +4,9 @@
   is the fastest of that many chunks timed bed after bed, and the single beds' span is printed;
 * the peer benchmark's bed is the paper hopper's: N grains, no overlap, inside the cylinder, above the
   floor, and pyclog starts from it in the hopper's walls with the plate switchable;
-* the LIGGGHTS side (only where `liggghts` and `mpirun` exist) runs its --quick chain.
+* the LIGGGHTS side (only where `liggghts` and `mpirun` exist) runs its --quick chain;
+* the scaling bench's resting box keeps every lattice contact and rests, so its work per grain is
+  known at any N: its lattice has exactly N grains, the closest to a cube.
 """
 
 import importlib.util
@@ -180,3 +182,34 @@ def test_cpu_workers_before_layout_imports_the_other_checkout(tmp_path, monkeypa
     monkeypatch.setattr(bench, "CHILD", f'import json\nprint(json.dumps({{"pyclog": "{ROOT}/pyclog/__init__.py", "avalanches": []}}))')
     with pytest.raises(SystemExit, match="not the pyclog of"):
         bench._run_layout("small", [(1, [])], other, lanes=False, launches=False)
+
+
+@pytest.mark.parametrize("n, shape", [(1000, (10, 10, 10)), (10_000, (20, 20, 25)), (100_000, (40, 50, 50)),
+                                      (12, (2, 2, 3)), (7, (1, 1, 7))])
+def test_the_resting_box_lattice_holds_n_grains_closest_to_a_cube(n, shape):
+    from pyclog.bench import lattice_shape
+
+    assert lattice_shape(n) == shape
+
+
+def test_the_resting_box_keeps_every_lattice_contact_and_rests():
+    """A 4 x 4 x 4 box, 3000 steps: 3 (1 - 1/4) pair laws and 6/4 wall laws a grain at the start and at the
+    end (no contact opened: every pair is pressed by 0.16-0.24 um, far above what the steps' ringing
+    moves), no sliding, and the grains' speeds fall by orders of magnitude (the ringing of the jitter's
+    uneven overlaps is damped; an expanding or rattling bed would keep or gain speed)."""
+    from pyclog import Simulation
+    from pyclog.bench import resting_box
+
+    sim = Simulation(resting_box(64), precision="float64")
+    laws = []
+    speeds = []
+    for _ in range(3):
+        sim.step(1000)
+        contacts = sim.contacts()
+        walls = int(np.count_nonzero(contacts.wall >= 0))
+        laws.append(((len(contacts) - walls) / 64, walls / 64))
+        assert not contacts.slides.any()
+        speeds.append(np.abs(sim.velocities()).max())
+    assert laws == [(3 * (1 - 1 / 4), 6 / 4)] * 3
+    assert sim.rebuilds <= 1
+    assert speeds[-1] < 1e-3 * speeds[0], speeds
