@@ -5,8 +5,8 @@
     python bench/reorder.py --hopper paper-flat-D3 --replicas 1 4 [--every 0 5 20 100]
                             [--warmup 2000] [--steps 2000] [--json ...]
 
-The bed is `pyclog bench`'s packed bed that stays packed (jitter 1e-4 d, about six contacts a grain,
-pyclog.bench.packed_bed) in two memory orders before any reordering: the lattice's own (x fastest,
+The bed is `pyclog bench`'s packed bed near the lattice (jitter 1e-4 d, about half its neighbour pairs
+touching at the start, pyclog.bench.packed_bed) in two memory orders before any reordering: the lattice's own (x fastest,
 then y, then z: already the cell order, as a fill that places grains layer by layer nearly is) and
 shuffled (the grain ids in random order, as in a bed whose grains have mixed). Each is timed with
 reorder_every = 0 (never) and the default (the engine reorders at the first step, then every
