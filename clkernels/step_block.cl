@@ -14,8 +14,8 @@
  *
  * Within a block, the drift of the next step follows each grain's sum and closing kick in the same pass
  * (sum_kick_drift_at): it reads only the grain's own force, torque, velocity and position, which no
- * other grain's sum reads, so the whole pass over the grains that kick_drift_at was is saved (at 1e6
- * grains its velocities, forces and positions came again from memory). What that drift must not do
+ * other grain's sum reads, so kick_drift_at's own pass over the grains is saved (at 1e6 grains it read
+ * their velocities, forces and positions from memory once more). What that drift must not do
  * before every sum is done waits: the step's books, kept at the meeting by the last worker to arrive,
  * and the removal of grains that reached the sink, a pass of its own in the steps that have any.
  *
