@@ -19,8 +19,10 @@
     __global preal4 *pos, __global real4 *vel, __global real4 *omega, __global real4 *vel_pred, \
     __global real4 *omega_pred, __global const real4 *force, __global const real4 *torque, __global const real *mass, \
     __global int *state, __global const preal4 *pos_at_build, const preal half_skin, __global int *flags, const int parity
-#define KICK_DRIFT_ARGS n_work, work, dt, gravity, pos, vel, omega, vel_pred, omega_pred, force, torque, mass, state, \
-    pos_at_build, half_skin, flags, parity
+#define KICK_DRIFT_ARGS KICK_DRIFT_ARGS_AT(parity)
+/* the same for the step of parity p (a step block starts with the drift of its first step) */
+#define KICK_DRIFT_ARGS_AT(p) n_work, work, dt, gravity, pos, vel, omega, vel_pred, omega_pred, force, torque, mass, \
+    state, pos_at_build, half_skin, flags, (p)
 
 /* The step's books, kept before its drifts take effect: work-item 0 of kick_drift, or in a step block the
  * worker that closes the meeting before a step's fused drifts (step_block.cl). An instability flagged

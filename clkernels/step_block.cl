@@ -74,9 +74,6 @@ INLINE int workers_meet(__global int *step_sync, const int workers, __global int
     }
 
 #define NO_BOOKS (-1)
-/* kick_drift's arguments for the step of parity p */
-#define KICK_DRIFT_ARGS_AT(p) n_work, work, dt, gravity, pos, vel, omega, vel_pred, omega_pred, force, torque, mass, \
-    state, pos_at_build, half_skin, flags, (p)
 
 /* grain g's sum and closing kick (forces_and_kick_at), then with `next` the opening kick and drift of the
  * next step, as kick_drift_at would give them: nothing once halted or overflowed, nothing for a grain

@@ -32,19 +32,28 @@ def packed_bed(n: int, seed: int = 0, d: float = 1e-3, material: Material | None
     rattle at up to cm/s, and the bed settles under its weight over ~1e5 steps, so its contacts per
     grain grow with the time stepped and with its depth (measured after 2000 steps: 1.5 laws a grain
     at N = 1e3, 2.0 at 1e5). For the same work per grain at every N: resting_box."""
-    rng = np.random.default_rng(seed)
     side = int(math.ceil(n ** (1 / 3)))
-    nx = ny = side
+    return _lattice_in_box(n, side, side, spacing=d, jitter=jitter, lid=None, seed=seed, d=d, material=material,
+                           dt_rayleigh=dt_rayleigh, replicas=replicas)
+
+
+def _lattice_in_box(n: int, nx: int, ny: int, spacing: float, jitter: float, lid: float | None, seed: int, d: float,
+                    material: Material | None, dt_rayleigh: float, replicas: int) -> Scene:
+    """n grains of diameter d (m) on a simple-cubic lattice of nx x ny grains a layer and `spacing` (m), x
+    fastest, each coordinate jittered by up to +-jitter d, in a box of planes: the floor, a lid at height
+    lid (m) if given, and the four sides at 0 and nx, ny spacings; replicas copies of it in one batch."""
+    rng = np.random.default_rng(seed)
     idx = np.arange(n)
     lattice = np.column_stack([idx % nx, (idx // nx) % ny, idx // (nx * ny)]).astype(float)
-    pos = (lattice + 0.5) * d + rng.uniform(-jitter, jitter, (n, 3)) * d
+    pos = (lattice + 0.5) * spacing + rng.uniform(-jitter, jitter, (n, 3)) * d
     material = material or Material()
     box = (
         Plane(name="floor", point=(0, 0, 0), normal=(0, 0, 1)),
+        *(() if lid is None else (Plane(name="lid", point=(0, 0, lid), normal=(0, 0, -1)),)),
         Plane(name="x0", point=(0, 0, 0), normal=(1, 0, 0)),
-        Plane(name="x1", point=(nx * d, 0, 0), normal=(-1, 0, 0)),
+        Plane(name="x1", point=(nx * spacing, 0, 0), normal=(-1, 0, 0)),
         Plane(name="y0", point=(0, 0, 0), normal=(0, 1, 0)),
-        Plane(name="y1", point=(0, ny * d, 0), normal=(0, -1, 0)),
+        Plane(name="y1", point=(0, ny * spacing, 0), normal=(0, -1, 0)),
     )
     from pyclog.core.materials import rayleigh_time
 
@@ -79,25 +88,9 @@ def resting_box(n: int, seed: int = 0, d: float = 1e-3, material: Material | Non
     6 / side wall laws a grain for a cube of side grains (3.3 at N = 1e3, 3.03 at 1e6), no rebuild
     after the first, no sliding. The scaling bench's bed."""
     nx, ny, nz = lattice_shape(n)
-    rng = np.random.default_rng(seed)
     spacing = (1.0 - strain) * d
-    idx = np.arange(n)
-    lattice = np.column_stack([idx % nx, (idx // nx) % ny, idx // (nx * ny)]).astype(float)
-    pos = (lattice + 0.5) * spacing + rng.uniform(-jitter, jitter, (n, 3)) * d
-    material = material or Material()
-    box = (
-        Plane(name="floor", point=(0, 0, 0), normal=(0, 0, 1)),
-        Plane(name="lid", point=(0, 0, nz * spacing), normal=(0, 0, -1)),
-        Plane(name="x0", point=(0, 0, 0), normal=(1, 0, 0)),
-        Plane(name="x1", point=(nx * spacing, 0, 0), normal=(-1, 0, 0)),
-        Plane(name="y0", point=(0, 0, 0), normal=(0, 1, 0)),
-        Plane(name="y1", point=(0, ny * spacing, 0), normal=(0, -1, 0)),
-    )
-    from pyclog.core.materials import rayleigh_time
-
-    return Scene(positions=np.tile(pos, (replicas, 1)), radii=0.5 * d, materials=(material,), walls=box,
-                 dt=dt_rayleigh * rayleigh_time(material, 0.5 * d),
-                 replica=np.repeat(np.arange(replicas, dtype=np.int32), n), n_replicas=replicas)
+    return _lattice_in_box(n, nx, ny, spacing=spacing, jitter=jitter, lid=nz * spacing, seed=seed, d=d,
+                           material=material, dt_rayleigh=dt_rayleigh, replicas=replicas)
 
 
 class TimedBed:
